@@ -1,0 +1,61 @@
+"""The ``cbfkit-mj`` command line: the imperative shell over the functional core.
+
+Each feature module that owns a subcommand exposes ``register(subparsers)``, which adds its
+parser and sets ``func=<callable(args) -> int>``. Modules are imported only when the command
+line is built, so ``import cbfkit_mj`` stays light.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (module, feature) in the order the subcommands are listed in --help.
+_COMMAND_MODULES = (
+    "cbfkit_mj.hsr.cli",  # run, montecarlo
+    "cbfkit_mj.recording_cli",  # view
+    "cbfkit_mj.ros.cli",  # bridge, simrobot
+    "cbfkit_mj.sweep",  # sweep
+    "cbfkit_mj.falsify",  # falsify
+)
+
+
+class UsageError(Exception):
+    """A user-facing error: printed as one line, exit code 2, no traceback."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cbfkit-mj",
+        description="Control barrier functions with a MuJoCo lab for the Toyota HSR.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in _COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            # Only a missing optional third-party package may hide a command; our own modules must exist.
+            if exc.name and exc.name.startswith("cbfkit_mj"):
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"cbfkit-mj: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cbfkit-mj: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
