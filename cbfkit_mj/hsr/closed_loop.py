@@ -1,0 +1,405 @@
+"""The HSR closed loop: human motion -> sensor -> estimator -> CBF-QP -> wheels -> physics.
+
+One interface, three plants (``BACKENDS``):
+
+- ``"unicycle"``: the paper's dynamic unicycle in pure JAX (Euler; the speed command
+  ``v_cmd = clip(v + a dt, +-v_max)`` is reached within the step). No contact physics: a collision
+  is the centre-distance test.
+- ``"mjx"``: the MJX model of the base (wheels, casters, walls, a mocap human), the controller
+  fused with the physics in one ``jit(vmap(lax.scan(...)))``: the GPU path.
+- ``"mujoco"``: MuJoCo C stepping the batch on its threads (``physics.make_backend("mujoco")``),
+  with the jitted, vmapped controller called on the whole batch between control steps: the fast
+  path on a CPU.
+
+For the physics backends the QP's ``[a, omega]`` becomes wheel-speed targets through
+``v_cmd = clip(v + a dt, +-v_max)`` and ``physics.unicycle_to_wheels(v_cmd, omega)``.
+
+Per control step ``k`` (``t = k dt``), for every trial::
+
+    robot, contact = observe(plant)              # ground-truth robot state (odometry)
+    xh = human_position(path, t)                 # the human's true position
+    y = xh + noise(key_k)                        # the sensor (only this reaches the controller)
+    z, c = kalman(y, z, c)                       # estimated [xh, yh, vxh, vyh]
+    u, data = controller(t, [robot, z])          # CBF-QP (or the nominal alone)
+    plant = step(plant, wheels(v + a dt, omega), human_position(path, t + dt))
+
+Metrics are reduced on the fly in the scan carry (:class:`TrialMetrics`), so a run that keeps no
+trajectories (``record=False``) needs memory independent of its length. Row ``k`` of a recorded
+:class:`StepRecord` is the state at ``t = k dt`` *before* the control of step ``k`` is applied,
+with that control.
+
+Every trial is a pure function of its key (``trial_keys(seed, n)[i]``): a trial gives the same
+result in any batch and any chunk (the MJX backend up to ~1e-5 float32 differences between batch
+sizes, see NOTES).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.controller import (
+    BARRIER_NAMES,
+    CONTROLLER_KINDS,
+    constant_velocity_kalman,
+    human_sensor,
+    make_controller,
+    unicycle_step,
+)
+from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
+from cbfkit_mj.hsr.scenario import Scenario
+
+Array = jax.Array
+
+BACKENDS = ("mujoco", "mjx", "unicycle")
+INFEASIBLE = 1  # == cbfkit_mj.qp.INFEASIBLE
+INACCURATE = 2  # == cbfkit_mj.qp.INACCURATE
+
+
+class TrialInit(NamedTuple):
+    """Initial conditions of a trial: ``robot0 (4,)`` ``[x, y, v, theta]`` of the axle midpoint,
+    the human's ``path`` and the ``sensor_key`` of its measurement noise."""
+
+    robot0: Array
+    path: HumanPath
+    sensor_key: Array
+
+
+class TrialMetrics(NamedTuple):
+    """Per-trial results (each ``()`` per trial, ``(B,)`` batched), reduced over the trial.
+
+    ``collision``: base and human touched (engine contact, or centre distance below the sum of
+    radii) at some step; ``contact``: the engine's contact alone; ``goal_reached``: the base centre
+    came within the goal tolerance; ``time_to_goal`` [s] (``inf`` if never); ``min_distance`` [m]
+    smallest centre distance; ``corridor_violation``: the base left the corridor;
+    ``corridor_penetration`` [m] how far at worst (0 if never); ``qp_infeasible_steps`` /
+    ``qp_inaccurate_steps``: QP status counts; ``max_speed`` [m/s] largest ``|v|``.
+    """
+
+    collision: Array
+    contact: Array
+    goal_reached: Array
+    time_to_goal: Array
+    min_distance: Array
+    corridor_violation: Array
+    corridor_penetration: Array
+    qp_infeasible_steps: Array
+    qp_inaccurate_steps: Array
+    max_speed: Array
+
+
+class StepRecord(NamedTuple):
+    """One step of a recorded trajectory (``(B, T, ...)`` stacked): ``robot (4,)``,
+    ``human (2,)`` true position, ``human_est (4,)`` estimate, ``measurement (2,)``, ``u (2,)``
+    applied, ``u_nom (2,)``, ``h (nb,)``, ``status ()``, ``slack ()``, ``distance ()`` centre
+    distance [m], ``contact ()``."""
+
+    robot: Array
+    human: Array
+    human_est: Array
+    measurement: Array
+    u: Array
+    u_nom: Array
+    h: Array
+    status: Array
+    slack: Array
+    distance: Array
+    contact: Array
+
+
+class Rollout(NamedTuple):
+    """Output of :func:`simulate`: ``metrics`` (NumPy, ``(B,)`` each), ``record`` (NumPy
+    :class:`StepRecord` ``(B, T, ...)`` or ``None``), ``t (T,)`` [s]."""
+
+    metrics: TrialMetrics
+    record: StepRecord | None
+    t: np.ndarray
+
+
+def trial_keys(seed: int, n: int) -> Array:
+    """The ``n`` trial keys of a run with ``seed`` (trial ``i`` always gets the same key)."""
+    return jax.random.split(jax.random.key(int(seed)), int(n))
+
+
+def trial_init(key: Array, scenario: Scenario) -> TrialInit:
+    """Draw a trial's initial conditions: the start pose jittered uniformly within
+    ``robot.start_jitter`` (base centre), speed 0, and the human path."""
+    k_start, k_human, k_sensor = jax.random.split(key, 3)
+    r = scenario.robot
+    jitter = jax.random.uniform(k_start, (3,), minval=-1.0, maxval=1.0) * jnp.asarray(
+        r.start_jitter)
+    cx, cy, th = jnp.asarray(r.start) + jitter
+    robot0 = jnp.stack([cx - C.BASE_OFFSET * jnp.cos(th), cy - C.BASE_OFFSET * jnp.sin(th),
+                        jnp.zeros_like(cx), th])
+    path = sample_human(k_human, scenario, robot_start=jnp.stack([cx, cy]))
+    return TrialInit(robot0, path, k_sensor)
+
+
+def _metrics0(dtype: Any) -> TrialMetrics:
+    f = jnp.zeros((), bool)
+    z = jnp.zeros((), jnp.int32)
+    return TrialMetrics(f, f, f, jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype), f,
+                        jnp.zeros((), dtype), z, z, jnp.zeros((), dtype))
+
+
+def _update_metrics(m: TrialMetrics, scenario: Scenario, t: Array, robot: Array, human: Array,
+                    contact: Array, status: Array) -> tuple[TrialMetrics, Array]:
+    th = robot[3]
+    centre = robot[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
+    dist = jnp.linalg.norm(centre - human)
+    touch = contact | (dist < scenario.collision_distance)
+    goal = jnp.linalg.norm(centre - jnp.asarray(scenario.goal.position)) <= scenario.goal.tolerance
+    c = scenario.corridor
+    rad = C.BASE_RADIUS
+    pen = jnp.max(jnp.stack([c.xmin - (centre[0] - rad), (centre[0] + rad) - c.xmax,
+                             c.ymin - (centre[1] - rad), (centre[1] + rad) - c.ymax]))
+    new = TrialMetrics(
+        collision=m.collision | touch,
+        contact=m.contact | contact,
+        goal_reached=m.goal_reached | goal,
+        time_to_goal=jnp.where(goal & ~m.goal_reached, t, m.time_to_goal),
+        min_distance=jnp.minimum(m.min_distance, dist),
+        corridor_violation=m.corridor_violation | (pen > 0),
+        corridor_penetration=jnp.maximum(m.corridor_penetration, jnp.maximum(pen, 0.0)),
+        qp_infeasible_steps=m.qp_infeasible_steps + (status == INFEASIBLE).astype(jnp.int32),
+        qp_inaccurate_steps=m.qp_inaccurate_steps + (status == INACCURATE).astype(jnp.int32),
+        max_speed=jnp.maximum(m.max_speed, jnp.abs(robot[2])),
+    )
+    return new, dist
+
+
+class _Loop(NamedTuple):
+    """The per-trial pieces of the loop (unbatched pure functions)."""
+
+    init: Callable[[Array], TrialInit]
+    ctrl_init: Callable[[TrialInit], Any]
+    ctrl_step: Callable[..., Any]
+    dt: float
+
+
+def _make_loop(scenario: Scenario, kind: str) -> _Loop:
+    """Per-trial controller side of the loop: sensor, estimator, controller, metrics."""
+    dt = scenario.simulation.dt
+    controller = make_controller(scenario, kind)
+    sensor = human_sensor(scenario.sensor.position_noise)
+    est = constant_velocity_kalman(dt, scenario.sensor.position_noise,
+                                   scenario.estimator.accel_noise,
+                                   scenario.estimator.initial_velocity_std)
+    truth = scenario.estimator.kind == "ground_truth"
+    v_max = scenario.robot.v_max
+
+    def ctrl_init(init: TrialInit) -> Any:
+        dtype = init.robot0.dtype
+        z0 = jnp.zeros(4, dtype)
+        return (z0, jnp.eye(4, dtype=dtype), _metrics0(dtype))
+
+    def ctrl_step(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
+                  ) -> tuple[Any, Array, Array, Array, StepRecord]:
+        """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
+        z, c, metrics = carry
+        dtype = robot.dtype
+        t = k.astype(dtype) * dt
+        xh = human_position(init.path, t).astype(dtype)
+        y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
+        if truth:
+            z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
+            c_new = c
+        else:
+            z0, c0 = est.init(y)
+            z1, c1 = est.step(t, y, z, None, c)
+            first = k == 0
+            z_new = jnp.where(first, z0, z1)
+            c_new = jnp.where(first, c0, c1)
+        x8 = jnp.concatenate([robot, z_new])
+        u, data = controller(t, x8)
+        v_cmd = jnp.clip(robot[2] + u[0] * dt, -v_max, v_max)
+        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data["status"])
+        h_next = human_position(init.path, t + dt).astype(dtype)
+        rec = StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"], data["status"],
+                         data["slack"], dist, contact)
+        return (z_new, c_new, metrics), v_cmd, u[1], h_next, rec
+
+    return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
+
+
+# --- plants for the fused (scan) backends: per-trial pure functions -----------------------------
+
+
+class _Plant(NamedTuple):
+    reset: Callable[[Array, Array], Any]
+    step: Callable[[Any, Array, Array, Array], Any]  # (state, v_cmd, omega, human_xy)
+    observe: Callable[[Any], tuple[Array, Array]]
+
+
+def _unicycle_plant(scenario: Scenario) -> _Plant:
+    dt, v_max = scenario.simulation.dt, scenario.robot.v_max
+
+    def reset(robot0: Array, human0: Array) -> Array:
+        return robot0
+
+    def step(robot: Array, v_cmd: Array, omega: Array, human_xy: Array) -> Array:
+        a = (v_cmd - robot[2]) / dt
+        return unicycle_step(robot, jnp.stack([a, omega]), dt, v_max)
+
+    def observe(robot: Array) -> tuple[Array, Array]:
+        return robot, jnp.zeros((), bool)
+
+    return _Plant(reset, step, observe)
+
+
+@functools.lru_cache(maxsize=8)
+def hsr_model(scenario: Scenario) -> Any:
+    """The compiled MuJoCo scene of ``scenario`` (walls at its corridor, its human radius and
+    timestep), cached per scenario."""
+    from cbfkit_mj.hsr.physics import build_model
+
+    c = scenario.corridor
+    return build_model(corridor=(c.xmin, c.xmax, c.ymin, c.ymax),
+                       human_radius=scenario.human.radius,
+                       timestep=scenario.simulation.dt / scenario.physics.n_substeps,
+                       n_substeps=scenario.physics.n_substeps)
+
+
+def _mjx_plant(scenario: Scenario) -> _Plant:
+    from cbfkit_mj.hsr.physics import unicycle_to_wheels
+    from cbfkit_mj.hsr.physics_mjx import mjx_env
+
+    env = mjx_env(hsr_model(scenario))
+
+    def step(state: Any, v_cmd: Array, omega: Array, human_xy: Array) -> Any:
+        return env.step(state, unicycle_to_wheels(v_cmd, omega), human_xy)
+
+    return _Plant(env.reset, step, env.observe)
+
+
+# --- compiled programs -------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=32)
+def _fused_program(scenario: Scenario, backend: str, kind: str, record: bool) -> Callable:
+    """``jit(vmap(trial))`` for the ``unicycle`` and ``mjx`` plants: ``keys (B,) -> (metrics,
+    records | None)``; one compiled program per batch size (jit's own cache)."""
+    loop = _make_loop(scenario, kind)
+    plant = _unicycle_plant(scenario) if backend == "unicycle" else _mjx_plant(scenario)
+    n_steps = scenario.simulation.num_steps
+
+    def trial(key: Array) -> tuple[TrialMetrics, StepRecord | None]:
+        init = loop.init(key)
+        human0 = human_position(init.path, jnp.zeros(()))
+        state0 = plant.reset(init.robot0, human0)
+
+        def body(carry: Any, k: Array) -> tuple[Any, StepRecord | None]:
+            state, ctrl = carry
+            robot, contact = plant.observe(state)
+            robot = robot.astype(init.robot0.dtype)
+            ctrl, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, ctrl)
+            state = plant.step(state, v_cmd, omega, h_next)
+            return (state, ctrl), (rec if record else None)
+
+        (_, (_, _, metrics)), recs = jax.lax.scan(
+            body, (state0, loop.ctrl_init(init)), jnp.arange(n_steps))
+        return metrics, recs
+
+    return jax.jit(jax.vmap(trial))
+
+
+@functools.lru_cache(maxsize=32)
+def _host_programs(scenario: Scenario, kind: str) -> tuple[Callable, Callable]:
+    """Jitted, vmapped pieces of the MuJoCo C loop: ``start(keys) -> (inits, carry, robot0,
+    human0)`` and ``control(inits, k, robot, contact, carry) -> (carry, wheels, human_next,
+    record)``."""
+    from cbfkit_mj.hsr.physics import unicycle_to_wheels
+
+    loop = _make_loop(scenario, kind)
+
+    def start(key: Array) -> tuple[TrialInit, Any, Array, Array]:
+        init = loop.init(key)
+        return init, loop.ctrl_init(init), init.robot0, human_position(init.path, jnp.zeros(()))
+
+    def control(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any) -> Any:
+        carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
+        return carry, unicycle_to_wheels(v_cmd, omega), h_next, rec
+
+    vstart = jax.jit(jax.vmap(start))
+    vcontrol = jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0)), donate_argnums=(4,))
+    return vstart, vcontrol
+
+
+@functools.lru_cache(maxsize=4)
+def _mujoco_backend(scenario: Scenario, nthread: int | None) -> Any:
+    from cbfkit_mj.hsr.physics import make_backend
+
+    opts = {} if nthread is None else {"nthread": nthread}
+    return make_backend("mujoco", hsr_model(scenario), **opts)
+
+
+def _run_mujoco(scenario: Scenario, kind: str, keys: Array, record: bool,
+                nthread: int | None) -> tuple[TrialMetrics, StepRecord | None]:
+    vstart, vcontrol = _host_programs(scenario, kind)
+    backend = _mujoco_backend(scenario, nthread)
+    inits, carry, robot0, human0 = vstart(keys)
+    state = backend.reset(np.asarray(robot0, np.float64), np.asarray(human0, np.float64))
+    recs: list[StepRecord] = []
+    dtype = robot0.dtype
+    for k in range(scenario.simulation.num_steps):
+        robot, contact = backend.observe(state)
+        carry, wheels, h_next, rec = vcontrol(inits, jnp.asarray(k, jnp.int32),
+                                              jnp.asarray(robot, dtype), jnp.asarray(contact),
+                                              carry)
+        state = backend.step(state, np.asarray(wheels, np.float64),
+                             np.asarray(h_next, np.float64))
+        if record:
+            recs.append(rec)
+    metrics = carry[2]
+    if not record:
+        return metrics, None
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *recs)
+    return metrics, stacked
+
+
+def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: str = "cbf",
+             record: bool = True, nthread: int | None = None) -> Rollout:
+    """Run one batch of trials (one per key) to the end of ``scenario.simulation.duration``.
+
+    ``keys: (B,)`` trial keys (:func:`trial_keys`); ``backend`` in :data:`BACKENDS`; ``kind`` in
+    ``("cbf", "nominal")``; ``record``: also return the full :class:`StepRecord` of every trial
+    (``(B, T, ...)``); ``nthread``: MuJoCo C threads (``"mujoco"`` only; default all CPUs).
+    Returns a :class:`Rollout` of NumPy arrays. Compiled programs are cached per scenario, backend,
+    kind, ``record`` and batch size: a second call with the same ones does not compile again.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if kind not in CONTROLLER_KINDS:
+        raise ValueError(f"kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if backend == "mujoco":
+        metrics, recs = _run_mujoco(scenario, kind, keys, record, nthread)
+    else:
+        if nthread is not None:
+            raise ValueError(f"nthread applies to the mujoco backend only, got {nthread!r}")
+        metrics, recs = _fused_program(scenario, backend, kind, bool(record))(keys)
+    metrics = jax.tree.map(np.asarray, metrics)
+    recs = None if recs is None else jax.tree.map(np.asarray, recs)
+    t = np.arange(scenario.simulation.num_steps) * scenario.simulation.dt
+    return Rollout(metrics, recs, t)
+
+
+__all__ = [
+    "BACKENDS",
+    "BARRIER_NAMES",
+    "Rollout",
+    "StepRecord",
+    "TrialInit",
+    "TrialMetrics",
+    "hsr_model",
+    "simulate",
+    "trial_init",
+    "trial_keys",
+]

@@ -1,0 +1,124 @@
+"""MJX (JAX) backend of the HSR physics: pure functions, float32, the GPU path.
+
+:func:`mjx_env` returns the functions of one environment (no batch axis) for users who fuse their
+own ``jit(vmap(lax.scan(...)))`` with a controller; :func:`make_mjx_backend` returns their
+``jit(vmap(...))`` over a leading batch axis as a :class:`~cbfkit_mj.hsr.physics.Backend`.
+See :mod:`cbfkit_mj.hsr.physics` for the semantics of ``reset`` / ``step`` / ``observe``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.physics import (
+    Backend,
+    HSRModel,
+    base_centre,
+    initial_qpos_qvel,
+    robot_from_qpos_qvel,
+)
+
+
+class MJXState(NamedTuple):
+    """State of one (or, batched, B) MJX environment(s): ``data`` the ``mjx.Data``, ``contact``
+    ``()`` (or ``(B,)``) bool, the base-human contact flag of the last step (see physics.py)."""
+
+    data: mjx.Data
+    contact: jax.Array
+
+
+class MJXEnv(NamedTuple):
+    """Unbatched functions of one environment: ``reset(robot0 (4,), human0 (2,)) -> MJXState``,
+    ``step(state, wheel_targets (2,), human_xy (2,)) -> MJXState`` (one control step),
+    ``observe(state) -> (robot (4,), contact ())``, ``human(state) -> (2,)``."""
+
+    reset: Any
+    step: Any
+    observe: Any
+    human: Any
+    mjx_model: mjx.Model
+
+
+def mjx_env(model: HSRModel) -> MJXEnv:
+    """Pure-JAX functions of one HSR environment on ``model`` (float32)."""
+    m = model.mjx_source
+    mx = mjx.put_model(m, impl="jax")
+    template = mjx.make_data(mx, impl="jax")
+    nq, nv = m.nq, m.nv
+    n_sub = model.n_substeps
+    use_pair = model.human_contact == "pair"
+    g_base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, C.BASE_GEOM)
+    g_human = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, C.HUMAN_GEOM)
+    touch = C.BASE_RADIUS + model.human_radius
+    dtype = template.qpos.dtype
+
+    def pair_distance(d: mjx.Data) -> jax.Array:
+        """Signed base-human distance of the engine's last collision pass [m]."""
+        c = d._impl.contact
+        g1, g2 = c.geom[:, 0], c.geom[:, 1]
+        mine = ((g1 == g_base) & (g2 == g_human)) | ((g1 == g_human) & (g2 == g_base))
+        return jnp.min(jnp.where(mine, c.dist, jnp.inf))
+
+    def robot_of(d: mjx.Data) -> jax.Array:
+        return robot_from_qpos_qvel(jnp, d.qpos, d.qvel)
+
+    def centre_test(d: mjx.Data) -> jax.Array:
+        gap = jnp.linalg.norm(base_centre(robot_of(d)) - d.mocap_pos[0, :2])
+        return gap < touch
+
+    def reset(robot0: jax.Array, human0: jax.Array) -> MJXState:
+        robot0 = jnp.asarray(robot0, dtype)
+        qpos, qvel = initial_qpos_qvel(jnp, model, robot0, nq, nv)
+        mocap = template.mocap_pos.at[0, :2].set(jnp.asarray(human0, dtype))
+        d = template.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap)
+        # the engine has not run yet: the flag at reset is the centre-distance test (both modes)
+        return MJXState(d, centre_test(d))
+
+    def step(state: MJXState, wheel_targets: jax.Array, human_xy: jax.Array) -> MJXState:
+        d = state.data.replace(ctrl=jnp.asarray(wheel_targets, dtype))
+        start = d.mocap_pos[0, :2]
+        goal = jnp.asarray(human_xy, dtype)
+
+        def substep(carry, j):
+            d, hit = carry
+            frac = (j + 1).astype(dtype) / n_sub
+            d = d.replace(mocap_pos=d.mocap_pos.at[0, :2].set(start + frac * (goal - start)))
+            d = mjx.step(mx, d)
+            if use_pair:
+                hit = hit | (pair_distance(d) < 0)
+            return (d, hit), None
+
+        (d, hit), _ = jax.lax.scan(substep, (d, jnp.zeros((), bool)), jnp.arange(n_sub))
+        return MJXState(d, hit if use_pair else centre_test(d))
+
+    def observe(state: MJXState) -> tuple[jax.Array, jax.Array]:
+        return robot_of(state.data), state.contact
+
+    def human(state: MJXState) -> jax.Array:
+        return state.data.mocap_pos[0, :2]
+
+    return MJXEnv(reset=reset, step=step, observe=observe, human=human, mjx_model=mx)
+
+
+def make_mjx_backend(model: HSRModel) -> Backend:
+    """The MJX :class:`~cbfkit_mj.hsr.physics.Backend`: ``jit(vmap(...))`` of :func:`mjx_env`.
+
+    Each new batch size compiles once (``reset`` and ``step`` separately); inside a caller's
+    ``jit`` the functions are inlined.
+    """
+    env = mjx_env(model)
+    return Backend(
+        name="mjx",
+        model=model,
+        dt=model.control_dt,
+        reset=jax.jit(jax.vmap(env.reset)),
+        step=jax.jit(jax.vmap(env.step)),
+        observe=jax.jit(jax.vmap(env.observe)),
+        human=jax.jit(jax.vmap(env.human)),
+    )

@@ -1,0 +1,506 @@
+"""Typed schema of an HSR scenario, loaded from TOML and validated at load time.
+
+A scenario is a tree of frozen dataclasses (hashable, so it can key compiled programs). Every table
+and field has a default (the shipped ``scenarios/hsr_corridor.toml`` spells them out), unknown
+keys are errors (so a typo never goes unnoticed), and every bad value raises
+:class:`ScenarioError` naming the dotted field, the value and what was expected::
+
+    >>> load_scenario("scenarios/hsr_corridor.toml").human.speed
+    (0.3, 0.6)
+
+Units are SI: metres, seconds, radians, m/s, m/s^2, rad/s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from cbfkit_mj.hsr import constants as C
+
+
+class ScenarioError(ValueError):
+    """A scenario field with a bad value: ``ScenarioError(field, value, reason)``.
+
+    ``field`` is the dotted path (``"human.speed"``), ``value`` what the file gave, ``reason``
+    what was expected. ``str(err)`` reads ``human.speed: must be ..., got [..]``.
+    """
+
+    def __init__(self, field: str, value: Any, reason: str):
+        self.field = field
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{field}: {reason}, got {value!r}")
+
+
+# --- field checks (raise ScenarioError) ---------------------------------------------------------
+
+
+def _number(path: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(path, value, "must be a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(path, value, "must be finite")
+    return v
+
+
+def _positive(path: str, value: Any) -> float:
+    v = _number(path, value)
+    if v <= 0:
+        raise ScenarioError(path, value, "must be > 0")
+    return v
+
+
+def _nonneg(path: str, value: Any) -> float:
+    v = _number(path, value)
+    if v < 0:
+        raise ScenarioError(path, value, "must be >= 0")
+    return v
+
+
+def _int(path: str, value: Any, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ScenarioError(path, value, f"must be an integer >= {minimum}")
+    if value < minimum:
+        raise ScenarioError(path, value, f"must be an integer >= {minimum}")
+    return int(value)
+
+
+def _vector(path: str, value: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise ScenarioError(path, value, f"must be a list of {n} numbers")
+    return tuple(_number(f"{path}[{i}]", v) for i, v in enumerate(value))
+
+
+def _interval(path: str, value: Any, lower: float | None = None) -> tuple[float, float]:
+    """A ``[lo, hi]`` range with ``lo <= hi`` (a single number means ``[v, v]``)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        value = [value, value]
+    lo, hi = _vector(path, value, 2)
+    if lo > hi:
+        raise ScenarioError(path, value, "must be [lo, hi] with lo <= hi")
+    if lower is not None and lo < lower:
+        raise ScenarioError(path, value, f"must lie in [{lower}, inf)")
+    return lo, hi
+
+
+def _choice(path: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ScenarioError(path, value, f"must be one of {', '.join(choices)}")
+    return value
+
+
+def _string(path: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ScenarioError(path, value, "must be a string")
+    return value
+
+
+# --- schema ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """``dt``: control period [s]; ``duration``: length of a trial [s]."""
+
+    dt: float = 0.02
+    duration: float = 40.0
+
+    @property
+    def num_steps(self) -> int:
+        """Control steps per trial, ``round(duration / dt)``."""
+        return int(round(self.duration / self.dt))
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Simulation:
+        dt = _positive(f"{p}.dt", d.get("dt", cls.dt))
+        duration = _positive(f"{p}.duration", d.get("duration", cls.duration))
+        if duration < dt:
+            raise ScenarioError(f"{p}.duration", d.get("duration"), f"must be >= dt ({dt})")
+        return cls(dt, duration)
+
+
+@dataclass(frozen=True)
+class Physics:
+    """MuJoCo options: ``n_substeps`` physics steps per control step (timestep dt/n_substeps)."""
+
+    n_substeps: int = C.DEFAULT_SUBSTEPS
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Physics:
+        return cls(_int(f"{p}.n_substeps", d.get("n_substeps", cls.n_substeps)))
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """The admissible rectangle (the wall planes) ``[xmin, xmax] x [ymin, ymax]`` [m]."""
+
+    xmin: float = -1.0
+    xmax: float = 6.0
+    ymin: float = -1.0
+    ymax: float = 1.0
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Corridor:
+        vals = {k: _number(f"{p}.{k}", d.get(k, getattr(cls, k))) for k in
+                ("xmin", "xmax", "ymin", "ymax")}
+        for lo, hi in (("xmin", "xmax"), ("ymin", "ymax")):
+            if vals[hi] - vals[lo] <= 2 * C.BASE_RADIUS + 0.05:
+                raise ScenarioError(f"{p}.{hi}", d.get(hi, vals[hi]),
+                                    f"must exceed {lo} + the robot's diameter + 0.05 m "
+                                    f"({vals[lo] + 2 * C.BASE_RADIUS + 0.05:.3f})")
+        return cls(**vals)
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Start pose of the base centre ``(x, y, theta)`` [m, m, rad], uniform jitter half-widths,
+    and the control limits ``v_max`` [m/s], ``a_max`` [m/s^2], ``omega_max`` [rad/s]."""
+
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    v_max: float = C.MAX_SPEED
+    a_max: float = 0.5
+    omega_max: float = 1.0
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Robot:
+        start = _vector(f"{p}.start", d.get("start", list(cls.start)), 3)
+        jitter = _vector(f"{p}.start_jitter", d.get("start_jitter", list(cls.start_jitter)), 3)
+        for i, j in enumerate(jitter):
+            if j < 0:
+                raise ScenarioError(f"{p}.start_jitter[{i}]", j, "must be >= 0")
+        v_max = _positive(f"{p}.v_max", d.get("v_max", cls.v_max))
+        if v_max > C.MAX_SPEED + 1e-9:
+            raise ScenarioError(f"{p}.v_max", d.get("v_max"),
+                                f"must be <= the HSR's top speed {C.MAX_SPEED} m/s")
+        a_max = _positive(f"{p}.a_max", d.get("a_max", cls.a_max))
+        omega_max = _positive(f"{p}.omega_max", d.get("omega_max", cls.omega_max))
+        # a wheel runs at (v +- omega * track / 2) / r: keep it within the wheel limit.
+        wheel = (v_max + omega_max * C.WHEEL_TRACK / 2) / C.WHEEL_RADIUS
+        if wheel > C.WHEEL_SPEED_LIMIT:
+            raise ScenarioError(f"{p}.omega_max", d.get("omega_max"),
+                                f"with v_max needs {wheel:.1f} rad/s at a wheel, over the "
+                                f"{C.WHEEL_SPEED_LIMIT} rad/s limit")
+        return cls(start, jitter, v_max, a_max, omega_max)
+
+
+@dataclass(frozen=True)
+class Goal:
+    """Goal of the base centre ``position (x, y)`` [m], reached within ``tolerance`` [m]."""
+
+    position: tuple[float, float] = (5.0, 0.0)
+    tolerance: float = 0.15
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Goal:
+        return cls(_vector(f"{p}.position", d.get("position", list(cls.position)), 2),
+                   _positive(f"{p}.tolerance", d.get("tolerance", cls.tolerance)))
+
+
+HUMAN_MODELS = ("careless", "crossing", "waypoints", "static")
+
+
+@dataclass(frozen=True)
+class Human:
+    """The human agent (a mocap capsule of ``radius`` [m]).
+
+    ``model``: ``"careless"`` (walks straight at the point of the robot's nominal path where the
+    robot will be at ``crossing_time``, shifted by ``aim_offset`` along the path, ignoring the
+    robot), ``"crossing"`` (walks straight across the corridor from a random point after
+    ``start_delay``), ``"waypoints"`` (walks through ``n_waypoints`` random points of the
+    corridor) or ``"static"`` (stands at a random point of the corridor). Ranges are ``[lo, hi]``
+    sampled uniformly per trial: ``speed`` [m/s], ``crossing_time`` [s], ``aim_offset`` [m],
+    ``approach_angle`` [rad] (deviation of the walking direction from the corridor's normal),
+    ``start_delay`` [s].
+    """
+
+    model: str = "careless"
+    radius: float = C.HUMAN_RADIUS
+    speed: tuple[float, float] = (0.3, 0.6)
+    crossing_time: tuple[float, float] = (6.0, 16.0)
+    aim_offset: tuple[float, float] = (-0.25, 0.25)
+    approach_angle: tuple[float, float] = (-0.4, 0.4)
+    start_delay: tuple[float, float] = (0.0, 10.0)
+    n_waypoints: int = 4
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Human:
+        model = _choice(f"{p}.model", d.get("model", cls.model), HUMAN_MODELS)
+        radius = _positive(f"{p}.radius", d.get("radius", cls.radius))
+        if radius > 1.0:
+            raise ScenarioError(f"{p}.radius", d.get("radius"), "must be <= 1.0 m")
+        speed = _interval(f"{p}.speed", d.get("speed", list(cls.speed)), lower=0.0)
+        ctime = _interval(f"{p}.crossing_time", d.get("crossing_time", list(cls.crossing_time)),
+                          lower=0.0)
+        aim = _interval(f"{p}.aim_offset", d.get("aim_offset", list(cls.aim_offset)))
+        angle = _interval(f"{p}.approach_angle", d.get("approach_angle",
+                                                       list(cls.approach_angle)))
+        if max(abs(angle[0]), abs(angle[1])) >= math.pi / 2:
+            raise ScenarioError(f"{p}.approach_angle", d.get("approach_angle"),
+                                "must lie in (-pi/2, pi/2)")
+        delay = _interval(f"{p}.start_delay", d.get("start_delay", list(cls.start_delay)),
+                          lower=0.0)
+        n_wp = _int(f"{p}.n_waypoints", d.get("n_waypoints", cls.n_waypoints), minimum=2)
+        if model != "static" and speed[1] <= 0:
+            raise ScenarioError(f"{p}.speed", d.get("speed"), "must have hi > 0")
+        return cls(model, radius, speed, ctime, aim, angle, delay, n_wp)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Position sensor of the human: isotropic Gaussian noise of std ``position_noise`` [m]."""
+
+    position_noise: float = 0.03
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Sensor:
+        return cls(_nonneg(f"{p}.position_noise", d.get("position_noise", cls.position_noise)))
+
+
+ESTIMATORS = ("kalman", "ground_truth")
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """Estimator of the human state ``[xh, yh, vxh, vyh]``.
+
+    ``kind``: ``"kalman"`` (constant-velocity Kalman filter on the noisy positions; white
+    acceleration of spectral density ``accel_noise`` [m^2/s^3], prior velocity std
+    ``initial_velocity_std`` [m/s]) or ``"ground_truth"`` (true position and velocity: a reference
+    for studies only).
+    """
+
+    kind: str = "kalman"
+    accel_noise: float = 0.5
+    initial_velocity_std: float = 0.5
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Estimator:
+        return cls(_choice(f"{p}.kind", d.get("kind", cls.kind), ESTIMATORS),
+                   _positive(f"{p}.accel_noise", d.get("accel_noise", cls.accel_noise)),
+                   _positive(f"{p}.initial_velocity_std",
+                             d.get("initial_velocity_std", cls.initial_velocity_std)))
+
+
+QP_SOLVERS = ("exact", "qpax", "osqp")
+
+
+@dataclass(frozen=True)
+class Controller:
+    """CBF-QP of the paper: ``min 1/2 ||u - u0||^2`` s.t. ``Lf h + Lg h u >= -alpha h`` for
+    ``h_ff`` (``horizon`` T [s], safe distance ``R = r_robot + r_human + safety_margin`` [m]) and
+    ``h_r1..h_r4`` (walls moved in by the robot radius + ``corridor_margin`` [m]); the speed limit
+    ``|v| <= v_max`` enters as two more rows with gain ``speed_alpha`` [1/s].
+    ``lqr_q`` (4,) weighs the error ``[along-track, cross-track, speed, heading]`` of the base
+    centre w.r.t. the goal, ``lqr_r`` (2,) the inputs ``[a, omega]``; the gain is the LQR of the
+    dynamic unicycle linearised at speed ``v_max`` along the start-goal line.
+    """
+
+    horizon: float = 3.0
+    safety_margin: float = 0.08
+    corridor_margin: float = 0.02
+    alpha: float = 1.0
+    speed_alpha: float = 10.0
+    lqr_q: tuple[float, float, float, float] = (1.0, 4.0, 2.0, 1.0)
+    lqr_r: tuple[float, float] = (1.0, 1.0)
+    solver: str = "exact"
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> Controller:
+        q = _vector(f"{p}.lqr_q", d.get("lqr_q", list(cls.lqr_q)), 4)
+        r = _vector(f"{p}.lqr_r", d.get("lqr_r", list(cls.lqr_r)), 2)
+        for i, w in enumerate(q):
+            if w < 0:
+                raise ScenarioError(f"{p}.lqr_q[{i}]", w, "must be >= 0")
+        for i, w in enumerate(r):
+            if w <= 0:
+                raise ScenarioError(f"{p}.lqr_r[{i}]", w, "must be > 0")
+        return cls(
+            _positive(f"{p}.horizon", d.get("horizon", cls.horizon)),
+            _nonneg(f"{p}.safety_margin", d.get("safety_margin", cls.safety_margin)),
+            _nonneg(f"{p}.corridor_margin", d.get("corridor_margin", cls.corridor_margin)),
+            _positive(f"{p}.alpha", d.get("alpha", cls.alpha)),
+            _positive(f"{p}.speed_alpha", d.get("speed_alpha", cls.speed_alpha)),
+            q, r,
+            _choice(f"{p}.solver", d.get("solver", cls.solver), QP_SOLVERS),
+        )
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """Batching of a Monte Carlo run: trials per compiled chunk, and which full trajectories are
+    kept (the ``keep_worst`` trials of smallest minimum distance and the first ``keep_sample``)."""
+
+    chunk_size: int = 1024
+    keep_worst: int = 8
+    keep_sample: int = 8
+
+    @classmethod
+    def parse(cls, d: Mapping[str, Any], p: str) -> MonteCarlo:
+        return cls(_int(f"{p}.chunk_size", d.get("chunk_size", cls.chunk_size)),
+                   _int(f"{p}.keep_worst", d.get("keep_worst", cls.keep_worst), minimum=0),
+                   _int(f"{p}.keep_sample", d.get("keep_sample", cls.keep_sample), minimum=0))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole HSR scenario (see the module docstring); build with :func:`load_scenario`."""
+
+    name: str = "hsr_corridor"
+    description: str = ""
+    simulation: Simulation = field(default_factory=Simulation)
+    physics: Physics = field(default_factory=Physics)
+    corridor: Corridor = field(default_factory=Corridor)
+    robot: Robot = field(default_factory=Robot)
+    goal: Goal = field(default_factory=Goal)
+    human: Human = field(default_factory=Human)
+    sensor: Sensor = field(default_factory=Sensor)
+    estimator: Estimator = field(default_factory=Estimator)
+    controller: Controller = field(default_factory=Controller)
+    montecarlo: MonteCarlo = field(default_factory=MonteCarlo)
+
+    @property
+    def safe_distance(self) -> float:
+        """``R`` of ``h_ff``: robot radius + human radius + safety margin [m]."""
+        return C.BASE_RADIUS + self.human.radius + self.controller.safety_margin
+
+    @property
+    def collision_distance(self) -> float:
+        """Centre distance below which robot and human touch: the sum of radii [m]."""
+        return C.BASE_RADIUS + self.human.radius
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (lists for tuples), the inverse of :func:`parse_scenario`."""
+        def conv(v: Any) -> Any:
+            if isinstance(v, tuple):
+                return [conv(x) for x in v]
+            return v
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if dataclasses.is_dataclass(v):
+                out[f.name] = {g.name: conv(getattr(v, g.name)) for g in fields(v)}
+            else:
+                out[f.name] = conv(v)
+        return out
+
+
+_TABLES = {f.name: f for f in fields(Scenario) if f.name not in ("name", "description")}
+
+
+def _check_keys(path: str, d: Mapping[str, Any], cls: type) -> None:
+    allowed = {f.name for f in fields(cls)}
+    for key in d:
+        if key not in allowed:
+            where = f"{path}.{key}" if path else key
+            raise ScenarioError(where, d[key],
+                                f"unknown field (expected one of {', '.join(sorted(allowed))})")
+
+
+def parse_scenario(data: Mapping[str, Any]) -> Scenario:
+    """Validate a nested mapping (as read from TOML) into a :class:`Scenario`."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError("<scenario>", data, "must be a table")
+    _check_keys("", data, Scenario)
+    kwargs: dict[str, Any] = {
+        "name": _string("name", data.get("name", Scenario.name)),
+        "description": _string("description", data.get("description", "")),
+    }
+    for name, f in _TABLES.items():
+        cls = f.default_factory  # type: ignore[misc]
+        table = data.get(name, {})
+        if not isinstance(table, Mapping):
+            raise ScenarioError(name, table, "must be a table")
+        _check_keys(name, table, cls)
+        kwargs[name] = cls.parse(table, name)
+    scenario = Scenario(**kwargs)
+    _check_consistency(scenario)
+    return scenario
+
+
+def _inside(c: Corridor, x: float, y: float, margin: float) -> bool:
+    return (c.xmin + margin <= x <= c.xmax - margin) and (c.ymin + margin <= y <= c.ymax - margin)
+
+
+def _check_consistency(s: Scenario) -> None:
+    c = s.corridor
+    margin = C.BASE_RADIUS + s.controller.corridor_margin
+    sx, sy, _ = s.robot.start
+    jx, jy, _ = s.robot.start_jitter
+    for x in (sx - jx, sx + jx):
+        for y in (sy - jy, sy + jy):
+            if not _inside(c, x, y, margin):
+                raise ScenarioError("robot.start", list(s.robot.start),
+                                    "must keep the whole base (with start_jitter and "
+                                    "controller.corridor_margin) inside the corridor")
+    gx, gy = s.goal.position
+    if not _inside(c, gx, gy, margin):
+        raise ScenarioError("goal.position", list(s.goal.position),
+                            "must keep the whole base (with controller.corridor_margin) inside "
+                            "the corridor")
+    if math.hypot(gx - sx, gy - sy) < 1e-6:
+        raise ScenarioError("goal.position", list(s.goal.position), "must differ from robot.start")
+    if s.simulation.dt / s.physics.n_substeps > 0.01 + 1e-12:
+        raise ScenarioError("physics.n_substeps", s.physics.n_substeps,
+                            f"must make the physics timestep simulation.dt / n_substeps <= 0.01 s "
+                            f"(dt = {s.simulation.dt})")
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    A missing or unreadable file, malformed TOML or a bad field raise :class:`ScenarioError`.
+    """
+    p = Path(path)
+    try:
+        text = p.read_bytes()
+    except OSError as exc:
+        raise ScenarioError("<file>", str(p), f"cannot be read ({exc.strerror})") from exc
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError("<file>", str(p), f"is not valid TOML ({exc})") from exc
+    return parse_scenario(data)
+
+
+def replace(scenario: Scenario, **tables: Mapping[str, Any]) -> Scenario:
+    """A copy of ``scenario`` with some fields changed, validated again.
+
+    ``replace(s, human={"speed": [0.8, 1.0]}, simulation={"duration": 10.0})``.
+    """
+    data = scenario.to_dict()
+    for name, changes in tables.items():
+        if name in ("name", "description"):
+            data[name] = changes
+            continue
+        if name not in data or not isinstance(data[name], dict):
+            raise ScenarioError(name, changes, "unknown table")
+        data[name] = {**data[name], **dict(changes)}
+    return parse_scenario(data)
+
+
+__all__ = [
+    "ScenarioError",
+    "Scenario",
+    "Simulation",
+    "Physics",
+    "Corridor",
+    "Robot",
+    "Goal",
+    "Human",
+    "Sensor",
+    "Estimator",
+    "Controller",
+    "MonteCarlo",
+    "HUMAN_MODELS",
+    "load_scenario",
+    "parse_scenario",
+    "replace",
+]

@@ -1,0 +1,600 @@
+"""Rerun recordings: read them back and compare with the arrays that were logged.
+
+Synthetic Monte Carlo results (closed-form unicycle arcs and straight-walking humans) follow the
+``MonteCarloResult`` / ``Trajectories`` contract of docs/design.md, so these tests do not depend on
+the simulator; one test records a real small run of ``cbfkit_mj.hsr.montecarlo``.
+No network: file sinks only, and the one server test binds loopback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+import pyarrow as pa
+import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from cbfkit_mj import recording as rec_mod
+from cbfkit_mj import recording_cli
+from cbfkit_mj.cli import UsageError
+from cbfkit_mj.recording import Scene, record_monte_carlo, record_trial, scene_from_scenario
+
+# --------------------------------------------------------------------------------------------
+# Fixtures: analytics off (config in a temp dir), synthetic results
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _no_analytics(tmp_path_factory: pytest.TempPathFactory):
+    """Keep Rerun's config in a temp dir with analytics disabled (the SDK and the CLI read it)."""
+    home = tmp_path_factory.mktemp("rerun_home")
+    saved = {k: os.environ.get(k) for k in ("XDG_CONFIG_HOME", "XDG_DATA_HOME")}
+    os.environ["XDG_CONFIG_HOME"] = str(home / "config")
+    os.environ["XDG_DATA_HOME"] = str(home / "data")
+    subprocess.run([recording_cli.rerun_executable(), "analytics", "disable"], check=True,
+                   capture_output=True, timeout=60)
+    yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+class Traj(NamedTuple):
+    t: np.ndarray
+    robot: np.ndarray
+    human: np.ndarray
+    human_est: np.ndarray
+    u: np.ndarray
+    u_nom: np.ndarray
+    h: np.ndarray
+    h_names: list[str]
+    status: np.ndarray
+    slack: np.ndarray
+    distance: np.ndarray
+    trial_index: np.ndarray
+
+
+class Result(NamedTuple):
+    collision: np.ndarray
+    goal_reached: np.ndarray
+    min_distance: np.ndarray
+    corridor_violation: np.ndarray
+    qp_infeasible_steps: np.ndarray
+    time_to_goal: np.ndarray
+    trajectories: Traj
+    scenario: Any
+    backend: str
+    seed: int
+    wall_s: float
+    env_steps_per_s: float
+
+
+CORRIDOR = (-1.0, 6.0, -1.2, 1.3)
+GOAL = (5.0, 0.2)
+R_SAFE, R_HUMAN = 0.55, 0.25
+SCENE = Scene(corridor=CORRIDOR, goal=GOAL, goal_tolerance=0.15, human_radius=R_HUMAN,
+              safe_distance=R_SAFE)
+H_NAMES = ["h_ff", "h_r1", "h_r2", "h_r3", "h_r4", "h_v"]
+
+
+def synthetic_trajectories(K: int, T: int, dt: float = 0.05,
+                           trial_index: np.ndarray | None = None) -> Traj:
+    """Closed-form data: trial ``k`` drives a circular arc (speed 0.2, turn rate 0.1 + 0.05 k)
+    from ``(0, 0.1 k)``; the human walks a straight line; barriers by the paper's formulas."""
+    t = np.arange(T) * dt
+    k = np.arange(K)[:, None]
+    v, w = 0.2, 0.1 + 0.05 * k
+    th0 = 0.05 * k
+    th = th0 + w * t
+    x = v / w * (np.sin(th) - np.sin(th0))
+    y = 0.1 * k - v / w * (np.cos(th) - np.cos(th0))
+    robot = np.stack([x, y, np.full_like(x, v), th], axis=-1)
+    human = np.stack([4.0 + 0.1 * k - 0.3 * t, -1.0 + 0.1 * t + 0 * k], axis=-1)
+    human_est = np.concatenate([
+        human + 0.01 * np.stack([np.sin(t), np.cos(t)], -1)[None],
+        np.broadcast_to(np.array([-0.3, 0.1]), (K, T, 2)),
+    ], axis=-1)
+    centre = robot[..., :2] + 0.11 * np.stack([np.cos(th), np.sin(th)], -1)
+    dist = np.linalg.norm(centre - human, axis=-1)
+    xmin, xmax, ymin, ymax = CORRIDOR
+    h = np.stack([
+        dist**2 - R_SAFE**2,
+        v * np.cos(th) + x - xmin, xmax - x - v * np.cos(th),
+        v * np.sin(th) + y - ymin, ymax - y - v * np.sin(th),
+        0.222 - np.full_like(x, v),
+    ], axis=-1)
+    u = np.stack([np.zeros_like(x), np.broadcast_to(w, x.shape)], -1)
+    u_nom = np.stack([0.1 * np.cos(t) + 0 * k, w + 0.2 * np.sin(t)], -1)
+    return Traj(
+        t=t, robot=robot, human=human, human_est=human_est, u=u, u_nom=u_nom, h=h,
+        h_names=list(H_NAMES), status=(dist < 1.5).astype(np.int32),
+        slack=np.maximum(0.0, 1.5 - dist), distance=dist,
+        trial_index=np.arange(K) if trial_index is None else np.asarray(trial_index),
+    )
+
+
+def synthetic_result(B: int = 30, K: int = 6, T: int = 40) -> Result:
+    kept = np.array([2, 5, 11, 17, 23, 29])[:K]
+    traj = synthetic_trajectories(K, T, trial_index=kept)
+    rng = np.random.default_rng(0)
+    md = rng.uniform(0.6, 2.0, B)
+    md[kept] = traj.distance.min(axis=1)
+    md[7] = 0.05  # the batch's worst trial was not kept
+    ttg = np.where(rng.uniform(size=B) < 0.8, rng.uniform(10, 20, B), np.inf)
+    return Result(
+        collision=md < 0.46, goal_reached=np.isfinite(ttg), min_distance=md,
+        corridor_violation=rng.uniform(size=B) < 0.1,
+        qp_infeasible_steps=rng.integers(0, 3, B), time_to_goal=ttg, trajectories=traj,
+        scenario=SCENE, backend="synthetic", seed=3, wall_s=1.5, env_steps_per_s=2.0e4,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Reading recordings back
+# --------------------------------------------------------------------------------------------
+
+
+class Readback(NamedTuple):
+    static: dict[str, dict[str, Any]]  # entity -> component -> last value (python lists)
+    temporal: dict[str, pa.Table]  # entity -> rows sorted by step
+    timelines: dict[str, set[str]]  # entity -> timeline names
+    chunks: int
+
+
+def read(path: Path) -> Readback:
+    static: dict[str, dict[str, Any]] = {}
+    parts: dict[str, list[pa.Table]] = {}
+    timelines: dict[str, set[str]] = {}
+    chunks = RrdReader(path).stream().to_chunks()
+    for c in chunks:
+        rb = c.to_record_batch()
+        names = [n for n in rb.schema.names if n != "rerun.controls.RowId"]
+        if c.is_static:
+            d = static.setdefault(c.entity_path, {})
+            for n in names:
+                d[n] = rb.column(n).to_pylist()[-1]
+        else:
+            parts.setdefault(c.entity_path, []).append(pa.Table.from_batches([rb]))
+            timelines.setdefault(c.entity_path, set()).update(c.timeline_names)
+    temporal = {}
+    for ent, ts in parts.items():
+        tab = pa.concat_tables(ts, promote_options="default")
+        order = np.argsort(np.asarray(tab.column("step") if "step" in tab.column_names
+                                      else tab.column("trial")), kind="stable")
+        temporal[ent] = tab.take(pa.array(order))
+    return Readback(static, temporal, timelines, len(chunks))
+
+
+def col(tab: pa.Table, name: str) -> np.ndarray:
+    """A list-valued component column as a float array ``(rows, instances, ...)``."""
+    return np.asarray(tab.column(name).to_pylist(), dtype=float)
+
+
+def verify(path: Path) -> None:
+    out = subprocess.run([recording_cli.rerun_executable(), "rrd", "verify", str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def trial_entities(world: str, metrics: str, h_names=H_NAMES) -> tuple[set[str], set[str]]:
+    temporal = {f"/{world}/robot", f"/{world}/human", f"/{world}/human_est",
+                f"/{world}/human_est/velocity", f"/{metrics}/u/accel", f"/{metrics}/u/omega",
+                f"/{metrics}/qp/status", f"/{metrics}/qp/slack", f"/{metrics}/distance"}
+    temporal |= {f"/{metrics}/h/{n}" for n in h_names}
+    static = {f"/{world}/robot/footprint", f"/{world}/robot/heading", f"/{world}/human/body",
+              f"/{world}/human/safety", f"/{world}/human/contact", f"/{world}/path/robot",
+              f"/{world}/path/human"}
+    return temporal, static
+
+
+def check_trial_values(rb: Readback, traj: Traj, k: int, world: str, metrics: str) -> None:
+    """Every per-step entity of trial ``k`` holds exactly the arrays of the trajectories."""
+    T = traj.t.shape[0]
+    temporal, _ = trial_entities(world, metrics, traj.h_names)
+    for ent in temporal:
+        tab = rb.temporal[ent]
+        assert tab.num_rows == T, ent
+        assert rb.timelines[ent] == {"step", "sim_time"}, ent  # no log_tick: no per-step log
+        np.testing.assert_array_equal(np.asarray(tab.column("step")), np.arange(T))
+        ns = np.asarray(tab.column("sim_time").cast(pa.int64()))
+        np.testing.assert_allclose(ns * 1e-9, traj.t, atol=1e-9)
+    th = traj.robot[k, :, 3]
+    centre = traj.robot[k, :, :2] + 0.11 * np.stack([np.cos(th), np.sin(th)], -1)
+    robot = rb.temporal[f"/{world}/robot"]
+    trans = col(robot, "Transform3D:translation")[:, 0]
+    np.testing.assert_allclose(trans[:, :2], centre, atol=1e-6)
+    np.testing.assert_array_equal(trans[:, 2], 0.0)
+    q = col(robot, "Transform3D:quaternion")[:, 0]  # xyzw, rotation about +z by theta
+    np.testing.assert_allclose(q[:, :2], 0.0, atol=1e-7)
+    np.testing.assert_allclose(q[:, 2], np.sin(th / 2), atol=1e-6)
+    np.testing.assert_allclose(q[:, 3], np.cos(th / 2), atol=1e-6)
+    human = col(rb.temporal[f"/{world}/human"], "Transform3D:translation")[:, 0]
+    np.testing.assert_allclose(human[:, :2], traj.human[k], atol=1e-6)
+    est = col(rb.temporal[f"/{world}/human_est"], "Points3D:positions")[:, 0]
+    np.testing.assert_allclose(est[:, :2], traj.human_est[k, :, :2], atol=1e-6)
+    vel = col(rb.temporal[f"/{world}/human_est/velocity"], "Arrows3D:vectors")[:, 0]
+    np.testing.assert_allclose(vel[:, :2], traj.human_est[k, :, 2:], atol=1e-6)
+    for j, name in enumerate(traj.h_names):
+        got = col(rb.temporal[f"/{metrics}/h/{name}"], "Scalars:scalars")
+        np.testing.assert_array_equal(got[:, 0], traj.h[k, :, j])
+    for j, name in enumerate(("accel", "omega")):
+        got = col(rb.temporal[f"/{metrics}/u/{name}"], "Scalars:scalars")
+        np.testing.assert_array_equal(got[:, 0], traj.u[k, :, j])
+        np.testing.assert_array_equal(got[:, 1], traj.u_nom[k, :, j])
+    for name, arr in (("qp/status", traj.status), ("qp/slack", traj.slack),
+                      ("distance", traj.distance)):
+        got = col(rb.temporal[f"/{metrics}/{name}"], "Scalars:scalars")
+        np.testing.assert_array_equal(got[:, 0], arr[k])
+
+
+# --------------------------------------------------------------------------------------------
+# One trial
+# --------------------------------------------------------------------------------------------
+
+
+def test_record_trial_round_trip(tmp_path: Path):
+    traj = synthetic_trajectories(K=3, T=57, trial_index=np.array([4, 9, 12]))
+    path = tmp_path / "trial.rrd"
+    out = record_trial(traj, 1, path, scene=SCENE)
+    assert out == rec_mod.TrialRecording("trial_0009", 9, "world/trial_0009",
+                                         "metrics/trial_0009", 57)
+    verify(path)
+    rb = read(path)
+    temporal, static = trial_entities(out.world, out.metrics)
+    scene = {"/world", "/world/scene/floor", "/world/scene/walls", "/world/scene/goal",
+             "/world/scene/goal/region"}
+    assert set(rb.temporal) == temporal
+    assert static | scene <= set(rb.static)
+    assert set(rb.static) - {"/__properties"} <= static | scene | temporal
+    check_trial_values(rb, traj, 1, out.world, out.metrics)
+    # Trajectories as line strips: the whole paths (z lifted by 1 cm).
+    path_robot = np.asarray(rb.static[f"/{out.world}/path/robot"]["LineStrips3D:strips"][0])
+    th = traj.robot[1, :, 3]
+    centre = traj.robot[1, :, :2] + 0.11 * np.stack([np.cos(th), np.sin(th)], -1)
+    np.testing.assert_allclose(path_robot[:, :2], centre, atol=1e-6)
+    path_human = np.asarray(rb.static[f"/{out.world}/path/human"]["LineStrips3D:strips"][0])
+    np.testing.assert_allclose(path_human[:, :2], traj.human[1], atol=1e-6)
+
+
+def test_static_scene_geometry(tmp_path: Path):
+    traj = synthetic_trajectories(K=1, T=5)
+    path = tmp_path / "scene.rrd"
+    out = record_trial(traj, 0, path, scene=SCENE)
+    s = read(path).static
+    xmin, xmax, ymin, ymax = CORRIDOR
+    walls = s["/world/scene/walls"]
+    c = np.asarray(walls["Boxes3D:centers"])
+    hs = np.asarray(walls["Boxes3D:half_sizes"])
+    inner = {"y_min": c[0, 1] + hs[0, 1], "y_max": c[1, 1] - hs[1, 1],
+             "x_min": c[2, 0] + hs[2, 0], "x_max": c[3, 0] - hs[3, 0]}
+    assert walls["Boxes3D:labels"] == ["y_min", "y_max", "x_min", "x_max"]
+    np.testing.assert_allclose([inner["x_min"], inner["x_max"], inner["y_min"], inner["y_max"]],
+                               CORRIDOR, atol=1e-6)  # inner faces on the corridor bounds
+    floor = s["/world/scene/floor"]
+    fc, fh = np.asarray(floor["Boxes3D:centers"])[0], np.asarray(floor["Boxes3D:half_sizes"])[0]
+    assert fc[0] - fh[0] < xmin and fc[0] + fh[0] > xmax
+    assert fc[1] - fh[1] < ymin and fc[1] + fh[1] > ymax
+    assert fc[2] + fh[2] <= 1e-9  # floor top at z = 0
+    np.testing.assert_allclose(s["/world/scene/goal"]["Points3D:positions"][0][:2], GOAL,
+                               atol=1e-6)
+    region = np.asarray(s["/world/scene/goal/region"]["LineStrips3D:strips"][0])
+    np.testing.assert_allclose(np.linalg.norm(region[:, :2] - GOAL, axis=1), 0.15, atol=1e-6)
+    # Circles around the human: the safe distance R and the contact distance.
+    for name, radius in (("safety", R_SAFE), ("contact", 0.215 + R_HUMAN)):
+        ring = np.asarray(s[f"/{out.world}/human/{name}"]["LineStrips3D:strips"][0])
+        np.testing.assert_allclose(np.linalg.norm(ring[:, :2], axis=1), radius, atol=1e-6)
+    foot = s[f"/{out.world}/robot/footprint"]
+    np.testing.assert_allclose(foot["Cylinders3D:radii"], [0.215], atol=1e-7)
+    body = s[f"/{out.world}/human/body"]
+    np.testing.assert_allclose(body["Cylinders3D:radii"], [R_HUMAN], atol=1e-7)
+    heading = np.asarray(s[f"/{out.world}/robot/heading"]["Arrows3D:vectors"][0])
+    assert heading[0] > 0 and heading[1] == 0  # along the robot's +x (its heading)
+
+
+def _view_rules(path: Path) -> dict[str, tuple[str, list[str]]]:
+    """The blueprint's views: id -> (class, content rules)."""
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    classes, rules = {}, {}
+    for c in reader.stream(store=bp).to_chunks():
+        rb = c.to_record_batch()
+        if "ViewBlueprint:class_identifier" in rb.schema.names:
+            classes[c.entity_path] = rb.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
+        if "ViewContents:query" in rb.schema.names:
+            rules[c.entity_path.removesuffix("/ViewContents")] = (
+                rb.column("ViewContents:query").to_pylist()[-1])
+    return {v: (classes[v], rules.get(v, [])) for v in classes}
+
+
+def _matches(rule: str, entity: str) -> bool:
+    rule = rule.removeprefix("+ ").strip()
+    if rule.endswith("/**"):
+        return entity == rule[:-3] or entity.startswith(rule[:-2])
+    return entity == rule
+
+
+def test_blueprint_world_beside_every_time_series(tmp_path: Path):
+    result = synthetic_result()
+    path = tmp_path / "mc.rrd"
+    record_monte_carlo(result, path, worst_k=2, sample=2, key=jax.random.key(0))
+    views = _view_rules(path)
+    kinds = sorted(k for k, _ in views.values())
+    assert kinds.count("3D") == 1 and kinds.count("TimeSeries") == 5
+    assert "TextDocument" in kinds
+    scalars = [e for e in read(path).temporal if e.startswith("/metrics/")]
+    covered = set()
+    for kind, rules in views.values():
+        if kind == "TimeSeries" and all(r.startswith("+ /metrics/") for r in rules):
+            hits = {e for e in scalars if any(_matches(r, e) for r in rules)}
+            assert hits, rules  # every plot shows data (a rule syntax mistake shows nothing)
+            covered |= hits
+    assert covered == set(scalars)
+
+
+def test_record_into_open_stream_no_global_state(tmp_path: Path):
+    traj = synthetic_trajectories(K=2, T=12)
+    path = tmp_path / "two.rrd"
+    stream = rr.RecordingStream("cbfkit-mj-test", recording_id="two-trials")
+    stream.set_sinks(rr.FileSink(str(path)))
+    a = record_trial(traj, 0, stream, scene=SCENE, label="first")
+    b = record_trial(traj, 1, stream, scene=SCENE, label="second", group="mine")
+    assert rr.get_global_data_recording() is None
+    assert rr.get_thread_local_data_recording() is None
+    stream.disconnect()
+    verify(path)
+    rb = read(path)
+    assert (a.world, b.world) == ("world/first", "world/mine/second")
+    check_trial_values(rb, traj, 0, a.world, a.metrics)
+    check_trial_values(rb, traj, 1, b.world, b.metrics)
+
+
+def test_bad_inputs_name_the_field(tmp_path: Path):
+    traj = synthetic_trajectories(K=2, T=10)
+    f = tmp_path / "x.rrd"
+    with pytest.raises(ValueError, match=r"k must be an integer in \[0, 2\), got 2"):
+        record_trial(traj, 2, f)
+    with pytest.raises(ValueError, match="trajectories.u must have shape"):
+        record_trial(traj._replace(u=traj.u[:, :, :1]), 0, f)
+    with pytest.raises(ValueError, match="trajectories.h_names"):
+        record_trial(traj._replace(h_names=["h_ff"]), 0, f)
+    with pytest.raises(ValueError, match="trajectories.robot must have shape"):
+        record_trial(traj._replace(robot=traj.robot[:, :-1]), 0, f)
+    with pytest.raises(ValueError, match=r"path must end in \.rrd"):
+        record_trial(traj, 0, tmp_path / "x.txt")
+    with pytest.raises(ValueError, match="label must be"):
+        record_trial(traj, 0, f, label="a/b")
+    with pytest.raises(ValueError, match="worst_k must be an integer >= 0, got -1"):
+        record_monte_carlo(synthetic_result(), f, worst_k=-1)
+    assert not f.exists()
+
+
+def test_scene_from_real_scenario():
+    from cbfkit_mj.hsr.scenario import Scenario
+
+    s = Scenario()
+    for src in (s, s.to_dict()):
+        sc = scene_from_scenario(src)
+        c = s.corridor
+        assert sc.corridor == (c.xmin, c.xmax, c.ymin, c.ymax)
+        assert sc.goal == tuple(s.goal.position) and sc.goal_tolerance == s.goal.tolerance
+        assert sc.human_radius == s.human.radius
+        assert sc.safe_distance == pytest.approx(s.safe_distance)
+    assert scene_from_scenario(None) == Scene()
+    assert scene_from_scenario(SCENE, goal=(1.0, 2.0)).goal == (1.0, 2.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Monte Carlo
+# --------------------------------------------------------------------------------------------
+
+
+def test_record_monte_carlo_worst_sample_and_stats(tmp_path: Path):
+    result = synthetic_result()
+    traj = result.trajectories
+    path = tmp_path / "mc.rrd"
+    out = record_monte_carlo(result, path, worst_k=2, sample=3, key=jax.random.key(7))
+    verify(path)
+    kept = traj.trial_index
+    worst_expected = kept[np.argsort(result.min_distance[kept])[:2]]
+    assert [w.trial_index for w in out.worst] == list(worst_expected)
+    sample = [s.trial_index for s in out.sample]
+    assert len(set(sample)) == 3 and set(sample) <= set(kept) - set(worst_expected)
+    rb = read(path)
+    expected_temporal = set()
+    for tr in out.worst + out.sample:
+        group = "worst" if tr in out.worst else "sample"
+        assert tr.world == f"world/{group}/trial_{tr.trial_index:04d}"
+        k = int(np.flatnonzero(kept == tr.trial_index)[0])
+        check_trial_values(rb, traj, k, tr.world, tr.metrics)
+        expected_temporal |= trial_entities(tr.world, tr.metrics)[0]
+    B = result.min_distance.shape[0]
+    metrics = ("collision", "goal_reached", "min_distance", "corridor_violation",
+               "qp_infeasible_steps", "time_to_goal")
+    expected_temporal |= {f"/batch/trials/{m}" for m in metrics}
+    assert set(rb.temporal) == expected_temporal  # no other trial recorded
+    for m in metrics:
+        tab = rb.temporal[f"/batch/trials/{m}"]
+        assert tab.num_rows == B and rb.timelines[f"/batch/trials/{m}"] == {"trial"}
+        np.testing.assert_array_equal(np.asarray(tab.column("trial")), np.arange(B))
+        np.testing.assert_array_equal(col(tab, "Scalars:scalars")[:, 0],
+                                      np.asarray(getattr(result, m), dtype=float))
+    stats = {e.removeprefix("/batch/stats/"): v["Scalars:scalars"][0]
+             for e, v in rb.static.items() if e.startswith("/batch/stats/")}
+    md, ttg = result.min_distance, result.time_to_goal
+    expected = {
+        "trials": B, "collisions": result.collision.sum(),
+        "collision_rate": result.collision.mean(), "goal_reached_rate": result.goal_reached.mean(),
+        "min_distance_min": md.min(), "min_distance_mean": md.mean(),
+        "min_distance_p05": np.percentile(md, 5),
+        "corridor_violations": result.corridor_violation.sum(),
+        "qp_infeasible_steps": result.qp_infeasible_steps.sum(),
+        "trials_with_infeasible_qp": (result.qp_infeasible_steps > 0).sum(),
+        "time_to_goal_mean": ttg[np.isfinite(ttg)].mean(), "wall_s": 1.5,
+        "env_steps_per_s": 2.0e4,
+    }
+    assert stats.keys() == expected.keys()
+    for name, value in expected.items():
+        assert stats[name] == pytest.approx(float(value), rel=1e-12), name
+    assert out.stats == pytest.approx(stats)
+    summary = rb.static["/batch/summary"]["TextDocument:text"][0]
+    assert "trial (7) has no kept trajectory" in summary  # its worst trial was not kept
+
+
+def test_monte_carlo_sample_is_a_function_of_the_key(tmp_path: Path):
+    result = synthetic_result()
+
+    def sample(key, name):
+        out = record_monte_carlo(result, tmp_path / f"{name}.rrd", worst_k=1, sample=3, key=key)
+        return tuple(s.trial_index for s in out.sample)
+
+    a = sample(jax.random.key(1), "a")
+    assert sample(jax.random.key(1), "b") == a
+    others = {sample(jax.random.key(s), f"c{s}") for s in range(2, 6)}
+    assert others - {a}  # other keys draw other samples
+    default = record_monte_carlo(result, tmp_path / "d.rrd", worst_k=1, sample=3)
+    assert tuple(s.trial_index for s in default.sample) == sample(jax.random.key(3), "e")
+    everything = record_monte_carlo(result, tmp_path / "all.rrd", worst_k=10, sample=10)
+    assert len(everything.worst) == 6 and everything.sample == ()  # capped at the kept trials
+
+
+def test_monte_carlo_real_small_run(tmp_path: Path):
+    mc = pytest.importorskip("cbfkit_mj.hsr.montecarlo")
+    run = getattr(mc, "run_monte_carlo", None) or mc.monte_carlo
+    from cbfkit_mj.hsr.scenario import Scenario, replace
+
+    scenario = replace(Scenario(), simulation={"duration": 2.0},
+                       montecarlo={"keep_worst": 2, "keep_sample": 2})
+    result = run(scenario, trials=8, seed=0, backend="unicycle")
+    path = tmp_path / "real.rrd"
+    out = record_monte_carlo(result, path, worst_k=2, sample=1, key=jax.random.key(0))
+    verify(path)
+    rb = read(path)
+    traj = result.trajectories
+    kept = np.asarray(traj.trial_index)
+    assert len(out.worst) == 2 and len(out.sample) == 1
+    for tr in out.worst + out.sample:
+        k = int(np.flatnonzero(kept == tr.trial_index)[0])
+        check_trial_values(rb, traj, k, tr.world, tr.metrics)
+    assert out.stats["trials"] == 8
+
+
+# --------------------------------------------------------------------------------------------
+# The `view` command
+# --------------------------------------------------------------------------------------------
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cbfkit-mj")
+    recording_cli.register(p.add_subparsers(dest="command"))
+    return p
+
+
+def test_viewer_command_binds_loopback_only():
+    for web in (False, True):
+        cmd = recording_cli.viewer_command("f.rrd", web=web, executable="rerun")
+        assert cmd[:3] == ["rerun", "--bind", "127.0.0.1"] and cmd[-1] == "f.rrd"
+        assert "0.0.0.0" not in cmd and "::" not in cmd
+        assert ("--web-viewer" in cmd) == web
+    assert recording_cli.display_available({"DISPLAY": ":0"}, "linux")
+    assert recording_cli.display_available({"WAYLAND_DISPLAY": "wayland-0"}, "linux")
+    assert not recording_cli.display_available({}, "linux")
+    assert recording_cli.display_available({}, "darwin")
+
+
+def test_view_picks_native_or_web_and_checks_the_file(tmp_path: Path, monkeypatch, capsys):
+    path = tmp_path / "v.rrd"
+    record_trial(synthetic_trajectories(K=1, T=3), 0, path)
+    args = _parser().parse_args(["view", str(path), "--print-command"])
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert args.func(args) == 0
+    native = capsys.readouterr().out.split()
+    assert "--web-viewer" not in native and native[1:3] == ["--bind", "127.0.0.1"]
+    monkeypatch.delenv("DISPLAY")
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert args.func(args) == 0
+    web = capsys.readouterr().out.split()
+    assert "--web-viewer" in web and web[1:3] == ["--bind", "127.0.0.1"]
+    with pytest.raises(UsageError, match="not found"):
+        args.func(_parser().parse_args(["view", str(tmp_path / "missing.rrd")]))
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a recording")
+    with pytest.raises(UsageError, match="not a Rerun recording"):
+        args.func(_parser().parse_args(["view", str(junk)]))
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["view", str(path), "--web-port", "70000"])
+
+
+def _listening(pid: int) -> set[tuple[str, int]]:
+    """(address, port) of the TCP sockets in LISTEN state owned by process ``pid``."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    out = set()
+    for table, v6 in (("/proc/net/tcp", False), ("/proc/net/tcp6", True)):
+        if not Path(table).exists():
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            f = line.split()
+            if f[3] != "0A" or f[9] not in inodes:  # 0A = LISTEN
+                continue
+            addr, port = f[1].split(":")
+            raw = bytes.fromhex(addr)
+            if v6:
+                ip = ":".join(raw[i:i + 4][::-1].hex() for i in range(0, 16, 4))
+            else:
+                ip = ".".join(str(b) for b in raw[::-1])
+            out.add((ip, int(port, 16)))
+    return out
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        kids += [int(k) for k in text]
+    return kids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_view_web_serves_on_loopback_only(tmp_path: Path):
+    path = tmp_path / "served.rrd"
+    record_trial(synthetic_trajectories(K=1, T=20), 0, path, scene=SCENE)
+    code = ("import argparse, sys; from cbfkit_mj import recording_cli as rc; "
+            "p = argparse.ArgumentParser(); rc.register(p.add_subparsers()); "
+            "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))")
+    env = {**os.environ, "DISPLAY": "", "WAYLAND_DISPLAY": ""}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "view", str(path), "--web", "--web-port", "0",
+         "--grpc-port", "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        start_new_session=True)
+    try:
+        sockets: set[tuple[str, int]] = set()
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(sockets) < 2:
+            assert proc.poll() is None, proc.stdout.read().decode() if proc.stdout else ""
+            sockets = set().union(*[_listening(c) for c in _children(proc.pid)] or [set()])
+            time.sleep(0.2)
+        assert len(sockets) >= 2, sockets  # the web viewer (HTTP) and the gRPC data server
+        assert {ip for ip, _ in sockets} == {"127.0.0.1"}, sockets
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+        if proc.stdout:
+            proc.stdout.close()
