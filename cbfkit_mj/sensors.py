@@ -26,9 +26,16 @@ def psd_sqrt(cov: Array) -> Array:
     return v * jnp.sqrt(jnp.clip(w, 0.0, None))[None, :]
 
 
-def _noise(cov: Array, key: Array, dtype: jnp.dtype) -> Array:
-    s = psd_sqrt(jnp.asarray(cov, dtype))
+def _noise(cov: Array | None, root: np.ndarray | None, key: Array, dtype: jnp.dtype) -> Array:
+    """``S xi`` with ``S S^T = cov``; ``root`` is ``S`` precomputed at setup (used when the
+    call-time ``cov`` is None)."""
+    s = jnp.asarray(root, dtype) if cov is None else psd_sqrt(jnp.asarray(cov, dtype))
     return s @ jax.random.normal(key, (s.shape[0],), dtype)
+
+
+def _np_root(c: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(0.5 * (c + c.T))
+    return v * np.sqrt(np.clip(w, 0.0, None))[None, :]
 
 
 def perfect(t: Array, x: Array, sigma: Array | None = None, key: Array | None = None) -> Array:
@@ -53,16 +60,15 @@ def gaussian(cov: object = None) -> Callable[..., Array]:
     ``Sigma`` is the ``sigma`` passed at call time, or ``cov`` ``(n, n)`` fixed here when that is
     None (one of the two must be given).
     """
-    fixed = None if cov is None else _check_cov("cov", cov)
+    root = None if cov is None else _np_root(_check_cov("cov", cov))
 
     def sensor(t: Array, x: Array, sigma: Array | None = None, key: Array | None = None) -> Array:
-        s = sigma if sigma is not None else fixed
-        if s is None:
+        if sigma is None and root is None:
             raise ValueError("gaussian sensor needs a covariance: pass sigma= to the simulator "
                              "or cov= to gaussian()")
         if key is None:
             raise ValueError("gaussian sensor needs a jax.random key")
-        return x + _noise(s, key, x.dtype)
+        return x + _noise(sigma, root, key, x.dtype)
 
     return sensor
 
@@ -77,16 +83,15 @@ def linear(C: object, cov: object = None) -> Callable[..., Array]:
     """
     c_mat = _validate.as_array("C", C, (None, None))
     p = c_mat.shape[0]
-    fixed = None if cov is None else _check_cov("cov", cov, p)
+    root = None if cov is None else _np_root(_check_cov("cov", cov, p))
 
     def sensor(t: Array, x: Array, sigma: Array | None = None, key: Array | None = None) -> Array:
         y = jnp.asarray(c_mat, x.dtype) @ x
-        s = sigma if sigma is not None else fixed
-        if s is None:
+        if sigma is None and root is None:
             return y
         if key is None:
             raise ValueError("linear sensor with noise needs a jax.random key")
-        return y + _noise(s, key, x.dtype)
+        return y + _noise(sigma, root, key, x.dtype)
 
     return sensor
 

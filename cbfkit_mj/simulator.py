@@ -13,7 +13,8 @@ Each step ``k`` (time ``t = k dt``) runs, in this order (the CBFkit loop)::
 Row ``k`` of the returned ``x`` is the state *after* step ``k``; ``u``, ``z``, ``p`` and the
 ``data`` values are those used during step ``k``. At step 0 the estimator starts from
 ``z = x0``, ``c = c0`` (zeros by default) and ``u_prev = 0``. The per-step keys are
-``split(fold_in(key, k), 3)``, so a run is a pure function of ``key``.
+``fold_in(fold_in(key, i), k)`` for the sensor (``i = 0``), the perturbation (``1``) and the
+diffusion (``2``), so a run is a pure function of ``key``.
 
 Compiled programs are cached on the identity (or hash) of the functions and on the static
 arguments (``num_steps``, the state size and dtype, whether ``sigma`` is given, the key type, the
@@ -273,10 +274,13 @@ def _make_rollout(n: int, dtype: Any, num_steps: int, m: int, spec: tuple, takes
     dkeys = tuple(k for k, _, _ in spec)
 
     def rollout(x0: Array, dt: Array, key: Array, sigma: Array | None, c0: Array) -> tuple:
+        # one key stream per consumer (sensor, perturbation, diffusion); unused ones cost nothing
+        streams = tuple(jax.random.fold_in(key, i) for i in range(3))
+
         def body(carry: tuple, k: Array) -> tuple:
             x, z, c, u_prev = carry
             t = k.astype(dtype) * dt
-            ks, kp, kd = jax.random.split(jax.random.fold_in(key, k), 3)
+            ks, kp, kd = (jax.random.fold_in(b, k) for b in streams)
             y = sensor(t, x, sigma, ks)
             z, c = estimator(t, y, z, u_prev, c)
             z = jnp.asarray(z, dtype)

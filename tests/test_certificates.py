@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.experimental import enable_x64
 
 from cbfkit_mj.certificates import (
     CertificateCollection,
@@ -58,79 +57,95 @@ def _states(key, n, count, scale=2.0, dtype=jnp.float64):
 
 
 # ---------------------------------------------------------------- Lie derivatives (closed forms)
+def _vm(fn, xs, ts=None):
+    """``fn(t, x)`` over a batch of states ``xs (B, n)`` (and times ``ts (B,)``), one jit."""
+    ts = jnp.zeros(xs.shape[0], xs.dtype) if ts is None else ts
+    return np.asarray(jax.jit(jax.vmap(fn))(ts, xs))
+
+
 def test_lie_derivatives_match_hand_derived_on_dynamic_unicycle():
-    with enable_x64():
+    with jax.enable_x64(True):
         dyn = dynamic_unicycle()
         obst = certificate_package(lambda: circle_obstacle((XO, YO), R), n=4)(linear_class_k(1.0))
         speed = certificate_package(lambda: speed_limit(1.0), n=4)(linear_class_k(1.0))
         pkg = rectify_relative_degree(circle_obstacle((XO, YO), R), dyn, 4, roots=[-1.0, -1.0])
         rect = pkg(linear_class_k(10.0))
-        for x in _states(jax.random.key(0), 4, 50):
-            px, py, v, th = (float(a) for a in x)
-            f, g = dyn(x)
-            dx, dy = px - XO, py - YO
-            c, s = math.cos(th), math.sin(th)
-            # obstacle h = dx^2 + dy^2 - r^2: grad (2dx, 2dy, 0, 0), L_f h = 2 v (dx c + dy s)
-            grad = obst.jacobians[0](0.0, x)
-            np.testing.assert_allclose(grad, [2 * dx, 2 * dy, 0, 0], rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(grad @ f, 2 * v * (dx * c + dy * s), rtol=1e-12,
-                                       atol=1e-12)
-            np.testing.assert_allclose(grad @ g, [0.0, 0.0], atol=1e-14)
-            np.testing.assert_allclose(obst.hessians[0](0.0, x), np.diag([2.0, 2, 0, 0]),
-                                       atol=1e-12)
-            assert float(obst.partials[0](0.0, x)) == 0.0
-            # speed limit 1 - v^2: L_f = 0, L_g = (-2v, 0)
-            gs = speed.jacobians[0](0.0, x)
-            np.testing.assert_allclose(gs @ f, 0.0, atol=1e-14)
-            np.testing.assert_allclose(gs @ g, [-2 * v, 0.0], rtol=1e-12, atol=1e-14)
-            # rectified b = h' + h = 2 v (d.e) + |d|^2 - r^2:
-            # L_f b = 2 v^2 + 2 v (d.e), L_g b = (2 d.e, 2 v d.e_perp)
-            de, dperp = dx * c + dy * s, -dx * s + dy * c
-            np.testing.assert_allclose(rect.functions[0](0.0, x),
-                                       2 * v * de + dx**2 + dy**2 - R**2, rtol=1e-12, atol=1e-12)
-            gb = rect.jacobians[0](0.0, x)
-            np.testing.assert_allclose(gb @ f, 2 * v**2 + 2 * v * de, rtol=1e-10, atol=1e-12)
-            np.testing.assert_allclose(gb @ g, [2 * de, 2 * v * dperp], rtol=1e-10, atol=1e-12)
+        xs = _states(jax.random.key(0), 4, 200)
+        f, g = jax.vmap(dyn)(xs)
+        f, g = np.asarray(f), np.asarray(g)
+        xn = np.asarray(xs)
+        px, py, v, th = xn.T
+        dx, dy = px - XO, py - YO
+        c, s = np.cos(th), np.sin(th)
+        zero = np.zeros_like(px)
+        lie = lambda grad, vec: np.einsum("bn,bn->b", grad, vec)
+        lg = lambda grad: np.einsum("bn,bnm->bm", grad, g)
+        # obstacle h = dx^2 + dy^2 - r^2: grad (2dx, 2dy, 0, 0), L_f h = 2 v (dx c + dy s)
+        grad = _vm(obst.jacobians[0], xs)
+        np.testing.assert_allclose(grad, np.stack([2 * dx, 2 * dy, zero, zero], 1), rtol=1e-12,
+                                   atol=1e-12)
+        np.testing.assert_allclose(lie(grad, f), 2 * v * (dx * c + dy * s), rtol=1e-12,
+                                   atol=1e-12)
+        np.testing.assert_allclose(lg(grad), 0.0, atol=1e-14)
+        np.testing.assert_allclose(_vm(obst.hessians[0], xs),
+                                   np.broadcast_to(np.diag([2.0, 2, 0, 0]), (200, 4, 4)),
+                                   atol=1e-12)
+        assert np.all(_vm(obst.partials[0], xs) == 0.0)
+        # speed limit 1 - v^2: L_f = 0, L_g = (-2v, 0)
+        gs = _vm(speed.jacobians[0], xs)
+        np.testing.assert_allclose(lie(gs, f), 0.0, atol=1e-14)
+        np.testing.assert_allclose(lg(gs), np.stack([-2 * v, zero], 1), rtol=1e-12, atol=1e-14)
+        # rectified b = h' + h = 2 v (d.e) + |d|^2 - r^2:
+        # L_f b = 2 v^2 + 2 v (d.e), L_g b = (2 d.e, 2 v d.e_perp)
+        de, dperp = dx * c + dy * s, -dx * s + dy * c
+        np.testing.assert_allclose(_vm(rect.functions[0], xs), 2 * v * de + dx**2 + dy**2 - R**2,
+                                   rtol=1e-12, atol=1e-12)
+        gb = _vm(rect.jacobians[0], xs)
+        np.testing.assert_allclose(lie(gb, f), 2 * v**2 + 2 * v * de, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(lg(gb), np.stack([2 * de, 2 * v * dperp], 1), rtol=1e-10,
+                                   atol=1e-12)
 
 
 def test_time_partial_and_lie_derivative_of_moving_obstacle():
-    with enable_x64():
+    with jax.enable_x64(True):
         c0, vel = np.array([0.5, -1.0]), np.array([0.3, 0.2])
         pkg = certificate_package(lambda: moving_obstacle(c0, vel, 0.4, t0=1.0), n=3)
         col = pkg(linear_class_k(1.0))
         dyn = kinematic_unicycle()
-        for i, x in enumerate(_states(jax.random.key(1), 3, 30)):
-            t = 0.1 * i
-            d = np.asarray(x[:2]) - (c0 + vel * (t - 1.0))
-            np.testing.assert_allclose(col.functions[0](t, x), d @ d - 0.16, rtol=1e-12)
-            np.testing.assert_allclose(col.partials[0](t, x), -2 * d @ vel, rtol=1e-10,
-                                       atol=1e-12)
-            _, g = dyn(x)
-            th = float(x[2])
-            np.testing.assert_allclose(col.jacobians[0](t, x) @ g,
-                                       [2 * (d[0] * math.cos(th) + d[1] * math.sin(th)), 0.0],
-                                       rtol=1e-10, atol=1e-12)
+        xs = _states(jax.random.key(1), 3, 100)
+        ts = jnp.linspace(0.0, 3.0, 100)
+        xn, tn = np.asarray(xs), np.asarray(ts)
+        d = xn[:, :2] - (c0 + vel * (tn[:, None] - 1.0))
+        np.testing.assert_allclose(_vm(col.functions[0], xs, ts), np.sum(d * d, 1) - 0.16,
+                                   rtol=1e-12)
+        np.testing.assert_allclose(_vm(col.partials[0], xs, ts), -2 * d @ vel, rtol=1e-10,
+                                   atol=1e-12)
+        _, g = jax.vmap(dyn)(xs)
+        lg = np.einsum("bn,bnm->bm", _vm(col.jacobians[0], xs, ts), np.asarray(g))
+        th = xn[:, 2]
+        want = np.stack([2 * (d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)), 0 * th], 1)
+        np.testing.assert_allclose(lg, want, rtol=1e-10, atol=1e-12)
 
 
 def test_library_barriers_closed_forms():
-    with enable_x64():
-        xs = _states(jax.random.key(2), 4, 40)
+    with jax.enable_x64(True):
+        xs = _states(jax.random.key(2), 4, 200)
         ell = ellipse_obstacle((1.0, -0.5), (2.0, 0.5), angle=0.3)
         hp = half_plane((1.0, -2.0), 0.7)
         box = rectangle_corridor(-1.0, 2.0, -1.5, 1.0, sharpness=30.0)
         ct, st = math.cos(0.3), math.sin(0.3)
-        for x in xs:
-            p = np.asarray(x[:2])
-            q = np.array([[ct, st], [-st, ct]]) @ (p - np.array([1.0, -0.5]))
-            np.testing.assert_allclose(ell(0.0, x), (q[0] / 2) ** 2 + (q[1] / 0.5) ** 2 - 1,
-                                       rtol=1e-10, atol=1e-12)
-            np.testing.assert_allclose(hp(0.0, x), p[0] - 2 * p[1] - 0.7, rtol=1e-12, atol=1e-12)
-            walls = np.array([p[0] + 1.0, 2.0 - p[0], p[1] + 1.5, 1.0 - p[1]])
-            hb = float(box(0.0, x))
-            assert hb <= walls.min() + 1e-12
-            assert hb >= walls.min() - math.log(4.0) / 30.0 - 1e-12
-            np.testing.assert_allclose(hb, -np.log(np.sum(np.exp(-30 * walls))) / 30, rtol=1e-9,
-                                       atol=1e-12)
+        p = np.asarray(xs)[:, :2]
+        q = (p - np.array([1.0, -0.5])) @ np.array([[ct, st], [-st, ct]]).T
+        np.testing.assert_allclose(_vm(ell, xs), (q[:, 0] / 2) ** 2 + (q[:, 1] / 0.5) ** 2 - 1,
+                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(_vm(hp, xs), p[:, 0] - 2 * p[:, 1] - 0.7, rtol=1e-12,
+                                   atol=1e-12)
+        walls = np.stack([p[:, 0] + 1.0, 2.0 - p[:, 0], p[:, 1] + 1.5, 1.0 - p[:, 1]], 1)
+        hb = _vm(box, xs)
+        assert np.all(hb <= walls.min(1) + 1e-12)
+        assert np.all(hb >= walls.min(1) - math.log(4.0) / 30.0 - 1e-12)
+        np.testing.assert_allclose(hb, -np.log(np.sum(np.exp(-30 * walls), 1)) / 30, rtol=1e-9,
+                                   atol=1e-12)
 
 
 def test_future_focused_names_are_reexported():
@@ -234,15 +249,16 @@ def test_certificate_package_errors():
 
 
 def test_lyapunov_library():
-    with enable_x64():
+    with jax.enable_x64(True):
         v = goal_distance((1.0, -2.0), radius=0.5)
         pm = np.array([[2.0, 0.5], [0.5, 1.0]])
         q = quadratic_lyapunov(pm, x_ref=(1.0, 1.0))
-        for x in _states(jax.random.key(5), 3, 20):
-            p = np.asarray(x[:2])
-            np.testing.assert_allclose(v(0.0, x), np.sum((p - [1, -2]) ** 2) - 0.25, rtol=1e-12)
-            e = p - 1.0
-            np.testing.assert_allclose(q(0.0, x[:2]), e @ pm @ e, rtol=1e-12)
+        xs = _states(jax.random.key(5), 3, 50)
+        p = np.asarray(xs)[:, :2]
+        np.testing.assert_allclose(_vm(v, xs), np.sum((p - [1, -2]) ** 2, 1) - 0.25, rtol=1e-12)
+        e = p - 1.0
+        np.testing.assert_allclose(_vm(q, xs[:, :2]), np.einsum("bi,ij,bj->b", e, pm, e),
+                                   rtol=1e-12)
 
 
 # ---------------------------------------------------------------- relative degree
@@ -262,7 +278,7 @@ def test_relative_degree_detection():
 
 
 def test_rectify_exponential_cascade_coefficients():
-    with enable_x64():
+    with jax.enable_x64(True):
         pkg = rectify_relative_degree(lambda t, x: x[0] - 1.0, _triple_integrator, 3,
                                       roots=[-1.0, -2.0])
         assert isinstance(pkg, RectifiedPackage)
@@ -273,15 +289,16 @@ def test_rectify_exponential_cascade_coefficients():
         with pytest.raises(ValueError, match="certificate_conditions"):
             pkg()
         col = pkg(linear_class_k(5.0))
-        for x in _states(jax.random.key(6), 3, 20):
-            p, v, a = (float(c) for c in x)
-            np.testing.assert_allclose(col.functions[0](0.0, x), a + 3 * v + 2 * (p - 1),
-                                       rtol=1e-12, atol=1e-12)
-            f, g = _triple_integrator(x)
-            np.testing.assert_allclose(col.jacobians[0](0.0, x) @ g, [1.0], rtol=1e-12)
-            nu = [float(c(0.0, x)) for c in pkg.cascade]
-            np.testing.assert_allclose(nu, [p - 1, v + (p - 1), a + 3 * v + 2 * (p - 1)],
-                                       rtol=1e-12, atol=1e-12)
+        xs = _states(jax.random.key(6), 3, 50)
+        p, v, a = np.asarray(xs).T
+        np.testing.assert_allclose(_vm(col.functions[0], xs), a + 3 * v + 2 * (p - 1),
+                                   rtol=1e-12, atol=1e-12)
+        _, g = jax.vmap(_triple_integrator)(xs)
+        lg = np.einsum("bn,bnm->bm", _vm(col.jacobians[0], xs), np.asarray(g))
+        np.testing.assert_allclose(lg, 1.0, rtol=1e-12)
+        nu = np.stack([_vm(c, xs) for c in pkg.cascade], 1)
+        np.testing.assert_allclose(nu, np.stack([p - 1, v + (p - 1), a + 3 * v + 2 * (p - 1)], 1),
+                                   rtol=1e-12, atol=1e-12)
 
 
 def test_rectify_default_condition_and_relative_degree_one():
@@ -305,17 +322,18 @@ def test_rectify_default_condition_and_relative_degree_one():
 
 
 def test_rectify_high_order_with_nonlinear_class_k():
-    with enable_x64():
+    with jax.enable_x64(True):
         dyn = dynamic_unicycle()
         alpha = lambda s: 2.0 * s + s**3
         pkg = rectify_relative_degree(circle_obstacle((XO, YO), R), dyn, 4, form="high-order",
                                       class_k=[alpha])
         assert pkg.form == "high-order" and pkg.coefficients == ()
-        for x in _states(jax.random.key(7), 4, 20):
-            px, py, v, th = (float(a) for a in x)
-            dx, dy = px - XO, py - YO
-            h = dx**2 + dy**2 - R**2
-            hdot = 2 * v * (dx * math.cos(th) + dy * math.sin(th))
-            np.testing.assert_allclose(pkg.function(0.0, x), hdot + alpha(h), rtol=1e-10,
-                                       atol=1e-10)
-            assert bool(pkg.in_safe_set(0.0, x)) == (h >= 0 and hdot + alpha(h) >= 0)
+        xs = _states(jax.random.key(7), 4, 50)
+        px, py, v, th = np.asarray(xs).T
+        dx, dy = px - XO, py - YO
+        h = dx**2 + dy**2 - R**2
+        hdot = 2 * v * (dx * np.cos(th) + dy * np.sin(th))
+        np.testing.assert_allclose(_vm(pkg.function, xs), hdot + alpha(h), rtol=1e-10,
+                                   atol=1e-10)
+        inside = _vm(lambda t, x: pkg.in_safe_set(t, x), xs)
+        np.testing.assert_array_equal(inside, (h >= 0) & (hdot + alpha(h) >= 0))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
 import json
 import os
 import shutil
@@ -489,3 +490,26 @@ def test_printer_round_trips_and_respects_the_width(tree: ast.expr, indent: int)
 
 def _depth(node: ast.AST) -> int:
     return 1 + max((_depth(c) for c in ast.iter_child_nodes(node)), default=0)
+
+
+# ----------------------------------------------------------------------------- paper example
+
+
+def test_paper_example_end_to_end(tmp_path: Path) -> None:
+    """scenarios/unicycle_reach_avoid.py (Listings 1-4): safe, QP solved, reaches the goal."""
+    spec = importlib.util.spec_from_file_location(
+        "unicycle_reach_avoid", Path(__file__).parents[1] / "scenarios" / "unicycle_reach_avoid.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "out"
+    code = module.main(["--out", str(out), "--models-dir", str(tmp_path / "gen")])
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 0, summary
+    assert summary["safe"] and summary["all_qp_solved"] and summary["steps"] == 1000
+    assert summary["min_obstacle_clearance_m"] > 0.1
+    assert summary["max_speed_m_s"] <= 1.0 + 1e-3
+    assert summary["final_goal_distance_m"] < 0.5
+    for name in ("path", "states", "inputs", "barriers"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+    assert (tmp_path / "gen" / "models" / "accel_unicycle" / "plant.py").is_file()
+    assert "models" not in sys.modules or str(tmp_path / "gen") not in sys.path

@@ -470,24 +470,37 @@ def test_monte_carlo_sample_is_a_function_of_the_key(tmp_path: Path):
 
 
 def test_monte_carlo_real_small_run(tmp_path: Path):
-    mc = pytest.importorskip("cbfkit_mj.hsr.montecarlo")
-    run = getattr(mc, "run_monte_carlo", None) or mc.monte_carlo
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo
     from cbfkit_mj.hsr.scenario import Scenario, replace
 
-    scenario = replace(Scenario(), simulation={"duration": 2.0},
-                       montecarlo={"keep_worst": 2, "keep_sample": 2})
-    result = run(scenario, trials=8, seed=0, backend="unicycle")
+    scenario = replace(Scenario(), simulation={"duration": 2.0})
+    result = run_monte_carlo(scenario, trials=8, seed=0, backend="unicycle", keep_worst=3,
+                             keep_sample=1)
     path = tmp_path / "real.rrd"
     out = record_monte_carlo(result, path, worst_k=2, sample=1, key=jax.random.key(0))
     verify(path)
     rb = read(path)
     traj = result.trajectories
     kept = np.asarray(traj.trial_index)
-    assert len(out.worst) == 2 and len(out.sample) == 1
+    worst_expected = kept[np.lexsort((kept, result.min_distance[kept]))[:2]]
+    assert [w.trial_index for w in out.worst] == list(worst_expected)
+    assert len(out.sample) == 1 and out.sample[0].trial_index not in worst_expected
+    assert out.worst[0].trial_index == int(np.argmin(result.min_distance))  # it was kept
     for tr in out.worst + out.sample:
         k = int(np.flatnonzero(kept == tr.trial_index)[0])
+        assert tr.steps == scenario.simulation.num_steps
         check_trial_values(rb, traj, k, tr.world, tr.metrics)
     assert out.stats["trials"] == 8
+    assert out.stats["collision_rate"] == pytest.approx(float(np.mean(result.collision)))
+    # The scene comes from the run's scenario.
+    walls = rb.static["/world/scene/walls"]
+    assert walls["Boxes3D:labels"] == ["y_min", "y_max", "x_min", "x_max"]
+    safety = np.asarray(rb.static[f"/{out.worst[0].world}/human/safety"]["LineStrips3D:strips"][0])
+    np.testing.assert_allclose(np.linalg.norm(safety[:, :2], axis=1), scenario.safe_distance,
+                               atol=1e-6)
+    # One trial of the result on its own, through record_trial(result, ...).
+    single = record_trial(result, 0, tmp_path / "one.rrd")
+    check_trial_values(read(tmp_path / "one.rrd"), traj, 0, single.world, single.metrics)
 
 
 # --------------------------------------------------------------------------------------------

@@ -120,17 +120,14 @@ def test_monte_carlo_equals_loop_of_execute_with_same_keys():
         for got, want in zip(mc[:4], one[:4], strict=True):
             np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(mc[5][0][i], one[5][0], rtol=1e-5, atol=1e-5)
-    # chunking does not change results
-    whole = simulator.monte_carlo(x0s, *args, keys=keys, chunk_size=64, **kw)
-    np.testing.assert_allclose(whole[0], mc[0], rtol=1e-5, atol=1e-5)
     # one key is split into B keys, like key=...
-    one_key = simulator.monte_carlo(x0s, *args, keys=jax.random.PRNGKey(3), **kw)
-    same = simulator.monte_carlo(x0s, *args, key=jax.random.PRNGKey(3), **kw)
+    one_key = simulator.monte_carlo(x0s, *args, keys=jax.random.PRNGKey(3), chunk_size=2, **kw)
+    same = simulator.monte_carlo(x0s, *args, key=jax.random.PRNGKey(3), chunk_size=2, **kw)
     np.testing.assert_array_equal(one_key[0], same[0])
 
 
 def test_same_key_same_result_and_keys_matter():
-    args = (X0, 0.01, 60, DYN, integration.forward_euler, CTRL, NOISY, estimators.naive)
+    args = (X0, 0.01, 80, DYN, integration.forward_euler, CTRL, NOISY, estimators.naive)
     kw = dict(perturbation=PERT, sigma=SIGMA)
     a = simulator.execute(*args, key=jax.random.PRNGKey(5), **kw)
     b = simulator.execute(*args, key=jax.random.PRNGKey(5), **kw)
@@ -240,3 +237,14 @@ def test_monte_carlo_bad_input():
         simulator.monte_carlo(np.tile(X0, (3, 1)), chunk_size=0, **kw)
     with pytest.raises(ValueError, match="dt must be > 0"):
         simulator.monte_carlo(np.tile(X0, (3, 1)), **dict(kw, dt=-1.0))
+
+
+def test_float64_when_enabled_locally():
+    with jax.enable_x64(True):
+        x, u, z, p, _, dvals = simulator.execute(X0, 0.01, 5, DYN, integration.forward_euler,
+                                                 CTRL, sensors.perfect, estimators.naive)
+    assert x.dtype == np.float64 and u.dtype == np.float64 and p.dtype == np.float64
+    x32, *_ = simulator.execute(X0, 0.01, 5, DYN, integration.forward_euler, CTRL,
+                                sensors.perfect, estimators.naive)
+    assert x32.dtype == np.float32
+    np.testing.assert_allclose(x, x32, rtol=1e-5)

@@ -22,8 +22,8 @@
         <geom group="3" density="0" rgba="0.8 0.2 0.2 0.3"/>
       </default>
       <default class="hsr_wheel">
-        <joint type="hinge" axis="0 1 0" armature="0.01" damping="0" frictionloss="0"/>
-        <velocity kv="2" ctrlrange="-20.8 20.8" forcerange="-11.07 11.07"
+        <joint type="hinge" axis="0 1 0" armature="0.03" damping="0" frictionloss="0"/>
+        <velocity kv="5" ctrlrange="-20.8 20.8" forcerange="-11.07 11.07"
                   ctrllimited="true" forcelimited="true"/>
       </default>
     </default>

@@ -122,9 +122,12 @@ class Rollout(NamedTuple):
     t: np.ndarray
 
 
-def trial_keys(seed: int, n: int) -> Array:
-    """The ``n`` trial keys of a run with ``seed`` (trial ``i`` always gets the same key)."""
-    return jax.random.split(jax.random.key(int(seed)), int(n))
+def trial_keys(seed: int, n: int, first: int = 0) -> Array:
+    """Keys of trials ``first .. first + n - 1`` of a run with ``seed``: trial ``i`` gets
+    ``fold_in(key(seed), i)`` whatever the number of trials."""
+    base = jax.random.key(int(seed))
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(
+        jnp.arange(int(first), int(first) + int(n), dtype=jnp.uint32))
 
 
 def trial_init(key: Array, scenario: Scenario) -> TrialInit:
@@ -281,19 +284,31 @@ def _mjx_plant(scenario: Scenario) -> _Plant:
 # --- compiled programs -------------------------------------------------------------------------
 
 
+def segment_length(num_steps: int, target: int = 250) -> int:
+    """Steps per compiled segment of a fused run: the largest divisor of ``num_steps`` that is
+    ``<= target`` if it is at least ``target // 4`` (so progress can be reported between
+    segments without a second compiled shape), else ``num_steps`` (one segment)."""
+    for d in range(min(target, num_steps), 0, -1):
+        if num_steps % d == 0:
+            return d if d >= max(1, target // 4) else num_steps
+    return num_steps
+
+
 @functools.lru_cache(maxsize=32)
-def _fused_program(scenario: Scenario, backend: str, kind: str, record: bool) -> Callable:
-    """``jit(vmap(trial))`` for the ``unicycle`` and ``mjx`` plants: ``keys (B,) -> (metrics,
-    records | None)``; one compiled program per batch size (jit's own cache)."""
+def _fused_programs(scenario: Scenario, backend: str, kind: str, record: bool,
+                    seg_len: int) -> tuple[Callable, Callable]:
+    """``jit(vmap(...))`` programs of the ``unicycle`` and ``mjx`` plants: ``start(keys (B,)) ->
+    (inits, carry)`` and ``segment(inits, carry, k0) -> (carry, records | None)``, which advances
+    every trial by ``seg_len`` steps in one ``lax.scan``; one compiled program per batch size."""
     loop = _make_loop(scenario, kind)
     plant = _unicycle_plant(scenario) if backend == "unicycle" else _mjx_plant(scenario)
-    n_steps = scenario.simulation.num_steps
 
-    def trial(key: Array) -> tuple[TrialMetrics, StepRecord | None]:
+    def start(key: Array) -> tuple[TrialInit, Any]:
         init = loop.init(key)
         human0 = human_position(init.path, jnp.zeros(()))
-        state0 = plant.reset(init.robot0, human0)
+        return init, (plant.reset(init.robot0, human0), loop.ctrl_init(init))
 
+    def segment(init: TrialInit, carry: Any, k0: Array) -> tuple[Any, StepRecord | None]:
         def body(carry: Any, k: Array) -> tuple[Any, StepRecord | None]:
             state, ctrl = carry
             robot, contact = plant.observe(state)
@@ -302,11 +317,33 @@ def _fused_program(scenario: Scenario, backend: str, kind: str, record: bool) ->
             state = plant.step(state, v_cmd, omega, h_next)
             return (state, ctrl), (rec if record else None)
 
-        (_, (_, _, metrics)), recs = jax.lax.scan(
-            body, (state0, loop.ctrl_init(init)), jnp.arange(n_steps))
-        return metrics, recs
+        return jax.lax.scan(body, carry, k0 + jnp.arange(seg_len, dtype=jnp.int32))
 
-    return jax.jit(jax.vmap(trial))
+    return (jax.jit(jax.vmap(start)),
+            jax.jit(jax.vmap(segment, in_axes=(0, 0, None))))
+
+
+def _run_fused(scenario: Scenario, backend: str, kind: str, keys: Array, record: bool,
+               seg_len: int | None, progress: Callable[[int], None] | None
+               ) -> tuple[TrialMetrics, StepRecord | None]:
+    n_steps = scenario.simulation.num_steps
+    seg = segment_length(n_steps) if seg_len is None else int(seg_len)
+    if seg < 1 or n_steps % seg:
+        raise ValueError(f"segment_steps must divide the {n_steps} steps of a trial, got {seg!r}")
+    start, segment = _fused_programs(scenario, backend, kind, bool(record), seg)
+    inits, carry = start(keys)
+    recs = []
+    for k0 in range(0, n_steps, seg):
+        carry, rec = segment(inits, carry, jnp.asarray(k0, jnp.int32))
+        if record:
+            recs.append(jax.tree.map(np.asarray, rec))
+        if progress is not None:
+            jax.block_until_ready(carry)
+            progress(seg)
+    metrics = carry[1][2]
+    if not record:
+        return metrics, None
+    return metrics, jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *recs)
 
 
 @functools.lru_cache(maxsize=32)
@@ -326,9 +363,7 @@ def _host_programs(scenario: Scenario, kind: str) -> tuple[Callable, Callable]:
         carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
         return carry, unicycle_to_wheels(v_cmd, omega), h_next, rec
 
-    vstart = jax.jit(jax.vmap(start))
-    vcontrol = jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0)), donate_argnums=(4,))
-    return vstart, vcontrol
+    return jax.jit(jax.vmap(start)), jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0)))
 
 
 @functools.lru_cache(maxsize=4)
@@ -340,38 +375,54 @@ def _mujoco_backend(scenario: Scenario, nthread: int | None) -> Any:
 
 
 def _run_mujoco(scenario: Scenario, kind: str, keys: Array, record: bool,
-                nthread: int | None) -> tuple[TrialMetrics, StepRecord | None]:
+                nthread: int | None, progress: Callable[[int], None] | None
+                ) -> tuple[TrialMetrics, StepRecord | None]:
     vstart, vcontrol = _host_programs(scenario, kind)
     backend = _mujoco_backend(scenario, nthread)
     inits, carry, robot0, human0 = vstart(keys)
     state = backend.reset(np.asarray(robot0, np.float64), np.asarray(human0, np.float64))
+    n_steps = scenario.simulation.num_steps
+    every = segment_length(n_steps)
     recs: list[StepRecord] = []
     dtype = robot0.dtype
-    for k in range(scenario.simulation.num_steps):
+    for k in range(n_steps):
         robot, contact = backend.observe(state)
-        carry, wheels, h_next, rec = vcontrol(inits, jnp.asarray(k, jnp.int32),
-                                              jnp.asarray(robot, dtype), jnp.asarray(contact),
-                                              carry)
+        carry, wheels, h_next, rec = vcontrol(inits, np.int32(k), np.asarray(robot, dtype),
+                                              np.asarray(contact, bool), carry)
         state = backend.step(state, np.asarray(wheels, np.float64),
                              np.asarray(h_next, np.float64))
         if record:
             recs.append(rec)
+        if progress is not None and (k + 1) % every == 0:
+            progress(every)
     metrics = carry[2]
     if not record:
         return metrics, None
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *recs)
-    return metrics, stacked
+    fields = [np.stack([np.asarray(getattr(r, f)) for r in recs], axis=1)
+              for f in StepRecord._fields]
+    return metrics, StepRecord(*fields)
 
 
 def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: str = "cbf",
-             record: bool = True, nthread: int | None = None) -> Rollout:
+             record: bool = True, nthread: int | None = None, segment_steps: int | None = None,
+             progress: Callable[[int], None] | None = None) -> Rollout:
     """Run one batch of trials (one per key) to the end of ``scenario.simulation.duration``.
 
-    ``keys: (B,)`` trial keys (:func:`trial_keys`); ``backend`` in :data:`BACKENDS`; ``kind`` in
-    ``("cbf", "nominal")``; ``record``: also return the full :class:`StepRecord` of every trial
-    (``(B, T, ...)``); ``nthread``: MuJoCo C threads (``"mujoco"`` only; default all CPUs).
-    Returns a :class:`Rollout` of NumPy arrays. Compiled programs are cached per scenario, backend,
-    kind, ``record`` and batch size: a second call with the same ones does not compile again.
+    Args:
+        scenario: the :class:`~cbfkit_mj.hsr.scenario.Scenario`.
+        keys: ``(B,)`` trial keys (:func:`trial_keys`).
+        backend: one of :data:`BACKENDS`.
+        kind: ``"cbf"`` or ``"nominal"``.
+        record: also return the full :class:`StepRecord` of every trial (``(B, T, ...)``).
+        nthread: MuJoCo C threads (``"mujoco"`` only; default all CPUs).
+        segment_steps: steps per compiled segment of the fused backends (must divide the number
+            of steps; default :func:`segment_length`; the number of steps gives one program for
+            the whole trial).
+        progress: called on the host with the number of steps every trial just advanced by.
+
+    Returns a :class:`Rollout` of NumPy arrays. Compiled programs are cached per scenario,
+    backend, kind, ``record`` and batch size: a second call with the same ones does not compile
+    again.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -380,11 +431,15 @@ def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: s
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if backend == "mujoco":
-        metrics, recs = _run_mujoco(scenario, kind, keys, record, nthread)
+        if segment_steps is not None:
+            raise ValueError("segment_steps applies to the unicycle and mjx backends only, "
+                             f"got {segment_steps!r}")
+        metrics, recs = _run_mujoco(scenario, kind, keys, record, nthread, progress)
     else:
         if nthread is not None:
             raise ValueError(f"nthread applies to the mujoco backend only, got {nthread!r}")
-        metrics, recs = _fused_program(scenario, backend, kind, bool(record))(keys)
+        metrics, recs = _run_fused(scenario, backend, kind, keys, record, segment_steps,
+                                   progress)
     metrics = jax.tree.map(np.asarray, metrics)
     recs = None if recs is None else jax.tree.map(np.asarray, recs)
     t = np.arange(scenario.simulation.num_steps) * scenario.simulation.dt
@@ -399,6 +454,7 @@ __all__ = [
     "TrialInit",
     "TrialMetrics",
     "hsr_model",
+    "segment_length",
     "simulate",
     "trial_init",
     "trial_keys",

@@ -278,7 +278,7 @@ class Estimator:
     """
 
     kind: str = "kalman"
-    accel_noise: float = 0.5
+    accel_noise: float = 0.02
     initial_velocity_std: float = 0.5
 
     @classmethod
@@ -304,7 +304,7 @@ class Controller:
     """
 
     horizon: float = 3.0
-    safety_margin: float = 0.08
+    safety_margin: float = 0.1
     corridor_margin: float = 0.02
     alpha: float = 1.0
     speed_alpha: float = 10.0

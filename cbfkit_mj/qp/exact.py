@@ -17,7 +17,7 @@ trace time; sets holding both bounds of one coordinate are skipped) is solved in
 
 A subset whose system is singular (duplicate, parallel or zero rows, an infinite bound) is marked
 invalid by a guard relative to the rows' scale, never divided by zero. Each candidate is checked
-for primal feasibility ``a_i'u - b_i <= 32 eps (|a_i||u| + |b_i|)`` (``eps`` of the dtype) and dual
+for primal feasibility ``a_i'u - b_i <= 32 eps (|a_i|(|u| + |u0|) + |b_i|)`` (``eps`` of the dtype) and dual
 feasibility ``nu >= -64 eps (scale)``; the answer is the cheapest candidate that passes both (all
 such candidates are the same point up to rounding), or, should rounding reject every one of them,
 the cheapest primal-feasible one. No loops, no iteration cap: the work is fixed at trace time and
@@ -196,9 +196,14 @@ def _candidates_of_size(pr: _Problem, b: Array, idx: np.ndarray) -> tuple[Array,
         w = a @ pr.Pinv  # Pinv symmetric: rows P^{-1} a
         S = jnp.sum(a * w, axis=-1)
         ok = finite & (S > 0)
-        nu1 = (a @ pr.u0 - b_S[:, 0]) / jnp.where(ok, S, 1.0)
+        S_safe = jnp.where(ok, S, 1.0)
+        nu1 = (a @ pr.u0 - b_S[:, 0]) / S_safe
         u = pr.u0[None, :] - w * nu1[:, None]
-        nu = nu1[:, None]
+        # one step of iterative refinement: the residual a'u - b is computed from the small u,
+        # not from u0 (which may be large), so the active row holds to rounding of |a||u| + |b|
+        r = jnp.sum(a * u, -1) - b_S[:, 0]
+        u = u - w * (r / S_safe)[:, None]
+        nu = (nu1 + r / S_safe)[:, None]
     else:  # s == 2, m == 3: a line
         a1, a2 = A_S[:, 0, :], A_S[:, 1, :]
         d = _cross(a1, a2)
@@ -227,7 +232,9 @@ def _enumerate(pr: _Problem, b: Array, subsets: tuple[np.ndarray, ...]) -> _Cand
     for idx in subsets:
         u, nu, ok = _candidates_of_size(pr, b, idx)
         viol = u @ pr.A.T - b  # (C, N); -inf on missing bounds
-        scale = jnp.abs(u) @ absA.T + absb
+        # rounding scale of row i at candidate u: the candidates are computed from u0, whose
+        # size enters their rounding error, so |u0| counts next to |u|
+        scale = (jnp.abs(u) + jnp.abs(pr.u0)) @ absA.T + absb
         p_ok = ok & jnp.all(viol <= TOL_PRIMAL * eps * scale, axis=-1)
         if idx.shape[1]:
             g_scale = jnp.max(jnp.abs(u) @ jnp.abs(pr.P) + jnp.abs(pr.q), axis=-1)

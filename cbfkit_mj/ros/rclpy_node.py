@@ -121,9 +121,16 @@ class RclpyTransport:
         return self._node.get_clock().now().nanoseconds * 1e-9
 
     def log(self, level: str, text: str) -> None:
+        # rclpy ties a severity to each call site: one call per level, on separate lines
         logger = self._node.get_logger()
-        {"debug": logger.debug, "info": logger.info, "warn": logger.warning,
-         "error": logger.error}.get(level, logger.info)(text)
+        if level == "debug":
+            logger.debug(text)
+        elif level == "warn":
+            logger.warning(text)
+        elif level == "error":
+            logger.error(text)
+        else:
+            logger.info(text)
 
     def close(self) -> None:
         if self._closed:

@@ -67,6 +67,13 @@ class SimRobot:
         ks = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(init.sensor_key, k), (2,)))
         self.noise = std * np.asarray(ks(np.arange(self.n_steps + 1)), dtype=float)
         self.backend = make_backend("mujoco", hsr_model(scenario), nthread=1)
+        from cbfkit_mj.hsr.physics import unicycle_to_wheels
+
+        self._wheels = jax.jit(unicycle_to_wheels)
+        # compile / allocate everything the loop uses before the clock starts
+        warm = self.backend.reset(self.robot0[None], self.path_points[:1])
+        self.backend.step(warm, np.asarray(self._wheels(np.zeros(1), np.zeros(1))),
+                          self.path_points[:1])
         self.odom_from_world = params.world_from_odom.inverse()
 
         tp = params.topics
@@ -127,7 +134,6 @@ class SimRobot:
         """Simulate ``duration`` [s] (default: the scenario's) and return the summary
         (:func:`summarize`) plus, with ``record``, the trajectory arrays."""
         from cbfkit_mj.hsr import constants as hc
-        from cbfkit_mj.hsr.physics import unicycle_to_wheels
 
         tr, dt = self.transport, self.dt
         n = self.n_steps if duration is None else max(1, int(round(duration / dt)))
@@ -187,7 +193,7 @@ class SimRobot:
             else:
                 v_cmd, w_cmd = cmd[0], cmd[1]
             v_cmd = min(max(v_cmd, -hc.MAX_SPEED), hc.MAX_SPEED)
-            wheels = np.asarray(unicycle_to_wheels(np.array([v_cmd]), np.array([w_cmd])),
+            wheels = np.asarray(self._wheels(np.array([v_cmd]), np.array([w_cmd])),
                                 dtype=float)
             rec_t.append(t)
             rec_robot.append(robot)

@@ -1,0 +1,251 @@
+"""``cbfkit-mj run`` and ``cbfkit-mj montecarlo``: the HSR experiment from the command line.
+
+::
+
+    cbfkit-mj montecarlo [SCENARIO] --trials N --seed S --backend {mujoco,mjx,unicycle}
+                         --controller {cbf,nominal} --out DIR [--rerun FILE.rrd]
+    cbfkit-mj run [SCENARIO] [--seed S] [--trial I] ... (one trial, the same outputs)
+
+``SCENARIO`` defaults to the shipped ``scenarios/hsr_corridor.toml``. Outputs in ``DIR``:
+``summary.json``, ``trials.csv`` (per-trial metrics), ``scenario.json`` (the validated
+scenario), the PNG figures of :mod:`cbfkit_mj.hsr.figures`, and with ``--rerun`` a Rerun
+recording. A bad scenario or argument is a one-line error with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from cbfkit_mj._paths import DEFAULT_SCENARIO
+from cbfkit_mj.cli import UsageError
+
+BACKEND_CHOICES = ("mujoco", "mjx", "unicycle")
+CONTROLLER_CHOICES = ("cbf", "nominal")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from exc
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from exc
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return v
+
+
+def _common(p: argparse.ArgumentParser, default_out: str) -> None:
+    p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), metavar="SCENARIO",
+                   help="scenario TOML (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--backend", choices=BACKEND_CHOICES, default="mujoco",
+                   help="physics: MuJoCo C, MJX or the pure-JAX unicycle (default: %(default)s)")
+    p.add_argument("--controller", choices=CONTROLLER_CHOICES, default="cbf",
+                   help="the CBF-QP or the nominal LQR alone (default: %(default)s)")
+    p.add_argument("--out", default=default_out, metavar="DIR",
+                   help="output directory (default: %(default)s)")
+    p.add_argument("--rerun", default=None, metavar="FILE.rrd",
+                   help="also write a Rerun recording of the kept trials")
+    p.add_argument("--nthread", type=_positive_int, default=None,
+                   help="MuJoCo C threads (default: all CPUs)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``run`` and ``montecarlo`` subcommands to ``cbfkit-mj``."""
+    mc = subparsers.add_parser(
+        "montecarlo", help="Monte Carlo trials of an HSR scenario",
+        description="Run N closed-loop trials of an HSR scenario (CBF-QP or nominal LQR), "
+                    "write summary.json, trials.csv and figures.")
+    _common(mc, "out/montecarlo")
+    mc.add_argument("--trials", type=_positive_int, default=1024,
+                    help="number of trials (default: %(default)s)")
+    mc.add_argument("--chunk-size", type=_positive_int, default=None,
+                    help="trials per compiled batch (default: the scenario's)")
+    mc.add_argument("--keep-worst", type=_nonneg_int, default=None,
+                    help="full trajectories kept for the worst trials (default: the scenario's)")
+    mc.add_argument("--keep-sample", type=_nonneg_int, default=None,
+                    help="full trajectories kept for the first trials (default: the scenario's)")
+    mc.set_defaults(func=_montecarlo)
+
+    run = subparsers.add_parser(
+        "run", help="one trial of an HSR scenario",
+        description="Run one closed-loop trial of an HSR scenario and write the same outputs as "
+                    "montecarlo.")
+    _common(run, "out/run")
+    run.add_argument("--trial", type=_nonneg_int, default=0,
+                     help="which trial of the seed's sequence to run (default: %(default)s)")
+    run.set_defaults(func=_run)
+
+
+# --- the commands ------------------------------------------------------------------------------
+
+
+def _load(path: str) -> Any:
+    from cbfkit_mj.hsr.scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(path)
+    except ScenarioError as exc:
+        raise UsageError(f"scenario {path}: {exc}") from exc
+
+
+def _out_dir(path: str) -> Path:
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out must be a directory, got the file {str(out)!r}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {str(out)!r} cannot be created ({exc.strerror})") from exc
+    return out
+
+
+def _check_rerun(path: str | None) -> Path | None:
+    if path is None:
+        return None
+    p = Path(path)
+    if p.suffix != ".rrd":
+        raise UsageError(f"--rerun must name a .rrd file, got {path!r}")
+    if p.exists() and p.is_dir():
+        raise UsageError(f"--rerun must name a file, got the directory {path!r}")
+    return p
+
+
+def _progress(total: int, enabled: bool):
+    """A rich progress bar over env steps (a no-op context when disabled)."""
+    from contextlib import nullcontext
+
+    if not enabled:
+        return nullcontext(None)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    class _Bar:
+        def __init__(self) -> None:
+            from rich.console import Console
+
+            self.progress = Progress(
+                TextColumn("[bold]simulating"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("env steps"), TimeElapsedColumn(), TimeRemainingColumn(),
+                console=Console(stderr=True), transient=False)
+            self.task = None
+
+        def __enter__(self):
+            self.progress.__enter__()
+            self.task = self.progress.add_task("sim", total=total)
+            return lambda n: self.progress.advance(self.task, n)
+
+        def __exit__(self, *exc: Any) -> None:
+            self.progress.__exit__(*exc)
+
+    return _Bar()
+
+
+def _execute(args: argparse.Namespace, trials: int, first_trial: int = 0,
+             chunk: int | None = None, keep_worst: int | None = None,
+             keep_sample: int | None = None) -> int:
+    scenario = _load(args.scenario)
+    out = _out_dir(args.out)
+    rerun = _check_rerun(args.rerun)
+    from cbfkit_mj.hsr.figures import write_figures
+    from cbfkit_mj.hsr.montecarlo import metrics_table, run_monte_carlo, summarize
+
+    show = not (args.no_progress or args.quiet)
+    try:
+        with _progress(trials * scenario.simulation.num_steps, show) as advance:
+            result = run_monte_carlo(
+                scenario, trials, seed=args.seed, backend=args.backend,
+                controller=args.controller, chunk_size=chunk, keep_worst=keep_worst,
+                keep_sample=keep_sample, progress=advance, nthread=args.nthread,
+                first_trial=first_trial)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    summary = summarize(result)
+    summary["scenario_file"] = str(args.scenario)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "scenario.json").write_text(json.dumps(scenario.to_dict(), indent=2) + "\n")
+    header, rows = metrics_table(result)
+    with open(out / "trials.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    figures = write_figures(result, out)
+    if rerun is not None:
+        from cbfkit_mj.recording import record_monte_carlo
+
+        rerun.parent.mkdir(parents=True, exist_ok=True)
+        record_monte_carlo(result, rerun)
+    if not args.quiet:
+        _print_summary(summary, out, figures, rerun)
+    return 0
+
+
+def _print_summary(summary: dict[str, Any], out: Path, figures: list[Path],
+                   rerun: Path | None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{summary['scenario']}: {summary['controller']} controller, "
+                        f"{summary['backend']} backend, seed {summary['seed']}")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    rows = [
+        ("trials", summary["trials"]),
+        ("collisions", summary["collisions"]),
+        ("collision rate", summary["collision_rate"]),
+        ("goal reached rate", summary["goal_reached_rate"]),
+        ("mean time to goal [s]", summary["time_to_goal_mean"]),
+        ("min distance [m]", summary["min_distance"]),
+        ("collision distance [m]", summary["collision_distance"]),
+        ("corridor violations", summary["corridor_violations"]),
+        ("QP infeasible steps", summary["qp_infeasible_steps"]),
+        ("trials with an infeasible QP", summary["qp_infeasible_trials"]),
+        ("env steps / s", summary["env_steps_per_s"]),
+        ("wall time [s]", summary["wall_s"]),
+    ]
+    for name, v in rows:
+        table.add_row(name, "-" if v is None else fmt(v))
+    console = Console(file=sys.stdout)
+    console.print(table)
+    console.print(f"wrote {out / 'summary.json'}, {out / 'trials.csv'}, "
+                  f"{len(figures)} figures" + (f", {rerun}" if rerun else ""))
+
+
+def _montecarlo(args: argparse.Namespace) -> int:
+    return _execute(args, args.trials, chunk=args.chunk_size, keep_worst=args.keep_worst,
+                    keep_sample=args.keep_sample)
+
+
+def _run(args: argparse.Namespace) -> int:
+    return _execute(args, 1, first_trial=args.trial, keep_worst=1, keep_sample=1)
+
+
+__all__ = ["register"]

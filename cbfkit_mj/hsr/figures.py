@@ -1,0 +1,213 @@
+"""PNG figures of an HSR Monte Carlo run, after the paper's (Figs. "experiment paths" and
+"distance between HSR and human").
+
+- ``paths.png``: xy paths of robot (base centre) and human for one trial (the worst kept trial by
+  default) in the corridor, with their footprint circles every 0.25 s, fading from light (start)
+  to dark (end), the goal and the walls.
+- ``paths_grid.png``: the same, small, for up to 6 kept trials.
+- ``distance.png``: centre distance over time for every kept trial, with the collision distance
+  (sum of radii) and the CBF's safe distance ``R``.
+- ``min_distance_hist.png``: histogram of each trial's minimum distance.
+- ``controls.png``: ``a`` and ``omega`` of the CBF-QP against the nominal, and the barrier values,
+  for the same trial as ``paths.png``.
+
+Figures are drawn on ``matplotlib.figure.Figure`` objects with the Agg canvas (no pyplot state, no
+display needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import PatchCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
+
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.montecarlo import MonteCarloResult
+
+FOOTPRINT_PERIOD = 0.25  # s between footprint circles (the paper's figure)
+
+
+def _centre(robot: np.ndarray) -> np.ndarray:
+    th = robot[..., 3]
+    return robot[..., :2] + C.BASE_OFFSET * np.stack([np.cos(th), np.sin(th)], axis=-1)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def worst_kept(result: MonteCarloResult) -> int:
+    """Position (in ``result.trajectories``) of the kept trial with the smallest distance."""
+    return int(np.argmin(result.trajectories.distance.min(axis=1)))
+
+
+def _draw_paths(ax, result: MonteCarloResult, k: int, legend: bool = True) -> None:
+    tr = result.trajectories
+    sc = result.scenario
+    c = sc.corridor
+    ax.add_patch(Rectangle((c.xmin, c.ymin), c.xmax - c.xmin, c.ymax - c.ymin, fill=False,
+                           lw=1.5, ec="0.3"))
+    centre = _centre(tr.robot[k])
+    human = tr.human[k]
+    dt = sc.simulation.dt
+    every = max(1, int(round(FOOTPRINT_PERIOD / dt)))
+    idx = np.arange(0, centre.shape[0], every)
+    shade = np.linspace(0.15, 0.9, idx.size)
+    robots = PatchCollection([Circle(tuple(centre[i]), C.BASE_RADIUS) for i in idx],
+                             facecolor="none", edgecolor=[(0.1, 0.3, 0.9, a) for a in shade],
+                             lw=0.6)
+    humans = PatchCollection([Circle(tuple(human[i]), sc.human.radius) for i in idx],
+                             facecolor="none", edgecolor=[(0.9, 0.4, 0.1, a) for a in shade],
+                             lw=0.6)
+    ax.add_collection(robots)
+    ax.add_collection(humans)
+    ax.plot(centre[:, 0], centre[:, 1], color=(0.1, 0.3, 0.9), lw=1.2, label="HSR (base centre)")
+    ax.plot(human[:, 0], human[:, 1], color=(0.9, 0.4, 0.1), lw=1.2, label="human")
+    ax.plot(*sc.goal.position, marker="*", ms=12, color="green", ls="none", label="goal")
+    ax.add_patch(Circle(sc.goal.position, sc.goal.tolerance, fill=False, ec="green", ls="--"))
+    m = 0.6
+    ax.set_xlim(c.xmin - m, c.xmax + m)
+    ax.set_ylim(c.ymin - 1.5 * m, c.ymax + 1.5 * m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    trial = int(tr.trial_index[k])
+    md = float(tr.distance[k].min())
+    ax.set_title(f"trial {trial}: min distance {md:.3f} m", fontsize=9)
+    if legend:
+        ax.legend(loc="upper right", fontsize=7)
+
+
+def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Path:
+    """``paths.png`` for kept trial ``k`` (default: the worst kept trial)."""
+    k = worst_kept(result) if k is None else int(k)
+    sc = result.scenario
+    c = sc.corridor
+    width = 10.0
+    height = max(3.0, width * (c.ymax - c.ymin + 1.8) / (c.xmax - c.xmin + 1.2))
+    fig = Figure(figsize=(width, height))
+    ax = fig.add_subplot()
+    _draw_paths(ax, result, k)
+    fig.suptitle(f"{sc.name}: {result.controller} controller, {result.backend} backend "
+                 f"(circles every {FOOTPRINT_PERIOD} s)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_paths_grid(result: MonteCarloResult, path: Path, max_trials: int = 6) -> Path:
+    """``paths_grid.png``: up to ``max_trials`` kept trials, worst first."""
+    order = np.argsort(result.trajectories.distance.min(axis=1))[:max_trials]
+    n = len(order)
+    cols = min(2, n)
+    rows = int(np.ceil(n / cols))
+    fig = Figure(figsize=(7 * cols, 2.8 * rows))
+    for j, k in enumerate(order):
+        ax = fig.add_subplot(rows, cols, j + 1)
+        _draw_paths(ax, result, int(k), legend=(j == 0))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_distance(result: MonteCarloResult, path: Path) -> Path:
+    """``distance.png``: centre distance over time of the kept trials."""
+    tr = result.trajectories
+    sc = result.scenario
+    fig = Figure(figsize=(8, 4))
+    ax = fig.add_subplot()
+    worst = worst_kept(result)
+    for k in range(len(tr)):
+        bold = k == worst
+        ax.plot(tr.t, tr.distance[k], lw=1.6 if bold else 0.7, alpha=1.0 if bold else 0.5,
+                color="C0" if bold else "0.5",
+                label=f"trial {int(tr.trial_index[k])} (worst)" if bold else None)
+    ax.axhline(sc.collision_distance, color="red", ls="-", lw=1,
+               label=f"collision ({sc.collision_distance:.3f} m)")
+    ax.axhline(sc.safe_distance, color="orange", ls="--", lw=1,
+               label=f"safe distance R ({sc.safe_distance:.3f} m)")
+    ax.set_ylim(0, max(3.0, sc.safe_distance * 2))
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("distance HSR-human [m]")
+    ax.set_title(f"{result.controller} controller: distance between HSR and human "
+                 f"({len(tr)} kept trials)", fontsize=10)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_min_distance_hist(result: MonteCarloResult, path: Path) -> Path:
+    """``min_distance_hist.png``: histogram of the per-trial minimum distance."""
+    sc = result.scenario
+    md = result.min_distance
+    fig = Figure(figsize=(7, 4))
+    ax = fig.add_subplot()
+    bins = max(10, min(60, int(np.sqrt(md.size)) * 2))
+    ax.hist(md, bins=bins, color="C0", alpha=0.8)
+    ax.axvline(sc.collision_distance, color="red", lw=1.2, label="collision")
+    ax.axvline(sc.safe_distance, color="orange", ls="--", lw=1.2, label="safe distance R")
+    n_col = int(result.collision.sum())
+    ax.set_title(f"minimum distance over {md.size} trials ({result.controller}): "
+                 f"{n_col} collisions", fontsize=10)
+    ax.set_xlabel("minimum centre distance [m]")
+    ax.set_ylabel("trials")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_controls(result: MonteCarloResult, path: Path, k: int | None = None) -> Path:
+    """``controls.png``: inputs vs nominal and barrier values of kept trial ``k``."""
+    k = worst_kept(result) if k is None else int(k)
+    tr = result.trajectories
+    fig = Figure(figsize=(8, 7))
+    axes = [fig.add_subplot(3, 1, i + 1) for i in range(3)]
+    names = ("a [m/s^2]", "omega [rad/s]")
+    for j in range(2):
+        axes[j].plot(tr.t, tr.u_nom[k, :, j], color="0.5", lw=0.8, label="nominal (LQR)")
+        axes[j].plot(tr.t, tr.u[k, :, j], color="C0", lw=0.9, label="applied")
+        axes[j].set_ylabel(names[j])
+    infeasible = tr.status[k] == 1
+    if infeasible.any():
+        for ax in axes[:2]:
+            ax.plot(tr.t[infeasible], np.zeros(int(infeasible.sum())), "x", color="red", ms=4,
+                    label="QP infeasible")
+    axes[0].legend(fontsize=7, loc="upper right")
+    for j, name in enumerate(tr.h_names):
+        axes[2].plot(tr.t, tr.h[k, :, j], lw=0.8, label=name)
+    axes[2].axhline(0.0, color="k", lw=0.6)
+    axes[2].set_yscale("symlog", linthresh=0.1)
+    axes[2].set_ylabel("barrier value")
+    axes[2].set_xlabel("t [s]")
+    axes[2].legend(fontsize=7, ncol=3, loc="upper right")
+    axes[0].set_title(f"trial {int(tr.trial_index[k])}: controls and barriers", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def write_figures(result: MonteCarloResult, out_dir: str | Path) -> list[Path]:
+    """Write every figure of the module docstring into ``out_dir``; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [plot_paths(result, out / "paths.png"), plot_distance(result, out / "distance.png"),
+             plot_min_distance_hist(result, out / "min_distance_hist.png"),
+             plot_controls(result, out / "controls.png")]
+    if len(result.trajectories) > 1:
+        paths.append(plot_paths_grid(result, out / "paths_grid.png"))
+    return paths
+
+
+__all__ = [
+    "FOOTPRINT_PERIOD",
+    "plot_controls",
+    "plot_distance",
+    "plot_min_distance_hist",
+    "plot_paths",
+    "plot_paths_grid",
+    "worst_kept",
+    "write_figures",
+]

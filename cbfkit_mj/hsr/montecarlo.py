@@ -1,0 +1,314 @@
+"""Monte Carlo runs of the HSR closed loop: chunked, metrics reduced on the fly.
+
+:func:`run_monte_carlo` simulates ``trials`` trials in chunks of ``scenario.montecarlo.chunk_size``
+(one compiled program per chunk size), reduces each chunk to per-trial metrics at once and keeps
+full trajectories only for the ``keep_worst`` trials of smallest minimum distance and the first
+``keep_sample`` trials, so memory is bounded by one chunk. Trial ``i`` is a pure function of
+``trial_keys(seed, trials)[i]``: the same seed gives the same metrics whatever the chunk size (on
+the MJX backend up to float32 batch effects of ~1e-5 m).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import numpy as np
+
+from cbfkit_mj.hsr.closed_loop import BACKENDS, StepRecord, simulate, trial_keys
+from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
+from cbfkit_mj.hsr.scenario import Scenario
+
+METRIC_NAMES = (
+    "collision", "contact", "goal_reached", "time_to_goal", "min_distance", "corridor_violation",
+    "corridor_penetration", "qp_infeasible_steps", "qp_inaccurate_steps", "max_speed",
+)
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """Full trajectories of ``K`` kept trials over ``T`` steps (row ``k`` at ``t[k] = k dt``).
+
+    ``t (T,)`` [s]; ``robot (K, T, 4)`` ``[x, y, v, theta]`` of the axle midpoint; ``human
+    (K, T, 2)`` true position; ``human_est (K, T, 4)`` the estimate ``[xh, yh, vxh, vyh]``;
+    ``measurement (K, T, 2)``; ``u, u_nom (K, T, 2)`` ``[a, omega]``; ``h (K, T, nb)`` barrier
+    values named ``h_names``; ``status (K, T)`` QP status; ``slack (K, T)``; ``distance (K, T)``
+    centre distance [m]; ``contact (K, T)``; ``trial_index (K,)`` which trials these are.
+    """
+
+    t: np.ndarray
+    robot: np.ndarray
+    human: np.ndarray
+    human_est: np.ndarray
+    measurement: np.ndarray
+    u: np.ndarray
+    u_nom: np.ndarray
+    h: np.ndarray
+    h_names: list[str]
+    status: np.ndarray
+    slack: np.ndarray
+    distance: np.ndarray
+    contact: np.ndarray
+    trial_index: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.trial_index.shape[0])
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """A Monte Carlo run: per-trial metrics (NumPy ``(B,)``), kept trajectories, provenance.
+
+    ``collision`` bool, ``goal_reached`` bool, ``min_distance`` [m], ``corridor_violation`` bool,
+    ``qp_infeasible_steps`` int, ``time_to_goal`` [s] (``inf`` if never); ``metrics`` holds these
+    and the rest of :data:`METRIC_NAMES`. ``trajectories`` the kept trials; ``scenario``,
+    ``backend``, ``controller`` (``"cbf"`` / ``"nominal"``), ``seed``; ``wall_s`` [s] of the whole
+    simulation (compilation included), ``env_steps_per_s`` = trials x control steps / ``wall_s``
+    and ``chunk_wall_s`` the wall time of every chunk (the first one includes compilation).
+    """
+
+    collision: np.ndarray
+    goal_reached: np.ndarray
+    min_distance: np.ndarray
+    corridor_violation: np.ndarray
+    qp_infeasible_steps: np.ndarray
+    time_to_goal: np.ndarray
+    metrics: dict[str, np.ndarray]
+    trajectories: Trajectories
+    scenario: Scenario
+    backend: str
+    controller: str
+    seed: int
+    wall_s: float
+    env_steps_per_s: float
+    chunk_wall_s: list[float] = field(default_factory=list)
+
+    @property
+    def trials(self) -> int:
+        return int(self.collision.shape[0])
+
+    @property
+    def num_steps(self) -> int:
+        return self.scenario.simulation.num_steps
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready summary (see :func:`summarize`)."""
+        return summarize(self)
+
+
+def summarize(result: MonteCarloResult) -> dict[str, Any]:
+    """Aggregate a result into plain numbers: counts, rates, worst cases and throughput.
+
+    Every field except the timings (``wall_s``, ``env_steps_per_s``, ``chunk_wall_s``,
+    ``steady_env_steps_per_s``) depends only on the scenario, backend, controller, seed and the
+    number of trials.
+    """
+    m = result.metrics
+    n = result.trials
+    reached = m["goal_reached"]
+    ttg = m["time_to_goal"][reached]
+    infeasible = m["qp_infeasible_steps"]
+    dt = result.scenario.simulation.dt
+    steady = result.chunk_wall_s[1:]
+    out: dict[str, Any] = {
+        "scenario": result.scenario.name,
+        "backend": result.backend,
+        "controller": result.controller,
+        "seed": int(result.seed),
+        "trials": n,
+        "steps_per_trial": result.num_steps,
+        "dt": dt,
+        "collisions": int(m["collision"].sum()),
+        "collision_rate": float(m["collision"].mean()),
+        "contacts": int(m["contact"].sum()),
+        "goal_reached": int(reached.sum()),
+        "goal_reached_rate": float(reached.mean()),
+        "time_to_goal_mean": float(ttg.mean()) if ttg.size else None,
+        "time_to_goal_max": float(ttg.max()) if ttg.size else None,
+        "min_distance": float(m["min_distance"].min()),
+        "min_distance_mean": float(m["min_distance"].mean()),
+        "collision_distance": result.scenario.collision_distance,
+        "safe_distance": result.scenario.safe_distance,
+        "corridor_violations": int(m["corridor_violation"].sum()),
+        "corridor_penetration_max": float(m["corridor_penetration"].max()),
+        "qp_infeasible_steps": int(infeasible.sum()),
+        "qp_infeasible_trials": int((infeasible > 0).sum()),
+        "qp_infeasible_steps_max": int(infeasible.max()),
+        "qp_infeasible_fraction": float(infeasible.sum() / (n * result.num_steps)),
+        "qp_inaccurate_steps": int(m["qp_inaccurate_steps"].sum()),
+        "collisions_in_infeasible_trials": int((m["collision"] & (infeasible > 0)).sum()),
+        "max_speed": float(m["max_speed"].max()),
+        "wall_s": float(result.wall_s),
+        "env_steps_per_s": float(result.env_steps_per_s),
+        "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
+    }
+    if steady:
+        chunk = result.scenario.montecarlo.chunk_size
+        out["steady_env_steps_per_s"] = float(chunk * result.num_steps * len(steady) / sum(steady))
+    return out
+
+
+def _select_kept(min_distance: np.ndarray, index: np.ndarray, keep_worst: int,
+                 keep_sample: int, first: int = 0) -> np.ndarray:
+    """Positions (into ``index``) of the trials to keep: the ``keep_worst`` smallest minimum
+    distances (ties by trial index) and the trials ``first .. first + keep_sample - 1``."""
+    order = np.lexsort((index, min_distance))
+    worst = set(order[:keep_worst].tolist())
+    sample = set(np.nonzero(index < first + keep_sample)[0].tolist())
+    return np.asarray(sorted(worst | sample, key=lambda i: index[i]), dtype=np.int64)
+
+
+def run_monte_carlo(
+    scenario: Scenario,
+    trials: int,
+    seed: int = 0,
+    backend: str = "mujoco",
+    controller: str = "cbf",
+    chunk_size: int | None = None,
+    keep_worst: int | None = None,
+    keep_sample: int | None = None,
+    progress: Callable[[int], None] | None = None,
+    nthread: int | None = None,
+    first_trial: int = 0,
+) -> MonteCarloResult:
+    """Run ``trials`` closed-loop trials of ``scenario`` and reduce them.
+
+    Args:
+        scenario: the scenario.
+        trials: number of trials (>= 1).
+        seed: integer seed; trial ``i`` uses ``trial_keys(seed, trials)[i]``.
+        backend: ``"mujoco"``, ``"mjx"`` or ``"unicycle"``.
+        controller: ``"cbf"`` (the CBF-QP) or ``"nominal"`` (LQR alone).
+        chunk_size, keep_worst, keep_sample: override ``scenario.montecarlo``.
+        progress: host callback ``progress(env_steps)`` with the number of env steps just done.
+        nthread: MuJoCo C threads.
+        first_trial: number of the first trial (``trial_index`` of the result counts from it).
+
+    Returns a :class:`MonteCarloResult`.
+    """
+    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if controller not in CONTROLLER_KINDS:
+        raise ValueError(f"controller must be one of {CONTROLLER_KINDS}, got {controller!r}")
+    mc = scenario.montecarlo
+    chunk = int(chunk_size if chunk_size is not None else mc.chunk_size)
+    if chunk < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size!r}")
+    worst_k = int(mc.keep_worst if keep_worst is None else keep_worst)
+    sample_k = int(mc.keep_sample if keep_sample is None else keep_sample)
+    if worst_k < 0 or sample_k < 0:
+        raise ValueError(f"keep_worst and keep_sample must be >= 0, got {keep_worst!r}, "
+                         f"{keep_sample!r}")
+    chunk = min(chunk, int(trials))
+    if isinstance(first_trial, bool) or not isinstance(first_trial, int) or first_trial < 0:
+        raise ValueError(f"first_trial must be an integer >= 0, got {first_trial!r}")
+    keys = trial_keys(int(seed), int(trials), first=first_trial)
+    n_steps = scenario.simulation.num_steps
+
+    metric_parts: list[dict[str, np.ndarray]] = []
+    kept_md = np.zeros(0)
+    kept_idx = np.zeros(0, np.int64)
+    kept_rec: StepRecord | None = None
+    chunk_walls: list[float] = []
+
+    current = {"trials": 0}  # real (unpadded) trials of the chunk being run
+
+    def step_cb(steps: int) -> None:
+        if progress is not None:
+            progress(steps * current["trials"])
+
+    t_start = time.perf_counter()
+    n_chunks = math.ceil(trials / chunk)
+    for c in range(n_chunks):
+        lo = c * chunk
+        hi = min(trials, lo + chunk)
+        batch_keys = keys[lo:hi]
+        n_real = hi - lo
+        if n_real < chunk:  # pad the last chunk to the compiled size (padding is dropped)
+            batch_keys = jax.numpy.concatenate(
+                [batch_keys, jax.numpy.repeat(keys[:1], chunk - n_real, axis=0)])
+        current["trials"] = n_real
+        t0 = time.perf_counter()
+        roll = simulate(scenario, batch_keys, backend, controller, record=True,
+                        nthread=nthread, progress=step_cb if progress is not None else None)
+        chunk_walls.append(time.perf_counter() - t0)
+        metrics = {name: np.asarray(getattr(roll.metrics, name))[:n_real]
+                   for name in METRIC_NAMES}
+        metric_parts.append(metrics)
+        rec = jax.tree.map(lambda a, n=n_real: np.asarray(a)[:n], roll.record)
+        index = np.arange(lo, hi) + first_trial
+        # merge this chunk's trials with those kept so far, keep worst-k + sample
+        cand_md = np.concatenate([kept_md, metrics["min_distance"]])
+        cand_idx = np.concatenate([kept_idx, index])
+        pick = _select_kept(cand_md, cand_idx, worst_k, sample_k, first_trial)
+        if kept_rec is None:
+            merged = rec
+        else:
+            merged = jax.tree.map(lambda a, b: np.concatenate([a, b], axis=0), kept_rec, rec)
+        kept_rec = jax.tree.map(lambda a, p=pick: a[p], merged)
+        kept_md, kept_idx = cand_md[pick], cand_idx[pick]
+    wall = time.perf_counter() - t_start
+
+    all_metrics = {name: np.concatenate([p[name] for p in metric_parts]) for name in METRIC_NAMES}
+    assert kept_rec is not None
+    traj = Trajectories(
+        t=np.arange(n_steps) * scenario.simulation.dt,
+        robot=kept_rec.robot, human=kept_rec.human, human_est=kept_rec.human_est,
+        measurement=kept_rec.measurement, u=kept_rec.u, u_nom=kept_rec.u_nom, h=kept_rec.h,
+        h_names=list(BARRIER_NAMES), status=kept_rec.status, slack=kept_rec.slack,
+        distance=kept_rec.distance, contact=kept_rec.contact, trial_index=kept_idx,
+    )
+    return MonteCarloResult(
+        collision=all_metrics["collision"],
+        goal_reached=all_metrics["goal_reached"],
+        min_distance=all_metrics["min_distance"],
+        corridor_violation=all_metrics["corridor_violation"],
+        qp_infeasible_steps=all_metrics["qp_infeasible_steps"],
+        time_to_goal=all_metrics["time_to_goal"],
+        metrics=all_metrics,
+        trajectories=traj,
+        scenario=scenario,
+        backend=backend,
+        controller=controller,
+        seed=int(seed),
+        wall_s=wall,
+        env_steps_per_s=trials * n_steps / wall,
+        chunk_wall_s=chunk_walls,
+    )
+
+
+def metrics_table(result: MonteCarloResult) -> tuple[list[str], list[list[Any]]]:
+    """Per-trial metrics as ``(header, rows)`` (one row per trial, ``trial`` first)."""
+    header = ["trial", *METRIC_NAMES]
+    cols = [np.arange(result.trials)] + [result.metrics[n] for n in METRIC_NAMES]
+    rows = []
+    for i in range(result.trials):
+        row: list[Any] = []
+        for c in cols:
+            v = c[i]
+            if isinstance(v, np.bool_ | bool):
+                row.append(int(v))
+            elif isinstance(v, np.integer):
+                row.append(int(v))
+            else:
+                row.append(float(v))
+        rows.append(row)
+    return header, rows
+
+
+__all__ = [
+    "METRIC_NAMES",
+    "MonteCarloResult",
+    "Trajectories",
+    "metrics_table",
+    "run_monte_carlo",
+    "summarize",
+]

@@ -1,0 +1,458 @@
+"""The ROS bridge's pure core: no ROS import, messages are plain attribute objects."""
+
+from __future__ import annotations
+
+import math
+import sys
+from types import SimpleNamespace as NS
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cbfkit_mj.ros import core
+from cbfkit_mj.ros.core import (
+    BridgeState,
+    HumanFilter,
+    InputError,
+    PlanarTransform,
+    read_odometry,
+    read_pose_stamped,
+    read_twist,
+    update_human_track,
+)
+from cbfkit_mj.ros.params import BridgeParams, Topics, load_params, params_from_mapping, resolve
+
+angles = st.floats(-10.0, 10.0, allow_nan=False)
+coords = st.floats(-50.0, 50.0, allow_nan=False)
+
+
+def header(sec: int = 12, nsec: int = 500_000_000, frame: str = "odom") -> NS:
+    return NS(stamp=NS(sec=sec, nanosec=nsec), frame_id=frame)
+
+
+def odom_msg(x=1.0, y=2.0, yaw=0.3, v=0.1, omega=0.05, sec=12, nsec=500_000_000,
+             frame="odom", child="base_footprint_wheel") -> NS:
+    qx, qy, qz, qw = core.quaternion_from_yaw(yaw)
+    return NS(header=header(sec, nsec, frame), child_frame_id=child,
+              pose=NS(pose=NS(position=NS(x=x, y=y, z=0.0),
+                              orientation=NS(x=qx, y=qy, z=qz, w=qw)), covariance=[0.0] * 36),
+              twist=NS(twist=NS(linear=NS(x=v, y=0.0, z=0.0), angular=NS(x=0.0, y=0.0, z=omega)),
+                       covariance=[0.0] * 36))
+
+
+def pose_msg(x=3.0, y=-1.0, sec=12, nsec=0, frame="world") -> NS:
+    return NS(header=header(sec, nsec, frame),
+              pose=NS(position=NS(x=x, y=y, z=1.0), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0)))
+
+
+def twist_msg(v=0.1, omega=0.2) -> NS:
+    return NS(linear=NS(x=v, y=0.0, z=0.0), angular=NS(x=0.0, y=0.0, z=omega))
+
+
+def params(**kw) -> BridgeParams:
+    base = dict(v_min=-0.222, v_max=0.222, omega_max=1.0, human_position_std=0.01,
+                human_accel_noise=0.5, human_velocity_std=0.5)
+    base.update(kw)
+    return BridgeParams(**base)
+
+
+def test_core_imports_no_ros():
+    assert "rclpy" not in sys.modules or "cbfkit_mj.ros.rclpy_node" in sys.modules
+    src = open(core.__file__).read()
+    assert "import rclpy" not in src and "import cyclonedds" not in src
+
+
+# --- messages -> numbers ------------------------------------------------------------------------
+
+
+def test_read_odometry_values():
+    o = read_odometry(odom_msg(), "odom", "base_footprint_wheel")
+    assert o.stamp == pytest.approx(12.5)
+    assert (o.x, o.y, o.v, o.omega) == (1.0, 2.0, 0.1, 0.05)
+    assert o.theta == pytest.approx(0.3, abs=1e-12)
+    # leading slashes in frame names are ignored, an empty expected child frame accepts any
+    assert read_odometry(odom_msg(frame="/odom", child="x"), "odom", "").x == 1.0
+
+
+@pytest.mark.parametrize("msg, reason", [
+    (odom_msg(frame="map"), core.WRONG_FRAME),
+    (odom_msg(child="base_link"), core.WRONG_FRAME),
+    (odom_msg(x=float("nan")), core.NONFINITE),
+    (odom_msg(v=float("inf")), core.NONFINITE),
+    (odom_msg(omega="fast"), core.MALFORMED),
+    (odom_msg(y=True), core.MALFORMED),
+    (odom_msg(nsec=2_000_000_000), core.MALFORMED),
+    (NS(header=header()), core.MALFORMED),
+    (None, core.MALFORMED),
+])
+def test_read_odometry_rejects(msg, reason):
+    with pytest.raises(InputError) as err:
+        read_odometry(msg, "odom", "base_footprint_wheel")
+    assert err.value.reason == reason
+    assert err.value.kind == f"odometry:{reason}"
+
+
+def test_zero_quaternion_is_malformed_for_odometry_but_not_for_a_position_fix():
+    m = odom_msg()
+    m.pose.pose.orientation = NS(x=0.0, y=0.0, z=0.0, w=0.0)
+    with pytest.raises(InputError, match="zero norm"):
+        read_odometry(m)
+    p = pose_msg()
+    p.pose.orientation = NS(x=0.0, y=0.0, z=0.0, w=0.0)
+    assert read_pose_stamped(p, ("world",)).x == 3.0
+
+
+def test_read_pose_and_twist():
+    p = read_pose_stamped(pose_msg(frame="/world"), ("world",))
+    assert (p.x, p.y, p.frame, p.stamp) == (3.0, -1.0, "world", 12.0)
+    with pytest.raises(InputError, match="frame"):
+        read_pose_stamped(pose_msg(frame="map"), ("world", "odom"))
+    assert read_twist(twist_msg(0.1, -0.2)) == (0.1, -0.2)
+    with pytest.raises(InputError) as err:
+        read_twist(twist_msg(float("nan")), source="nominal")
+    assert err.value.kind == "nominal:nonfinite"
+
+
+@settings(max_examples=50, deadline=None)
+@given(yaw=angles)
+def test_yaw_quaternion_round_trip(yaw):
+    q = core.quaternion_from_yaw(yaw)
+    assert core.wrap_angle(core.yaw_from_quaternion(*q) - yaw) == pytest.approx(0.0, abs=1e-9)
+    # the norm does not matter
+    assert core.yaw_from_quaternion(*(3.0 * c for c in q)) == pytest.approx(
+        core.yaw_from_quaternion(*q), abs=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(q=st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda q: sum(c * c for c in q) > 0.1))
+def test_yaw_is_the_heading_of_the_projected_body_x_axis(q):
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = q
+    r = Rotation.from_quat([x, y, z, w]).as_matrix()
+    if math.hypot(r[0, 0], r[1, 0]) < 1e-3:
+        return  # x-axis vertical: no heading
+    assert core.wrap_angle(core.yaw_from_quaternion(x, y, z, w) - math.atan2(r[1, 0], r[0, 0])
+                           ) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_stamp_round_trip():
+    for t in (0.0, 12.5, 1.999999999, -0.25):
+        sec, nsec = core.seconds_to_stamp(t)
+        assert 0 <= nsec < 1_000_000_000
+        assert sec + 1e-9 * nsec == pytest.approx(t, abs=1e-9)
+
+
+# --- frames ---------------------------------------------------------------------------------
+
+
+def test_planar_transform_known_values():
+    T = PlanarTransform(1.0, 2.0, math.pi / 2)
+    x, y, th = T.apply(1.0, 0.0, 0.0)
+    assert (x, y, th) == pytest.approx((1.0, 3.0, math.pi / 2))
+    assert T.rotate(1.0, 0.0) == pytest.approx((0.0, 1.0), abs=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(tx=coords, ty=coords, yaw=angles, x=coords, y=coords, th=angles)
+def test_planar_transform_inverse(tx, ty, yaw, x, y, th):
+    T = PlanarTransform(tx, ty, yaw)
+    bx, by, bth = T.inverse().apply(*T.apply(x, y, th))
+    assert (bx, by) == pytest.approx((x, y), abs=1e-9)
+    assert core.wrap_angle(bth - th) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_robot_state_is_the_axle_midpoint_in_the_world():
+    T = PlanarTransform(0.5, -0.2, 0.3)
+    o = read_odometry(odom_msg(x=1.0, y=2.0, yaw=0.4, v=0.15))
+    x4 = core.robot_state(o, T, 0.11)
+    cx, cy, th = T.apply(1.0, 2.0, 0.4)
+    assert x4 == pytest.approx([cx - 0.11 * math.cos(th), cy - 0.11 * math.sin(th), 0.15, th])
+    assert core.centre_pose(x4, 0.11) == pytest.approx((cx, cy, th))
+
+
+# --- human filter ---------------------------------------------------------------------------
+
+
+def test_human_filter_equals_the_scenario_kalman_filter():
+    """Same recursion as cbfkit_mj.hsr.controller.constant_velocity_kalman at a fixed period."""
+    import jax
+    import jax.numpy as jnp
+
+    from cbfkit_mj.hsr.controller import constant_velocity_kalman
+
+    dt, s, q, sv = 0.02, 0.03, 0.5, 0.5
+    est = constant_velocity_kalman(dt, s, q, sv)
+    est = est._replace(init=jax.jit(est.init), step=jax.jit(est.step))
+    rng = np.random.default_rng(0)
+    ys = np.cumsum(rng.normal(size=(40, 2)) * 0.01, axis=0) + np.array([2.0, 1.0])
+    z, c = est.init(jnp.asarray(ys[0], jnp.float32))
+    track = update_human_track(None, 10.0, *ys[0], HumanFilter(s, q, sv))
+    for k in range(1, len(ys)):
+        z, c = est.step(None, jnp.asarray(ys[k], jnp.float32), z, None, c)
+        track = update_human_track(track, 10.0 + k * dt, *ys[k], HumanFilter(s, q, sv))
+    np.testing.assert_allclose(track.z, np.asarray(z), atol=2e-4)
+    np.testing.assert_allclose(track.cov, np.asarray(c), rtol=2e-3, atol=1e-7)
+    assert track.count == 40
+
+
+def test_human_filter_tracks_a_walker_with_irregular_fixes():
+    v = np.array([0.4, -0.3])
+    rng = np.random.default_rng(1)
+    stamps = np.cumsum(rng.uniform(0.005, 0.05, size=200))
+    filt = HumanFilter(0.001, 0.5, 0.5)
+    track = None
+    for t in stamps:
+        p = np.array([1.0, 2.0]) + v * t
+        track = update_human_track(track, float(t), *p, filt)
+    np.testing.assert_allclose(track.z[2:], v, atol=2e-3)
+    np.testing.assert_allclose(track.z[:2], np.array([1.0, 2.0]) + v * stamps[-1], atol=1e-4)
+    with pytest.raises(ValueError, match="increase"):
+        update_human_track(track, float(stamps[-1]), 0.0, 0.0, filt)
+
+
+# --- commands -------------------------------------------------------------------------------
+
+
+def test_velocity_command_closed_form():
+    assert core.velocity_command(np.array([0.5, 0.3]), 0.1, 0.05, -0.2, 0.2, 1.0) == (
+        pytest.approx(0.125), 0.3)
+    assert core.velocity_command(np.array([10.0, -5.0]), 0.1, 0.05, -0.2, 0.2, 1.0) == (0.2, -1.0)
+    assert core.velocity_command(np.array([-10.0, 0.0]), 0.1, 0.05, -0.2, 0.2, 1.0)[0] == -0.2
+    assert core.nominal_from_twist(0.2, 0.1, v=0.1, dt=0.05) == pytest.approx([2.0, 0.1])
+
+
+@settings(max_examples=30, deadline=None)
+@given(v=st.floats(-0.3, 0.3), omega=st.floats(-1, 1), th=angles)
+def test_twist_fields_move_the_centre_as_the_unicycle_moves_the_axle(v, omega, th):
+    """Integrate the axle midpoint as a unicycle for a tiny dt; the centre's body-frame velocity
+    is (v, d omega): what the lateral term commands to an omnidirectional base."""
+    d, dt = 0.11, 1e-6
+    x4 = np.array([0.3, -0.4, v, th])
+    nxt = np.array([x4[0] + dt * v * math.cos(th), x4[1] + dt * v * math.sin(th), v,
+                    th + dt * omega])
+    c0, c1 = np.array(core.centre_pose(x4, d)[:2]), np.array(core.centre_pose(nxt, d)[:2])
+    vel = (c1 - c0) / dt
+    body = PlanarTransform(0.0, 0.0, -th).rotate(*vel)
+    lin, ang = core.twist_fields(v, omega, d)
+    assert body == pytest.approx(lin[:2], abs=1e-5)
+    assert ang == (0.0, 0.0, omega) and lin[2] == 0.0
+    msg = core.fill_twist(NS(linear=NS(), angular=NS()), lin, ang)
+    assert read_twist(msg) == (pytest.approx(v), pytest.approx(omega))
+
+
+# --- state machine --------------------------------------------------------------------------
+
+
+def fed_state(p: BridgeParams, now: float = 0.0) -> BridgeState:
+    s = BridgeState()
+    s, e1 = core.on_odometry(s, odom_msg(), now, p)
+    s, e2 = core.on_human_pose(s, pose_msg(sec=12), now, p)
+    s, e3 = core.on_human_pose(s, pose_msg(sec=12, nsec=100_000_000), now, p)
+    assert e1 is e2 is e3 is None
+    return s
+
+
+def test_watchdog_fires_exactly_after_the_timeout():
+    p = params(odom_timeout=0.3, human_timeout=0.5)
+    assert core.watchdog(BridgeState(), 0.0, p) == (core.WAITING_ODOMETRY, 0.0)
+    s = fed_state(p, now=100.0)
+    assert core.watchdog(s, 100.3, p)[0] == core.OK
+    status, age = core.watchdog(s, 100.3 + 1e-9, p)
+    assert status == core.STALE_ODOMETRY and age == pytest.approx(0.3)
+    s = s._replace(odom_rx=100.4)
+    assert core.watchdog(s, 100.5, p)[0] == core.OK
+    assert core.watchdog(s, 100.5 + 1e-9, p)[0] == core.STALE_HUMAN
+    # without a human pose at all
+    s2, _ = core.on_odometry(BridgeState(), odom_msg(), 0.0, p)
+    assert core.watchdog(s2, 0.1, p)[0] == core.WAITING_HUMAN
+    # cmd_vel mode also needs a fresh nominal
+    pc = params(nominal="cmd_vel", nominal_timeout=0.2)
+    s3 = fed_state(pc, 0.0)
+    assert core.watchdog(s3, 0.1, pc)[0] == core.WAITING_NOMINAL
+    s3, _ = core.on_nominal(s3, twist_msg(), 0.0, pc)
+    assert core.watchdog(s3, 0.2, pc)[0] == core.OK
+    assert core.watchdog(s3, 0.25, pc)[0] == core.STALE_NOMINAL
+
+
+def test_bad_messages_are_dropped_counted_and_reported_once():
+    p = params()
+    s = fed_state(p)
+    good = s
+    first = []
+    for msg in (odom_msg(x=float("nan")), odom_msg(x=float("nan")), odom_msg(frame="map"),
+                odom_msg(x=float("nan"))):
+        s, err = core.on_odometry(s, msg, 1.0, p)
+        first.append(None if err is None else err.kind)
+    assert first == ["odometry:nonfinite", None, "odometry:frame", None]
+    assert s.drops == {"odometry:nonfinite": 3, "odometry:frame": 1}
+    assert s.odom == good.odom and s.odom_rx == good.odom_rx  # nothing else changed
+    s, err = core.on_odometry(s, odom_msg(sec=11), 1.0, p)  # older than the last one
+    assert err.kind == "odometry:order"
+    s, err = core.on_human_pose(s, pose_msg(sec=12), 1.0, p)  # same stamp again
+    assert err.kind == "human_pose:order"
+    s, err = core.on_human_pose(s, object(), 1.0, p)
+    assert err.kind == "human_pose:malformed"
+    text = core.status_text(core.stop_output(core.STALE_HUMAN, 0.61), s.drops)
+    assert text.startswith("stale_human age=0.610 dropped=")
+    assert "odometry:nonfinite=3" in text and "human_pose:order=1" in text
+
+
+def test_goal_in_odom_frame_is_moved_to_the_world_and_can_be_rejected():
+    p = params(world_to_odom=(1.0, 0.0, math.pi / 2))
+    s, err = core.on_goal(BridgeState(), pose_msg(x=1.0, y=0.0, frame="odom"), 0.0, p)
+    assert err is None and s.goal == pytest.approx((1.0, 1.0))
+
+    def reject(goal):
+        raise ValueError("outside the corridor")
+
+    s2, err = core.on_goal(s, pose_msg(frame="world"), 0.0, p, check=reject)
+    assert err.kind == "goal:invalid" and s2.goal == s.goal
+
+
+def test_step_with_an_injected_law():
+    p = params(world_to_odom=(0.5, -0.2, 0.3), rate_hz=20.0)
+    s = fed_state(p, now=0.0)
+    calls = []
+
+    def law(t, x8, u_nom, goal):
+        calls.append((t, x8.copy(), u_nom, goal))
+        return np.array([0.4, -0.3]), {"h": np.array([1.0, 2.0]), "status": np.int32(0),
+                                       "u_nom": np.array([0.1, 0.0])}
+
+    s2, out = core.step(s, 0.1, p, law)
+    (t, x8, u_nom, goal), = calls
+    assert u_nom is None and goal is None and t == pytest.approx(0.0)
+    assert x8[:4] == pytest.approx(core.robot_state(s.odom, p.world_from_odom, p.axle_offset))
+    assert x8[4:6] == pytest.approx([3.0, -1.0], abs=1e-6)  # KF on two identical fixes
+    assert x8[6:] == pytest.approx([0.0, 0.0], abs=1e-9)
+    v = x8[2]
+    assert out.status == core.OK and out.qp_status == 0
+    assert out.v_cmd == pytest.approx(min(v + 0.4 * 0.05, 0.222))
+    assert out.linear == pytest.approx((out.v_cmd, 0.11 * -0.3, 0.0))
+    assert out.angular == (0.0, 0.0, -0.3)
+    assert out.h.tolist() == [1.0, 2.0] and s2.ticks == 1
+
+    # stale input: zero velocity and the law is not called
+    calls.clear()
+    _, out = core.step(s, 10.0, p, law)
+    assert calls == [] and out.status == core.STALE_ODOMETRY and out.linear == (0.0, 0.0, 0.0)
+    assert out.qp_status == core.NO_QP
+
+    # a law that fails or returns NaN: zero velocity, status controller_error
+    def bad(*a):
+        raise RuntimeError("boom")
+
+    for law_ in (bad, lambda *a: (np.array([np.nan, 0.0]), {}), lambda *a: ("x", {})):
+        _, out = core.step(s, 0.1, p, law_)
+        assert out.status == core.CONTROLLER_ERROR and out.v_cmd == 0.0 and out.omega_cmd == 0.0
+
+
+def test_cmd_vel_mode_passes_the_nominal_acceleration():
+    p = params(nominal="cmd_vel", rate_hz=10.0)
+    s = fed_state(p)
+    s, _ = core.on_nominal(s, twist_msg(0.2, 0.1), 0.0, p)
+    seen = {}
+
+    def law(t, x8, u_nom, goal):
+        seen["u_nom"] = u_nom
+        return u_nom, {}
+
+    _, out = core.step(s, 0.05, p, law)
+    assert seen["u_nom"] == pytest.approx([(0.2 - 0.1) / 0.1, 0.1])
+    assert out.v_cmd == pytest.approx(0.2) and out.omega_cmd == pytest.approx(0.1)
+
+
+# --- params ---------------------------------------------------------------------------------
+
+
+def test_params_defaults_follow_the_hsr_interfaces():
+    p = BridgeParams()
+    assert p.topics == Topics()
+    assert p.topics.cmd_vel == "/omni_base_controller/cmd_vel"
+    assert p.topics.odometry == "/omni_base_controller/wheel_odom"
+    assert p.topics.human_pose == "/vrpn_mocap/human/pose"
+    assert p.topics.nominal_cmd_vel == "cmd_vel_nominal"
+    assert p.rate_hz == 20.0 and p.dt == 0.05
+    assert (p.odom_frame, p.base_frame) == ("odom", "base_footprint_wheel")
+    assert p.topics.diag("status") == "cbf_safety_filter/status"
+    assert not p.resolved
+
+
+def test_params_files(tmp_path):
+    y = tmp_path / "p.yaml"
+    y.write_text("cbf_safety_filter:\n  ros__parameters:\n    rate_hz: 30\n"
+                 "    world_to_odom: [1.0, 0.5, 0.1]\n    topics:\n      human_pose: /mocap/h\n")
+    p = load_params(y)
+    assert p.rate_hz == 30.0 and p.world_to_odom == (1.0, 0.5, 0.1)
+    assert p.topics.human_pose == "/mocap/h" and p.topics.cmd_vel == Topics().cmd_vel
+    t = tmp_path / "p.toml"
+    t.write_text('trigger = "odometry"\nnominal = "cmd_vel"\n[topics]\ncmd_vel = "/cmd"\n')
+    p = load_params(t)
+    assert (p.trigger, p.nominal, p.topics.cmd_vel) == ("odometry", "cmd_vel", "/cmd")
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"rate": 20}, "unknown bridge parameter.*'rate'"),
+    ({"rate_hz": -1.0}, "rate_hz must be > 0"),
+    ({"trigger": "odom"}, "trigger must be one of"),
+    ({"world_to_odom": [1.0, 2.0]}, "world_to_odom must be 3 finite numbers"),
+    ({"topics": {"cmdvel": "/a"}}, "unknown topic parameter.*'cmdvel'"),
+    ({"topics": {"cmd_vel": ""}}, "topics.cmd_vel must be a non-empty topic name"),
+    ({"v_min": 0.3, "v_max": 0.2}, "v_min must be <= v_max"),
+    ({"lateral_compensation": "yes"}, "lateral_compensation must be true or false"),
+])
+def test_params_errors_name_the_field(data, match):
+    with pytest.raises(ValueError, match=match):
+        params_from_mapping(data)
+
+
+def test_params_file_errors(tmp_path):
+    with pytest.raises(ValueError, match="cannot be read"):
+        load_params(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("rate_hz = [")
+    with pytest.raises(ValueError, match="not valid"):
+        load_params(bad)
+    other = tmp_path / "p.json"
+    other.write_text("{}")
+    with pytest.raises(ValueError, match=r"\.toml, \.yaml or \.yml"):
+        load_params(other)
+
+
+def test_resolve_from_the_scenario():
+    from cbfkit_mj.hsr.scenario import Scenario
+
+    sc = Scenario()
+    p = resolve(BridgeParams(v_max=0.2), sc)
+    assert p.resolved
+    assert (p.v_min, p.v_max, p.omega_max) == (-0.2, 0.2, sc.robot.omega_max)
+    assert p.human_position_std == sc.sensor.position_noise
+    assert p.human_accel_noise == sc.estimator.accel_noise
+
+
+# --- the real controller --------------------------------------------------------------------
+
+
+def test_safety_filter_cmd_vel_mode_equals_the_goal_controller_for_its_nominal():
+    """The lifted cmd_vel filter (barriers on [x8, u_nom]) with u_nom = the LQR's gives exactly
+    the scenario controller's answer; a goal outside the corridor is rejected."""
+    from cbfkit_mj.hsr.scenario import Scenario
+
+    sc = Scenario()
+    goal_law = core.make_safety_filter(sc, "goal")
+    cmd_law = core.make_safety_filter(sc, "cmd_vel")
+    assert goal_law.h_names[0] == "h_ff" and len(goal_law.h_names) == 6
+    for x8 in ([1.0, 0.0, 0.15, 0.1, 2.4, 0.25, 0.0, 0.0],
+               [2.0, 0.3, 0.2, -0.2, 2.9, 0.0, -0.3, 0.1]):
+        x8 = np.array(x8)
+        u, data = goal_law.law(0.0, x8, None, None)
+        u2, data2 = cmd_law.law(0.0, x8, data["u_nom"], None)
+        np.testing.assert_allclose(u2, u, atol=1e-6)
+        np.testing.assert_allclose(data2["h"], data["h"], atol=1e-6)
+        assert int(data2["status"]) == int(data["status"])
+    with pytest.raises(ValueError):
+        goal_law.check_goal(np.array([100.0, 0.0]))
+    goal_law.check_goal(np.array([4.0, 0.5]))
