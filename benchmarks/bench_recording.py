@@ -6,7 +6,8 @@ Work: the default HSR scenario (``scenarios/hsr_corridor.toml`` defaults, 40 s t
 
 1. the Monte Carlo itself, twice (the first run includes compilation; the second is warm);
 2. ``record_monte_carlo`` of its result (``--worst`` worst + ``--sample`` random trials, batch
-   statistics), and of every kept trial (``--worst`` = all kept), median of ``--repeats``;
+   statistics), and of every kept trial (``--worst`` = all kept): the first call, then the
+   median of ``--repeats`` more;
 3. one trial logged with ``record_trial`` (``send_columns``, one call per entity) against the
    same per-step data logged with a per-step ``set_time`` + ``log`` loop (the baseline).
 
@@ -116,12 +117,15 @@ def main(argv: list[str] | None = None) -> int:
 
     def record(worst: int, sample: int, name: str) -> dict:
         path = tmp / f"{name}.rrd"
+        t0 = time.perf_counter()  # the first call also compiles the key-based draw (once)
+        rec = record_monte_carlo(result, path, worst_k=worst, sample=sample, key=key)
+        first = time.perf_counter() - t0
         med, times = _timed(lambda: record_monte_carlo(result, path, worst_k=worst,
                                                        sample=sample, key=key), args.repeats)
-        rec = record_monte_carlo(result, path, worst_k=worst, sample=sample, key=key)
         n = len(rec.worst) + len(rec.sample)
         entry = {"worst_k": worst, "sample": sample, "trials_recorded": n,
-                 "steps_recorded": n * steps, "s_median": med, "s_all": times,
+                 "steps_recorded": n * steps, "first_call_s": first, "s_median": med,
+                 "s_all": times,
                  "rrd_bytes": path.stat().st_size,
                  "fraction_of_warm_monte_carlo": med / walls[1]}
         print(f"{name}: {n} trials in {med:.3f} s ({entry['fraction_of_warm_monte_carlo']:.2%} "

@@ -83,7 +83,7 @@ _GROUP_COLORS = {  # (robot, human) RGBA
 class Scene(NamedTuple):
     """Static geometry of an HSR corridor scenario (all lengths in metres).
 
-    ``corridor``: ``(xmin, xmax, ymin, ymax)`` admissible rectangle of the base centre;
+    ``corridor``: ``(xmin, xmax, ymin, ymax)`` of the wall planes (the inner wall faces);
     ``goal``: ``(x, y)``; ``goal_tolerance``: radius of the goal region;
     ``robot_radius``: base footprint radius; ``human_radius``: human body radius;
     ``safe_distance``: ``R`` of the future-focused CBF ``h_ff = min D^2 - R^2``, centre to

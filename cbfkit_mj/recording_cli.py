@@ -1,4 +1,4 @@
-"""``cbfkit-mj view FILE.rrd`` and the ``--rerun FILE.rrd`` option of ``run`` / ``montecarlo``.
+"""``cbfkit-mj view FILE.rrd``: show a recording written by ``--rerun`` or ``cbfkit_mj.recording``.
 
 ``view`` opens the native Rerun viewer when a display is available; otherwise (or with
 ``--web``) it serves the web viewer and the recording over gRPC, both bound to ``127.0.0.1``
@@ -128,36 +128,3 @@ def register(subparsers: Any) -> None:
     p.add_argument("--print-command", action="store_true",
                    help="print the rerun command line instead of running it")
     p.set_defaults(func=_view)
-
-
-# ----------------------------------------------------------------------------------------------
-# --rerun FILE.rrd for `run` and `montecarlo` (wired in by cbfkit_mj.hsr.cli)
-# ----------------------------------------------------------------------------------------------
-
-
-def add_rerun_option(parser: argparse.ArgumentParser, *, monte_carlo: bool) -> None:
-    """Add ``--rerun FILE.rrd`` (and, for Monte Carlo, ``--rerun-worst N --rerun-sample N``)."""
-    parser.add_argument("--rerun", metavar="FILE.rrd", default=None,
-                        help="also write a Rerun recording (open it with `cbfkit-mj view`)")
-    if monte_carlo:
-        parser.add_argument("--rerun-worst", type=int, default=5, metavar="N",
-                            help="worst trials (smallest min distance) to record (default 5)")
-        parser.add_argument("--rerun-sample", type=int, default=5, metavar="N",
-                            help="random trials to record besides the worst (default 5)")
-
-
-def write_rerun(args: argparse.Namespace, result: Any, *, monte_carlo: bool) -> Path | None:
-    """Write ``args.rerun`` from ``result`` if the option was given; errors become UsageError."""
-    if not getattr(args, "rerun", None):
-        return None
-    from cbfkit_mj import recording
-
-    try:
-        if monte_carlo:
-            out = recording.record_monte_carlo(result, args.rerun, worst_k=args.rerun_worst,
-                                               sample=args.rerun_sample)
-            return out.path
-        recording.record_trial(result, 0, args.rerun)
-        return Path(args.rerun)
-    except ValueError as exc:
-        raise UsageError(f"--rerun: {exc}") from None

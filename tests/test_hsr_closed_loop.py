@@ -23,10 +23,10 @@ from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, run_monte_carlo, summarize
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
 # A short, dense version of the default scenario: the human crosses the robot's path between
-# 3 s and 6 s, the trial ends at 12 s (the goal is 2.2 m ahead).
+# 3 s and 6 s, the trial ends at 16 s (the goal is 2.2 m ahead: 10.5 s without the human).
 SHORT = replace(
     Scenario(),
-    simulation={"duration": 12.0},
+    simulation={"duration": 16.0},
     goal={"position": [2.2, 0.0]},
     human={"crossing_time": [3.0, 6.0], "speed": [0.3, 0.6]},
     montecarlo={"chunk_size": 8, "keep_worst": 2, "keep_sample": 2},
@@ -194,13 +194,19 @@ def test_cbf_qp_keeps_every_barrier_row_and_the_box():
     assert np.all(np.abs(u) <= lim + 1e-6)
     solved = status == 0
     assert solved.mean() > 0.8
-    for i in np.nonzero(solved)[0]:
-        xi = jnp.asarray(x[i])
+
+    def rows(xi, ui):
         f, g = dyn(xi)
-        for k, h in enumerate(funcs):
+        out = []
+        for h in funcs:
             grad = jax.grad(h, argnums=1)(0.0, xi)
-            lhs = float(grad @ f + grad @ g @ u[i])
-            assert lhs >= -alphas[k] * float(h(0.0, xi)) - 1e-4 * (1 + abs(lhs))
+            out.append(jnp.stack([grad @ f + grad @ g @ ui, h(0.0, xi)]))
+        return jnp.stack(out)
+
+    r = np.asarray(jax.jit(jax.vmap(rows))(jnp.asarray(x), jnp.asarray(u)))  # (n, nb, 2)
+    lhs, hval = r[..., 0], r[..., 1]
+    ok = lhs >= -alphas[None] * hval - 1e-4 * (1 + np.abs(lhs))
+    assert ok[solved].all()
     # where the nominal input already satisfies every row the QP returns it
     free = solved & np.all(np.abs(np.asarray(data["u_nom"])) < lim, axis=1)
     agree = np.all(np.abs(u - np.asarray(data["u_nom"])) < 1e-5, axis=1)

@@ -21,6 +21,12 @@
       <default class="hsr_collision">
         <geom group="3" density="0" rgba="0.8 0.2 0.2 0.3"/>
       </default>
+      <!-- wheel servo: torque = kv (target - speed), clipped to +-11.07 N m. Armature (motor and
+           gearbox inertia seen at the wheel) 0.03 kg m^2 keeps this servo stable under Euler
+           (kv dt / inertia < 2 even with a wheel off the floor, for dt <= 0.01 s) and lets kv be 5:
+           steady turning needs a differential torque to carry the yaw moment of the lateral force
+           on the CoM (0.11 m ahead of the axle), and kv = 5 holds the resulting yaw-rate deficit
+           near 1 % (kv = 2 with armature 0.01: 2.2 %). -->
       <default class="hsr_wheel">
         <joint type="hinge" axis="0 1 0" armature="0.03" damping="0" frictionloss="0"/>
         <velocity kv="5" ctrlrange="-20.8 20.8" forcerange="-11.07 11.07"

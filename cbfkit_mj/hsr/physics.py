@@ -55,7 +55,8 @@ class HSRModel:
     """A compiled HSR scene and the figures the backends need (static configuration, not a pytree).
 
     ``mj_model`` is the MuJoCo model (the C backend's; it also carries the base-human distance
-    sensor in ``"pair"`` mode), ``mjx_source`` the same scene without sensors, for ``mjx.put_model``.
+    sensor in ``"pair"`` mode), ``mjx_source`` the same scene without sensors, for
+    ``mjx.put_model``.
     ``rest_z`` [m] and ``rest_quat`` (4,) are the root body's height and tilt when settled on the
     floor (used by ``reset``). ``corridor = (xmin, xmax, ymin, ymax)`` [m] is where the walls are.
     """
@@ -298,6 +299,20 @@ def initial_qpos_qvel(
     qpos += [zeros] * (nq - 7)
     qvel = [v * xp.cos(th), v * xp.sin(th)] + [zeros] * 4 + [wheel, wheel] + [zeros] * (nv - 8)
     return xp.stack(qpos, axis=-1), xp.stack(qvel, axis=-1)
+
+
+def check_shapes(**arrays: Any) -> int:
+    """Check batched inputs by shape only (works on tracers): ``robot0``/``robot`` ``(B, 4)``,
+    any other name ``(B, 2)``, all with the same ``B``; returns ``B``."""
+    size = None
+    for name, value in arrays.items():
+        shape = tuple(np.shape(value))
+        width = 4 if name.startswith("robot") else 2
+        if len(shape) != 2 or shape[1] != width or (size is not None and shape[0] != size):
+            want = f"({'B' if size is None else size}, {width})"
+            raise ValueError(f"{name} must have shape {want}, got shape {shape}")
+        size = shape[0]
+    return int(size or 0)
 
 
 def check_batch(robot0: Any, human0: Any) -> tuple[np.ndarray, np.ndarray]:

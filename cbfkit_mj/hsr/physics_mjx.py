@@ -20,6 +20,7 @@ from cbfkit_mj.hsr.physics import (
     Backend,
     HSRModel,
     base_centre,
+    check_shapes,
     initial_qpos_qvel,
     robot_from_qpos_qvel,
 )
@@ -113,12 +114,23 @@ def make_mjx_backend(model: HSRModel) -> Backend:
     ``jit`` the functions are inlined.
     """
     env = mjx_env(model)
+    batched_reset = jax.jit(jax.vmap(env.reset))
+    batched_step = jax.jit(jax.vmap(env.step))
+
+    def reset(robot0: jax.Array, human0: jax.Array) -> MJXState:
+        check_shapes(robot0=robot0, human0=human0)
+        return batched_reset(robot0, human0)
+
+    def step(state: MJXState, wheel_targets: jax.Array, human_xy: jax.Array) -> MJXState:
+        check_shapes(wheel_targets=wheel_targets, human_xy=human_xy)
+        return batched_step(state, wheel_targets, human_xy)
+
     return Backend(
         name="mjx",
         model=model,
         dt=model.control_dt,
-        reset=jax.jit(jax.vmap(env.reset)),
-        step=jax.jit(jax.vmap(env.step)),
+        reset=reset,
+        step=step,
         observe=jax.jit(jax.vmap(env.observe)),
         human=jax.jit(jax.vmap(env.human)),
     )

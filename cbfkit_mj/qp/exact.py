@@ -27,7 +27,7 @@ Infeasible problems (no primal-feasible candidate) return the fallback, computed
 first the minimax violation ``t* = min_{u in box} max_i (G u - h)_i``, an LP in ``(u, t)`` whose
 optimum lies on a vertex, or, where the LP's feasible set contains lines, on a flat whose
 least-norm point is a candidate: all subsets of ``1..m+1`` rows holding a ``G`` row are solved;
-then the QP above with ``h + t*`` (plus a rounding margin), whose solution is the least-cost point
+then the QP above with ``h + t*`` (to the same tolerance), whose solution is the least-cost point
 among the least-violating ones. The result is clipped to the box, so it is always box-feasible.
 """
 
@@ -307,10 +307,7 @@ def _fallback(pr: _Problem, k: int, qp_subsets, lp_subsets, lb, ub) -> Array:
         return _clip(jnp.zeros_like(pr.q), lb, ub)
     u_lp, t, found = _minimax(pr, k, lp_subsets)
     t = jnp.where(found, t, 0.0)
-    G, h = pr.A[:k], pr.b[:k]
-    row_scale = jnp.abs(G) @ jnp.abs(u_lp) + jnp.abs(h) + jnp.abs(t)
-    margin = 4.0 * eps * jnp.max(row_scale)  # rounding margin so the least-violating set is found
-    b2 = pr.b.at[:k].add(t + margin)
+    b2 = pr.b.at[:k].add(t)
     u2, found2 = _select(_enumerate(pr, b2, qp_subsets))
     u = jnp.where(found2, u2, u_lp)
     u = jnp.where(found, u, jnp.zeros_like(u))

@@ -81,20 +81,29 @@ def register(subparsers: Any) -> None:
     s.set_defaults(func=_simrobot)
 
 
-def _load(args: argparse.Namespace) -> tuple[Any, Any]:
-    """(params, scenario) from the command line; errors -> UsageError."""
+def load_inputs(params_path: str | None = None, scenario_path: str | None = None
+                ) -> tuple[Any, Any]:
+    """``(params, scenario)`` as the commands load them: the params file (default
+    :class:`~cbfkit_mj.ros.params.BridgeParams`), the scenario from ``scenario_path``, else the
+    params' ``scenario``, else the shipped default; params resolved against the scenario.
+    Raises ``ValueError`` (``ScenarioError`` included)."""
     from cbfkit_mj._paths import DEFAULT_SCENARIO
-    from cbfkit_mj.cli import UsageError
     from cbfkit_mj.hsr.scenario import Scenario, load_scenario
     from cbfkit_mj.ros.params import BridgeParams, load_params, resolve
 
+    params = load_params(params_path) if params_path else BridgeParams()
+    path = scenario_path or params.scenario or None
+    if path is None and DEFAULT_SCENARIO.is_file():
+        path = str(DEFAULT_SCENARIO)
+    scenario = load_scenario(path) if path else Scenario()
+    return resolve(params, scenario), scenario
+
+
+def _load(args: argparse.Namespace) -> tuple[Any, Any]:
+    from cbfkit_mj.cli import UsageError
+
     try:
-        params = load_params(args.params) if args.params else BridgeParams()
-        path = args.scenario or params.scenario or None
-        if path is None and DEFAULT_SCENARIO.is_file():
-            path = str(DEFAULT_SCENARIO)
-        scenario = load_scenario(path) if path else Scenario()
-        return resolve(params, scenario), scenario
+        return load_inputs(args.params, args.scenario)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
@@ -169,3 +178,27 @@ def _simrobot(args: argparse.Namespace) -> int:
     if args.out:
         write_summary(args.out, summary)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cbfkit_mj.ros.cli {bridge,simrobot} ...``: the two ROS commands alone (the
+    same as ``cbfkit-mj bridge`` / ``cbfkit-mj simrobot``)."""
+    from cbfkit_mj.cli import UsageError
+
+    parser = argparse.ArgumentParser(prog="cbfkit-mj")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"cbfkit-mj: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cbfkit-mj: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
