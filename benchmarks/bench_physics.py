@@ -1,8 +1,9 @@
 """Benchmark of the HSR physics layer alone (issue 4, part 2): env-steps/s of both backends.
 
 Work: the default HSR scene (``build_model()``: timestep 0.005 s, 4 physics steps per control
-step), every robot driving a steady arc with constant wheel targets, the mocap human walking a
-straight line (its pose set before every physics step). No controller.
+step; ``--timestep`` / ``--substeps`` change them) in a corridor too wide to reach, every robot
+driving a steady arc with constant wheel targets, the mocap human walking a straight line (its
+pose set before every physics step). No controller.
 
 - ``mujoco``: ``Backend.step`` in a Python loop, one ``mujoco.batch.Batch`` rollout per control
   step on ``--nthread`` threads (0: all CPUs).
@@ -10,9 +11,10 @@ straight line (its pose set before every physics step). No controller.
   (what a fused closed loop runs); its compile time is reported separately.
 
 An *env-step* is one control step of one environment (``n_substeps`` physics steps); the JSON
-also gives physics steps/s. Each configuration is timed for ``--pair`` (the base-human contact
-pair, the default) and ``--distance`` (no pair: centre-distance test) scenes; ``ratio_to_mujoco``
-divides by the MuJoCo figure of the same batch and scene measured in the same run.
+also gives physics steps/s. Scenes (``--scenes``): ``pair`` (the default model: base-human contact
+pair and four wall pairs), ``distance`` (no base-human pair: centre-distance test), ``lean``
+(``distance`` without the wall pairs: floor contacts only). ``ratio_to_mujoco`` divides by the
+MuJoCo figure of the same batch and scene measured in the same run.
 
 Writes ``benchmarks/results/physics.json``. Run on CPU: ``JAX_PLATFORMS=cpu python
 benchmarks/bench_physics.py``; on a GPU: ``python benchmarks/bench_physics.py --backends mjx
@@ -31,6 +33,11 @@ from pathlib import Path
 import numpy as np
 
 OUT = Path(__file__).resolve().parent / "results" / "physics.json"
+SCENES = {  # build_model options of each scene
+    "pair": dict(human_contact="pair"),  # the default: physical base-human pair + 4 wall pairs
+    "distance": dict(human_contact="distance"),  # centre-distance test, 4 wall pairs
+    "lean": dict(human_contact="distance", walls=False),  # floor contacts only
+}
 
 
 def _inputs(b: int, steps: int, dt: float):
@@ -108,11 +115,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backends", nargs="+", default=["mujoco", "mjx"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 64, 1024])
     parser.add_argument("--scenes", nargs="+", default=["pair", "distance"],
-                        choices=["pair", "distance"])
+                        choices=list(SCENES))
     parser.add_argument("--env-steps", type=int, default=100_000,
                         help="target env-steps per measurement (50 to 2000 control steps)")
     parser.add_argument("--scan", type=int, default=50, help="MJX control steps per call")
     parser.add_argument("--nthread", type=int, default=0)
+    parser.add_argument("--timestep", type=float, default=0.005)
+    parser.add_argument("--substeps", type=int, default=4)
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
 
@@ -127,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
                    loadavg_start=list(os.getloadavg()))
     rows = []
     for scene in args.scenes:
-        model = P.build_model(human_contact=scene)
+        # a corridor wide enough that no robot reaches a wall during the run
+        model = P.build_model(corridor=(-100.0, 100.0, -100.0, 100.0), timestep=args.timestep,
+                              n_substeps=args.substeps, **SCENES[scene])
         for b in args.batches:
             for name in args.backends:
                 steps = int(np.clip(args.env_steps // b, 50, 2000))
@@ -151,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     machine["loadavg_end"] = list(os.getloadavg())
     result = dict(
         benchmark="physics",
-        work="HSR scene (timestep 0.005 s, 4 physics steps per control step), steady arcs, "
-             "mocap human walking; physics only, no controller",
+        work=f"HSR scene (timestep {args.timestep} s, {args.substeps} physics steps per control "
+             "step), steady arcs, mocap human walking; physics only, no controller",
         env_step="one control step of one environment",
         nthread_mujoco=args.nthread,
         machine=machine,

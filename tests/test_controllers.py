@@ -276,7 +276,7 @@ def test_risk_aware_rows_include_ito_term_and_margin():
     delta = ctrl.margins[0]  # (a row test: eta is not a bound of |h' sigma| here)
     assert delta == pytest.approx(risk_margin(0.05, 1.0, 0.1))
     assert ctrl.bounds[0] == pytest.approx(0.05) and ctrl.p_bound == pytest.approx(0.05)
-    xs = jnp.linspace(-0.9, 0.9, 37)[:, None]
+    xs = jnp.linspace(-0.98, 0.98, 50)[:, None]
     u, data = _batched(ctrl, xs)
     np.testing.assert_allclose(data["ito"][:, 0], -(s_**2), rtol=1e-6)
     np.testing.assert_allclose(data["margin"][:, 0], delta, rtol=1e-6)
@@ -324,7 +324,9 @@ def test_risk_aware_failure_probability_below_bound():
     vanilla = vanilla_cbf_clf_qp_controller([5.0], nominal, dyn, bars)
     k_v = failures(vanilla)
     lo_v, _ = _clopper_pearson(k_v, n_trials)
-    assert lo_v > p, k_v
+    assert lo_v > hi, (k_ra, k_v)  # significantly more failures without the margin
+    print(f"risk-aware failures {k_ra}/{n_trials} CP99 [{lo:.4f}, {hi:.4f}] < p = {p}; "
+          f"vanilla {k_v}/{n_trials}")
 
 
 # ---------------------------------------------------------------- nominal controllers

@@ -261,20 +261,23 @@ def test_unicycle_cbf_is_safe_where_the_nominal_collides():
 
 
 def test_same_keys_same_trials_in_any_batch():
-    keys = trial_keys(5, 8)
+    keys = trial_keys(0, 8)
     a = simulate(SHORT, keys, "unicycle", "cbf")
-    b = simulate(SHORT, keys, "unicycle", "cbf")  # cached program, same answer
+    b = simulate(SHORT, keys, "unicycle", "cbf")  # the cached program, the same answer
     for name in METRIC_NAMES:
         np.testing.assert_array_equal(getattr(a.metrics, name), getattr(b.metrics, name))
-    c = simulate(SHORT, keys[:4], "unicycle", "cbf", record=False)
-    np.testing.assert_allclose(c.metrics.min_distance, a.metrics.min_distance[:4], atol=1e-5)
-    assert c.record is None
+    full = simulate(SHORT, keys, "unicycle", "nominal")
+    half = simulate(SHORT, keys[4:], "unicycle", "nominal", record=False)
+    assert half.record is None
+    np.testing.assert_allclose(half.metrics.min_distance, full.metrics.min_distance[4:],
+                               atol=1e-5)
+    np.testing.assert_array_equal(half.metrics.collision, full.metrics.collision[4:])
 
 
 def test_segments_do_not_change_the_result():
     n = SHORT.simulation.num_steps
-    assert n % segment_length(n) == 0
-    keys = trial_keys(1, 8)
+    assert n % segment_length(n) == 0 and segment_length(n) < n
+    keys = trial_keys(0, 8)
     a = simulate(SHORT, keys, "unicycle", "nominal")
     b = simulate(SHORT, keys, "unicycle", "nominal", segment_steps=n)
     np.testing.assert_allclose(a.record.robot, b.record.robot, atol=1e-6)
@@ -283,41 +286,45 @@ def test_segments_do_not_change_the_result():
 
 
 def test_monte_carlo_reduces_chunks_and_keeps_the_worst():
-    res = run_monte_carlo(SHORT, 12, seed=3, backend="unicycle", controller="nominal")
+    res = run_monte_carlo(SHORT, 12, seed=0, backend="unicycle", controller="nominal")
     assert res.trials == 12 and res.collision.shape == (12,)
+    assert len(res.chunk_wall_s) == 2  # chunks of 8, the last one padded
     tr = res.trajectories
     worst = np.argsort(res.min_distance, kind="stable")[:2]
     assert set(worst) | {0, 1} == set(tr.trial_index.tolist())
     for k, i in enumerate(tr.trial_index):
         assert tr.distance[k].min() == pytest.approx(res.min_distance[i], abs=1e-6)
-    one = run_monte_carlo(SHORT, 12, seed=3, backend="unicycle", controller="nominal",
-                          chunk_size=12)
-    np.testing.assert_allclose(one.min_distance, res.min_distance, atol=1e-5)
+    small = run_monte_carlo(SHORT, 12, seed=0, backend="unicycle", controller="nominal",
+                            chunk_size=4)
+    np.testing.assert_allclose(small.min_distance, res.min_distance, atol=1e-5)
+    np.testing.assert_array_equal(small.collision, res.collision)
     s = summarize(res)
     assert s["trials"] == 12 and s["collisions"] == int(res.collision.sum())
     assert s["collision_rate"] == pytest.approx(res.collision.mean())
-    off = run_monte_carlo(SHORT, 2, seed=3, backend="unicycle", controller="nominal",
-                          first_trial=5, chunk_size=8)
-    np.testing.assert_allclose(off.min_distance, res.min_distance[5:7], atol=1e-5)
-    assert off.trajectories.trial_index.tolist() == [5, 6]
+    off = run_monte_carlo(SHORT, 4, seed=0, backend="unicycle", controller="nominal",
+                          first_trial=5, chunk_size=4)
+    np.testing.assert_allclose(off.min_distance, res.min_distance[5:9], atol=1e-5)
+    assert off.trajectories.trial_index.tolist()[:2] == [5, 6]
 
 
 def test_mujoco_backend_tracks_the_unicycle_model_and_is_safe():
-    short = replace(SHORT, simulation={"duration": 8.0})
-    keys = trial_keys(2, 4)
-    uni = simulate(short, keys, "unicycle", "cbf")
-    muj = simulate(short, keys, "mujoco", "cbf", nthread=1)
-    assert not muj.metrics.collision.any()
-    # same controller on the wheeled MuJoCo base: same path up to the wheel servo's lag
-    gap = np.linalg.norm(muj.record.robot[..., :2] - uni.record.robot[..., :2], axis=-1)
-    assert gap.max() < 0.05
+    keys = trial_keys(0, 8)
+    uni = simulate(SHORT, keys, "unicycle", "cbf")
+    muj = simulate(SHORT, keys, "mujoco", "cbf", nthread=1)
+    assert not muj.metrics.collision.any() and not muj.metrics.contact.any()
+    assert muj.metrics.goal_reached.all()
     np.testing.assert_allclose(muj.record.robot[:, 0], uni.record.robot[:, 0], atol=1e-6)
+    # same controller on the wheeled MuJoCo base: the same paths up to the wheel servo's lag
+    # until the first encounter with the human (where small differences may change decisions)
+    k = int(3.0 / SHORT.simulation.dt)
+    gap = np.linalg.norm(muj.record.robot[:, :k, :2] - uni.record.robot[:, :k, :2], axis=-1)
+    assert gap.max() < 0.02
 
 
 @pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SKIP_MJX") == "1", reason="MJX compile skipped")
 def test_mjx_backend_agrees_with_mujoco():
     short = replace(SHORT, simulation={"duration": 1.0})
-    keys = trial_keys(4, 2)
+    keys = trial_keys(0, 2)
     mjx_run = simulate(short, keys, "mjx", "nominal")
     muj = simulate(short, keys, "mujoco", "nominal", nthread=1)
     np.testing.assert_allclose(mjx_run.record.robot[..., :2], muj.record.robot[..., :2],

@@ -62,7 +62,7 @@ def _trials(dt: float, steps: int):
     # where the robot's centre was (it pushes the robot 0.465 m back)
     robot0.append([0.0, 0.0, 0.0, 0.0])
     wheels.append([0.0, 0.0])
-    walk_x = np.maximum(centre[0] + 1.2 - HUMAN_SPEED * t, centre[0])
+    walk_x = np.maximum(centre[0] + 1.203 - HUMAN_SPEED * t, centre[0])
     paths.append(np.stack([walk_x, np.zeros(steps)], axis=-1))
     labels.append("walk_into")
     human0 = np.stack([p[0] for p in paths])  # start where the first step's target is
@@ -329,6 +329,24 @@ def test_distance_mode_uses_the_centre_test_and_the_human_is_a_ghost():
     np.testing.assert_array_equal(contact, [True, False, True])
     assert np.abs(robot[:, :2]).max() < 1e-3  # not pushed
     np.testing.assert_allclose(P.centre_distance(robot, human), dists, atol=1e-3)
+
+
+def test_reset_with_speed_starts_rolling(model):
+    # a robot reset at v keeps v when its wheels are commanded to v / r: no start-up jerk
+    b = P.make_backend("mujoco", model, nthread=1)
+    robot0 = np.array([[0.0, 0.0, 0.2, 0.7], [1.0, 0.5, -0.1, -2.0]])
+    s = b.reset(robot0, np.full((2, 2), 5.0))
+    w = np.asarray(P.unicycle_to_wheels(robot0[:, 2], np.zeros(2)))
+    speeds = []
+    for _ in range(int(0.5 / b.dt)):
+        s = b.step(s, w, np.full((2, 2), 5.0))
+        speeds.append(b.observe(s)[0][:, 2])
+    np.testing.assert_allclose(np.array(speeds), np.broadcast_to(robot0[:, 2], (len(speeds), 2)),
+                               rtol=0.01)
+    robot, _ = b.observe(s)
+    travelled = robot[:, :2] - robot0[:, :2]
+    expected = 0.5 * robot0[:, 2:3] * np.stack([np.cos(robot0[:, 3]), np.sin(robot0[:, 3])], -1)
+    np.testing.assert_allclose(travelled, expected, atol=1.5e-3)
 
 
 def test_mujoco_state_is_a_value(model):

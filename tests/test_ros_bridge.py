@@ -10,6 +10,8 @@ participant in this process (no rclpy here).
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 import json
 import os
 import re
@@ -24,7 +26,8 @@ import numpy as np
 import pytest
 
 pytest.importorskip("cyclonedds")
-pytest.importorskip("rclpy")
+if importlib.util.find_spec("rclpy") is None:  # not imported here: rclpy runs in subprocesses
+    pytest.skip("rclpy is not installed (the ros extra)", allow_module_level=True)
 
 from cbfkit_mj.ros import core  # noqa: E402
 from cbfkit_mj.ros.core import PlanarTransform  # noqa: E402
@@ -120,6 +123,7 @@ def test_bridged_closed_loop_has_no_collision(tmp_path, ros_env, bridge, robot):
 SCENE = np.array([1.0, 0.0, 0.15, 0.1, 2.4, 0.25, 0.0, 0.0])  # x8: the human stands ahead
 WORLD_TO_ODOM = (0.7, -0.4, 0.6)
 HUMAN_TIMEOUT = 0.4
+REMAP = "/mocap/person_1/pose"
 
 
 def closed_form(scenario, x8: np.ndarray, dt: float) -> tuple[float, float]:
@@ -216,10 +220,13 @@ def test_fixed_scene_closed_form_best_effort_pose_and_watchdog(tmp_path, ros_env
 
     params, scenario = load_inputs(str(params_file))
     assert params.rate_hz == 20.0 and params.trigger == "timer"  # the defaults
+    # ROS remapping reaches the node: the probe publishes the human on the remapped name
     bridge = start(["bridge", "--transport", "rclpy", "--network", "loopback", "--params",
-                    str(params_file)], ros_env, tmp_path / "bridge.log")
+                    str(params_file), "--ros-args", "-r", f"{params.topics.human_pose}:={REMAP}"],
+                   ros_env, tmp_path / "bridge.log")
     v_cf, w_cf = closed_form(scenario, SCENE, params.dt)  # while the bridge starts
-    probe = Probe(params)
+    probe = Probe(dataclasses.replace(
+        params, topics=dataclasses.replace(params.topics, human_pose=REMAP)))
     try:
         def ok_for_a_while() -> bool:
             oks = [s for _, s in probe.status if s.split()[0] == core.OK]

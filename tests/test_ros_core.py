@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
 from types import SimpleNamespace as NS
 
@@ -59,9 +60,12 @@ def params(**kw) -> BridgeParams:
 
 
 def test_core_imports_no_ros():
-    assert "rclpy" not in sys.modules or "cbfkit_mj.ros.rclpy_node" in sys.modules
-    src = open(core.__file__).read()
-    assert "import rclpy" not in src and "import cyclonedds" not in src
+    code = ("import sys, cbfkit_mj.ros, cbfkit_mj.ros.core, cbfkit_mj.ros.params, "
+            "cbfkit_mj.ros.cli; bad = [m for m in sys.modules if m.split('.')[0] in "
+            "('rclpy', 'cyclonedds', 'jax', 'mujoco')]; print(bad); assert not bad")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 # --- messages -> numbers ------------------------------------------------------------------------

@@ -8,6 +8,7 @@ alignment padding (Fast DDS leaves padding uninitialised, see NOTES.md).
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import subprocess
 import sys
@@ -218,7 +219,8 @@ def sample_messages() -> list[tuple[str, object]]:
 
 
 def test_rclpy_bytes_equal_the_mirrors_outside_padding():
-    pytest.importorskip("rclpy")
+    if importlib.util.find_spec("rclpy") is None:  # rclpy itself runs in the subprocess only
+        pytest.skip("rclpy is not installed (the ros extra)")
     samples = sample_messages()
     spec = json.dumps([(t, dataclasses.asdict(m)) for t, m in samples])
     proc = subprocess.run([sys.executable, "-c", RCLPY_SCRIPT], input=spec, text=True,
@@ -236,3 +238,22 @@ def test_rclpy_bytes_equal_the_mirrors_outside_padding():
         a, b = np.frombuffer(ours, np.uint8), np.frombuffer(theirs[:len(ours)], np.uint8)
         assert np.array_equal(a[mask], b[mask]), type_name
         assert dds.MESSAGE_TYPES[type_name].deserialize(theirs) == msg
+
+
+def test_shipped_network_configs_stay_on_loopback():
+    import xml.etree.ElementTree as ET
+    from importlib import resources
+
+    data = resources.files("cbfkit_mj") / "data"
+    cyc = ET.parse(str(data / "cyclonedds_lo.xml")).getroot()
+    ns = {"c": "https://cdds.io/config"}
+    general = cyc.find("c:Domain/c:General", ns)
+    assert [i.get("name") for i in general.findall("c:Interfaces/c:NetworkInterface", ns)] == ["lo"]
+    assert general.find("c:AllowMulticast", ns).text == "false"
+    assert [p.get("address") for p in cyc.findall("c:Domain/c:Discovery/c:Peers/c:Peer", ns)] == [
+        "127.0.0.1"]
+    fast = ET.parse(str(data / "fastdds_lo.xml")).getroot()
+    fns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    assert [a.text for a in fast.iter(f"{{{fns['f']}}}address")] == ["127.0.0.1"]
+    assert fast.find(".//f:useBuiltinTransports", fns).text == "false"
+    assert dds.shipped_cyclone_config().endswith("cyclonedds_lo.xml")

@@ -12,7 +12,10 @@
 <mujoco model="hsr_scene">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.005" integrator="Euler" solver="Newton" cone="pyramidal" jacobian="dense"
-          iterations="8" ls_iterations="8" tolerance="1e-8"/>
+          iterations="8" ls_iterations="8" tolerance="1e-8">
+    <!-- one small kinematic tree: constraint islands only cost time -->
+    <flag island="disable"/>
+  </option>
   <size memory="1M"/>
   <statistic center="2 0 0.5" extent="4"/>
 

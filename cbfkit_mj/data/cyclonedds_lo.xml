@@ -6,8 +6,12 @@
     Fast DDS (rclpy) peer kept on localhost by ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
   - Multicast off: discovery is unicast to 127.0.0.1, probing the well-known participant ports
     (participant indices 0..MaxAutoParticipantIndex), which is also where Fast DDS listens.
-  Use it with  CYCLONEDDS_URI=file:///path/to/cyclonedds_lo.xml  (the bridge sets it itself when
-  the variable is unset).
+    (At start-up Cyclone still sends one 16-byte multicast probe with TTL 0 out of lo.)
+  - A Fast DDS peer is met only if it announces a 127.0.0.1 locator: run it with
+    FASTRTPS_DEFAULT_PROFILES_FILE=cbfkit_mj/data/fastdds_lo.xml (ROS_AUTOMATIC_DISCOVERY_RANGE=
+    LOCALHOST alone makes Fast DDS announce the external address, unreachable from lo).
+  Use it with  CYCLONEDDS_URI=file:///path/to/cyclonedds_lo.xml  (the DDS transport sets it
+  itself when the variable is unset).
 -->
 <CycloneDDS xmlns="https://cdds.io/config"
             xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"

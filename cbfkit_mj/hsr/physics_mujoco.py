@@ -67,8 +67,9 @@ def state_slices(m: mujoco.MjModel) -> dict[str, slice]:
 def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
     """The MuJoCo C :class:`~cbfkit_mj.hsr.physics.Backend` on ``model``.
 
-    ``nthread``: threads of each ``mujoco.batch.Batch`` (default 0: all CPUs; 1 runs on the
-    calling thread's pool of one).
+    ``nthread``: threads of each ``mujoco.batch.Batch``, the calling thread included (default 0:
+    all CPUs; 1: the calling thread only). Raises :class:`PhysicsError` from ``step`` when the
+    engine warns (a diverging state or a full constraint buffer) in any simulation.
     """
     if nthread is None:
         nthread = 0

@@ -9,26 +9,30 @@ and satisfies the KKT conditions with multipliers supported on a *linearly indep
 unique minimiser of the cost subject to ``A_S u = b_S``. Every subset of ``0..m`` rows (fixed at
 trace time; sets holding both bounds of one coordinate are skipped) is solved in closed form:
 
-- ``|S| = 0``: ``u = -P^{-1} q``;
-- ``|S| = 1``: ``u = u0 - P^{-1}a (a'u0 - b) / (a'P^{-1}a)``, ``nu = (a'u0 - b) / (a'P^{-1}a)``;
+- ``|S| = 0``: ``u = u0 = -P^{-1} q``;
+- ``|S| = 1``: ``u = u0 - P^{-1}a (a'u0 - b) / (a'P^{-1}a)``, multiplier
+  ``nu = (a'u0 - b) / (a'P^{-1}a)``, plus one step of iterative refinement;
 - ``|S| = 2, m = 3``: the line ``A_S u = b_S`` has direction ``d = a1 x a2``; ``u`` is its
   point of least cost, multipliers by the dual basis ``(a2 x d, d x a1) / |d|^2``;
 - ``|S| = m``: the vertex ``u = A_S^{-1} b_S`` (adjugate), ``nu = -A_S^{-T}(P u + q)``.
 
 A subset whose system is singular (duplicate, parallel or zero rows, an infinite bound) is marked
-invalid by a guard relative to the rows' scale, never divided by zero. Each candidate is checked
-for primal feasibility ``a_i'u - b_i <= 32 eps (|a_i|(|u| + |u0|) + |b_i|)`` (``eps`` of the dtype) and dual
-feasibility ``nu >= -64 eps (scale)``; the answer is the cheapest candidate that passes both (all
-such candidates are the same point up to rounding), or, should rounding reject every one of them,
-the cheapest primal-feasible one. No loops, no iteration cap: the work is fixed at trace time and
-``vmap`` costs every problem the same.
+invalid by a guard relative to the rows' scale (``|det| <= 4 eps`` times the product of the row
+norms), never divided by zero. Each candidate is checked for primal feasibility
+``a_i'u - b_i <= 32 eps (|a_i|(|u| + |u0|) + |b_i|)`` (``eps`` of the dtype) and dual feasibility
+``nu_j |a_j| >= -64 eps (|P||u| + |q|)``; the answer is the cheapest candidate passing both (all
+such candidates are the same point up to rounding; preferring them avoids comparing costs that
+differ only by rounding), or, should rounding reject every one, the cheapest primal-feasible one.
 
-Infeasible problems (no primal-feasible candidate) return the fallback, computed the same way:
-first the minimax violation ``t* = min_{u in box} max_i (G u - h)_i``, an LP in ``(u, t)`` whose
-optimum lies on a vertex, or, where the LP's feasible set contains lines, on a flat whose
-least-norm point is a candidate: all subsets of ``1..m+1`` rows holding a ``G`` row are solved;
-then the QP above with ``h + t*`` (to the same tolerance), whose solution is the least-cost point
-among the least-violating ones. The result is clipped to the box, so it is always box-feasible.
+Infeasibility and the fallback come from one LP solved the same way, before the QP:
+``t* = min t  s.t.  G u - t <= h,  box,  t >= 0`` in ``x = (u, t)``. Its optimum lies on a
+minimal face: a vertex, or, where the feasible set holds lines (missing bounds, rank-deficient
+``G``), a flat whose least-norm point is feasible; all subsets of ``1..m+1`` rows holding a ``G``
+row or ``t >= 0`` are solved. ``t* = 0`` (exactly, from the ``t >= 0`` row) iff the QP is feasible;
+otherwise the QP above is solved with ``h + t*``, which gives the least-cost point among the
+least-violating ones: the fallback. The result is clipped to the box (so it is always
+box-feasible). No loops, no iteration cap: the work is fixed at trace time (``m = 2`` with
+``k = 5`` rows and a box: 44 QP and 149 LP candidates) and ``vmap`` costs every problem the same.
 """
 
 from __future__ import annotations
@@ -37,7 +41,6 @@ import functools
 import itertools
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -53,24 +56,30 @@ TOL_SINGULAR = 4.0  # a system is singular when |det| <= TOL_SINGULAR * eps * Ha
 # --------------------------------------------------------------------------- static structure
 @functools.lru_cache(maxsize=256)
 def _subsets(n_rows: int, size: int, pairs: tuple[tuple[int, int], ...],
-             need_below: int) -> np.ndarray:
-    """All ``size``-subsets of ``range(n_rows)`` with no pair from ``pairs`` and (if
-    ``need_below > 0``) at least one index ``< need_below``; shape ``(C, size)`` int32."""
+             required: tuple[int, ...] | None) -> np.ndarray:
+    """All ``size``-subsets of ``range(n_rows)`` holding no pair from ``pairs`` and (unless
+    ``required`` is None) at least one index from ``required``; shape ``(C, size)`` int32."""
     out = []
+    need = None if required is None else set(required)
     for comb in itertools.combinations(range(n_rows), size):
         s = set(comb)
         if any(i in s and j in s for i, j in pairs):
             continue
-        if need_below > 0 and min(comb) >= need_below:
+        if need is not None and not s & need:
             continue
         out.append(comb)
     return np.asarray(out, dtype=np.int32).reshape(len(out), size)
 
 
 def candidate_count(m: int, k: int, has_lb: bool = True, has_ub: bool = True) -> int:
-    """Number of candidate active sets the exact solver examines for ``m`` inputs, ``k`` rows."""
+    """Number of candidate sets (QP active sets plus minimax-LP vertices and flats) the exact
+    solver examines for ``m`` inputs and ``k`` rows: its ``iterations``, fixed at trace time."""
     n_rows, pairs = _layout(m, k, has_lb, has_ub)
-    return sum(len(_subsets(n_rows, s, pairs, 0)) for s in range(m + 1))
+    n_qp = sum(len(_subsets(n_rows, s, pairs, None)) for s in range(m + 1))
+    if k == 0:
+        return n_qp
+    required = (*range(k), n_rows)
+    return n_qp + sum(len(_subsets(n_rows + 1, s, pairs, required)) for s in range(1, m + 2))
 
 
 def _layout(m: int, k: int, has_lb: bool, has_ub: bool):
@@ -261,17 +270,24 @@ def _select(c: _Candidates) -> tuple[Array, Array]:
 
 
 def _minimax(pr: _Problem, k: int, subsets: tuple[np.ndarray, ...]) -> tuple[Array, Array, Array]:
-    """Solve the LP ``min t  s.t.  G u - t <= h, box`` by enumerating vertices and flats.
+    """Solve the LP ``min t  s.t.  G u - t <= h,  box,  t >= 0`` by enumeration.
 
-    Returns ``u (m,)``, ``t ()`` and ``found ()`` (False only if the box is empty).
+    In ``x = (u, t)`` the rows are ``[G, -1]``, the box rows ``[+-I, 0]`` and ``[0, -1]``. The
+    LP is bounded (``t >= 0``); its optimum lies on a minimal face, an affine flat fixed by at most
+    ``m + 1`` independent active rows, one of them a ``G`` row or ``t >= 0``. Each subset in
+    ``subsets`` gives the vertex (``m + 1`` rows) or the least-norm point of its flat; the least
+    ``t`` over the feasible ones is the optimum. Returns ``u (m,)``, ``t ()`` (exactly 0 where the
+    QP is feasible) and a rounding scale ``()`` of the ``G`` rows at that point; ``t = +inf``
+    only if the box is empty.
     """
     m = pr.P.shape[0]
     dtype = pr.P.dtype
     eps = jnp.finfo(dtype).eps
     N = pr.A.shape[0]
     tcol = jnp.concatenate([-jnp.ones((k,), dtype), jnp.zeros((N - k,), dtype)])
-    Ae = jnp.concatenate([pr.A, tcol[:, None]], axis=1)  # (N, m+1)
-    b = pr.b
+    Ae = jnp.concatenate([pr.A, tcol[:, None]], axis=1)
+    Ae = jnp.concatenate([Ae, jnp.zeros((1, m + 1), dtype).at[0, m].set(-1.0)], axis=0)
+    b = jnp.concatenate([pr.b, jnp.zeros((1,), dtype)])
     absAe, absb = jnp.abs(Ae), jnp.abs(b)
     xs, feas = [], []
     for idx in subsets:
@@ -286,6 +302,8 @@ def _minimax(pr: _Problem, k: int, subsets: tuple[np.ndarray, ...]) -> tuple[Arr
             gram = jnp.einsum("cik,cjk->cij", A_S, A_S)
             y, ok = _solve_small(gram, b_S)
             x = jnp.einsum("cik,ci->ck", A_S, y)
+        t_row = np.any(idx == N, axis=1)  # static: t = 0 exactly on these
+        x = x.at[:, m].set(jnp.where(t_row, 0.0, x[:, m]))
         ok = ok & finite & jnp.all(jnp.isfinite(x), axis=-1)
         x = jnp.where(ok[:, None], x, 0.0)
         viol = x @ Ae.T - b
@@ -294,24 +312,10 @@ def _minimax(pr: _Problem, k: int, subsets: tuple[np.ndarray, ...]) -> tuple[Arr
         feas.append(ok & jnp.all(viol <= TOL_PRIMAL * eps * scale, axis=-1))
     x = jnp.concatenate(xs, 0)
     feas = jnp.concatenate(feas)
-    key = jnp.where(feas, x[:, m], jnp.inf)
-    i = jnp.argmin(key)
-    return x[i, :m], x[i, m], jnp.any(feas)
-
-
-def _fallback(pr: _Problem, k: int, qp_subsets, lp_subsets, lb, ub) -> Array:
-    """Least-violating box-feasible point, ties broken by cost (see the module docstring)."""
-    dtype = pr.P.dtype
-    eps = jnp.finfo(dtype).eps
-    if k == 0 or not lp_subsets:
-        return _clip(jnp.zeros_like(pr.q), lb, ub)
-    u_lp, t, found = _minimax(pr, k, lp_subsets)
-    t = jnp.where(found, t, 0.0)
-    b2 = pr.b.at[:k].add(t)
-    u2, found2 = _select(_enumerate(pr, b2, qp_subsets))
-    u = jnp.where(found2, u2, u_lp)
-    u = jnp.where(found, u, jnp.zeros_like(u))
-    return _clip(u, lb, ub)
+    i = jnp.argmin(jnp.where(feas, x[:, m], jnp.inf))
+    u, t = x[i, :m], jnp.where(jnp.any(feas), x[i, m], jnp.inf)
+    g_scale = jnp.max(jnp.abs(pr.A[:k]) @ jnp.abs(u) + jnp.abs(pr.b[:k]))
+    return u, t, g_scale
 
 
 def _clip(u: Array, lb: Array | None, ub: Array | None) -> Array:
@@ -342,19 +346,39 @@ def _setup(P, q, G, h, lb, ub):
         rhs.append(-lb)
     pr = _Problem(Ps, q, Pinv, u0, jnp.concatenate(rows, 0), jnp.concatenate(rhs, 0))
     n_rows, pairs = _layout(m, k, lb is not None, ub is not None)
-    qp_subsets = tuple(s for s in (_subsets(n_rows, size, pairs, 0) for size in range(m + 1))
+    qp_subsets = tuple(s for s in (_subsets(n_rows, size, pairs, None) for size in range(m + 1))
                        if len(s))
-    lp_subsets = tuple(s for s in (_subsets(n_rows, size, pairs, k) for size in range(1, m + 2))
-                       if len(s))
+    required = (*range(k), n_rows)  # a G row or the row t >= 0
+    lp_subsets = () if k == 0 else tuple(
+        s for s in (_subsets(n_rows + 1, size, pairs, required) for size in range(1, m + 2))
+        if len(s))
     return pr, qp_subsets, lp_subsets
+
+
+def _solve(P, q, G, h, lb, ub) -> tuple[Array, Array, int]:
+    """``(u, infeasible, n_candidates)``; ``u`` is the QP solution or the fallback, clipped."""
+    k = G.shape[0]
+    pr, qp_subsets, lp_subsets = _setup(P, q, G, h, lb, ub)
+    n = sum(len(s) for s in qp_subsets) + sum(len(s) for s in lp_subsets)
+    if k == 0:  # box only: always feasible (for lb <= ub)
+        u, found = _select(_enumerate(pr, pr.b, qp_subsets))
+        u = jnp.where(found, u, jnp.zeros_like(u))
+        return _clip(u, lb, ub), jnp.logical_not(found), n
+    eps = jnp.finfo(P.dtype).eps
+    u_lp, t, g_scale = _minimax(pr, k, lp_subsets)
+    infeasible = t > TOL_PRIMAL * eps * g_scale
+    shift = jnp.where(infeasible & jnp.isfinite(t), t, 0.0)
+    u, found = _select(_enumerate(pr, pr.b.at[:k].add(shift), qp_subsets))
+    u = jnp.where(found, u, u_lp)  # only if rounding rejected every candidate
+    u = jnp.where(jnp.isfinite(t), u, jnp.zeros_like(u))  # empty box: no valid point at all
+    return _clip(u, lb, ub), infeasible | jnp.logical_not(jnp.isfinite(t)), n
 
 
 def least_violation(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
                     ub: Array | None = None) -> Array:
-    """The fallback alone: the box-feasible ``u (m,)`` minimising ``max_i (G u - h)_i``, ties
-    broken by the cost ``1/2 u'Pu + q'u``; ``m <= 3``. For ``k = 0`` rows, ``clip(0, lb, ub)``."""
-    pr, qp_subsets, lp_subsets = _setup(P, q, G, h, lb, ub)
-    return _fallback(pr, G.shape[0], qp_subsets, lp_subsets, lb, ub)
+    """The fallback: the box-feasible ``u (m,)`` minimising ``max_i (G u - h)_i``, ties broken by
+    the cost ``1/2 u'Pu + q'u``; ``m <= 3``. Equals the QP solution where the QP is feasible."""
+    return _solve(P, q, G, h, lb, ub)[0]
 
 
 def solve_exact(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
@@ -364,16 +388,9 @@ def solve_exact(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
     Args: ``P (m, m)`` positive definite (symmetrised), ``q (m,)``, ``G (k, m)``, ``h (k,)``,
     ``lb, ub (m,)`` or None, all of one float dtype; ``m <= 3``.
     Returns ``u (m,)`` and ``QPStatus`` with status ``SOLVED`` or ``INFEASIBLE`` (this backend
-    never reports ``INACCURATE``) and ``iterations`` = number of candidate sets examined.
+    never reports ``INACCURATE``) and ``iterations`` = number of candidate sets examined
+    (:func:`candidate_count`).
     """
-    k = G.shape[0]
-    pr, qp_subsets, lp_subsets = _setup(P, q, G, h, lb, ub)
-    n_qp = sum(len(s) for s in qp_subsets)
-    n_lp = sum(len(s) for s in lp_subsets)
-    u, feasible = _select(_enumerate(pr, pr.b, qp_subsets))
-    u = jax.lax.cond(feasible, lambda: u,
-                     lambda: _fallback(pr, k, qp_subsets, lp_subsets, lb, ub))
-    u = _clip(u, lb, ub)
-    status = jnp.where(feasible, SOLVED, INFEASIBLE).astype(jnp.int32)
-    iterations = jnp.where(feasible, n_qp, 2 * n_qp + n_lp).astype(jnp.int32)
-    return u, QPStatus(status, iterations, constraint_violation(u, G, h, lb, ub))
+    u, infeasible, n = _solve(P, q, G, h, lb, ub)
+    status = jnp.where(infeasible, INFEASIBLE, SOLVED).astype(jnp.int32)
+    return u, QPStatus(status, jnp.asarray(n, jnp.int32), constraint_violation(u, G, h, lb, ub))

@@ -18,8 +18,12 @@ Conventions (ROS REP 103/105, SI units):
 
 Bad input never raises out of a handler: a message that is malformed (missing field, wrong
 type), non-finite, in the wrong frame or out of order is dropped and counted per kind
-``"<source>:<reason>"``; the handler returns the kind the **first** time it is seen so the shell
-logs it once (later ones are only counted, and the counts go out on the status topic).
+``"<source>:<reason>"``; the handler returns the :class:`InputError` the **first** time a kind is
+seen so the shell logs it once (later ones are only counted; the counts go out on the status
+topic).
+
+:func:`make_safety_filter` builds the control law from a scenario (the HSR CBF-QP of
+:mod:`cbfkit_mj.hsr.controller`, JAX, compiled on first use); tests inject any callable instead.
 """
 
 from __future__ import annotations

@@ -44,8 +44,10 @@ class Topics:
     The diagnostics go to ``<diagnostics>/h`` (``std_msgs/Float64MultiArray``, one entry per
     barrier, names in ``layout.dim[0].label`` comma-separated), ``<diagnostics>/qp_status``
     (``std_msgs/Int32``: 0 solved, 1 infeasible -> fallback, 2 inaccurate, -1 not run),
-    ``<diagnostics>/solve_time`` (``std_msgs/Float64`` [s]) and ``<diagnostics>/status``
-    (``std_msgs/String``: ``ok`` or the watchdog reason, with drop counts).
+    ``<diagnostics>/solve_time`` (``std_msgs/Float64`` [s]), ``<diagnostics>/status``
+    (``std_msgs/String``: ``ok`` or the watchdog reason, with drop counts) and
+    ``<diagnostics>/state`` (``std_msgs/Float64MultiArray``: ``x8``, ``u``, ``u_nom``, ``v_cmd``,
+    ``omega_cmd``; see :data:`cbfkit_mj.ros.rclpy_node.STATE_LABELS`).
     """
 
     cmd_vel: str = "/omni_base_controller/cmd_vel"

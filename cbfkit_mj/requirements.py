@@ -1,0 +1,153 @@
+"""The HSR mission requirements as STL, and the signals of a trial they are judged on.
+
+A trial of the HSR corridor (:mod:`cbfkit_mj.hsr.closed_loop`) is reduced to three signals, one
+sample per control step (row ``k`` at ``t = k dt``, the same rows as a
+:class:`~cbfkit_mj.hsr.closed_loop.StepRecord`):
+
+- ``distance`` [m]: centre distance between the robot's base and the human;
+- ``corridor_margin`` [m]: signed distance of the base's footprint (a disc of
+  ``constants.BASE_RADIUS`` around the base centre) inside the corridor rectangle,
+  ``min(cx - r - xmin, xmax - cx - r, cy - r - ymin, ymax - cy - r)`` (negative: a wall is hit);
+- ``goal_distance`` [m]: distance of the base centre from the goal.
+
+:func:`requirements` writes the mission over them with :func:`cbfkit_mj.stl.hsr_requirements`
+(``safety``, ``corridor``, ``reach``, ``mission``), with thresholds taken from the scenario: by
+default the safety threshold is the *collision* distance (sum of the radii), so ``safety``
+robustness ``< 0`` exactly when the closed loop's ``collision`` metric is set (on the unicycle
+backend, which has no engine contacts).
+
+Everything here is JAX and batched: :func:`signals` broadcasts over leading axes and
+:func:`robustness_batch` is one ``jit(vmap(...))`` over a batch of traces, so a Monte Carlo gets
+the robustness of every trial in one call (:func:`trial_robustness`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cbfkit_mj import stl
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.scenario import Scenario
+
+Array = jax.Array
+
+SIGNAL_NAMES = ("distance", "corridor_margin", "goal_distance")
+REQUIREMENTS = ("safety", "corridor", "reach", "mission")
+SAFETY_THRESHOLDS = ("collision", "cbf")
+
+
+def base_centre(robot: Array) -> Array:
+    """Base centre ``(..., 2)`` [m] of robot states ``(..., 4)`` ``[x, y, v, theta]`` of the axle
+    midpoint (``p + d (cos theta, sin theta)``, ``d = constants.BASE_OFFSET``)."""
+    th = robot[..., 3]
+    return robot[..., :2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1)
+
+
+def signals(scenario: Scenario, robot: Array, human: Array) -> dict[str, Array]:
+    """The requirement signals of trajectories.
+
+    ``robot: (..., T, 4)`` ``[x, y, v, theta]`` (axle midpoint), ``human: (..., T, 2)`` the
+    human's true position [m]. Returns ``{"distance", "corridor_margin", "goal_distance"}``,
+    each ``(..., T)`` [m] (see the module docstring).
+    """
+    robot = jnp.asarray(robot)
+    human = jnp.asarray(human)
+    centre = base_centre(robot)
+    c = scenario.corridor
+    r = C.BASE_RADIUS
+    cx, cy = centre[..., 0], centre[..., 1]
+    margin = jnp.min(jnp.stack([cx - r - c.xmin, c.xmax - cx - r, cy - r - c.ymin,
+                                c.ymax - cy - r]), axis=0)
+    goal = jnp.asarray(scenario.goal.position, centre.dtype)
+    return {
+        "distance": jnp.linalg.norm(centre - human, axis=-1),
+        "corridor_margin": margin,
+        "goal_distance": jnp.linalg.norm(centre - goal, axis=-1),
+    }
+
+
+def safety_distance(scenario: Scenario, threshold: str | float = "collision") -> float:
+    """Safety threshold [m]: ``"collision"`` (sum of radii, :attr:`Scenario.collision_distance`),
+    ``"cbf"`` (the CBF's ``R``, :attr:`Scenario.safe_distance`) or a number > 0."""
+    if isinstance(threshold, str):
+        if threshold not in SAFETY_THRESHOLDS:
+            raise ValueError(f"threshold must be one of {SAFETY_THRESHOLDS} or a number > 0, "
+                             f"got {threshold!r}")
+        return scenario.collision_distance if threshold == "collision" else scenario.safe_distance
+    v = float(threshold)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"threshold must be one of {SAFETY_THRESHOLDS} or a number > 0, "
+                         f"got {threshold!r}")
+    return v
+
+
+def requirements(scenario: Scenario, safety: str | float = "collision",
+                 goal_time: float | None = None) -> dict[str, stl.Formula]:
+    """The mission requirements of ``scenario`` as STL formulas (``{name: Formula}`` with names
+    :data:`REQUIREMENTS`).
+
+    ``safety``: the safety threshold (:func:`safety_distance`); ``goal_time`` [s]: the deadline of
+    ``reach`` (default: the trial's duration). The goal tolerance is ``scenario.goal.tolerance``.
+    """
+    d = safety_distance(scenario, safety)
+    T = scenario.simulation.duration if goal_time is None else float(goal_time)
+    if not (math.isfinite(T) and T > 0):
+        raise ValueError(f"goal_time must be a number > 0, got {goal_time!r}")
+    return stl.hsr_requirements(d, scenario.goal.tolerance, T)
+
+
+@functools.partial(jax.jit, static_argnames=("phi", "dt"))
+def robustness_batch(phi: stl.Formula, sigs: dict[str, Array], dt: float) -> Array:
+    """Robustness ``(B,)`` of ``phi`` over a batch of traces ``{name: (B, T)}`` sampled every
+    ``dt`` [s] (``stl.robustness(...)[0]`` of each trace, under ``vmap``)."""
+    return jax.vmap(lambda s: stl.robustness(phi, s, dt)[0])(sigs)
+
+
+def record_robustness(scenario: Scenario, robot: Any, human: Any,
+                      formulas: dict[str, stl.Formula] | None = None) -> dict[str, np.ndarray]:
+    """Robustness ``{name: (B,)}`` of recorded trials: ``robot (B, T, 4)``, ``human (B, T, 2)``
+    (a :class:`~cbfkit_mj.hsr.closed_loop.StepRecord`'s or ``Trajectories``' fields).
+    ``formulas`` defaults to :func:`requirements` of the scenario."""
+    formulas = requirements(scenario) if formulas is None else formulas
+    sigs = signals(scenario, robot, human)
+    dt = scenario.simulation.dt
+    return {name: np.asarray(robustness_batch(phi, sigs, dt)) for name, phi in formulas.items()}
+
+
+def trial_robustness(scenario: Scenario, keys: Array, backend: str = "unicycle",
+                     kind: str = "cbf", formulas: dict[str, stl.Formula] | None = None,
+                     chunk_size: int | None = None) -> dict[str, np.ndarray]:
+    """Run the trials of ``keys (B,)`` with :func:`cbfkit_mj.hsr.closed_loop.simulate` in chunks
+    of ``chunk_size`` (default the scenario's) and return the robustness ``{name: (B,)}`` of every
+    trial, computed per chunk in one batched JAX call."""
+    from cbfkit_mj.hsr.closed_loop import simulate
+
+    n = int(keys.shape[0])
+    chunk = int(scenario.montecarlo.chunk_size if chunk_size is None else chunk_size)
+    if chunk < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size!r}")
+    parts: list[dict[str, np.ndarray]] = []
+    for lo in range(0, n, chunk):
+        roll = simulate(scenario, keys[lo:lo + chunk], backend, kind, record=True)
+        parts.append(record_robustness(scenario, roll.record.robot, roll.record.human, formulas))
+    return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+
+
+__all__ = [
+    "REQUIREMENTS",
+    "SAFETY_THRESHOLDS",
+    "SIGNAL_NAMES",
+    "base_centre",
+    "record_robustness",
+    "requirements",
+    "robustness_batch",
+    "safety_distance",
+    "signals",
+    "trial_robustness",
+]

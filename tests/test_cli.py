@@ -1,0 +1,168 @@
+"""The ``cbfkit-mj run`` / ``montecarlo`` command line: outputs, determinism, user errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cbfkit_mj.cli import build_parser, main
+
+TIMING_KEYS = {"wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s"}
+
+TINY = """
+name = "tiny"
+[simulation]
+duration = 3.0
+[goal]
+position = [0.6, 0.0]
+[human]
+crossing_time = [1.0, 2.0]
+speed = [0.3, 0.4]
+[montecarlo]
+chunk_size = 4
+keep_worst = 2
+keep_sample = 1
+"""
+
+
+@pytest.fixture
+def tiny(tmp_path: Path) -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def _deterministic(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in TIMING_KEYS}
+
+
+def test_subcommands_are_registered(capsys):
+    parser = build_parser()
+    for cmd in ("run", "montecarlo"):
+        with pytest.raises(SystemExit) as e:
+            parser.parse_args([cmd, "--help"])
+        assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "--backend" in out and "--rerun" in out
+
+
+def test_montecarlo_writes_summary_table_and_figures(tiny: Path, tmp_path: Path, capsys):
+    out = tmp_path / "mc"
+    rc = main(["montecarlo", str(tiny), "--trials", "6", "--seed", "3", "--backend", "unicycle",
+               "--controller", "nominal", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("trials", "collisions", "collision_rate", "goal_reached_rate", "min_distance",
+                "corridor_violations", "qp_infeasible_steps", "env_steps_per_s", "wall_s",
+                "backend", "seed"):
+        assert key in summary
+    assert summary["trials"] == 6 and summary["seed"] == 3 and summary["backend"] == "unicycle"
+    assert summary["controller"] == "nominal" and summary["qp_infeasible_steps"] == 0
+    with open(out / "trials.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 6 and rows[0]["trial"] == "0"
+    assert sum(int(r["collision"]) for r in rows) == summary["collisions"]
+    assert min(float(r["min_distance"]) for r in rows) == pytest.approx(summary["min_distance"])
+    for png in ("paths.png", "distance.png", "min_distance_hist.png", "controls.png",
+                "paths_grid.png"):
+        data = (out / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+    scenario = json.loads((out / "scenario.json").read_text())
+    assert scenario["name"] == "tiny" and scenario["simulation"]["duration"] == 3.0
+    printed = capsys.readouterr().out
+    assert "collision rate" in printed and "summary.json" in printed
+
+    # same seed, same summary (timings aside); another seed, other trials
+    again = tmp_path / "mc2"
+    assert main(["montecarlo", str(tiny), "--trials", "6", "--seed", "3", "--backend",
+                 "unicycle", "--controller", "nominal", "--out", str(again), "--quiet"]) == 0
+    second = json.loads((again / "summary.json").read_text())
+    assert _deterministic(second) == _deterministic(summary)
+    other = tmp_path / "mc3"
+    assert main(["montecarlo", str(tiny), "--trials", "6", "--seed", "4", "--backend",
+                 "unicycle", "--controller", "nominal", "--out", str(other), "--quiet"]) == 0
+    third = json.loads((other / "summary.json").read_text())
+    assert third["min_distance_mean"] != summary["min_distance_mean"]
+
+
+def test_run_is_one_trial_of_the_same_sequence(tiny: Path, tmp_path: Path):
+    mc = tmp_path / "mc"  # chunks of one trial: the program `run` uses
+    assert main(["montecarlo", str(tiny), "--trials", "3", "--seed", "1", "--backend",
+                 "unicycle", "--controller", "cbf", "--chunk-size", "1", "--out", str(mc),
+                 "--quiet"]) == 0
+    run = tmp_path / "run"
+    assert main(["run", str(tiny), "--seed", "1", "--trial", "2", "--backend", "unicycle",
+                 "--out", str(run), "--quiet"]) == 0
+    one = json.loads((run / "summary.json").read_text())
+    assert one["trials"] == 1 and one["controller"] == "cbf"
+    with open(mc / "trials.csv") as f:
+        rows = list(csv.DictReader(f))
+    with open(run / "trials.csv") as f:
+        (single,) = list(csv.DictReader(f))
+    assert single["trial"] == "2"
+    assert float(single["min_distance"]) == pytest.approx(float(rows[2]["min_distance"]),
+                                                          abs=1e-5)
+    assert (run / "paths.png").is_file() and not (run / "paths_grid.png").exists()
+
+
+def test_rerun_recording_is_written(tiny: Path, tmp_path: Path):
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "rec" / "mc.rrd"
+    assert main(["montecarlo", str(tiny), "--trials", "4", "--backend", "unicycle",
+                 "--controller", "nominal", "--out", str(tmp_path / "o"), "--rerun", str(rrd),
+                 "--quiet"]) == 0
+    assert rrd.is_file() and rrd.stat().st_size > 1000
+
+
+BAD = [
+    ("[human]\nspeed = [0.6, 0.3]\n", "human.speed", "[0.6, 0.3]"),
+    ("[robot]\nv_max = 1.0\n", "robot.v_max", "1.0"),
+    ("[human]\nmodle = 'careless'\n", "human.modle", "careless"),
+    ("[controller\n", "<file>", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text, field, value", BAD)
+def test_bad_scenario_is_a_usage_error(tmp_path: Path, capsys, text: str, field: str,
+                                       value: str):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    rc = main(["montecarlo", str(p), "--trials", "2", "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert field in err and value in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_other_usage_errors(tiny: Path, tmp_path: Path, capsys):
+    assert main(["run", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "cannot be read" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["run", str(tiny), "--out", str(blocker)]) == 2
+    assert "--out must be a directory" in capsys.readouterr().err
+    assert main(["run", str(tiny), "--out", str(tmp_path / "o"), "--rerun", "x.txt"]) == 2
+    assert "--rerun must name a .rrd file" in capsys.readouterr().err
+    for argv in (["montecarlo", "--trials", "0"], ["montecarlo", "--backend", "gpu"],
+                 ["run", "--controller", "mpc"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2
+
+
+def test_entry_point_exit_code_and_no_traceback(tmp_path: Path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[simulation]\ndt = -1\n")
+    exe = shutil.which("cbfkit-mj")
+    cmd = [exe] if exe else [sys.executable, "-m", "cbfkit_mj.cli"]
+    proc = subprocess.run([*cmd, "montecarlo", str(p), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "simulation.dt" in proc.stderr and "-1" in proc.stderr
+    assert "Traceback" not in proc.stderr
