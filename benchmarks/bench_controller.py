@@ -50,14 +50,22 @@ def build(solver: str):
 
     dynamics = dynamic_unicycle()
     nominal = proportional_unicycle((-2.0, -2.0), kp=1.0)
-    obst = rectify_relative_degree(circle_obstacle((0.9, 1.0), 0.5), dynamics, 4,
-                                   roots=-1.0 * jnp.ones((2,)))
+    obst = rectify_relative_degree(
+        circle_obstacle((0.9, 1.0), 0.5), dynamics, 4, roots=-1.0 * jnp.ones((2,))
+    )
+    speed = certificate_package(lambda: speed_limit(1.0), 4)
     barriers = concatenate_certificates(
         obst(certificate_conditions=linear_class_k(10.0)),
-        certificate_package(lambda: speed_limit(1.0), 4)(certificate_conditions=linear_class_k(1.0)),
+        speed(certificate_conditions=linear_class_k(1.0)),
     )
-    ctrl = vanilla_cbf_clf_qp_controller(jnp.array([1.0, jnp.pi]), nominal, dynamics, barriers,
-                                         p_mat=jnp.diag(jnp.array([1.0, 0.1])), solver=solver)
+    ctrl = vanilla_cbf_clf_qp_controller(
+        jnp.array([1.0, jnp.pi]),
+        nominal,
+        dynamics,
+        barriers,
+        p_mat=jnp.diag(jnp.array([1.0, 0.1])),
+        solver=solver,
+    )
     return ctrl, nominal, dynamics, barriers
 
 
@@ -101,6 +109,7 @@ def bench_solver(solver: str, repeats: int) -> dict:
         "single_compile_s": c_s,
     }
     if solver == "exact":
+
         def rows(x):
             u0 = nominal(0.0, x)[0]
             f, g = dynamics(x)
@@ -115,11 +124,13 @@ def bench_solver(solver: str, repeats: int) -> dict:
         qp_b = jax.jit(jax.vmap(lambda u, G, h: solve_qp(pm, -(pm @ u), G, h, -lim, lim)))
         _, t_qp = _time(qp_b, (u0, gm, hv), repeats, 5)
         _, data = batched(xs)
-        out.update({
-            "nominal_and_certificates_us_per_call": t_rows / BATCH * 1e6,
-            "qp_only_us_per_call": t_qp / BATCH * 1e6,
-            "infeasible_fraction": float(np.mean(np.asarray(data["status"]) == 1)),
-        })
+        out.update(
+            {
+                "nominal_and_certificates_us_per_call": t_rows / BATCH * 1e6,
+                "qp_only_us_per_call": t_qp / BATCH * 1e6,
+                "infeasible_fraction": float(np.mean(np.asarray(data["status"]) == 1)),
+            }
+        )
     return out
 
 
@@ -147,8 +158,12 @@ def main() -> None:
         "batch": BATCH,
         "summary": summary,
         "solvers": results,
-        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-                    "jax": jax.__version__, "backend": jax.default_backend()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "jax": jax.__version__,
+            "backend": jax.default_backend(),
+        },
         "repeats": repeats,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -39,6 +39,7 @@ per-step entity; ``trial`` (sequence, trial index) on ``batch/trials/*``.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
@@ -556,8 +557,6 @@ def _pick(kept_index: np.ndarray, min_distance: np.ndarray, worst_k: int, sample
           key: Any) -> tuple[np.ndarray, np.ndarray]:
     """Rows (of the kept axis) of the ``worst_k`` smallest ``min_distance`` trials, then
     ``sample`` rows drawn uniformly without replacement from the rest with ``key``."""
-    import jax
-
     md = min_distance[kept_index]
     order = np.lexsort((kept_index, md))  # by min distance, ties by trial index
     worst = order[: min(worst_k, order.size)]
@@ -565,8 +564,19 @@ def _pick(kept_index: np.ndarray, min_distance: np.ndarray, worst_k: int, sample
     n = min(sample, rest.size)
     if n == 0:
         return worst, np.zeros(0, dtype=int)
-    chosen = np.asarray(jax.random.choice(key, rest.size, shape=(n,), replace=False))
+    chosen = np.asarray(_draw_without_replacement()(key, int(rest.size), int(n)))
     return worst, np.sort(rest[chosen])
+
+
+@functools.cache
+def _draw_without_replacement() -> Any:
+    """``(key, n_from, n) -> (n,)`` distinct indices in ``[0, n_from)``, uniformly drawn; compiled
+    once per ``(n_from, n)`` (an eager ``jax.random.choice`` re-dispatches every call)."""
+    import jax
+
+    return jax.jit(lambda key, n_from, n: jax.random.choice(key, n_from, shape=(n,),
+                                                             replace=False),
+                   static_argnums=(1, 2))
 
 
 def record_monte_carlo(
@@ -612,20 +622,17 @@ def record_monte_carlo(
     sc = scene_from_scenario(scene if scene is not None else getattr(result, "scenario", None))
     stats = _batch_stats(metrics, result)
 
-    prefixes = [f"worst/trial_{kept[r]:04d}" for r in worst_rows]
-    prefixes += [f"sample/trial_{kept[r]:04d}" for r in sample_rows]
+    # Validate every trial before the file is created.
+    chosen = [(group, f"trial_{kept[r]:04d}", _trial_arrays(traj, int(r), sc.center_offset))
+              for group, rows in (("worst", worst_rows), ("sample", sample_rows)) for r in rows]
+    prefixes = [f"{group}/{label}" for group, label, _ in chosen]
     rec, path = _open(path, make_blueprint(prefixes, monte_carlo=True), application_id,
                       recording_id)
     try:
         _log_scene(rec, sc)
-        worst = tuple(
-            _log_trial(rec, _trial_arrays(traj, int(r), sc.center_offset), sc,
-                       f"trial_{kept[r]:04d}", "worst") for r in worst_rows
-        )
-        sampled = tuple(
-            _log_trial(rec, _trial_arrays(traj, int(r), sc.center_offset), sc,
-                       f"trial_{kept[r]:04d}", "sample") for r in sample_rows
-        )
+        logged = [(g, _log_trial(rec, arrays, sc, label, g)) for g, label, arrays in chosen]
+        worst = tuple(t for g, t in logged if g == "worst")
+        sampled = tuple(t for g, t in logged if g == "sample")
         for name, value in stats.items():
             rec.log(f"batch/stats/{name}", rr.Scalars(value), static=True)
         trial_axis = [rr.TimeColumn("trial", sequence=np.arange(B, dtype=np.int64))]

@@ -82,14 +82,16 @@ def test_lie_derivatives_match_hand_derived_on_dynamic_unicycle():
         lg = lambda grad: np.einsum("bn,bnm->bm", grad, g)
         # obstacle h = dx^2 + dy^2 - r^2: grad (2dx, 2dy, 0, 0), L_f h = 2 v (dx c + dy s)
         grad = _vm(obst.jacobians[0], xs)
-        np.testing.assert_allclose(grad, np.stack([2 * dx, 2 * dy, zero, zero], 1), rtol=1e-12,
-                                   atol=1e-12)
-        np.testing.assert_allclose(lie(grad, f), 2 * v * (dx * c + dy * s), rtol=1e-12,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            grad, np.stack([2 * dx, 2 * dy, zero, zero], 1), rtol=1e-12, atol=1e-12
+        )
+        np.testing.assert_allclose(lie(grad, f), 2 * v * (dx * c + dy * s), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(lg(grad), 0.0, atol=1e-14)
-        np.testing.assert_allclose(_vm(obst.hessians[0], xs),
-                                   np.broadcast_to(np.diag([2.0, 2, 0, 0]), (200, 4, 4)),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            _vm(obst.hessians[0], xs),
+            np.broadcast_to(np.diag([2.0, 2, 0, 0]), (200, 4, 4)),
+            atol=1e-12,
+        )
         assert np.all(_vm(obst.partials[0], xs) == 0.0)
         # speed limit 1 - v^2: L_f = 0, L_g = (-2v, 0)
         gs = _vm(speed.jacobians[0], xs)
@@ -98,12 +100,14 @@ def test_lie_derivatives_match_hand_derived_on_dynamic_unicycle():
         # rectified b = h' + h = 2 v (d.e) + |d|^2 - r^2:
         # L_f b = 2 v^2 + 2 v (d.e), L_g b = (2 d.e, 2 v d.e_perp)
         de, dperp = dx * c + dy * s, -dx * s + dy * c
-        np.testing.assert_allclose(_vm(rect.functions[0], xs), 2 * v * de + dx**2 + dy**2 - R**2,
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            _vm(rect.functions[0], xs), 2 * v * de + dx**2 + dy**2 - R**2, rtol=1e-12, atol=1e-12
+        )
         gb = _vm(rect.jacobians[0], xs)
         np.testing.assert_allclose(lie(gb, f), 2 * v**2 + 2 * v * de, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(lg(gb), np.stack([2 * de, 2 * v * dperp], 1), rtol=1e-10,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            lg(gb), np.stack([2 * de, 2 * v * dperp], 1), rtol=1e-10, atol=1e-12
+        )
 
 
 def test_time_partial_and_lie_derivative_of_moving_obstacle():
@@ -116,10 +120,12 @@ def test_time_partial_and_lie_derivative_of_moving_obstacle():
         ts = jnp.linspace(0.0, 3.0, 100)
         xn, tn = np.asarray(xs), np.asarray(ts)
         d = xn[:, :2] - (c0 + vel * (tn[:, None] - 1.0))
-        np.testing.assert_allclose(_vm(col.functions[0], xs, ts), np.sum(d * d, 1) - 0.16,
-                                   rtol=1e-12)
-        np.testing.assert_allclose(_vm(col.partials[0], xs, ts), -2 * d @ vel, rtol=1e-10,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            _vm(col.functions[0], xs, ts), np.sum(d * d, 1) - 0.16, rtol=1e-12
+        )
+        np.testing.assert_allclose(
+            _vm(col.partials[0], xs, ts), -2 * d @ vel, rtol=1e-10, atol=1e-12
+        )
         _, g = jax.vmap(dyn)(xs)
         lg = np.einsum("bn,bnm->bm", _vm(col.jacobians[0], xs, ts), np.asarray(g))
         th = xn[:, 2]
@@ -136,16 +142,17 @@ def test_library_barriers_closed_forms():
         ct, st = math.cos(0.3), math.sin(0.3)
         p = np.asarray(xs)[:, :2]
         q = (p - np.array([1.0, -0.5])) @ np.array([[ct, st], [-st, ct]]).T
-        np.testing.assert_allclose(_vm(ell, xs), (q[:, 0] / 2) ** 2 + (q[:, 1] / 0.5) ** 2 - 1,
-                                   rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(_vm(hp, xs), p[:, 0] - 2 * p[:, 1] - 0.7, rtol=1e-12,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            _vm(ell, xs), (q[:, 0] / 2) ** 2 + (q[:, 1] / 0.5) ** 2 - 1, rtol=1e-10, atol=1e-12
+        )
+        np.testing.assert_allclose(_vm(hp, xs), p[:, 0] - 2 * p[:, 1] - 0.7, rtol=1e-12, atol=1e-12)
         walls = np.stack([p[:, 0] + 1.0, 2.0 - p[:, 0], p[:, 1] + 1.5, 1.0 - p[:, 1]], 1)
         hb = _vm(box, xs)
         assert np.all(hb <= walls.min(1) + 1e-12)
         assert np.all(hb >= walls.min(1) - math.log(4.0) / 30.0 - 1e-12)
-        np.testing.assert_allclose(hb, -np.log(np.sum(np.exp(-30 * walls), 1)) / 30, rtol=1e-9,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            hb, -np.log(np.sum(np.exp(-30 * walls), 1)) / 30, rtol=1e-9, atol=1e-12
+        )
 
 
 def test_future_focused_names_are_reexported():
@@ -173,12 +180,16 @@ def test_conditions_values_and_class_k_properties():
         assert abs(float(alpha(jnp.float32(0.0)))) == 0.0
         assert np.all(np.diff(got) >= 0)
     vs = np.linspace(0, 3, 31)
-    np.testing.assert_allclose([float(exponential_lyapunov(2.0)(v)) for v in vs], 2 * vs,
-                               rtol=1e-6)
-    np.testing.assert_allclose([float(finite_time_lyapunov(1.0, 0.5)(v)) for v in vs],
-                               np.sqrt(vs), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose([float(fixed_time_lyapunov(1, 2, 0.5, 2)(v)) for v in vs],
-                               np.sqrt(vs) + 2 * vs**2, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose([float(exponential_lyapunov(2.0)(v)) for v in vs], 2 * vs, rtol=1e-6)
+    np.testing.assert_allclose(
+        [float(finite_time_lyapunov(1.0, 0.5)(v)) for v in vs], np.sqrt(vs), rtol=1e-5, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        [float(fixed_time_lyapunov(1, 2, 0.5, 2)(v)) for v in vs],
+        np.sqrt(vs) + 2 * vs**2,
+        rtol=1e-5,
+        atol=1e-6,
+    )
     assert float(finite_time_lyapunov(1.0, 0.5)(jnp.float32(-1.0))) == 0.0
 
 
@@ -236,12 +247,12 @@ def test_certificate_package_binds_parameters_and_concatenates():
 
 def test_certificate_package_errors():
     with pytest.raises(ValueError, match="n must"):
-        certificate_package(lambda: (lambda t, x: x[0]), n=0)
-    pkg = certificate_package(lambda l: (lambda t, x: l - x[0]), n=2)
+        certificate_package(lambda: lambda t, x: x[0], n=0)
+    pkg = certificate_package(lambda l: lambda t, x: l - x[0], n=2)
     with pytest.raises(ValueError, match="parameters"):
         pkg(linear_class_k(1.0), wrong=1.0)
     with pytest.raises(ValueError, match="scalar"):
-        certificate_package(lambda: (lambda t, x: x), n=2)(linear_class_k(1.0))
+        certificate_package(lambda: lambda t, x: x, n=2)(linear_class_k(1.0))
     with pytest.raises(ValueError, match="certificate_conditions"):
         pkg("not callable", l=1.0)
     with pytest.raises(ValueError, match="CertificateCollection"):
@@ -257,8 +268,9 @@ def test_lyapunov_library():
         p = np.asarray(xs)[:, :2]
         np.testing.assert_allclose(_vm(v, xs), np.sum((p - [1, -2]) ** 2, 1) - 0.25, rtol=1e-12)
         e = p - 1.0
-        np.testing.assert_allclose(_vm(q, xs[:, :2]), np.einsum("bi,ij,bj->b", e, pm, e),
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            _vm(q, xs[:, :2]), np.einsum("bi,ij,bj->b", e, pm, e), rtol=1e-12
+        )
 
 
 # ---------------------------------------------------------------- relative degree
@@ -279,8 +291,9 @@ def test_relative_degree_detection():
 
 def test_rectify_exponential_cascade_coefficients():
     with jax.enable_x64(True):
-        pkg = rectify_relative_degree(lambda t, x: x[0] - 1.0, _triple_integrator, 3,
-                                      roots=[-1.0, -2.0])
+        pkg = rectify_relative_degree(
+            lambda t, x: x[0] - 1.0, _triple_integrator, 3, roots=[-1.0, -2.0]
+        )
         assert isinstance(pkg, RectifiedPackage)
         assert pkg.relative_degree == 3 and pkg.form == "exponential"
         # (s + 1)(s + 2) = s^2 + 3 s + 2: b = a + 3 v + 2 (p - 1)
@@ -291,14 +304,16 @@ def test_rectify_exponential_cascade_coefficients():
         col = pkg(linear_class_k(5.0))
         xs = _states(jax.random.key(6), 3, 50)
         p, v, a = np.asarray(xs).T
-        np.testing.assert_allclose(_vm(col.functions[0], xs), a + 3 * v + 2 * (p - 1),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            _vm(col.functions[0], xs), a + 3 * v + 2 * (p - 1), rtol=1e-12, atol=1e-12
+        )
         _, g = jax.vmap(_triple_integrator)(xs)
         lg = np.einsum("bn,bnm->bm", _vm(col.jacobians[0], xs), np.asarray(g))
         np.testing.assert_allclose(lg, 1.0, rtol=1e-12)
         nu = np.stack([_vm(c, xs) for c in pkg.cascade], 1)
-        np.testing.assert_allclose(nu, np.stack([p - 1, v + (p - 1), a + 3 * v + 2 * (p - 1)], 1),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            nu, np.stack([p - 1, v + (p - 1), a + 3 * v + 2 * (p - 1)], 1), rtol=1e-12, atol=1e-12
+        )
 
 
 def test_rectify_default_condition_and_relative_degree_one():
@@ -325,15 +340,15 @@ def test_rectify_high_order_with_nonlinear_class_k():
     with jax.enable_x64(True):
         dyn = dynamic_unicycle()
         alpha = lambda s: 2.0 * s + s**3
-        pkg = rectify_relative_degree(circle_obstacle((XO, YO), R), dyn, 4, form="high-order",
-                                      class_k=[alpha])
+        pkg = rectify_relative_degree(
+            circle_obstacle((XO, YO), R), dyn, 4, form="high-order", class_k=[alpha]
+        )
         assert pkg.form == "high-order" and pkg.coefficients == ()
         xs = _states(jax.random.key(7), 4, 50)
         px, py, v, th = np.asarray(xs).T
         dx, dy = px - XO, py - YO
         h = dx**2 + dy**2 - R**2
         hdot = 2 * v * (dx * np.cos(th) + dy * np.sin(th))
-        np.testing.assert_allclose(_vm(pkg.function, xs), hdot + alpha(h), rtol=1e-10,
-                                   atol=1e-10)
+        np.testing.assert_allclose(_vm(pkg.function, xs), hdot + alpha(h), rtol=1e-10, atol=1e-10)
         inside = _vm(lambda t, x: pkg.in_safe_set(t, x), xs)
         np.testing.assert_array_equal(inside, (h >= 0) & (hdot + alpha(h) >= 0))

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+import cbfkit_mj.cli as cli
 from cbfkit_mj.cli import build_parser, main
 
 TIMING_KEYS = {"wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s"}
@@ -29,6 +29,13 @@ chunk_size = 4
 keep_worst = 2
 keep_sample = 1
 """
+
+
+@pytest.fixture(autouse=True)
+def only_hsr_commands(monkeypatch):
+    """Build the command line from this feature's module alone (the other subcommands have
+    their own tests)."""
+    monkeypatch.setattr(cli, "_COMMAND_MODULES", ("cbfkit_mj.hsr.cli",))
 
 
 @pytest.fixture
@@ -159,10 +166,10 @@ def test_other_usage_errors(tiny: Path, tmp_path: Path, capsys):
 def test_entry_point_exit_code_and_no_traceback(tmp_path: Path):
     p = tmp_path / "bad.toml"
     p.write_text("[simulation]\ndt = -1\n")
-    exe = shutil.which("cbfkit-mj")
-    cmd = [exe] if exe else [sys.executable, "-m", "cbfkit_mj.cli"]
-    proc = subprocess.run([*cmd, "montecarlo", str(p), "--out", str(tmp_path / "o")],
-                          capture_output=True, text=True, timeout=120)
+    code = ("import sys, cbfkit_mj.cli as c; c._COMMAND_MODULES = ('cbfkit_mj.hsr.cli',); "
+            "sys.exit(c.main())")
+    proc = subprocess.run([sys.executable, "-c", code, "montecarlo", str(p), "--out",
+                           str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "simulation.dt" in proc.stderr and "-1" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -513,3 +513,31 @@ def test_paper_example_end_to_end(tmp_path: Path) -> None:
         assert (out / f"{name}.png").stat().st_size > 10_000
     assert (tmp_path / "gen" / "models" / "accel_unicycle" / "plant.py").is_file()
     assert "models" not in sys.modules or str(tmp_path / "gen") not in sys.path
+
+
+def test_typed_and_required_parameters(tmp_path: Path) -> None:
+    root = generate_model(
+        tmp_path / "models", "typed", drift_dynamics=["x[1]", "-k * x[0]"],
+        control_matrix=["[0]", "[1]"], barrier_funcs="norm(x - c) - rho",
+        nominal_controller="-gains[0] * x[0] - gains[1] * x[1]",
+        params={"dynamics": {"k: int": 2}, "controller": {"gains: Array": [1.0, 2.0]},
+                "cbf": {"c: Array": None, "rho: float": None}},
+    )
+    model = load_model(root.parent, "typed")
+    x = jnp.array([0.5, -1.0])
+    f, _ = model.plant()(x)
+    np.testing.assert_allclose(f, [-1.0, -1.0])
+    np.testing.assert_allclose(model.plant(k=3)(x)[0], [-1.0, -1.5])
+    u, _ = model.controllers.controller_1()(0.0, x)
+    np.testing.assert_allclose(u, [-0.5 + 2.0])
+    cbf = model.certificate_functions.barrier_functions.barrier_1.cbf
+    with pytest.raises(TypeError, match="rho"):
+        cbf(c=(0.0, 0.0))  # required parameters have no default
+    np.testing.assert_allclose(cbf(c=(0.5, 0.0), rho=0.25)(0.0, x), 1.0 - 0.25, rtol=1e-6)
+    with pytest.raises(TypeError):
+        cbf(0.0, 0.0)  # keyword-only, as in the paper's calls
+    with pytest.raises(CodegenError, match="index of parameter gains 2 is out of range"):
+        generate_model(tmp_path / "models", "typed2", drift_dynamics=["x[1]", "0"],
+                       control_matrix=["[0]", "[1]"], barrier_funcs=None,
+                       nominal_controller="gains[2]",
+                       params={"controller": {"gains: Array": [1.0, 2.0]}})

@@ -70,8 +70,9 @@ def test_cbf_qp_equals_closed_form_projection():
         pmat = np.array([[2.0, 0.3], [0.3, 0.5]])
         u0 = np.array([-1.5, 0.7])
         bars = _pkg(lambda: circle_obstacle(center, radius), 2, alpha)
-        ctrl = vanilla_cbf_clf_qp_controller(jnp.array([50.0, 50.0]), _const(u0),
-                                             single_integrator(2), bars, p_mat=pmat)
+        ctrl = vanilla_cbf_clf_qp_controller(
+            jnp.array([50.0, 50.0]), _const(u0), single_integrator(2), bars, p_mat=pmat
+        )
         xs = jax.random.uniform(jax.random.key(0), (300, 2), jnp.float64, -3.0, 3.0)
         u, data = _batched(ctrl, xs)
         assert set(data) == DATA_KEYS
@@ -101,9 +102,14 @@ def test_clf_qp_with_slack_equals_closed_form():
         u0 = np.array([0.8, -0.4])
         lyas = certificate_package(lambda: goal_distance((0.0, 0.0)), 2)(exponential_lyapunov(cc))
         bars = concatenate_certificates(_pkg(lambda: circle_obstacle((3.0, 0.0), 0.5), 2, 1.0))
-        ctrl = vanilla_cbf_clf_qp_controller(jnp.array([50.0, 50.0]), _const(u0),
-                                             single_integrator(2), bars, lyapunovs=lyas,
-                                             slack_penalty=pen)
+        ctrl = vanilla_cbf_clf_qp_controller(
+            jnp.array([50.0, 50.0]),
+            _const(u0),
+            single_integrator(2),
+            bars,
+            lyapunovs=lyas,
+            slack_penalty=pen,
+        )
         far = jax.random.uniform(jax.random.key(1), (300, 2), jnp.float64, -1.5, 1.5)
         near = jnp.stack([jnp.linspace(3.6, 4.5, 40), jnp.linspace(-0.3, 0.3, 40)], 1)
         u, data = _batched(ctrl, jnp.concatenate([far, near]))
@@ -112,8 +118,7 @@ def test_clf_qp_with_slack_equals_closed_form():
         a = 2 * xn
         lam = np.maximum(0.0, (a @ u0 + cc * v) / (np.sum(a * a, 1) + 1.0 / pen))
         free = slice(0, 300)  # barrier h = |x - (3, 0)|^2 - 1/4 >= 1.75 and inactive there
-        np.testing.assert_allclose(un[free], u0 - lam[free, None] * a[free], rtol=1e-9,
-                                   atol=1e-9)
+        np.testing.assert_allclose(un[free], u0 - lam[free, None] * a[free], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(data["slack"][free], lam[free] / pen, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(data["v"][:, 0], v, rtol=1e-12)
         assert np.all(data["status"] == SOLVED)
@@ -133,8 +138,9 @@ def test_infeasible_qp_returns_fallback_and_flag_never_nan():
     """``h = x`` far outside (``x = -3``) needs ``u >= 3`` but ``|u| <= 1``: least violation is
     ``u = 1``; with a CLF present the slack absorbs only the CLF, the barrier stays infeasible."""
     bars = _pkg(lambda: half_plane((1.0,), 0.0, indices=(0,)), 1, 1.0)
-    ctrl = vanilla_cbf_clf_qp_controller(jnp.array([1.0]), _const([-0.5]), single_integrator(1),
-                                         bars)
+    ctrl = vanilla_cbf_clf_qp_controller(
+        jnp.array([1.0]), _const([-0.5]), single_integrator(1), bars
+    )
     xs = jnp.linspace(-5.0, 2.0, 71)[:, None]
     u, data = _batched(ctrl, xs)
     u, xn = np.asarray(u)[:, 0], np.asarray(xs)[:, 0]
@@ -151,14 +157,17 @@ def test_infeasible_qp_returns_fallback_and_flag_never_nan():
 def test_auto_solver_uses_qpax_beyond_three_variables():
     """3 inputs + CLF slack = 4 decision variables: ``solver='auto'`` picks qpax; ``'exact'`` is
     refused. The qpax answer matches the closed form of the CLF test."""
-    lyas = certificate_package(lambda: goal_distance((0.0, 0.0, 0.0), indices=(0, 1, 2)),
-                               3)(exponential_lyapunov(1.0))
+    lyas = certificate_package(lambda: goal_distance((0.0, 0.0, 0.0), indices=(0, 1, 2)), 3)(
+        exponential_lyapunov(1.0)
+    )
     u0 = np.array([0.5, -0.2, 0.3])
     with pytest.raises(ValueError, match="exact"):
-        vanilla_cbf_clf_qp_controller(jnp.ones(3) * 50, _const(u0), single_integrator(3), None,
-                                      lyapunovs=lyas, solver="exact")
-    ctrl = vanilla_cbf_clf_qp_controller(jnp.ones(3) * 50, _const(u0), single_integrator(3), None,
-                                         lyapunovs=lyas, slack_penalty=2.0)
+        vanilla_cbf_clf_qp_controller(
+            jnp.ones(3) * 50, _const(u0), single_integrator(3), None, lyapunovs=lyas, solver="exact"
+        )
+    ctrl = vanilla_cbf_clf_qp_controller(
+        jnp.ones(3) * 50, _const(u0), single_integrator(3), None, lyapunovs=lyas, slack_penalty=2.0
+    )
     xs = jax.random.uniform(jax.random.key(2), (64, 3), jnp.float32, -1.0, 1.0)
     u, data = _batched(ctrl, xs)
     xn = np.asarray(xs, dtype=float)
@@ -182,8 +191,13 @@ def test_auto_solver_uses_qpax_beyond_three_variables():
     ],
 )
 def test_controller_bad_input_raises_value_error(kwargs, field):
-    args = {"control_limits": [1.0, 1.0], "nominal_input": _const([0.0, 0.0]),
-            "dynamics_func": single_integrator(2), "barriers": None, "p_mat": None}
+    args = {
+        "control_limits": [1.0, 1.0],
+        "nominal_input": _const([0.0, 0.0]),
+        "dynamics_func": single_integrator(2),
+        "barriers": None,
+        "p_mat": None,
+    }
     extra = {k: kwargs[k] for k in ("solver", "slack_penalty") if k in kwargs}
     args.update({k: v for k, v in kwargs.items() if k not in extra})
     with pytest.raises(ValueError, match=field):
@@ -191,8 +205,9 @@ def test_controller_bad_input_raises_value_error(kwargs, field):
 
 
 def test_controller_checks_dynamics_shapes_at_trace_time():
-    ctrl = vanilla_cbf_clf_qp_controller([1.0, 1.0, 1.0], _const([0.0, 0.0, 0.0]),
-                                         single_integrator(2), None)
+    ctrl = vanilla_cbf_clf_qp_controller(
+        [1.0, 1.0, 1.0], _const([0.0, 0.0, 0.0]), single_integrator(2), None
+    )
     with pytest.raises(ValueError, match="dynamics_func"):
         ctrl(0.0, jnp.zeros(2))
 
@@ -200,7 +215,7 @@ def test_controller_checks_dynamics_shapes_at_trace_time():
 # ---------------------------------------------------------------- robust CBF
 def _worst_case(w):
     """Adversarial disturbance: a constant ``w`` pushing into the wall."""
-    return lambda x, u, f, g: (lambda key: jnp.full_like(x, w))
+    return lambda x, u, f, g: lambda key: jnp.full_like(x, w)
 
 
 def test_robust_cbf_keeps_safe_under_worst_case_disturbance():
@@ -211,14 +226,17 @@ def test_robust_cbf_keeps_safe_under_worst_case_disturbance():
     bars = _pkg(lambda: half_plane((1.0,), 0.0, indices=(0,)), 1, alpha)
     nominal = _const([-1.0])
     vanilla = vanilla_cbf_clf_qp_controller([3.0], nominal, single_integrator(1), bars)
-    robust = robust_cbf_qp_controller([3.0], nominal, single_integrator(1), bars,
-                                      M=[[1.0]], w_max=wmax)
+    robust = robust_cbf_qp_controller(
+        [3.0], nominal, single_integrator(1), bars, M=[[1.0]], w_max=wmax
+    )
     x0s = jnp.array([[1.0], [0.3], [0.0]])
     common = (dt, 600, single_integrator(1), forward_euler)
-    xv, *_ = simulator.monte_carlo(x0s, *common, vanilla, perfect, naive,
-                                   perturbation=_worst_case(-wmax))
-    xr, _, _, _, keys, vals = simulator.monte_carlo(x0s, *common, robust, perfect, naive,
-                                                    perturbation=_worst_case(-wmax))
+    xv, *_ = simulator.monte_carlo(
+        x0s, *common, vanilla, perfect, naive, perturbation=_worst_case(-wmax)
+    )
+    xr, _, _, _, keys, vals = simulator.monte_carlo(
+        x0s, *common, robust, perfect, naive, perturbation=_worst_case(-wmax)
+    )
     data = dict(zip(keys, vals, strict=True))
     assert xr.min() >= 0.0
     np.testing.assert_allclose(xv[:, -1, 0], -wmax / alpha, atol=1e-3)
@@ -238,11 +256,13 @@ def test_robust_margin_is_worst_case_over_hypercube():
         np.testing.assert_allclose(got, worst, rtol=1e-12)
     bars = _pkg(lambda: half_plane((1.0,), 0.0, indices=(0,)), 1, 1.0)
     with pytest.raises(ValueError, match="w_max"):
-        robust_cbf_qp_controller([1.0], _const([0.0]), single_integrator(1), bars, M=[[1.0]],
-                                 w_max=[-1.0])
+        robust_cbf_qp_controller(
+            [1.0], _const([0.0]), single_integrator(1), bars, M=[[1.0]], w_max=[-1.0]
+        )
     with pytest.raises(ValueError, match="w_max"):
-        robust_cbf_qp_controller([1.0], _const([0.0]), single_integrator(1), bars, M=[[1.0]],
-                                 w_max=[1.0, 2.0])
+        robust_cbf_qp_controller(
+            [1.0], _const([0.0]), single_integrator(1), bars, M=[[1.0]], w_max=[1.0, 2.0]
+        )
 
 
 # ---------------------------------------------------------------- risk-aware CBF
@@ -252,8 +272,9 @@ def test_sup_abs_brownian_tail_series():
     ``2 erfc(c/sqrt2)``; risk_margin inverts it."""
     for c in (0.5, 1.0, 1.96, 2.5, 3.5):
         j = np.arange(200)
-        eig = 1 - 4 / np.pi * np.sum((-1.0) ** j / (2 * j + 1)
-                                     * np.exp(-((2 * j + 1) ** 2) * np.pi**2 / (8 * c * c)))
+        eig = 1 - 4 / np.pi * np.sum(
+            (-1.0) ** j / (2 * j + 1) * np.exp(-((2 * j + 1) ** 2) * np.pi**2 / (8 * c * c))
+        )
         rho = sup_abs_brownian_tail(c)
         assert rho == pytest.approx(eig, abs=1e-12)
         one_sided = special.erfc(c / math.sqrt(2))  # P(sup B >= c), reflection principle
@@ -270,9 +291,17 @@ def test_risk_aware_rows_include_ito_term_and_margin():
     """For ``h = 1 - x^2`` and ``sigma = s``: ``1/2 tr(sigma' H sigma) = -s^2``; the QP row is
     ``-L_g h u <= L_f h + ito + alpha (h - Delta)`` (closed form ``u`` with ``u0 = 0``)."""
     s_, alpha = 0.3, 2.0
-    bars = certificate_package(lambda: (lambda t, x: 1.0 - x[0] ** 2), 1)(linear_class_k(alpha))
-    ctrl = risk_aware_cbf_qp_controller([50.0], _const([0.0]), single_integrator(1), bars,
-                                        sigma=[[s_]], p_bound=0.05, horizon=1.0, eta=0.1)
+    bars = certificate_package(lambda: lambda t, x: 1.0 - x[0] ** 2, 1)(linear_class_k(alpha))
+    ctrl = risk_aware_cbf_qp_controller(
+        [50.0],
+        _const([0.0]),
+        single_integrator(1),
+        bars,
+        sigma=[[s_]],
+        p_bound=0.05,
+        horizon=1.0,
+        eta=0.1,
+    )
     delta = ctrl.margins[0]  # (a row test: eta is not a bound of |h' sigma| here)
     assert delta == pytest.approx(risk_margin(0.05, 1.0, 0.1))
     assert ctrl.bounds[0] == pytest.approx(0.05) and ctrl.p_bound == pytest.approx(0.05)
@@ -304,8 +333,9 @@ def test_risk_aware_failure_probability_below_bound():
     bars = _pkg(lambda: half_plane((1.0,), 0.0, indices=(0,)), 1, 0.5)
     nominal = _const([-1.0])
     dyn = single_integrator(1)
-    ra = risk_aware_cbf_qp_controller([5.0], nominal, dyn, bars, sigma=[[sigma]], p_bound=p,
-                                      horizon=horizon, eta=sigma)
+    ra = risk_aware_cbf_qp_controller(
+        [5.0], nominal, dyn, bars, sigma=[[sigma]], p_bound=p, horizon=horizon, eta=sigma
+    )
     delta = float(ra.margins[0])
     assert delta == pytest.approx(sigma * math.sqrt(horizon) * 1.959, rel=2e-3)
     x0s = np.full((n_trials, 1), delta)
@@ -313,8 +343,19 @@ def test_risk_aware_failure_probability_below_bound():
     key = jax.random.key(2024)
 
     def failures(controller):
-        x, *_ = simulator.monte_carlo(x0s, dt, steps, dyn, forward_euler, controller, perfect,
-                                      naive, perturbation=noise, key=key, chunk_size=n_trials)
+        x, *_ = simulator.monte_carlo(
+            x0s,
+            dt,
+            steps,
+            dyn,
+            forward_euler,
+            controller,
+            perfect,
+            naive,
+            perturbation=noise,
+            key=key,
+            chunk_size=n_trials,
+        )
         return int(np.sum(x[:, :, 0].min(axis=1) < 0.0))
 
     k_ra = failures(ra)
@@ -325,8 +366,10 @@ def test_risk_aware_failure_probability_below_bound():
     k_v = failures(vanilla)
     lo_v, _ = _clopper_pearson(k_v, n_trials)
     assert lo_v > hi, (k_ra, k_v)  # significantly more failures without the margin
-    print(f"risk-aware failures {k_ra}/{n_trials} CP99 [{lo:.4f}, {hi:.4f}] < p = {p}; "
-          f"vanilla {k_v}/{n_trials}")
+    print(
+        f"risk-aware failures {k_ra}/{n_trials} CP99 [{lo:.4f}, {hi:.4f}] < p = {p}; "
+        f"vanilla {k_v}/{n_trials}"
+    )
 
 
 # ---------------------------------------------------------------- nominal controllers
@@ -344,8 +387,9 @@ def test_proportional_unicycle_is_the_papers_law():
     thd = np.arctan2(-x[:, 1], 1.0 - x[:, 0])
     err = np.arctan2(np.sin(thd - x[:, 2]), np.cos(thd - x[:, 2]))
     dk = np.hypot(x[:, 0] - 1, x[:, 1])
-    np.testing.assert_allclose(uk, np.stack([np.clip(2 * dk * np.cos(err), -0.5, 0.5), 3 * err],
-                                            1), atol=2e-5)
+    np.testing.assert_allclose(
+        uk, np.stack([np.clip(2 * dk * np.cos(err), -0.5, 0.5), 3 * err], 1), atol=2e-5
+    )
 
 
 def test_lqr_gain_closed_form_and_riccati_residual():
@@ -369,8 +413,9 @@ def test_lqr_gain_closed_form_and_riccati_residual():
     np.testing.assert_allclose(am, [[0, 1], [0, 0]], atol=1e-7)
     np.testing.assert_allclose(bm, [[0], [1]], atol=1e-7)
     ctrl = lqr(am, bm, np.eye(2), [[1.0]])
-    np.testing.assert_allclose(ctrl(0.0, jnp.array([1.0, 2.0]))[0],
-                               [-(1.0 + 2 * math.sqrt(3.0))], rtol=1e-5)
+    np.testing.assert_allclose(
+        ctrl(0.0, jnp.array([1.0, 2.0]))[0], [-(1.0 + 2 * math.sqrt(3.0))], rtol=1e-5
+    )
 
 
 def test_lqr_unicycle_feedback_linearises_and_reaches_goal():
@@ -385,6 +430,14 @@ def test_lqr_unicycle_feedback_linearises_and_reaches_goal():
     k = ctrl.gain
     z = np.concatenate([xs[:, :2] + 2.0, np.stack([v * c, v * s], 1)], 1)
     np.testing.assert_allclose(mu, -z @ k.T, rtol=1e-4, atol=1e-4)
-    x, *_ = simulator.execute(jnp.array([2.0, 2.0, 0.1, -3 * math.pi / 4 + 0.3]), 0.01, 1500,
-                              dynamic_unicycle(), forward_euler, ctrl, perfect, naive)
+    x, *_ = simulator.execute(
+        jnp.array([2.0, 2.0, 0.1, -3 * math.pi / 4 + 0.3]),
+        0.01,
+        1500,
+        dynamic_unicycle(),
+        forward_euler,
+        ctrl,
+        perfect,
+        naive,
+    )
     assert np.hypot(x[-1, 0] + 2, x[-1, 1] + 2) < 0.05

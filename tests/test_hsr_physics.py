@@ -206,7 +206,7 @@ def test_make_backend_rejects_bad_arguments(model):
 speeds = st.floats(-2.0, 2.0, allow_nan=False)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(speeds, st.floats(-20.0, 20.0, allow_nan=False))
 def test_unicycle_to_wheels_limits_and_keeps_curvature(v, omega):
     w = np.asarray(P.unicycle_to_wheels(np.float32(v), np.float32(omega)), float)

@@ -67,8 +67,12 @@ def controller_1(kp, xg, yg):
     def controller(t, x):
         thd = jnp.arctan2(yg - x[1], xg - x[0])
         theta_d = x[3] + jnp.arctan2(jnp.sin(thd - x[3]), jnp.cos(thd - x[3]))
-        u = jnp.array([kp * (jnp.linalg.norm(jnp.array([x[0] - xg, x[1] - yg])) - x[2]),
-                       kp * (theta_d - x[3])])
+        u = jnp.array(
+            [
+                kp * (jnp.linalg.norm(jnp.array([x[0] - xg, x[1] - yg])) - x[2]),
+                kp * (theta_d - x[3]),
+            ]
+        )
         return u, {}
 
     return controller
@@ -117,8 +121,11 @@ def example():
         p_mat=jnp.diag(jnp.array([1.0, 0.1])),
     )
     return {
-        "x0": initial_state, "dynamics": dynamics, "controller": controller,
-        "nominal": nominal_controller, "package": cbf1_package,
+        "x0": initial_state,
+        "dynamics": dynamics,
+        "controller": controller,
+        "nominal": nominal_controller,
+        "package": cbf1_package,
     }
 
 
@@ -152,8 +159,10 @@ def _bound(x_before, x_after, u, residual):
 def test_generated_models_match_library():
     """The hand-written 'generated' plant and controller equal cbfkit_mj.systems.unicycle."""
     dyn, ref = plant(), unicycle.plant()
-    ctrl, ref_c = controller_1(kp=1.0, xg=-2.0, yg=-2.0), unicycle.controller_1(kp=1.0, xg=-2.0,
-                                                                               yg=-2.0)
+    ctrl, ref_c = (
+        controller_1(kp=1.0, xg=-2.0, yg=-2.0),
+        unicycle.controller_1(kp=1.0, xg=-2.0, yg=-2.0),
+    )
     xs = jax.random.normal(jax.random.key(3), (50, 4)) * 2.0
     for x in xs:
         f, g = dyn(x)
@@ -169,8 +178,9 @@ def test_rectified_barrier_is_paper_form(example):
     assert pkg.coefficients == (1.0, 1.0)  # b = 1 * h + 1 * h'
     xs = np.asarray(jax.random.normal(jax.random.key(4), (20, 4)))
     for x in xs:
-        np.testing.assert_allclose(pkg.function(0.0, jnp.asarray(x)), _b(x)[1], rtol=1e-5,
-                                   atol=1e-5)
+        np.testing.assert_allclose(
+            pkg.function(0.0, jnp.asarray(x)), _b(x)[1], rtol=1e-5, atol=1e-5
+        )
 
 
 def test_reach_avoid_forward_invariance(example):
@@ -224,8 +234,15 @@ def _safe_starts(key, n):
 def test_monte_carlo_safe_starts(example):
     x0s = _safe_starts(jax.random.key(11), 1000)
     x, u, z, p, dkeys, dvals = simulator.monte_carlo(
-        x0s, DT, STEPS, example["dynamics"], forward_euler, example["controller"], perfect,
-        naive, chunk_size=1000,
+        x0s,
+        DT,
+        STEPS,
+        example["dynamics"],
+        forward_euler,
+        example["controller"],
+        perfect,
+        naive,
+        chunk_size=1000,
     )
     data = dict(zip(dkeys, dvals, strict=True))
     assert x.shape == (1000, STEPS, 4)

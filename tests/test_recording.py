@@ -375,8 +375,16 @@ def test_bad_inputs_name_the_field(tmp_path: Path):
         record_trial(traj, 0, tmp_path / "x.txt")
     with pytest.raises(ValueError, match="label must be"):
         record_trial(traj, 0, f, label="a/b")
+    result = synthetic_result()
     with pytest.raises(ValueError, match="worst_k must be an integer >= 0, got -1"):
-        record_monte_carlo(synthetic_result(), f, worst_k=-1)
+        record_monte_carlo(result, f, worst_k=-1)
+    bad = result._replace(trajectories=result.trajectories._replace(
+        slack=result.trajectories.slack[:, :3]))
+    with pytest.raises(ValueError, match="trajectories.slack must have shape"):
+        record_monte_carlo(bad, f, key=jax.random.key(0))
+    with pytest.raises(ValueError, match="trajectories.trial_index must lie in"):
+        record_monte_carlo(result._replace(trajectories=result.trajectories._replace(
+            trial_index=result.trajectories.trial_index + 100)), f)
     assert not f.exists()
 
 

@@ -33,8 +33,7 @@ Condition = Callable[[Array], Array]
 
 
 def linear_class_k(alpha: float) -> Condition:
-    """``alpha(h) = alpha * h`` (``alpha > 0`` [1/s]): ``h`` decays at most like ``e^(-alpha t)``.
-    """
+    """``alpha(h) = alpha * h`` (``alpha > 0`` [1/s]): ``h`` decays at most like ``e^-at``."""
     a = _validate.positive("alpha", alpha)
     return lambda h: a * h
 

@@ -63,8 +63,10 @@ def quadratic_lyapunov(
     if not np.allclose(p, p.T, rtol=1e-9, atol=1e-12):
         raise ValueError("p_mat must be symmetric")
     if np.min(np.linalg.eigvalsh(p)) < -1e-10 * max(1.0, np.max(np.abs(p))):
-        raise ValueError(f"p_mat must be positive semi-definite, got eigenvalues "
-                         f"{np.linalg.eigvalsh(p).tolist()}")
+        raise ValueError(
+            f"p_mat must be positive semi-definite, got eigenvalues "
+            f"{np.linalg.eigvalsh(p).tolist()}"
+        )
     n = p.shape[0]
     xr = np.zeros(n) if x_ref is None else _validate.as_array("x_ref", x_ref, shape=(n,))
     pj, xrj = jnp.asarray(p), jnp.asarray(xr)

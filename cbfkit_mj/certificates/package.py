@@ -83,8 +83,9 @@ def check_certificate(name: str, h: Any, n: int) -> None:
     if not callable(h):
         raise ValueError(f"{name} must be a callable h(t, x), got {h!r}")
     try:
-        out = jax.eval_shape(h, jax.ShapeDtypeStruct((), jnp.float32),
-                             jax.ShapeDtypeStruct((n,), jnp.float32))
+        out = jax.eval_shape(
+            h, jax.ShapeDtypeStruct((), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.float32)
+        )
     except Exception as exc:
         raise ValueError(
             f"{name} must accept (t: (), x: ({n},)) and return a scalar; calling it failed: "
@@ -135,8 +136,9 @@ def certificate_package(
         raise ValueError(f"func_factory must be callable, got {func_factory!r}")
     n = _validate.positive_int("n", n)
 
-    def package(certificate_conditions: Callable[[Array], Array], **params: Any
-                ) -> CertificateCollection:
+    def package(
+        certificate_conditions: Callable[[Array], Array], **params: Any
+    ) -> CertificateCollection:
         try:
             h = func_factory(**params)
         except TypeError as exc:

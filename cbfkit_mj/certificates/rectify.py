@@ -89,8 +89,9 @@ def _input_gain(psi: CertificateFn, dynamics: Callable) -> Callable[[Array, Arra
     return gain
 
 
-def _samples(key: Any, n: int, num_samples: int, center: np.ndarray, scale: np.ndarray,
-             sample_time: float) -> tuple[Array, Array]:
+def _samples(
+    key: Any, n: int, num_samples: int, center: np.ndarray, scale: np.ndarray, sample_time: float
+) -> tuple[Array, Array]:
     kx, kt = jax.random.split(key)
     xs = jnp.asarray(center) + jnp.asarray(scale) * jax.random.normal(kx, (num_samples, n))
     ts = sample_time * jax.random.uniform(kt, (num_samples,))
@@ -127,20 +128,43 @@ def relative_degree(
     ``key`` is a ``jax.random`` key (default ``jax.random.key(0)``). Raises ``ValueError`` if the
     input has not appeared after ``max_degree`` (default ``state_dim``) derivatives.
     """
-    r, _ = _detect(function, system_dynamics, state_dim, num_samples, key, sample_center,
-                   sample_scale, sample_time, tol, max_degree)
+    r, _ = _detect(
+        function,
+        system_dynamics,
+        state_dim,
+        num_samples,
+        key,
+        sample_center,
+        sample_scale,
+        sample_time,
+        tol,
+        max_degree,
+    )
     return r
 
 
-def _detect(function, system_dynamics, state_dim, num_samples, key, sample_center, sample_scale,
-            sample_time, tol, max_degree) -> tuple[int, list[CertificateFn]]:
+def _detect(
+    function,
+    system_dynamics,
+    state_dim,
+    num_samples,
+    key,
+    sample_center,
+    sample_scale,
+    sample_time,
+    tol,
+    max_degree,
+) -> tuple[int, list[CertificateFn]]:
     n = _validate.positive_int("state_dim", state_dim)
     ns = _validate.positive_int("num_samples", num_samples)
     if not callable(system_dynamics):
         raise ValueError(f"system_dynamics must be callable x -> (f, g), got {system_dynamics!r}")
     check_certificate("function", function, n)
-    center = (np.zeros(n) if sample_center is None
-              else _validate.as_array("sample_center", sample_center, shape=(n,)))
+    center = (
+        np.zeros(n)
+        if sample_center is None
+        else _validate.as_array("sample_center", sample_center, shape=(n,))
+    )
     scale = _validate.as_array("sample_scale", sample_scale)
     if scale.ndim == 0:
         scale = np.full(n, float(scale))
@@ -194,8 +218,9 @@ class RectifiedPackage:
                 f"a rectified package takes no certificate parameters (bind them before "
                 f"rectifying), got {sorted(params)}"
             )
-        cond = certificate_conditions if certificate_conditions is not None \
-            else self.default_condition
+        cond = (
+            certificate_conditions if certificate_conditions is not None else self.default_condition
+        )
         if cond is None:
             raise ValueError(
                 "certificate_conditions must be given: roots of length relative_degree - 1 = "
@@ -248,8 +273,18 @@ def rectify_relative_degree(
     relative degree one is returned unchanged (wrapped).
     """
     form = _validate.one_of("form", form, ("exponential", "high-order"))
-    r, _ = _detect(function, system_dynamics, state_dim, num_samples, key, sample_center,
-                   sample_scale, sample_time, tol, None)
+    r, _ = _detect(
+        function,
+        system_dynamics,
+        state_dim,
+        num_samples,
+        key,
+        sample_center,
+        sample_scale,
+        sample_time,
+        tol,
+        None,
+    )
     p = _roots(roots, r)
     default = linear_class_k(float(-p[-1])) if p.size == r and r >= 1 else None
     if form == "high-order" and class_k is not None:

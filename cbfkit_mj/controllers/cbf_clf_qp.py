@@ -75,8 +75,13 @@ def evaluate_certificates(
         z = jnp.zeros((0,), x.dtype)
         return CertificateRows(z, jnp.zeros((0, n), x.dtype), z, jnp.zeros((0, m), x.dtype), z)
     vals, grads, parts, conds = [], [], [], []
-    for fn, jac, part, cond in zip(collection.functions, collection.jacobians,
-                                   collection.partials, collection.conditions, strict=True):
+    for fn, jac, part, cond in zip(
+        collection.functions,
+        collection.jacobians,
+        collection.partials,
+        collection.conditions,
+        strict=True,
+    ):
         v = jnp.asarray(fn(t, x), x.dtype)
         vals.append(v)
         grads.append(jnp.asarray(jac(t, x), x.dtype).reshape(n))
@@ -92,8 +97,9 @@ def _check_limits(control_limits: Any) -> np.ndarray:
     if lim.size < 1:
         raise ValueError("control_limits must hold one limit per input, got an empty array")
     if np.any(np.isnan(lim)) or np.any(lim <= 0):
-        raise ValueError(f"control_limits must be > 0 (|u_i| <= limit_i; inf for none), got "
-                         f"{lim.tolist()}")
+        raise ValueError(
+            f"control_limits must be > 0 (|u_i| <= limit_i; inf for none), got {lim.tolist()}"
+        )
     return lim
 
 
@@ -278,8 +284,17 @@ def vanilla_cbf_clf_qp_controller(
 
     Returns ``controller(t, x) -> (u (m,), data)``; pure, ``jit``/``vmap``-able.
     """
-    return build_qp_controller(control_limits, nominal_input, dynamics_func, barriers, lyapunovs,
-                               p_mat, relaxable_clf, slack_penalty, solver)
+    return build_qp_controller(
+        control_limits,
+        nominal_input,
+        dynamics_func,
+        barriers,
+        lyapunovs,
+        p_mat,
+        relaxable_clf,
+        slack_penalty,
+        solver,
+    )
 
 
 __all__ = [

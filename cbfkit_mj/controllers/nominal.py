@@ -94,20 +94,25 @@ def lqr_gain(A: Any, B: Any, Q: Any, R: Any) -> tuple[np.ndarray, np.ndarray]:
         if not np.allclose(mat, mat.T, rtol=1e-9, atol=1e-12):
             raise ValueError(f"{name} must be symmetric, got {mat.tolist()}")
     if np.min(np.linalg.eigvalsh(q)) < -1e-12 * max(1.0, np.abs(q).max()):
-        raise ValueError(f"Q must be positive semi-definite, got eigenvalues "
-                         f"{np.linalg.eigvalsh(q).tolist()}")
+        raise ValueError(
+            f"Q must be positive semi-definite, got eigenvalues {np.linalg.eigvalsh(q).tolist()}"
+        )
     if np.min(np.linalg.eigvalsh(r)) <= 0:
-        raise ValueError(f"R must be positive definite, got eigenvalues "
-                         f"{np.linalg.eigvalsh(r).tolist()}")
+        raise ValueError(
+            f"R must be positive definite, got eigenvalues {np.linalg.eigvalsh(r).tolist()}"
+        )
     try:
         s = scipy.linalg.solve_continuous_are(a, b, q, r)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(f"the Riccati equation has no stabilising solution for these A, B, Q, R: "
-                         f"{exc}") from exc
+        raise ValueError(
+            f"the Riccati equation has no stabilising solution for these A, B, Q, R: {exc}"
+        ) from exc
     k = np.linalg.solve(r, b.T @ s)
     if np.max(np.linalg.eigvals(a - b @ k).real) >= 0:
-        raise ValueError("the LQR closed loop A - B K is not stable: (A, B) is not stabilisable "
-                         "or (A, Q) not detectable")
+        raise ValueError(
+            "the LQR closed loop A - B K is not stable: (A, B) is not stabilisable "
+            "or (A, Q) not detectable"
+        )
     return k, s
 
 

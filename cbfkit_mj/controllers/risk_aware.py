@@ -82,8 +82,9 @@ def _rho_inverse(p: float) -> float:
     lo, hi = 1e-3, 60.0
     if sup_abs_brownian_tail(lo) < p:  # p essentially 1: any tiny margin achieves it
         return lo
-    return float(optimize.brentq(lambda c: sup_abs_brownian_tail(c) - p, lo, hi, xtol=1e-12,
-                                 rtol=1e-12))
+    return float(
+        optimize.brentq(lambda c: sup_abs_brownian_tail(c) - p, lo, hi, xtol=1e-12, rtol=1e-12)
+    )
 
 
 def risk_margin(p_bound: float, horizon: float, eta: float) -> float:
@@ -185,28 +186,38 @@ def risk_aware_cbf_qp_controller(
     lyas = lyapunovs if lyapunovs is not None else empty_collection()
     delta_j = jnp.asarray(margins)
 
-    def tighten(t: Array, x: Array, f: Array, g: Array, br: CertificateRows,
-                lr: CertificateRows) -> tuple[Array, Array, dict[str, Array]]:
+    def tighten(
+        t: Array, x: Array, f: Array, g: Array, br: CertificateRows, lr: CertificateRows
+    ) -> tuple[Array, Array, dict[str, Array]]:
         s = jnp.asarray(sig_fn(x), x.dtype)
         if s.ndim != 2 or s.shape[0] != x.shape[0]:
             raise ValueError(f"sigma must have shape ({x.shape[0]}, q), got {s.shape}")
         delta = delta_j.astype(x.dtype)
         ito_b = jnp.stack([ito_term(jnp.asarray(hs(t, x), x.dtype), s) for hs in bars.hessians])
-        shifted = jnp.stack([jnp.asarray(c(br.value[i] - delta[i]), x.dtype)
-                             for i, c in enumerate(bars.conditions)])
+        shifted = jnp.stack(
+            [jnp.asarray(c(br.value[i] - delta[i]), x.dtype) for i, c in enumerate(bars.conditions)]
+        )
         # row: -L_g h u <= L_f h + dh/dt + ito + alpha(h - Delta); base has alpha(h)
         b_shift = ito_b + shifted - br.cond
         if num_certificates(lyas):
-            ito_v = jnp.stack([ito_term(jnp.asarray(hs(t, x), x.dtype), s)
-                               for hs in lyas.hessians])
+            ito_v = jnp.stack([ito_term(jnp.asarray(hs(t, x), x.dtype), s) for hs in lyas.hessians])
         else:
             ito_v = jnp.zeros((0,), x.dtype)
         # CLF row: L_g V u - delta <= -L_f V - dV/dt - gamma(V) - ito
         return b_shift, -ito_v, {"margin": delta, "ito": ito_b}
 
-    controller = build_qp_controller(control_limits, nominal_input, dynamics_func, bars, lyas,
-                                     p_mat, relaxable_clf, slack_penalty, solver,
-                                     tighten=tighten)
+    controller = build_qp_controller(
+        control_limits,
+        nominal_input,
+        dynamics_func,
+        bars,
+        lyas,
+        p_mat,
+        relaxable_clf,
+        slack_penalty,
+        solver,
+        tighten=tighten,
+    )
     controller.margins = margins  # type: ignore[attr-defined]
     controller.bounds = bounds  # type: ignore[attr-defined]
     controller.p_bound = float(np.sum(p_each))  # type: ignore[attr-defined]

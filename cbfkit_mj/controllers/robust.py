@@ -84,8 +84,9 @@ def robust_cbf_qp_controller(
     wj = jnp.asarray(w)
     rob_v = bool(robust_clf)
 
-    def tighten(t: Array, x: Array, f: Array, g: Array, br: CertificateRows,
-                lr: CertificateRows) -> tuple[Array, Array, dict[str, Array]]:
+    def tighten(
+        t: Array, x: Array, f: Array, g: Array, br: CertificateRows, lr: CertificateRows
+    ) -> tuple[Array, Array, dict[str, Array]]:
         mm = jnp.asarray(m_fn(x), x.dtype)
         if mm.shape != (x.shape[0], w.shape[0]):
             raise ValueError(f"M must have shape ({x.shape[0]}, {w.shape[0]}), got {mm.shape}")
@@ -94,8 +95,18 @@ def robust_cbf_qp_controller(
         l_margin = worst_case_margin(lr.grad, mm, ww) if rob_v else jnp.zeros_like(lr.value)
         return -b_margin, -l_margin, {"margin": b_margin}
 
-    return build_qp_controller(control_limits, nominal_input, dynamics_func, barriers, lyapunovs,
-                               p_mat, relaxable_clf, slack_penalty, solver, tighten=tighten)
+    return build_qp_controller(
+        control_limits,
+        nominal_input,
+        dynamics_func,
+        barriers,
+        lyapunovs,
+        p_mat,
+        relaxable_clf,
+        slack_penalty,
+        solver,
+        tighten=tighten,
+    )
 
 
 __all__ = ["robust_cbf_qp_controller", "worst_case_margin"]

@@ -205,6 +205,7 @@ def _execute(args: argparse.Namespace, trials: int, first_trial: int = 0,
 def _print_summary(summary: dict[str, Any], out: Path, figures: list[Path],
                    rerun: Path | None) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=f"{summary['scenario']}: {summary['controller']} controller, "
@@ -232,7 +233,7 @@ def _print_summary(summary: dict[str, Any], out: Path, figures: list[Path],
         ("wall time [s]", summary["wall_s"]),
     ]
     for name, v in rows:
-        table.add_row(name, "-" if v is None else fmt(v))
+        table.add_row(escape(name), "-" if v is None else fmt(v))
     console = Console(file=sys.stdout)
     console.print(table)
     console.print(f"wrote {out / 'summary.json'}, {out / 'trials.csv'}, "

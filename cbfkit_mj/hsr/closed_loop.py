@@ -375,37 +375,65 @@ def _mujoco_backend(scenario: Scenario, nthread: int | None) -> Any:
 
 
 def _run_mujoco(scenario: Scenario, kind: str, keys: Array, record: bool,
-                nthread: int | None, progress: Callable[[int], None] | None
-                ) -> tuple[TrialMetrics, StepRecord | None]:
+                nthread: int | None, progress: Callable[[int], None] | None,
+                lanes: int) -> tuple[TrialMetrics, StepRecord | None]:
+    """The MuJoCo C loop. With ``lanes = 2`` the batch is split in two halves stepped in
+    alternation, so that MuJoCo steps one half on its threads while XLA runs the (asynchronously
+    dispatched) controller of the other: the two engines overlap instead of taking turns. Every
+    trial sees exactly the same sequence of operations either way."""
     vstart, vcontrol = _host_programs(scenario, kind)
     backend = _mujoco_backend(scenario, nthread)
-    inits, carry, robot0, human0 = vstart(keys)
-    state = backend.reset(np.asarray(robot0, np.float64), np.asarray(human0, np.float64))
     n_steps = scenario.simulation.num_steps
     every = segment_length(n_steps)
-    recs: list[StepRecord] = []
-    dtype = robot0.dtype
-    for k in range(n_steps):
-        robot, contact = backend.observe(state)
-        carry, wheels, h_next, rec = vcontrol(inits, np.int32(k), np.asarray(robot, dtype),
-                                              np.asarray(contact, bool), carry)
-        state = backend.step(state, np.asarray(wheels, np.float64),
-                             np.asarray(h_next, np.float64))
+    size = keys.shape[0] // lanes
+    parts = [keys[i * size:(i + 1) * size] for i in range(lanes)]
+    inits, carries, states = [], [], []
+    dtype = None
+    for part in parts:
+        init, carry, robot0, human0 = vstart(part)
+        dtype = robot0.dtype
+        inits.append(init)
+        carries.append(carry)
+        states.append(backend.reset(np.asarray(robot0, np.float64),
+                                    np.asarray(human0, np.float64)))
+    recs: list[list[StepRecord]] = [[] for _ in range(lanes)]
+
+    def dispatch(i: int, k: int) -> tuple[Any, Any, Any]:
+        robot, contact = backend.observe(states[i])
+        carries[i], wheels, h_next, rec = vcontrol(
+            inits[i], np.int32(k), np.asarray(robot, dtype), np.asarray(contact, bool),
+            carries[i])
         if record:
-            recs.append(rec)
+            recs[i].append(rec)
+        return wheels, h_next
+
+    pending = dispatch(0, 0)
+    for k in range(n_steps):
+        for i in range(lanes):
+            wheels, h_next = pending
+            # dispatch the next lane's controller before stepping this lane's physics
+            nxt_i, nxt_k = (i + 1, k) if i + 1 < lanes else (0, k + 1)
+            overlap = nxt_i != i and nxt_k < n_steps
+            if overlap:  # the other lane's state is ready: queue its controller first
+                pending = dispatch(nxt_i, nxt_k)
+            states[i] = backend.step(states[i], np.asarray(wheels, np.float64),
+                                     np.asarray(h_next, np.float64))
+            if not overlap and nxt_k < n_steps:
+                pending = dispatch(nxt_i, nxt_k)
         if progress is not None and (k + 1) % every == 0:
             progress(every)
-    metrics = carry[2]
+    metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[c[2] for c in carries])
     if not record:
         return metrics, None
-    fields = [np.stack([np.asarray(getattr(r, f)) for r in recs], axis=1)
-              for f in StepRecord._fields]
+    fields = [np.concatenate([np.stack([np.asarray(getattr(r, f)) for r in lane], axis=1)
+                              for lane in recs], axis=0) for f in StepRecord._fields]
     return metrics, StepRecord(*fields)
 
 
 def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: str = "cbf",
              record: bool = True, nthread: int | None = None, segment_steps: int | None = None,
-             progress: Callable[[int], None] | None = None) -> Rollout:
+             progress: Callable[[int], None] | None = None, pipeline: bool | None = None
+             ) -> Rollout:
     """Run one batch of trials (one per key) to the end of ``scenario.simulation.duration``.
 
     Args:
@@ -419,6 +447,8 @@ def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: s
             of steps; default :func:`segment_length`; the number of steps gives one program for
             the whole trial).
         progress: called on the host with the number of steps every trial just advanced by.
+        pipeline: ``"mujoco"`` only: step two halves of the batch in alternation so MuJoCo and
+            the controller overlap (default: for even batches of at least 64 trials).
 
     Returns a :class:`Rollout` of NumPy arrays. Compiled programs are cached per scenario,
     backend, kind, ``record`` and batch size: a second call with the same ones does not compile
@@ -434,10 +464,13 @@ def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: s
         if segment_steps is not None:
             raise ValueError("segment_steps applies to the unicycle and mjx backends only, "
                              f"got {segment_steps!r}")
-        metrics, recs = _run_mujoco(scenario, kind, keys, record, nthread, progress)
+        b = int(keys.shape[0])
+        lanes = 2 if (pipeline if pipeline is not None else b >= 64) and b % 2 == 0 else 1
+        metrics, recs = _run_mujoco(scenario, kind, keys, record, nthread, progress, lanes)
     else:
-        if nthread is not None:
-            raise ValueError(f"nthread applies to the mujoco backend only, got {nthread!r}")
+        if nthread is not None or pipeline is not None:
+            raise ValueError("nthread and pipeline apply to the mujoco backend only, got "
+                             f"nthread={nthread!r}, pipeline={pipeline!r}")
         metrics, recs = _run_fused(scenario, backend, kind, keys, record, segment_steps,
                                    progress)
     metrics = jax.tree.map(np.asarray, metrics)

@@ -68,7 +68,8 @@ class MonteCarloResult:
     and the rest of :data:`METRIC_NAMES`. ``trajectories`` the kept trials; ``scenario``,
     ``backend``, ``controller`` (``"cbf"`` / ``"nominal"``), ``seed``; ``wall_s`` [s] of the whole
     simulation (compilation included), ``env_steps_per_s`` = trials x control steps / ``wall_s``
-    and ``chunk_wall_s`` the wall time of every chunk (the first one includes compilation).
+    and ``chunk_wall_s`` the wall time of every chunk (the first one includes compilation);
+    metric ``i`` belongs to trial ``first_trial + i`` of the seed's sequence.
     """
 
     collision: np.ndarray
@@ -86,6 +87,7 @@ class MonteCarloResult:
     wall_s: float
     env_steps_per_s: float
     chunk_wall_s: list[float] = field(default_factory=list)
+    first_trial: int = 0
 
     @property
     def trials(self) -> int:
@@ -120,6 +122,7 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
         "controller": result.controller,
         "seed": int(result.seed),
         "trials": n,
+        "first_trial": int(result.first_trial),
         "steps_per_trial": result.num_steps,
         "dt": dt,
         "collisions": int(m["collision"].sum()),
@@ -282,13 +285,15 @@ def run_monte_carlo(
         wall_s=wall,
         env_steps_per_s=trials * n_steps / wall,
         chunk_wall_s=chunk_walls,
+        first_trial=first_trial,
     )
 
 
 def metrics_table(result: MonteCarloResult) -> tuple[list[str], list[list[Any]]]:
     """Per-trial metrics as ``(header, rows)`` (one row per trial, ``trial`` first)."""
     header = ["trial", *METRIC_NAMES]
-    cols = [np.arange(result.trials)] + [result.metrics[n] for n in METRIC_NAMES]
+    cols = [np.arange(result.trials) + result.first_trial] + [result.metrics[n]
+                                                              for n in METRIC_NAMES]
     rows = []
     for i in range(result.trials):
         row: list[Any] = []

@@ -6,8 +6,9 @@ model)`` returns a :class:`Backend` whose functions all work on a whole batch of
 
 - ``reset(robot0 (B, 4), human0 (B, 2)) -> state``
 - ``step(state, wheel_targets (B, 2) [rad/s], human_xy (B, 2) [m]) -> state``: one control step of
-  ``model.n_substeps`` physics steps. The mocap human is set before every physics step, moving on
-  a straight line from its previous position to ``human_xy`` (reached at the end of the step).
+  ``model.n_substeps`` physics steps. The wheel targets and the mocap human's position are held
+  over the step (zero-order hold: the human is at ``human_xy`` for every physics step of it; pass
+  the human's position at the end of the control step).
 - ``observe(state) -> (robot (B, 4), contact (B,) bool)``
 - ``human(state) -> (B, 2)``: the mocap human's position.
 
@@ -19,8 +20,9 @@ model)`` returns a :class:`Backend` whose functions all work on a whole batch of
 
 - ``"pair"`` (default): the base sphere and the human capsule form a physical contact pair (the
   human pushes the robot); ``contact`` is True when the engine found them touching (signed
-  distance < 0) at any physics step of the control step (at ``reset``, before the engine has
-  run, the centre-distance test below).
+  distance < 0) in the collision pass of the step's last physics step, i.e. at the state one
+  physics step before the end, with the human at ``human_xy`` (at ``reset``, before the engine
+  has run, the centre-distance test below).
 - ``"distance"``: no base-human pair (one contact slot fewer; the human passes through the robot);
   ``contact`` is the centre-distance test ``|c - h| < BASE_RADIUS + human_radius`` at the end of
   the step. For the vertical capsule and the base sphere both tests measure the same distance.

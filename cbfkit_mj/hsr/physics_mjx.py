@@ -82,21 +82,13 @@ def mjx_env(model: HSRModel) -> MJXEnv:
         return MJXState(d, centre_test(d))
 
     def step(state: MJXState, wheel_targets: jax.Array, human_xy: jax.Array) -> MJXState:
-        d = state.data.replace(ctrl=jnp.asarray(wheel_targets, dtype))
-        start = d.mocap_pos[0, :2]
-        goal = jnp.asarray(human_xy, dtype)
-
-        def substep(carry, j):
-            d, hit = carry
-            frac = (j + 1).astype(dtype) / n_sub
-            d = d.replace(mocap_pos=d.mocap_pos.at[0, :2].set(start + frac * (goal - start)))
-            d = mjx.step(mx, d)
-            if use_pair:
-                hit = hit | (pair_distance(d) < 0)
-            return (d, hit), None
-
-        (d, hit), _ = jax.lax.scan(substep, (d, jnp.zeros((), bool)), jnp.arange(n_sub))
-        return MJXState(d, hit if use_pair else centre_test(d))
+        d = state.data
+        d = d.replace(ctrl=jnp.asarray(wheel_targets, dtype),
+                      mocap_pos=d.mocap_pos.at[0, :2].set(jnp.asarray(human_xy, dtype)))
+        d = jax.lax.fori_loop(0, n_sub, lambda _, d: mjx.step(mx, d), d)
+        # pair: the engine's distance of the last physics step (its collision pass runs before
+        # its integration, with the human already in place), as the C backend's sensor
+        return MJXState(d, pair_distance(d) < 0 if use_pair else centre_test(d))
 
     def observe(state: MJXState) -> tuple[jax.Array, jax.Array]:
         return robot_of(state.data), state.contact

@@ -2,10 +2,10 @@
 
 The state is a :class:`MujocoState` of plain arrays (the ``mjSTATE_INTEGRATION`` rows of the
 batch, so a step continues exactly where it left off, warm start included); ``step`` copies the
-rows into a thread-pool ``Batch`` (one per batch size, made on first use), runs the control step
-as one ``Batch.rollout`` (wheel targets and the mocap human set before every physics step), and
-copies the rows back out, so old states stay valid. Float64. See :mod:`cbfkit_mj.hsr.physics` for
-the semantics of ``reset`` / ``step`` / ``observe``.
+rows into a thread-pool ``Batch`` (one per batch size, made on first use) with the wheel targets
+and the human's position written in, runs the control step as one ``Batch.step(nstep=n_substeps)``
+and copies the rows back out, so old states stay valid. Float64. See :mod:`cbfkit_mj.hsr.physics`
+for the semantics of ``reset`` / ``step`` / ``observe``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from cbfkit_mj.hsr.physics import (
 )
 
 _SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
-_CONTROL_SPEC = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_MOCAP_POS)
 
 
 class MujocoState(NamedTuple):
@@ -83,7 +82,8 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
     sensor_col = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, DISTANCE_SENSOR)] \
         if use_pair else -1
     touch = C.BASE_RADIUS + model.human_radius
-    frac = (np.arange(n_sub, dtype=float) + 1.0) / n_sub  # (n,) mocap interpolation weights
+    ctrl_cols = sl["ctrl"]
+    human_cols = slice(sl["mocap_pos"].start, sl["mocap_pos"].start + 2)  # mocap x, y
 
     template = np.empty(nstate)
     data = mujoco.MjData(m)
@@ -92,7 +92,10 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
 
     def get_batch(size: int) -> mujoco.batch.Batch:
         if size not in batches:
-            batches[size] = mujoco.batch.Batch(m, nsim=size, nthread=int(nthread))
+            batch = mujoco.batch.Batch(m, nsim=size, nthread=int(nthread))
+            if use_pair:
+                batch.bind("sensordata")  # register the output before the first call fills it
+            batches[size] = batch
         return batches[size]
 
     def robot_of(rows: np.ndarray) -> np.ndarray:
@@ -124,16 +127,10 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
         goal = _validate.as_array("human_xy", human_xy, shape=(size, 2))
         batch = get_batch(size)
         batch.state[...] = rows
-        start = rows[:, sl["mocap_pos"]]  # (B, 3)
-        control = np.empty((size, n_sub, 2 + 3))
-        control[:, :, :2] = u[:, None, :]
-        control[:, :, 2:4] = start[:, None, :2] + frac[None, :, None] * (goal - start[:, :2])[
-            :, None, :
-        ]
-        control[:, :, 4] = start[:, None, 2]
-        warnings_before = batch.warning[..., 1].sum(axis=-1).copy()
-        record = ("sensordata",) if use_pair else ()
-        out = batch.rollout(n_sub, control=control, control_spec=_CONTROL_SPEC, record=record)
+        batch.state[:, ctrl_cols] = u
+        batch.state[:, human_cols] = goal
+        warnings_before = batch.warning[..., 1].sum(axis=-1)
+        batch.step(nstep=n_sub)
         raised = np.nonzero(batch.warning[..., 1].sum(axis=-1) > warnings_before)[0]
         if raised.size:
             raise PhysicsError(
@@ -142,7 +139,9 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
             )
         new_rows = batch.state.copy()
         if use_pair:
-            contact = (out["sensordata"][:, :, sensor_col] < 0.0).any(axis=1)
+            # sensors of the last physics step (computed before its integration, with the human
+            # already in place), as MJX's contact distances
+            contact = batch.sensordata[:, sensor_col] < 0.0
         else:
             contact = centre_test(new_rows)
         return MujocoState(new_rows, contact)

@@ -109,7 +109,7 @@ def _string(path: str, value: Any) -> str:
 class Simulation:
     """``dt``: control period [s]; ``duration``: length of a trial [s]."""
 
-    dt: float = 0.02
+    dt: float = 0.01
     duration: float = 40.0
 
     @property
@@ -130,7 +130,7 @@ class Simulation:
 class Physics:
     """MuJoCo options: ``n_substeps`` physics steps per control step (timestep dt/n_substeps)."""
 
-    n_substeps: int = C.DEFAULT_SUBSTEPS
+    n_substeps: int = 1
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Physics:

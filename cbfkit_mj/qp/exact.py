@@ -29,10 +29,11 @@ Infeasibility and the fallback come from one LP solved the same way, before the 
 minimal face: a vertex, or, where the feasible set holds lines (missing bounds, rank-deficient
 ``G``), a flat whose least-norm point is feasible; all subsets of ``1..m+1`` rows holding a ``G``
 row or ``t >= 0`` are solved. ``t* = 0`` (exactly, from the ``t >= 0`` row) iff the QP is feasible;
-otherwise the QP above is solved with ``h + t*``, which gives the least-cost point among the
-least-violating ones: the fallback. The result is clipped to the box (so it is always
-box-feasible). No loops, no iteration cap: the work is fixed at trace time (``m = 2`` with
-``k = 5`` rows and a box: 44 QP and 149 LP candidates) and ``vmap`` costs every problem the same.
+otherwise the QP above is solved with ``h + t* + 8 eps (scale)`` (a rounding margin), which
+gives the least-cost point among the least-violating ones: the fallback. The result is clipped
+to the box (so it is always box-feasible). No loops, no iteration cap: the work is fixed at trace
+time (``m = 2`` with ``k = 5`` rows and a box: 44 QP and 149 LP candidates) and ``vmap`` costs
+every problem the same.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from cbfkit_mj.qp.status import INFEASIBLE, SOLVED, QPStatus, constraint_violati
 MAX_VARIABLES = 3
 TOL_PRIMAL = 32.0  # primal feasibility tolerance, in units of eps * row scale
 TOL_DUAL = 64.0  # dual feasibility tolerance, in units of eps * gradient scale
+MARGIN = 8.0  # fallback: h + t* + MARGIN * eps * scale
 TOL_SINGULAR = 4.0  # a system is singular when |det| <= TOL_SINGULAR * eps * Hadamard bound
 
 
@@ -232,12 +234,17 @@ def _candidates_of_size(pr: _Problem, b: Array, idx: np.ndarray) -> tuple[Array,
     return jnp.where(ok[:, None], u, 0.0), jnp.where(ok[:, None], nu, 0.0), ok
 
 
-def _enumerate(pr: _Problem, b: Array, subsets: tuple[np.ndarray, ...]) -> _Candidates:
-    """All candidates of all sizes with their feasibility flags and costs."""
+def _enumerate(pr: _Problem, b: Array, subsets: tuple[np.ndarray, ...],
+               b_scale: Array | None = None) -> _Candidates:
+    """All candidates of all sizes with their feasibility flags and costs.
+
+    ``b_scale (N,)``: magnitude of the right-hand sides for the rounding tolerance (default
+    ``|b|``; for ``h + t*`` it is ``|h| + |t*|``, since that sum may cancel).
+    """
     eps = jnp.finfo(pr.P.dtype).eps
     us, pok, kok = [], [], []
     absA = jnp.abs(pr.A)
-    absb = jnp.abs(b)
+    absb = jnp.abs(b) if b_scale is None else b_scale
     for idx in subsets:
         u, nu, ok = _candidates_of_size(pr, b, idx)
         viol = u @ pr.A.T - b  # (C, N); -inf on missing bounds
@@ -367,8 +374,11 @@ def _solve(P, q, G, h, lb, ub) -> tuple[Array, Array, int]:
     eps = jnp.finfo(P.dtype).eps
     u_lp, t, g_scale = _minimax(pr, k, lp_subsets)
     infeasible = t > TOL_PRIMAL * eps * g_scale
-    shift = jnp.where(infeasible & jnp.isfinite(t), t, 0.0)
-    u, found = _select(_enumerate(pr, pr.b.at[:k].add(shift), qp_subsets))
+    # shift by t* plus a margin of the LP's rounding, so that {G u <= h + shift} is not empty
+    # by rounding (where it is a single line or point); the fallback may exceed t* by the margin
+    shift = jnp.where(infeasible & jnp.isfinite(t), t + MARGIN * eps * (g_scale + t), 0.0)
+    b_scale = jnp.abs(pr.b).at[:k].add(jnp.abs(shift))
+    u, found = _select(_enumerate(pr, pr.b.at[:k].add(shift), qp_subsets, b_scale))
     u = jnp.where(found, u, u_lp)  # only if rounding rejected every candidate
     u = jnp.where(jnp.isfinite(t), u, jnp.zeros_like(u))  # empty box: no valid point at all
     return _clip(u, lb, ub), infeasible | jnp.logical_not(jnp.isfinite(t)), n

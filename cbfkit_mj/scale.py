@@ -1,0 +1,726 @@
+"""Monte Carlo at scale: trials sharded over every local device, streamed in bounded memory.
+
+Two layers over the fused closed loop of :mod:`cbfkit_mj.hsr.closed_loop` (``"unicycle"`` and
+``"mjx"`` plants):
+
+- **Sharding** (:func:`simulate_sharded`, :func:`sharded_programs`): the batch of trials is split
+  over a 1-D :class:`jax.sharding.Mesh` of ``jax.devices()`` (axis ``"trials"``) with
+  :class:`~jax.sharding.NamedSharding`. One compiled program per batch size runs the whole batch:
+  XLA partitions it along the batch axis (the trials never talk to each other, so there is no
+  communication). The batch is padded to a multiple of the device count (the padding trials are
+  computed and dropped). Trial ``i`` is a pure function of its key, so the sharded result is the
+  single-device result: bit for bit on the unicycle plant (tests check it on 4 forced host
+  devices), up to MJX's float32 batch effects (~1e-5 m, see NOTES) on MJX.
+- **Streaming** (:func:`run_streaming`): ``trials`` trials run in chunks sized to a memory budget
+  (:func:`chunk_size_for_budget`, from XLA's own memory analysis of the compiled program). Every
+  trial is reduced on the device to its metrics while it runs (the scan carry holds
+  :class:`~cbfkit_mj.hsr.closed_loop.TrialMetrics`, never a trajectory), every chunk is reduced on
+  the device to per-device totals (counts, sums, extrema: :data:`TOTAL_NAMES`), and only the
+  minimum distances cross to the host to pick the trials to keep (the ``keep_worst`` smallest and
+  the first ``keep_sample``, as :func:`~cbfkit_mj.hsr.montecarlo.run_monte_carlo` does). Their
+  full trajectories are computed at the end by running those trials again with recording on
+  (same keys, so the same trials). Host memory is then one chunk's metrics plus the kept
+  trajectories, whatever the number of trials; ``keep_metrics=True`` (the default) also keeps the
+  per-trial metrics (~34 bytes a trial).
+
+The ``"mujoco"`` plant (MuJoCo C on the host's threads) streams the same way, without sharding.
+
+Trial numbering and seeds are those of :func:`~cbfkit_mj.hsr.closed_loop.trial_keys`: for the
+same ``seed`` and ``trials`` the metrics equal ``run_monte_carlo``'s.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from cbfkit_mj._validate import one_of, positive_int
+from cbfkit_mj.hsr import closed_loop as cl
+from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
+from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, MonteCarloResult, Trajectories
+from cbfkit_mj.hsr.scenario import Scenario
+
+Array = jax.Array
+
+AXIS = "trials"
+FUSED_BACKENDS = ("unicycle", "mjx")
+BACKENDS = cl.BACKENDS
+_INT32_MAX = 2**31 - 1
+
+# on-device totals of a chunk (each a Python number once summed over devices and chunks)
+TOTAL_NAMES = (
+    "trials", "collisions", "contacts", "goal_reached", "time_to_goal_sum", "time_to_goal_max",
+    "min_distance", "min_distance_sum", "corridor_violations", "corridor_penetration_max",
+    "qp_infeasible_steps", "qp_infeasible_trials", "qp_infeasible_steps_max",
+    "qp_inaccurate_steps", "collisions_in_infeasible_trials", "max_speed",
+)
+_SUM = {"trials", "collisions", "contacts", "goal_reached", "time_to_goal_sum",
+        "min_distance_sum", "corridor_violations", "qp_infeasible_steps", "qp_infeasible_trials",
+        "qp_inaccurate_steps", "collisions_in_infeasible_trials"}
+_MIN = {"min_distance"}
+
+
+# --- devices and meshes ------------------------------------------------------------------------
+
+
+def local_mesh(devices: Sequence[Any] | None = None) -> Mesh:
+    """A 1-D mesh (axis ``"trials"``) over ``devices`` (default: every device of
+    ``jax.devices()``, i.e. all local GPUs, or the host devices forced by
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N``)."""
+    devs = list(jax.devices() if devices is None else devices)
+    if not devs:
+        raise ValueError("devices must name at least one device, got []")
+    return Mesh(np.asarray(devs, dtype=object), (AXIS,))
+
+
+def padded_size(n: int, n_devices: int) -> int:
+    """``n`` rounded up to a multiple of ``n_devices`` (both >= 1)."""
+    n = positive_int("n", n)
+    d = positive_int("n_devices", n_devices)
+    return -(-n // d) * d
+
+
+def batch_sharding(mesh: Mesh) -> NamedSharding:
+    """Leading (trial) axis split over the mesh; every other axis whole."""
+    return NamedSharding(mesh, P(AXIS))
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+    """Every device holds the whole array."""
+    return NamedSharding(mesh, P())
+
+
+# --- compiled programs -------------------------------------------------------------------------
+
+
+class ShardedPrograms(NamedTuple):
+    """Compiled (lazily, once per batch size) programs of one scenario / plant / controller.
+
+    ``keys(base_key, index (B,) uint32) -> keys (B,)``: ``fold_in(base_key, index)``, as
+    :func:`~cbfkit_mj.hsr.closed_loop.trial_keys`. ``start(keys (B,)) -> (inits, carry)`` and
+    ``segment(inits, carry, k0) -> (carry, record | None)`` (``seg_len`` steps from step ``k0``;
+    the carry is donated). ``totals(metrics, index (B,), end) -> {name: (D,)}``: per-device
+    totals of the trials with ``index < end`` (the others are padding). All batch arguments and
+    results are sharded on their leading axis over ``mesh``.
+    """
+
+    keys: Callable[[Array, Array], Array]
+    start: Callable[[Array], tuple[Any, Any]]
+    segment: Callable[[Any, Any, Array], tuple[Any, Any]]
+    totals: Callable[[Any, Array, Array], dict[str, Array]]
+    mesh: Mesh
+    seg_len: int
+
+
+def _chunk_totals(n_dev: int) -> Callable[[cl.TrialMetrics, Array, Array], dict[str, Array]]:
+    def totals(m: cl.TrialMetrics, index: Array, end: Array) -> dict[str, Array]:
+        valid = index < end
+
+        def per_dev(x: Array) -> Array:  # (B,) -> (D, B / D): one row per device's shard
+            return x.reshape(n_dev, -1)
+
+        def count(b: Array) -> Array:
+            return jnp.sum(per_dev(b & valid).astype(jnp.int32), axis=1)
+
+        def fsum(x: Array, where: Array) -> Array:
+            return jnp.sum(per_dev(jnp.where(where, x, 0.0)), axis=1)
+
+        def fmax(x: Array, where: Array, fill: float = -jnp.inf) -> Array:
+            return jnp.max(per_dev(jnp.where(where, x, fill)), axis=1)
+
+        reached = m.goal_reached & valid
+        infeasible = m.qp_infeasible_steps > 0
+        return {
+            "trials": count(jnp.ones_like(valid)),
+            "collisions": count(m.collision),
+            "contacts": count(m.contact),
+            "goal_reached": count(m.goal_reached),
+            "time_to_goal_sum": fsum(m.time_to_goal, reached),
+            "time_to_goal_max": fmax(m.time_to_goal, reached),
+            "min_distance": jnp.min(per_dev(jnp.where(valid, m.min_distance, jnp.inf)), axis=1),
+            "min_distance_sum": fsum(m.min_distance, valid),
+            "corridor_violations": count(m.corridor_violation),
+            "corridor_penetration_max": fmax(m.corridor_penetration, valid),
+            "qp_infeasible_steps": jnp.sum(per_dev(jnp.where(valid, m.qp_infeasible_steps, 0)),
+                                           axis=1),
+            "qp_infeasible_trials": count(infeasible),
+            "qp_infeasible_steps_max": jnp.max(
+                per_dev(jnp.where(valid, m.qp_infeasible_steps, 0)), axis=1),
+            "qp_inaccurate_steps": jnp.sum(per_dev(jnp.where(valid, m.qp_inaccurate_steps, 0)),
+                                           axis=1),
+            "collisions_in_infeasible_trials": count(m.collision & infeasible),
+            "max_speed": fmax(m.max_speed, valid),
+        }
+
+    return totals
+
+
+@functools.lru_cache(maxsize=32)
+def sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
+                     mesh: Mesh) -> ShardedPrograms:
+    """The :class:`ShardedPrograms` of ``scenario`` on a fused ``backend`` (cached).
+
+    Built from the per-trial programs of :mod:`cbfkit_mj.hsr.closed_loop` (its vmapped ``start``
+    and ``segment``), re-jitted with explicit batch shardings over ``mesh``.
+    """
+    one_of("backend", backend, FUSED_BACKENDS)
+    one_of("kind", kind, CONTROLLER_KINDS)
+    start_v, segment_v = cl._fused_programs(scenario, backend, kind, bool(record), int(seg_len))
+    batch, rep = batch_sharding(mesh), replicated(mesh)
+
+    def keys(base: Array, index: Array) -> Array:
+        return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
+
+    return ShardedPrograms(
+        keys=jax.jit(keys, in_shardings=(rep, batch), out_shardings=batch),
+        start=jax.jit(lambda k: start_v(k), in_shardings=batch, out_shardings=batch),
+        segment=jax.jit(lambda i, c, k0: segment_v(i, c, k0), in_shardings=(batch, batch, rep),
+                        out_shardings=batch, donate_argnums=(1,)),
+        totals=jax.jit(_chunk_totals(mesh.size), in_shardings=(batch, batch, rep)),
+        mesh=mesh,
+        seg_len=int(seg_len),
+    )
+
+
+def _seg_len(scenario: Scenario, segment_steps: int | None) -> int:
+    n_steps = scenario.simulation.num_steps
+    seg = cl.segment_length(n_steps) if segment_steps is None else int(segment_steps)
+    if seg < 1 or n_steps % seg:
+        raise ValueError(f"segment_steps must divide the {n_steps} steps of a trial, "
+                         f"got {segment_steps!r}")
+    return seg
+
+
+def _run_programs(progs: ShardedPrograms, keys: Array, n_steps: int, record: bool
+                  ) -> tuple[cl.TrialMetrics, list[Any]]:
+    """Run every segment on sharded ``keys``; returns device metrics and host records."""
+    inits, carry = progs.start(keys)
+    recs = []
+    for k0 in range(0, n_steps, progs.seg_len):
+        carry, rec = progs.segment(inits, carry, jnp.asarray(k0, jnp.int32))
+        if record:
+            recs.append(jax.tree.map(np.asarray, rec))
+    return carry[1][2], recs
+
+
+def simulate_sharded(scenario: Scenario, keys: Array, backend: str = "unicycle",
+                     kind: str = "cbf", record: bool = True, mesh: Mesh | None = None,
+                     segment_steps: int | None = None) -> cl.Rollout:
+    """:func:`cbfkit_mj.hsr.closed_loop.simulate` with the batch sharded over ``mesh``.
+
+    Args:
+        scenario, backend (``"unicycle"`` or ``"mjx"``), kind, record, segment_steps: as for
+            ``closed_loop.simulate``.
+        keys: ``(B,)`` trial keys; padded (with copies of ``keys[0]``) to a multiple of the
+            device count, the padding dropped from the result.
+        mesh: default :func:`local_mesh` (all devices).
+
+    Returns a :class:`~cbfkit_mj.hsr.closed_loop.Rollout` of NumPy arrays, ``(B, ...)``.
+    """
+    one_of("backend", backend, FUSED_BACKENDS)
+    one_of("kind", kind, CONTROLLER_KINDS)
+    mesh = local_mesh() if mesh is None else mesh
+    keys = jnp.asarray(keys) if not isinstance(keys, jax.Array) else keys
+    b = int(keys.shape[0])
+    b_pad = padded_size(b, mesh.size)
+    if b_pad > b:
+        keys = jnp.concatenate([keys, jnp.repeat(keys[:1], b_pad - b, axis=0)])
+    progs = sharded_programs(scenario, backend, kind, bool(record), _seg_len(scenario,
+                                                                             segment_steps), mesh)
+    keys = jax.device_put(keys, batch_sharding(mesh))
+    n_steps = scenario.simulation.num_steps
+    metrics, recs = _run_programs(progs, keys, n_steps, record)
+    metrics = jax.tree.map(lambda a: np.asarray(a)[:b], metrics)
+    rec = None
+    if record:
+        rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1)[:b], *recs)
+    return cl.Rollout(metrics, rec, np.arange(n_steps) * scenario.simulation.dt)
+
+
+# --- memory budget -----------------------------------------------------------------------------
+
+
+def default_memory_budget(mesh: Mesh | None = None) -> int:
+    """Bytes one chunk may use: half the free memory of the smallest device of ``mesh`` where
+    JAX reports it (GPUs), else a quarter of the host's available memory (CPU devices share
+    it), capped at 8 GiB."""
+    mesh = local_mesh() if mesh is None else mesh
+    per_dev = []
+    for d in mesh.devices.flat:
+        stats = d.memory_stats() if hasattr(d, "memory_stats") else None
+        if stats and "bytes_limit" in stats:
+            per_dev.append(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+    if per_dev:
+        return int(min(per_dev) // 2 * mesh.size)
+    avail = _host_available_bytes()
+    return int(min(avail // 4, 8 * 2**30))
+
+
+def _host_available_bytes() -> int:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+
+
+@functools.lru_cache(maxsize=32)
+def trial_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
+                mesh: Mesh, probe_per_device: int = 8) -> int:
+    """Device bytes one trial needs while a chunk runs (the whole mesh, summed), from XLA's
+    memory analysis of the segment program compiled for ``probe_per_device`` trials a device:
+    (arguments + outputs + temporaries) / probe batch, plus the start program's outputs. An
+    over-estimate (the probe's fixed overheads are charged to its few trials). Cached."""
+    progs = sharded_programs(scenario, backend, kind, record, seg_len, mesh)
+    b = probe_per_device * mesh.size
+    key_shape = jax.ShapeDtypeStruct((b,), jax.random.key(0).dtype,
+                                     sharding=batch_sharding(mesh))
+    inits, carry = jax.eval_shape(progs.start, key_shape)
+    k0 = jax.ShapeDtypeStruct((), jnp.int32)
+    mem = progs.segment.lower(inits, carry, k0).compile().memory_analysis()
+    if mem is None:  # a backend without memory analysis: count the live state only, x4
+        live = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves((inits, carry)))
+        return int(4 * live // b) + 1
+    used = (mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
+            - mem.alias_size_in_bytes)
+    return int(math.ceil(used / b))
+
+
+def chunk_size_for_budget(scenario: Scenario, backend: str = "unicycle", kind: str = "cbf",
+                          memory_budget: int | None = None, mesh: Mesh | None = None,
+                          record: bool = False, segment_steps: int | None = None,
+                          max_chunk: int | None = None) -> int:
+    """Trials per chunk that fit ``memory_budget`` bytes (default
+    :func:`default_memory_budget`): ``budget // trial_bytes``, rounded down to a multiple of the
+    device count (at least one trial a device), capped at ``max_chunk`` (rounded up to a
+    multiple of the device count) and at what keeps the per-device int32 step counts exact."""
+    one_of("backend", backend, FUSED_BACKENDS)
+    mesh = local_mesh() if mesh is None else mesh
+    budget = default_memory_budget(mesh) if memory_budget is None else positive_int(
+        "memory_budget", int(memory_budget))
+    seg = _seg_len(scenario, segment_steps)
+    per_trial = trial_bytes(scenario, backend, kind, bool(record), seg, mesh)
+    d = mesh.size
+    chunk = max(d, budget // per_trial // d * d)
+    chunk = min(chunk, _max_chunk(scenario, d))
+    if max_chunk is not None:
+        chunk = min(chunk, padded_size(int(max_chunk), d))
+    return int(chunk)
+
+
+def _max_chunk(scenario: Scenario, n_dev: int) -> int:
+    """Largest chunk whose per-device sums of per-step counts fit int32."""
+    per_dev = _INT32_MAX // max(1, scenario.simulation.num_steps)
+    return max(1, per_dev) * n_dev
+
+
+# --- streaming ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StreamingResult:
+    """A streamed Monte Carlo run.
+
+    ``totals``: :data:`TOTAL_NAMES` over all trials (reduced on the devices; Python numbers).
+    ``metrics``: per-trial NumPy arrays (``(trials,)`` each, :data:`METRIC_NAMES`) when kept,
+    else ``None``. ``trajectories``: the kept trials (worst + sample). ``chunk_size`` trials per
+    compiled chunk (a multiple of ``n_devices``), ``chunk_wall_s`` [s] per chunk (the first
+    includes compilation), ``trajectory_wall_s`` [s] of re-running the kept trials, ``wall_s`` [s]
+    of the whole run and ``env_steps_per_s`` = trials x steps / ``wall_s``;
+    ``peak_device_bytes`` the largest ``peak_bytes_in_use`` the devices report (``None`` where
+    they report none, as on CPU).
+    """
+
+    scenario: Scenario
+    backend: str
+    controller: str
+    seed: int
+    trials: int
+    first_trial: int
+    totals: dict[str, Any]
+    metrics: dict[str, np.ndarray] | None
+    trajectories: Trajectories
+    chunk_size: int
+    n_devices: int
+    wall_s: float
+    env_steps_per_s: float
+    chunk_wall_s: list[float] = field(default_factory=list)
+    trajectory_wall_s: float = 0.0
+    peak_device_bytes: int | None = None
+
+    @property
+    def num_steps(self) -> int:
+        return self.scenario.simulation.num_steps
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready summary with the keys of :func:`cbfkit_mj.hsr.montecarlo.summarize`
+        (computed from the on-device totals) plus the streaming figures."""
+        return summarize_streaming(self)
+
+    def to_monte_carlo(self) -> MonteCarloResult:
+        """The same run as a :class:`~cbfkit_mj.hsr.montecarlo.MonteCarloResult` (needs
+        ``keep_metrics=True``), e.g. for :func:`cbfkit_mj.hsr.figures.write_figures`."""
+        if self.metrics is None:
+            raise ValueError("to_monte_carlo needs the per-trial metrics: run with "
+                             "keep_metrics=True")
+        m = self.metrics
+        return MonteCarloResult(
+            collision=m["collision"], goal_reached=m["goal_reached"],
+            min_distance=m["min_distance"], corridor_violation=m["corridor_violation"],
+            qp_infeasible_steps=m["qp_infeasible_steps"], time_to_goal=m["time_to_goal"],
+            metrics=m, trajectories=self.trajectories, scenario=self.scenario,
+            backend=self.backend, controller=self.controller, seed=self.seed,
+            wall_s=self.wall_s, env_steps_per_s=self.env_steps_per_s,
+            chunk_wall_s=list(self.chunk_wall_s))
+
+
+def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
+    """The summary of :func:`cbfkit_mj.hsr.montecarlo.summarize` from ``result.totals``."""
+    t = result.totals
+    n = int(t["trials"])
+    reached = int(t["goal_reached"])
+    steady = result.chunk_wall_s[1:]
+    out: dict[str, Any] = {
+        "scenario": result.scenario.name,
+        "backend": result.backend,
+        "controller": result.controller,
+        "seed": int(result.seed),
+        "trials": n,
+        "steps_per_trial": result.num_steps,
+        "dt": result.scenario.simulation.dt,
+        "collisions": int(t["collisions"]),
+        "collision_rate": t["collisions"] / n,
+        "contacts": int(t["contacts"]),
+        "goal_reached": reached,
+        "goal_reached_rate": reached / n,
+        "time_to_goal_mean": t["time_to_goal_sum"] / reached if reached else None,
+        "time_to_goal_max": float(t["time_to_goal_max"]) if reached else None,
+        "min_distance": float(t["min_distance"]),
+        "min_distance_mean": t["min_distance_sum"] / n,
+        "collision_distance": result.scenario.collision_distance,
+        "safe_distance": result.scenario.safe_distance,
+        "corridor_violations": int(t["corridor_violations"]),
+        "corridor_penetration_max": float(t["corridor_penetration_max"]),
+        "qp_infeasible_steps": int(t["qp_infeasible_steps"]),
+        "qp_infeasible_trials": int(t["qp_infeasible_trials"]),
+        "qp_infeasible_steps_max": int(t["qp_infeasible_steps_max"]),
+        "qp_infeasible_fraction": t["qp_infeasible_steps"] / (n * result.num_steps),
+        "qp_inaccurate_steps": int(t["qp_inaccurate_steps"]),
+        "collisions_in_infeasible_trials": int(t["collisions_in_infeasible_trials"]),
+        "max_speed": float(t["max_speed"]),
+        "wall_s": float(result.wall_s),
+        "env_steps_per_s": float(result.env_steps_per_s),
+        "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
+        "chunk_size": result.chunk_size,
+        "n_devices": result.n_devices,
+        "trajectory_wall_s": float(result.trajectory_wall_s),
+        "peak_device_bytes": result.peak_device_bytes,
+    }
+    if steady:
+        out["steady_env_steps_per_s"] = float(
+            result.chunk_size * result.num_steps * len(steady) / sum(steady))
+    return out
+
+
+def _host_totals(m: dict[str, np.ndarray]) -> dict[str, Any]:
+    """:data:`TOTAL_NAMES` of per-trial NumPy metrics (the ``mujoco`` path)."""
+    reached = m["goal_reached"]
+    infeasible = m["qp_infeasible_steps"] > 0
+    return {
+        "trials": int(reached.shape[0]),
+        "collisions": int(m["collision"].sum()),
+        "contacts": int(m["contact"].sum()),
+        "goal_reached": int(reached.sum()),
+        "time_to_goal_sum": float(np.sum(m["time_to_goal"][reached], dtype=np.float64)),
+        "time_to_goal_max": float(m["time_to_goal"][reached].max()) if reached.any()
+        else -math.inf,
+        "min_distance": float(m["min_distance"].min()),
+        "min_distance_sum": float(np.sum(m["min_distance"], dtype=np.float64)),
+        "corridor_violations": int(m["corridor_violation"].sum()),
+        "corridor_penetration_max": float(m["corridor_penetration"].max()),
+        "qp_infeasible_steps": int(m["qp_infeasible_steps"].sum(dtype=np.int64)),
+        "qp_infeasible_trials": int(infeasible.sum()),
+        "qp_infeasible_steps_max": int(m["qp_infeasible_steps"].max()),
+        "qp_inaccurate_steps": int(m["qp_inaccurate_steps"].sum(dtype=np.int64)),
+        "collisions_in_infeasible_trials": int((m["collision"] & infeasible).sum()),
+        "max_speed": float(m["max_speed"].max()),
+    }
+
+
+def _merge_totals(acc: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, Any]:
+    if acc is None:
+        return dict(new)
+    out = {}
+    for k in TOTAL_NAMES:
+        if k in _SUM:
+            out[k] = acc[k] + new[k]
+        elif k in _MIN:
+            out[k] = min(acc[k], new[k])
+        else:
+            out[k] = max(acc[k], new[k])
+    return out
+
+
+def _device_totals(tot: dict[str, Array]) -> dict[str, Any]:
+    """Per-device ``(D,)`` totals -> Python numbers (int64 / float64 sums on the host)."""
+    out: dict[str, Any] = {}
+    for k in TOTAL_NAMES:
+        v = np.asarray(tot[k])
+        if k in _SUM:
+            out[k] = int(v.sum(dtype=np.int64)) if v.dtype.kind in "iub" else float(
+                v.sum(dtype=np.float64))
+        elif k in _MIN:
+            out[k] = float(v.min())
+        else:
+            out[k] = int(v.max()) if v.dtype.kind in "iub" else float(v.max())
+    return out
+
+
+def select_kept(min_distance: np.ndarray, index: np.ndarray, keep_worst: int, keep_sample: int,
+                first: int = 0) -> np.ndarray:
+    """Positions (into ``index``) of the trials to keep: the ``keep_worst`` smallest minimum
+    distances (ties by trial index) and trials ``first .. first + keep_sample - 1``, in trial
+    order (the rule of :func:`~cbfkit_mj.hsr.montecarlo.run_monte_carlo`)."""
+    order = np.lexsort((index, min_distance))
+    pick = set(order[:keep_worst].tolist())
+    pick |= set(np.nonzero(index < first + keep_sample)[0].tolist())
+    return np.asarray(sorted(pick, key=lambda i: index[i]), dtype=np.int64)
+
+
+def _peak_device_bytes(mesh: Mesh | None) -> int | None:
+    devs = list(mesh.devices.flat) if mesh is not None else []
+    peaks = []
+    for d in devs:
+        stats = d.memory_stats() if hasattr(d, "memory_stats") else None
+        if stats and "peak_bytes_in_use" in stats:
+            peaks.append(int(stats["peak_bytes_in_use"]))
+    return max(peaks) if peaks else None
+
+
+def run_streaming(
+    scenario: Scenario,
+    trials: int,
+    seed: int = 0,
+    backend: str = "unicycle",
+    controller: str = "cbf",
+    chunk_size: int | None = None,
+    memory_budget: int | None = None,
+    keep_worst: int | None = None,
+    keep_sample: int | None = None,
+    keep_metrics: bool = True,
+    mesh: Mesh | None = None,
+    segment_steps: int | None = None,
+    first_trial: int = 0,
+    nthread: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> StreamingResult:
+    """Run trials ``first_trial .. first_trial + trials - 1`` of ``seed`` in bounded memory.
+
+    Args:
+        scenario: the scenario.
+        trials: number of trials (>= 1), any size (1M is fine: memory does not grow with it
+            unless ``keep_metrics``).
+        seed: integer seed; trial ``i`` uses ``trial_keys(seed, ...)[i]``.
+        backend: ``"unicycle"`` / ``"mjx"`` (sharded over ``mesh``) or ``"mujoco"`` (MuJoCo C
+            threads, ``nthread``; no sharding).
+        controller: ``"cbf"`` or ``"nominal"``.
+        chunk_size: trials per chunk (rounded up to a multiple of the device count); default
+            from ``memory_budget`` (:func:`chunk_size_for_budget`; the mujoco backend uses the
+            scenario's ``montecarlo.chunk_size``).
+        memory_budget: device bytes a chunk may use (default :func:`default_memory_budget`).
+        keep_worst, keep_sample: trajectories kept (default the scenario's ``montecarlo``).
+        keep_metrics: also return the per-trial metrics (host memory ~34 bytes a trial).
+        mesh: devices (default :func:`local_mesh`, all of them).
+        segment_steps: steps per compiled segment (default ``closed_loop.segment_length``).
+        first_trial: number of the first trial.
+        progress: host callback ``progress(env_steps)`` after each chunk.
+
+    Returns a :class:`StreamingResult`.
+    """
+    trials = positive_int("trials", trials)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    one_of("backend", backend, BACKENDS)
+    one_of("controller", controller, CONTROLLER_KINDS)
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if isinstance(first_trial, bool) or not isinstance(first_trial, int | np.integer) \
+            or first_trial < 0:
+        raise ValueError(f"first_trial must be an integer >= 0, got {first_trial!r}")
+    if first_trial + trials >= 2**32:
+        raise ValueError(f"trials must keep trial numbers below 2**32 - 1, got first_trial "
+                         f"{first_trial} + trials {trials}")
+    mc = scenario.montecarlo
+    worst_k = int(mc.keep_worst if keep_worst is None else keep_worst)
+    sample_k = int(mc.keep_sample if keep_sample is None else keep_sample)
+    if worst_k < 0 or sample_k < 0:
+        raise ValueError(f"keep_worst and keep_sample must be >= 0, got {keep_worst!r}, "
+                         f"{keep_sample!r}")
+    if chunk_size is not None:
+        positive_int("chunk_size", chunk_size)
+    if memory_budget is not None:
+        positive_int("memory_budget", memory_budget)
+    first = int(first_trial)
+    n_steps = scenario.simulation.num_steps
+    fused = backend in FUSED_BACKENDS
+    if fused:
+        mesh = local_mesh() if mesh is None else mesh
+        seg = _seg_len(scenario, segment_steps)
+        if chunk_size is None:
+            chunk = chunk_size_for_budget(scenario, backend, controller, memory_budget, mesh,
+                                          segment_steps=seg, max_chunk=trials)
+        else:
+            chunk = min(padded_size(int(chunk_size), mesh.size), _max_chunk(scenario, mesh.size))
+        chunk = min(chunk, padded_size(trials, mesh.size))
+        n_dev = mesh.size
+    else:
+        if mesh is not None or segment_steps is not None:
+            raise ValueError("mesh and segment_steps apply to the unicycle and mjx backends "
+                             f"only, got backend {backend!r}")
+        chunk = min(int(chunk_size if chunk_size is not None else mc.chunk_size), trials)
+        n_dev = 1
+    base_key = jax.random.key(int(seed))
+
+    totals: dict[str, Any] | None = None
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in METRIC_NAMES}
+    kept_md = np.zeros(0, np.float32)
+    kept_idx = np.zeros(0, np.int64)
+    walls: list[float] = []
+    want_md = worst_k > 0
+    t_start = time.perf_counter()
+    end = first + trials
+    for lo in range(first, end, chunk):
+        n_real = min(chunk, end - lo)
+        t0 = time.perf_counter()
+        index = np.arange(lo, lo + chunk, dtype=np.int64)
+        if fused:
+            progs = sharded_programs(scenario, backend, controller, False, seg, mesh)
+            # trial numbers (the padding past `end` is computed and masked out)
+            idx = jax.device_put(np.minimum(index, 2**32 - 1).astype(np.uint32),
+                                 batch_sharding(mesh))
+            metrics, _ = _run_programs(progs, progs.keys(base_key, idx), n_steps, False)
+            tot = _device_totals(progs.totals(metrics, idx, jnp.asarray(end, jnp.uint32)))
+            host = {}
+            if keep_metrics:
+                host = {k: np.asarray(getattr(metrics, k))[:n_real] for k in METRIC_NAMES}
+            elif want_md:
+                host = {"min_distance": np.asarray(metrics.min_distance)[:n_real]}
+        else:
+            keys = cl.trial_keys(int(seed), n_real, first=lo)
+            if n_real < chunk:
+                keys = jnp.concatenate([keys, jnp.repeat(keys[:1], chunk - n_real, axis=0)])
+            roll = cl.simulate(scenario, keys, "mujoco", controller, record=False,
+                               nthread=nthread)
+            host = {k: np.asarray(getattr(roll.metrics, k))[:n_real] for k in METRIC_NAMES}
+            tot = _host_totals(host)
+        totals = _merge_totals(totals, tot)
+        if keep_metrics:
+            for k in METRIC_NAMES:
+                parts[k].append(host[k])
+        if want_md or sample_k:
+            md = host["min_distance"] if want_md else np.zeros(n_real, np.float32)
+            cand_md = np.concatenate([kept_md, md])
+            cand_idx = np.concatenate([kept_idx, index[:n_real]])
+            pick = select_kept(cand_md, cand_idx, worst_k, sample_k, first)
+            kept_md, kept_idx = cand_md[pick], cand_idx[pick]
+        walls.append(time.perf_counter() - t0)
+        if progress is not None:
+            progress(n_real * n_steps)
+    sim_wall = time.perf_counter() - t_start
+
+    t0 = time.perf_counter()
+    traj = _kept_trajectories(scenario, backend, controller, int(seed), kept_idx, mesh,
+                              segment_steps if fused else None, nthread)
+    traj_wall = time.perf_counter() - t0
+    wall = time.perf_counter() - t_start
+    assert totals is not None
+    metrics_out = None
+    if keep_metrics:
+        metrics_out = {k: np.concatenate(parts[k]) for k in METRIC_NAMES}
+    return StreamingResult(
+        scenario=scenario, backend=backend, controller=controller, seed=int(seed),
+        trials=trials, first_trial=first, totals=totals, metrics=metrics_out,
+        trajectories=traj, chunk_size=int(chunk), n_devices=n_dev, wall_s=wall,
+        env_steps_per_s=trials * n_steps / sim_wall, chunk_wall_s=walls,
+        trajectory_wall_s=traj_wall, peak_device_bytes=_peak_device_bytes(mesh if fused
+                                                                           else None))
+
+
+def _kept_trajectories(scenario: Scenario, backend: str, controller: str, seed: int,
+                       index: np.ndarray, mesh: Mesh | None, segment_steps: int | None,
+                       nthread: int | None) -> Trajectories:
+    """Run the kept trials again with recording on and package them as ``Trajectories``."""
+    n_steps = scenario.simulation.num_steps
+    t = np.arange(n_steps) * scenario.simulation.dt
+    if index.size == 0:
+        return _empty_trajectories(scenario, t)
+    base = jax.random.key(int(seed))
+    keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(index, jnp.uint32))
+    if backend in FUSED_BACKENDS:
+        roll = simulate_sharded(scenario, keys, backend, controller, record=True, mesh=mesh,
+                                segment_steps=segment_steps)
+    else:
+        roll = cl.simulate(scenario, keys, backend, controller, record=True, nthread=nthread)
+    r = roll.record
+    return Trajectories(
+        t=t, robot=r.robot, human=r.human, human_est=r.human_est, measurement=r.measurement,
+        u=r.u, u_nom=r.u_nom, h=r.h, h_names=list(BARRIER_NAMES), status=r.status,
+        slack=r.slack, distance=r.distance, contact=r.contact,
+        trial_index=np.asarray(index, np.int64))
+
+
+def _empty_trajectories(scenario: Scenario, t: np.ndarray) -> Trajectories:
+    n = t.shape[0]
+    f = np.zeros((0, n), np.float32)
+    return Trajectories(
+        t=t, robot=np.zeros((0, n, 4), np.float32), human=np.zeros((0, n, 2), np.float32),
+        human_est=np.zeros((0, n, 4), np.float32), measurement=np.zeros((0, n, 2), np.float32),
+        u=np.zeros((0, n, 2), np.float32), u_nom=np.zeros((0, n, 2), np.float32),
+        h=np.zeros((0, n, len(BARRIER_NAMES)), np.float32), h_names=list(BARRIER_NAMES),
+        status=np.zeros((0, n), np.int32), slack=f, distance=f.copy(),
+        contact=np.zeros((0, n), bool), trial_index=np.zeros(0, np.int64))
+
+
+def host_peak_rss_bytes() -> int:
+    """Peak resident set size of this process [bytes] (``getrusage``; Linux reports KiB)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(peak if sys.platform == "darwin" else peak * 1024)
+
+
+__all__ = [
+    "AXIS",
+    "FUSED_BACKENDS",
+    "TOTAL_NAMES",
+    "ShardedPrograms",
+    "StreamingResult",
+    "batch_sharding",
+    "chunk_size_for_budget",
+    "default_memory_budget",
+    "host_peak_rss_bytes",
+    "local_mesh",
+    "padded_size",
+    "replicated",
+    "run_streaming",
+    "select_kept",
+    "sharded_programs",
+    "simulate_sharded",
+    "summarize_streaming",
+    "trial_bytes",
+]

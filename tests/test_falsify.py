@@ -1,0 +1,262 @@
+"""Requirement signals, batched robustness and falsification of the HSR closed loop.
+
+Small budgets and short, coarse trials (dt 0.05 s) keep this file fast; the full-size comparison
+is ``cbfkit-mj falsify --compare`` (see benchmarks/bench_falsify.py).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cbfkit_mj import falsify as F
+from cbfkit_mj import requirements as R
+from cbfkit_mj import stl
+from cbfkit_mj.cli import main
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.closed_loop import simulate, trial_init
+from cbfkit_mj.hsr.scenario import Scenario, load_scenario, parse_scenario, replace
+
+COARSE = {"simulation": {"duration": 10.0, "dt": 0.05}, "physics": {"n_substeps": 5}}
+
+# The careless walker over wide ranges: aimed anywhere within 3 m of the robot's nominal position,
+# from any angle up to 1.2 rad off the normal: only part of the box collides with the nominal LQR.
+WIDE = replace(Scenario(), **COARSE, human={"crossing_time": [2.0, 8.0], "aim_offset": [-3.0, 3.0],
+                                            "approach_angle": [-1.2, 1.2], "speed": [0.2, 0.8]})
+
+# A human slower than the robot can back away (0.2 < v_max = 0.222 m/s), starting >= 1.4 m from
+# where it crosses the robot's path.
+SLOW = replace(Scenario(), simulation={"duration": 12.0, "dt": 0.05}, physics={"n_substeps": 5},
+               human={"crossing_time": [7.0, 10.0], "speed": [0.1, 0.2]})
+
+
+# --- signals and robustness --------------------------------------------------------------------
+
+
+def test_signals_closed_form():
+    sc = Scenario()
+    # base centre at (1, 0.5), (5, 0), (-0.7, -0.9): heading 0, axle midpoint d behind
+    centres = np.array([[1.0, 0.5], [5.0, 0.0], [-0.7, -0.9]])
+    robot = np.concatenate([centres - [C.BASE_OFFSET, 0.0], np.zeros((3, 2))], axis=1)
+    human = np.array([[1.0, -0.5], [5.0, 3.0], [0.0, 0.0]])
+    s = R.signals(sc, robot[None], human[None])
+    np.testing.assert_allclose(s["distance"][0], [1.0, 3.0, np.hypot(0.7, 0.9)], atol=1e-6)
+    r = C.BASE_RADIUS
+    np.testing.assert_allclose(s["corridor_margin"][0],
+                               [1.0 - 0.5 - r, 1.0 - r, -0.9 - r + 1.0], atol=1e-6)
+    np.testing.assert_allclose(s["goal_distance"][0], [np.hypot(4, 0.5), 0.0, np.hypot(5.7, 0.9)],
+                               atol=1e-6)
+
+
+def test_robustness_batch_is_the_per_trace_robustness():
+    rng = np.random.default_rng(3)
+    sc = Scenario()
+    B, T = 6, 40
+    sigs = {n: jnp.asarray(rng.normal(size=(B, T)) + 1.0) for n in R.SIGNAL_NAMES}
+    formulas = R.requirements(sc, goal_time=0.5)
+    for name, phi in formulas.items():
+        batch = np.asarray(R.robustness_batch(phi, sigs, sc.simulation.dt))
+        each = [float(stl.robustness(phi, {k: v[b] for k, v in sigs.items()},
+                                     sc.simulation.dt)[0]) for b in range(B)]
+        np.testing.assert_allclose(batch, each, atol=1e-6, err_msg=name)
+    # safety closed form: the smallest distance minus the collision distance
+    np.testing.assert_allclose(
+        R.robustness_batch(formulas["safety"], sigs, sc.simulation.dt),
+        np.asarray(sigs["distance"]).min(axis=1) - sc.collision_distance, atol=1e-6)
+
+
+def test_requirement_thresholds_and_errors():
+    sc = Scenario()
+    assert R.safety_distance(sc) == pytest.approx(C.BASE_RADIUS + sc.human.radius)
+    assert R.safety_distance(sc, "cbf") == pytest.approx(sc.safe_distance)
+    assert R.requirements(sc, 0.7)["safety"] == stl.Always(stl.Predicate("distance", ">=", 0.7))
+    with pytest.raises(ValueError, match="threshold"):
+        R.safety_distance(sc, "nope")
+    with pytest.raises(ValueError, match="goal_time"):
+        R.requirements(sc, goal_time=-1.0)
+
+
+# --- search space, sides, TOML -----------------------------------------------------------------
+
+
+def test_search_space_and_worst_case_scenario():
+    space = F.search_space(WIDE)
+    assert space.names == ("human.speed", "human.crossing_time", "human.aim_offset",
+                           "human.approach_angle", "sensor.position_noise")
+    assert space.low[-1] == pytest.approx(0.015) and space.high[-1] == pytest.approx(0.06)
+    assert F.search_space(WIDE, False).dim == 4
+    fixed = replace(WIDE, human={"speed": [0.4, 0.4]})
+    assert "human.speed" not in F.search_space(fixed).names
+    with pytest.raises(ValueError, match="noise_range"):
+        F.search_space(WIDE, (0.0, 0.1))
+    params = {n: float(np.float32(lo + 0.3 * (hi - lo)))
+              for n, lo, hi in zip(space.names, space.low, space.high, strict=True)}
+    worst = F.worst_case_scenario(WIDE, space, params)
+    assert worst.human.speed == (params["human.speed"],) * 2
+    assert worst.sensor.position_noise == params["sensor.position_noise"]
+    text = F.scenario_toml(worst, ["a header"])
+    assert text.startswith("# a header\n")
+    assert parse_scenario(tomllib.loads(text)) == worst
+
+
+def test_candidate_sides_match_the_trial_paths():
+    seeds = np.arange(40)
+    sides = F.candidate_sides(WIDE, seeds)
+    assert set(sides.tolist()) == {-1, 1}
+    starts = jax.jit(jax.vmap(lambda k: trial_init(k, WIDE).path.points[0]))(
+        F.candidate_keys(seeds))
+    # the start-goal line runs along +x: left is +y (the human starts >= 0.14 m off the line,
+    # the robot's start jitter is 0.05 m)
+    np.testing.assert_array_equal(np.sign(np.asarray(starts)[:, 1]), sides)
+
+
+# --- falsification -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def nominal_cem():
+    return F.falsify(WIDE, "safety", budget=200, controller="nominal", method="cem", seed=0,
+                     population=40)
+
+
+def test_cem_finds_a_collision_of_the_nominal_controller(nominal_cem):
+    r = nominal_cem
+    assert r.evaluations == 200 and len(r.history) == 5
+    assert r.falsified and r.robustness < 0
+    assert r.first_falsified is not None and r.first_falsified <= 200
+    assert r.min_distance < WIDE.collision_distance
+    assert r.robustness == pytest.approx(r.min_distance - WIDE.collision_distance, abs=1e-6)
+    # the search concentrates on violations: the last generation is much worse than the uniform one
+    first, last = r.trace_robustness[:40], r.trace_robustness[-40:]
+    assert last.mean() < first.mean() - 0.2
+    assert (last < 0).mean() > (first < 0).mean()
+    # parameters lie in the box
+    for n, lo, hi in zip(r.space.names, r.space.low, r.space.high, strict=True):
+        assert lo - 1e-6 <= r.params[n] <= hi + 1e-6
+
+
+def test_reproducing_scenario_file_reproduces_the_robustness(nominal_cem, tmp_path):
+    r = nominal_cem
+    summary = F.write_report(r, tmp_path, rerun=True)
+    toml_path = tmp_path / "worst_case.toml"
+    sc = load_scenario(toml_path)
+    assert sc == r.worst_scenario
+    # replay independently with the closed loop's own simulate
+    roll = simulate(sc, F.candidate_keys([summary["seed"]]), "unicycle", "nominal")
+    rho = R.record_robustness(sc, roll.record.robot, roll.record.human)
+    assert abs(float(rho["safety"][0]) - r.robustness) < 1e-5
+    assert bool(roll.metrics.collision[0])
+    for k, v in r.all_robustness.items():
+        assert abs(float(rho[k][0]) - v) < 1e-5, k
+    assert summary["replay"]["abs_difference"] < 1e-5
+    saved = json.loads((tmp_path / "falsification.json").read_text())
+    assert saved["robustness"] == pytest.approx(r.robustness)
+    assert f"--seed {r.seed}" in toml_path.read_text()
+    for name in ("paths.png", "distance.png", "controls.png", "report.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert (tmp_path / "worst_case.rrd").stat().st_size > 0
+
+
+def test_cbf_with_a_slow_human_is_not_falsified():
+    r = F.falsify(SLOW, "safety", budget=60, controller="cbf", method="cem", seed=0,
+                  population=20)
+    assert r.evaluations == 60
+    assert not r.falsified and r.first_falsified is None
+    assert r.robustness > 0 and r.min_distance > SLOW.collision_distance
+    assert np.all(r.trace_robustness > 0)
+    md = F.report_markdown(r)
+    assert "not falsified" in md and f"lowest robustness found: {r.robustness:.6g} m" in md
+    table, rows = F.comparison({"cbf": r})
+    assert rows[0]["lowest_robustness"] == r.robustness and "| cbf | safety |" in table
+
+
+def test_gradient_matches_finite_differences_and_descends():
+    space = F.search_space(WIDE)
+    items = tuple(R.requirements(WIDE).items())
+    _, value_and_grad = F._programs(WIDE, "nominal", "unicycle", space, items, "safety")
+    rng = np.random.default_rng(1)
+    u0 = rng.uniform(0.2, 0.8, space.dim)
+    d1 = rng.normal(size=space.dim)
+    d1 /= np.linalg.norm(d1)
+    h = 2e-3
+    pts = np.stack([u0, u0 + h * d1, u0 - h * d1] + [u0] * 5)
+    seed = np.full(8, 12345)
+    (val, _), grad = value_and_grad(jnp.asarray(pts, jnp.float32), F.candidate_keys(seed))
+    val, grad = np.asarray(val, np.float64), np.asarray(grad, np.float64)
+    fd = (val[1] - val[2]) / (2 * h)
+    assert np.isfinite(grad[0]).all() and np.abs(grad[0]).max() > 0
+    assert grad[0] @ d1 == pytest.approx(fd, rel=0.1, abs=2e-3)
+    # the gradient search from 8 starts lowers the robustness of (almost) every start
+    r = F.falsify(WIDE, "safety", budget=48, controller="nominal", method="gradient", seed=2,
+                  starts=8)
+    assert r.evaluations == 48 and r.settings["iterations"] == 6
+    tr = r.trace_robustness.reshape(6, 8)
+    assert (tr.min(axis=0) <= tr[0] + 1e-6).all()
+    assert tr[-1].mean() < tr[0].mean()
+    assert r.robustness == pytest.approx(tr.min())
+
+
+# --- command line ------------------------------------------------------------------------------
+
+
+def test_cli_errors_are_usage_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[human]\nspeed = [1.0, 0.5]\n")
+    assert main(["falsify", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "human.speed" in capsys.readouterr().err
+    assert main(["falsify", "--method", "gradient", "--backend", "mjx",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "unicycle" in capsys.readouterr().err
+    afile = tmp_path / "file"
+    afile.write_text("")
+    assert main(["falsify", "--out", str(afile)]) == 2
+    with pytest.raises(SystemExit):
+        main(["falsify", "--budget", "0"])
+
+
+def test_cli_writes_the_worst_case(tmp_path, nominal_cem):
+    path = tmp_path / "wide.toml"
+    path.write_text(F.scenario_toml(WIDE))
+    out = tmp_path / "out"
+    # the fixture's search from the command line: the same programs (already compiled) and the
+    # same worst case
+    rc = main(["falsify", str(path), "--controller", "nominal", "--budget", "200",
+               "--population", "40", "--seed", "0", "--out", str(out), "--no-rerun", "--quiet"])
+    assert rc == 0
+    saved = json.loads((out / "falsification.json").read_text())
+    assert saved["evaluations"] == 200 and saved["controller"] == "nominal"
+    assert saved["seed"] == nominal_cem.seed and saved["robustness"] == nominal_cem.robustness
+    assert saved["replay"]["abs_difference"] < 1e-5
+    assert load_scenario(out / "worst_case.toml").name == "hsr_corridor_worst_nominal_safety"
+    assert not (out / "worst_case.rrd").exists()
+    # the worst case's robustness is reported in robustness units of metres
+    assert saved["robustness"] == pytest.approx(
+        saved["min_distance"] - WIDE.collision_distance, abs=1e-6)
+
+
+def test_evaluate_candidates_validates_input():
+    with pytest.raises(ValueError, match="shape"):
+        F.evaluate_candidates(WIDE, np.zeros((2, 3)), [0, 1])
+    with pytest.raises(ValueError, match="unit cube"):
+        F.evaluate_candidates(WIDE, np.full((2, 5), 2.0), [0, 1])
+    with pytest.raises(ValueError, match="method"):
+        F.falsify(WIDE, method="annealing")
+    with pytest.raises(ValueError, match="unicycle"):
+        F.falsify(WIDE, method="gradient", backend="mjx")
+    with pytest.raises(ValueError, match="budget"):
+        F.falsify(WIDE, budget=0)
+
+
+def test_rollout_is_a_pure_function_of_the_candidate():
+    # the same candidate twice in one batch gives the same robustness (a pure function of u, seed)
+    space = F.search_space(WIDE)
+    u = np.full((40, space.dim), 0.5)
+    rho, aux = F.evaluate_candidates(WIDE, u, np.full(40, 7), controller="nominal")
+    assert np.ptp(rho["safety"]) == 0.0
+    assert jax.numpy.isfinite(rho["mission"]).all()
+    assert aux["qp_infeasible_steps"].max() == 0
