@@ -50,6 +50,7 @@ from cbfkit_mj.hsr.controller import (
     constant_velocity_kalman,
     human_sensor,
     make_controller,
+    speed_command,
     unicycle_step,
 )
 from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
@@ -200,12 +201,12 @@ def _make_loop(scenario: Scenario, kind: str) -> _Loop:
     def ctrl_init(init: TrialInit) -> Any:
         dtype = init.robot0.dtype
         z0 = jnp.zeros(4, dtype)
-        return (z0, jnp.eye(4, dtype=dtype), _metrics0(dtype))
+        return (z0, jnp.eye(4, dtype=dtype), _metrics0(dtype), init.robot0[2])
 
     def ctrl_step(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
                   ) -> tuple[Any, Array, Array, Array, StepRecord]:
         """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
-        z, c, metrics = carry
+        z, c, metrics, v_ref = carry
         dtype = robot.dtype
         t = k.astype(dtype) * dt
         xh = human_position(init.path, t).astype(dtype)
@@ -221,12 +222,12 @@ def _make_loop(scenario: Scenario, kind: str) -> _Loop:
             c_new = jnp.where(first, c0, c1)
         x8 = jnp.concatenate([robot, z_new])
         u, data = controller(t, x8)
-        v_cmd = jnp.clip(robot[2] + u[0] * dt, -v_max, v_max)
+        v_cmd = speed_command(v_ref, robot[2], u[0], dt, v_max)
         metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data["status"])
         h_next = human_position(init.path, t + dt).astype(dtype)
         rec = StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"], data["status"],
                          data["slack"], dist, contact)
-        return (z_new, c_new, metrics), v_cmd, u[1], h_next, rec
+        return (z_new, c_new, metrics, v_cmd), v_cmd, u[1], h_next, rec
 
     return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 

@@ -24,6 +24,7 @@ WHEEL_TRACK = 2.0 * WHEEL_Y  # m, distance between the drive wheels
 WHEEL_SPEED_LIMIT = 20.8  # rad/s
 WHEEL_TORQUE_LIMIT = 11.07  # N m
 MAX_SPEED = 0.222  # m/s, the robot's top speed (0.8 km/h)
+SPEED_COMMAND_BAND = 0.05  # m/s, how far the speed target may lead the measured speed
 AXLE_HEIGHT = 0.04  # m, root-body origin height (= wheel radius)
 BASE_COLLISION_HEIGHT = 0.30  # m, centre of the base's collision sphere above the floor
 
@@ -32,8 +33,8 @@ HUMAN_RADIUS = 0.25  # m, default radius of the human's capsule
 
 # --- defaults of the scene -----------------------------------------------------------------------
 DEFAULT_CORRIDOR = (-1.0, 6.0, -1.5, 1.5)  # (xmin, xmax, ymin, ymax) of the wall planes, m
-DEFAULT_TIMESTEP = 0.005  # s, physics step
-DEFAULT_SUBSTEPS = 4  # physics steps per control step (control period 0.02 s)
+DEFAULT_TIMESTEP = 0.01  # s, physics step
+DEFAULT_SUBSTEPS = 1  # physics steps per control step (control period 0.01 s)
 
 # --- MJCF names --------------------------------------------------------------------------------
 ROOT_BODY = "hsr_base"

@@ -75,6 +75,30 @@ def unicycle_step(robot: Array, u: Array, dt: float, v_max: float) -> Array:
                       th + dt * u[..., 1]], axis=-1)
 
 
+def speed_command(v_ref: Array, v: Array, a: Array, dt: float, v_max: float,
+                  band: float = C.SPEED_COMMAND_BAND) -> Array:
+    """Forward-speed target ``(...)`` [m/s] for the wheel servos that realises the acceleration
+    ``a (...)`` [m/s^2] of the dynamic unicycle.
+
+    The target integrates ``a`` from the previous target ``v_ref (...)`` [m/s] (the speed
+    reference of a velocity-commanded base), held within ``band`` [m/s] of the measured speed
+    ``v (...)`` (no wind-up when the base is blocked or pushed) and within ``+-v_max``::
+
+        v_cmd = clip(clip(v_ref + a dt, v - band, v + band), -v_max, v_max)
+
+    Anchoring the target to the measured speed instead (``v_cmd = v + a dt``) asks a servo of
+    time constant ``tau`` for only ``a dt`` more speed per step, which it realises as an
+    acceleration of ``a (1 - exp(-dt / tau))``: 56 % of ``a`` for the HSR model at
+    ``dt = 0.01 s`` (``tau`` = 12 ms), a braking the CBF does not know about. With the integrated
+    reference the base follows ``a`` with a lag of ``tau`` (a few millimetres at top speed). For
+    an ideal plant (``v`` reaches ``v_cmd`` within the step, the ``"unicycle"`` backend) both
+    are the same: ``v_ref = v``.
+    """
+    lo = v - band
+    hi = v + band
+    return jnp.clip(jnp.clip(v_ref + a * dt, lo, hi), -v_max, v_max)
+
+
 # --- human sensing and estimation --------------------------------------------------------------
 
 
