@@ -1,20 +1,27 @@
-"""Benchmark of the QP backends on CBF-QP-sized problems -> benchmarks/results/qp.json.
+"""Benchmark of the QP backends on CBF-QP-sized problems -> ``benchmarks/results/qp.json``.
 
-Problems: ``m = 2`` inputs (the unicycle), ``k = 5`` random rows plus a box (as a CBF-CLF-QP with
-a few barriers and input limits), float32; about a quarter are infeasible. For each backend
-("exact", "qpax", "osqp" = jaxopt OSQP at its defaults, the CBFkit paper's solver):
+Problems: ``m = 2`` inputs (the unicycle), ``k = 6`` random rows plus a box, float32, as the HSR
+CBF-QP (four corridor rows, the future-focused CBF and the speed limit, with input limits);
+about 40 % are infeasible. For each backend ("exact", the default; "qpax"; "osqp" = jaxopt OSQP
+at its defaults, the CBFkit paper's solver):
 
-- ``single_us``: one problem per call under ``jit`` (median over ``--single`` problems);
-- ``batched_us_per_qp``: ``jit(vmap)`` over a batch of ``--batch`` (default 1024) problems,
-  best of ``--repeats`` runs, divided by the batch size;
-- accuracy against quadprog in float64 on the feasible problems:
-  ``|u - u_ref|_inf / (1 + |u_ref|_inf)`` (max, p99, median, share above 1e-3), and status counts
-  (infeasible problems: how many each backend flags);
-- ``compile_s``: first-call time of the batched function.
+- ``single_us``: one problem per call of ``jit(solve_qp)`` (median over ``--single`` problems,
+  each call waited for: this includes the dispatch cost of one call);
+- ``batched_us_per_qp``: ``jit(vmap(solve_qp))`` over ``--batch`` (default 1024) problems, best
+  of ``--repeats`` calls, divided by the batch size; ``compile_s``: its first call;
+- accuracy on the feasible problems against quadprog in float64,
+  ``|u - u_ref|_inf / (1 + |u_ref|_inf)`` (max, p99, median, share above 1e-6 and 1e-3), and
+  status counts;
+- on the infeasible problems: the share flagged ``INFEASIBLE`` and the fallback's excess
+  violation ``(max(G u - h) - t*) / (1 + max|h|)`` against the least violation ``t*`` of the LP
+  ``min t s.t. G u - t <= h, box`` (scipy HiGHS);
+- ``any_nan``.
 
 ``ratio_osqp_over_exact_batched`` is the speed-up of the default solver over OSQP, batched
-(target >= 20). Also times the exact solver with ``m = 3``. Run:
-``JAX_PLATFORMS=cpu python benchmarks/bench_qp.py [--batch 1024] [--out PATH]``.
+(target >= 20); ratios are taken within one run, so a busy machine scales both sides. Also
+times the exact solver with ``m = 3`` (a CBF-CLF-QP with its slack) and ``k = 5``. Run::
+
+    JAX_PLATFORMS=cpu python benchmarks/bench_qp.py [--batch 1024] [--single 200] [--out PATH]
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import quadprog
+from scipy.optimize import linprog
 
 from cbfkit_mj.qp import INFEASIBLE, SOLVED, solve_qp, solve_qp_batched
 
@@ -51,6 +59,7 @@ def make_problems(n: int, m: int, k: int, seed: int) -> tuple[np.ndarray, ...]:
 
 
 def quadprog_reference(P, q, G, h, lb, ub) -> np.ndarray | None:
+    """float64 solution, or None where quadprog finds the QP infeasible."""
     m = P.shape[0]
     A = np.concatenate([G, np.eye(m), -np.eye(m)]).astype(float)
     b = np.concatenate([h, ub, -lb]).astype(float)
@@ -60,39 +69,73 @@ def quadprog_reference(P, q, G, h, lb, ub) -> np.ndarray | None:
         return None
 
 
+def least_violation(G, h, lb, ub) -> float:
+    """``t* = min t s.t. G u - t <= h, lb <= u <= ub`` by HiGHS."""
+    k, m = G.shape
+    res = linprog(np.r_[np.zeros(m), 1.0], A_ub=np.c_[G, -np.ones(k)].astype(float),
+                  b_ub=h.astype(float), bounds=[(float(lb[i]), float(ub[i])) for i in range(m)]
+                  + [(None, None)], method="highs")
+    return float(res.x[-1])
+
+
 def _block(x):
     return jax.tree.map(lambda a: a.block_until_ready(), x)
 
 
-def bench_backend(backend: str, data, refs, n_single: int, repeats: int) -> dict:
-    batch = data[0].shape[0]
-    single = jax.jit(lambda *a: solve_qp(*a, backend=backend))
-    batched = jax.jit(lambda *a: solve_qp_batched(*a, backend=backend))
-    args = [jnp.asarray(a) for a in data]
-
+def _time_batched(fn, args, repeats: int) -> tuple[float, float, tuple]:
     t0 = time.perf_counter()
-    _block(batched(*args))
+    out = _block(fn(*args))
     compile_s = time.perf_counter() - t0
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        u, status = _block(batched(*args))
+        out = _block(fn(*args))
         best = min(best, time.perf_counter() - t0)
+    return compile_s, best, out
 
-    one = [a[0] for a in args]
-    _block(single(*one))
-    times = []
-    for i in range(n_single):
-        x = [a[i % batch] for a in args]
-        t0 = time.perf_counter()
-        _block(single(*x))
-        times.append(time.perf_counter() - t0)
 
+def accuracy(data, refs, t_star, u, status) -> dict:
+    """Accuracy on feasible problems, flags and fallback excess on infeasible ones."""
     u = np.asarray(u, float)
     st = np.asarray(status.status)
     feasible = np.array([r is not None for r in refs])
     errs = np.array([np.max(np.abs(u[i] - r)) / (1 + np.max(np.abs(r)))
                      for i, r in enumerate(refs) if r is not None])
+    G, h = data[2].astype(float), data[3].astype(float)
+    excess = np.array([(np.max(G[i] @ u[i] - h[i]) - t_star[i]) / (1 + np.max(np.abs(h[i])))
+                       for i in np.flatnonzero(~feasible)])
+    return {
+        "n_feasible": int(feasible.sum()),
+        "max_rel_err": float(errs.max()),
+        "p99_rel_err": float(np.quantile(errs, 0.99)),
+        "median_rel_err": float(np.median(errs)),
+        "share_above_1e-6": float(np.mean(errs > 1e-6)),
+        "share_above_1e-3": float(np.mean(errs > 1e-3)),
+        "status_on_feasible": {"solved": int(np.sum(st[feasible] == SOLVED)),
+                               "other": int(np.sum(st[feasible] != SOLVED))},
+        "n_infeasible": int((~feasible).sum()),
+        "share_infeasible_flagged": float(np.mean(st[~feasible] == INFEASIBLE))
+        if excess.size else None,
+        "fallback_excess_violation_max": float(excess.max()) if excess.size else None,
+        "fallback_excess_violation_median": float(np.median(excess)) if excess.size else None,
+        "any_nan": bool(np.any(~np.isfinite(u))),
+    }
+
+
+def bench_backend(backend: str, data, refs, t_star, n_single: int, repeats: int) -> dict:
+    batch = data[0].shape[0]
+    single = jax.jit(lambda *a: solve_qp(*a, backend=backend))
+    batched = jax.jit(lambda *a: solve_qp_batched(*a, backend=backend))
+    args = [jnp.asarray(a) for a in data]
+    compile_s, best, (u, status) = _time_batched(batched, args, repeats)
+
+    _block(single(*[a[0] for a in args]))
+    singles = [[a[i % batch] for a in args] for i in range(n_single)]
+    times = []
+    for x in singles:
+        t0 = time.perf_counter()
+        _block(single(*x))
+        times.append(time.perf_counter() - t0)
     return {
         "backend": backend,
         "compile_s": round(compile_s, 3),
@@ -100,69 +143,64 @@ def bench_backend(backend: str, data, refs, n_single: int, repeats: int) -> dict
         "single_us_mean": round(1e6 * float(np.mean(times)), 2),
         "batched_us_per_qp": round(1e6 * best / batch, 3),
         "batched_total_ms": round(1e3 * best, 3),
-        "accuracy": {
-            "n_feasible": int(feasible.sum()),
-            "max_rel_err": float(errs.max()),
-            "p99_rel_err": float(np.quantile(errs, 0.99)),
-            "median_rel_err": float(np.median(errs)),
-            "share_above_1e-3": float(np.mean(errs > 1e-3)),
-            "any_nan": bool(np.any(~np.isfinite(u))),
-        },
-        "status_on_feasible": {"solved": int(np.sum(st[feasible] == SOLVED)),
-                               "other": int(np.sum(st[feasible] != SOLVED))},
-        "status_on_infeasible": {"infeasible": int(np.sum(st[~feasible] == INFEASIBLE)),
-                                 "other": int(np.sum(st[~feasible] != INFEASIBLE))},
         "max_iterations": int(np.max(np.asarray(status.iterations))),
+        "accuracy": accuracy(data, refs, t_star, u, status),
     }
 
 
 def bench_exact_m3(batch: int, repeats: int) -> dict:
+    """The exact solver with three variables (``m = 3``, ``k = 5``): time and accuracy."""
     data = make_problems(batch, 3, 5, seed=3)
+    refs = [quadprog_reference(*(a[i] for a in data)) for i in range(batch)]
+    t_star = [np.nan if r is not None else least_violation(data[2][i], data[3][i], data[4][i],
+                                                          data[5][i]) for i, r in enumerate(refs)]
     args = [jnp.asarray(a) for a in data]
     batched = jax.jit(lambda *a: solve_qp_batched(*a, backend="exact"))
-    t0 = time.perf_counter()
-    _block(batched(*args))
-    compile_s = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        _block(batched(*args))
-        best = min(best, time.perf_counter() - t0)
+    compile_s, best, (u, status) = _time_batched(batched, args, repeats)
     return {"m": 3, "k": 5, "compile_s": round(compile_s, 3),
-            "batched_us_per_qp": round(1e6 * best / batch, 3)}
+            "batched_us_per_qp": round(1e6 * best / batch, 3),
+            "accuracy": accuracy(data, refs, t_star, u, status)}
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--k", type=int, default=6, help="rows besides the box")
     parser.add_argument("--single", type=int, default=200, help="problems timed one by one")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--backends", default="exact,qpax,osqp")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
 
-    data = make_problems(args.batch, 2, 5, seed=0)
+    load0 = os.getloadavg()
+    data = make_problems(args.batch, 2, args.k, seed=0)
     refs = [quadprog_reference(*(a[i] for a in data)) for i in range(args.batch)]
+    t_star = [np.nan if r is not None else least_violation(data[2][i], data[3][i], data[4][i],
+                                                          data[5][i]) for i, r in enumerate(refs)]
     results = {}
     for backend in args.backends.split(","):
-        results[backend] = bench_backend(backend, data, refs, args.single, args.repeats)
-        print(json.dumps(results[backend]))
+        results[backend] = bench_backend(backend, data, refs, t_star, args.single, args.repeats)
+        print(json.dumps(results[backend]), flush=True)
     out = {
-        "problem": {"m": 2, "k": 5, "box": True, "dtype": "float32", "batch": args.batch,
-                    "n_infeasible": int(sum(r is None for r in refs))},
+        "benchmark": "qp",
+        "problem": {"m": 2, "k": args.k, "box": True, "dtype": "float32", "batch": args.batch,
+                    "n_infeasible": int(sum(r is None for r in refs)), "seed": 0},
         "backends": results,
-        "exact_m3": bench_exact_m3(args.batch, args.repeats),
+        "exact_m3": bench_exact_m3(args.batch, args.repeats) if "exact" in results else None,
         "machine": {"jax": jax.__version__, "device": str(jax.devices()[0]),
                     "platform": platform.platform(), "cpu_count": os.cpu_count(),
-                    "load_avg_1min": os.getloadavg()[0]},
+                    "loadavg_start": load0, "loadavg_end": os.getloadavg()},
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    if "exact" in results and "osqp" in results:
-        out["ratio_osqp_over_exact_batched"] = round(
-            results["osqp"]["batched_us_per_qp"] / results["exact"]["batched_us_per_qp"], 2)
-        out["ratio_osqp_over_exact_single"] = round(
-            results["osqp"]["single_us"] / results["exact"]["single_us"], 2)
-        out["target_ratio_batched"] = 20
+    if "exact" in results:
+        ex = results["exact"]
+        for other in ("osqp", "qpax"):
+            if other in results:
+                out[f"ratio_{other}_over_exact_batched"] = round(
+                    results[other]["batched_us_per_qp"] / ex["batched_us_per_qp"], 2)
+                out[f"ratio_{other}_over_exact_single"] = round(
+                    results[other]["single_us"] / ex["single_us"], 2)
+        out["target_ratio_osqp_over_exact_batched"] = 20
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps({k: v for k, v in out.items() if k.startswith("ratio")}))

@@ -14,9 +14,13 @@ Two searches minimise it:
   the box; each later one samples a diagonal Gaussian (clipped to the box) and a Bernoulli side
   fitted to the elite (the lowest ``elite_frac`` of the generation plus the best so far), smoothed
   by ``smoothing``. One generation is one batched simulation.
-- ``method="gradient"``: projected Adam on the box (through a logistic map) with ``jax.grad``
-  through the whole closed loop on the differentiable ``"unicycle"`` plant, from ``starts``
-  random starting points at once; every iterate is one evaluation.
+- ``method="gradient"``: projected Adam on the box (through a logistic map) with the exact
+  gradient of the robustness through the whole closed loop (sensor, Kalman filter, CBF-QP,
+  plant), from ``starts`` random starting points at once; every iterate is one evaluation. On
+  the ``"unicycle"`` plant the gradient is reverse-mode (``jax.value_and_grad``); on ``"mjx"`` it
+  is forward-mode (``jax.jacfwd``, one tangent per searched parameter), because MJX's constraint
+  solver is a ``lax.while_loop``, which reverse-mode autodiff cannot transpose (MuJoCo issue
+  #2259); ``grad_mode`` picks either where both work.
 
 Every candidate is reproducible from a scenario file: :func:`worst_case_scenario` collapses the
 searched ranges to the candidate's values, and trial 0 of the candidate's seed
@@ -58,6 +62,7 @@ Array = jax.Array
 
 METHODS = ("cem", "gradient")
 SEARCH_BACKENDS = ("unicycle", "mjx")
+GRAD_MODES = ("reverse", "forward")
 CONTROLLERS = ("cbf", "nominal")
 
 # the human ranges each model reads (scenario.human fields)
@@ -283,10 +288,11 @@ def _trial_function(scenario: Scenario, kind: str, backend: str, space: SearchSp
 @functools.lru_cache(maxsize=16)
 def _programs(scenario: Scenario, kind: str, backend: str, space: SearchSpace,
               formulas: tuple[tuple[str, stl.Formula], ...], target: str
-              ) -> tuple[Callable, Callable]:
-    """Compiled ``evaluate(u (B, dim), keys (B,)) -> (rho {name: (B,)}, aux)`` and
-    ``value_and_grad(u, keys) -> ((rho_target (B,), (rho, aux)), grad (B, dim))``; one
-    compilation per batch size."""
+              ) -> tuple[Callable, Callable, Callable]:
+    """Compiled ``evaluate(u (B, dim), keys (B,)) -> (rho {name: (B,)}, aux)`` and two versions
+    of ``value_and_grad(u, keys) -> ((rho_target (B,), (rho, aux)), grad (B, dim))``: reverse
+    mode (``jax.value_and_grad``) and forward mode (``jax.jacfwd``, which also differentiates
+    through a ``while_loop``); each compiles on first use, once per batch size."""
     run = _trial_function(scenario, kind, backend, space, formulas)
     dt = scenario.simulation.dt
     phi_target = dict(formulas)[target]
@@ -304,9 +310,18 @@ def _programs(scenario: Scenario, kind: str, backend: str, space: SearchSpace,
                for name, phi in formulas}
         return value, (rho, aux)
 
+    def forward_one(u: Array, key: Array) -> tuple[tuple[Array, Any], Array]:
+        def f(v: Array) -> tuple[Array, Any]:
+            value, rest = target_value(v, key)
+            return value, (value, rest)
+
+        g, (value, rest) = jax.jacfwd(f, has_aux=True)(u)
+        return (value, rest), g
+
     evaluate = jax.jit(jax.vmap(evaluate_one))
-    grad = jax.jit(jax.vmap(jax.value_and_grad(target_value, has_aux=True)))
-    return evaluate, grad
+    reverse = jax.jit(jax.vmap(jax.value_and_grad(target_value, has_aux=True)))
+    forward = jax.jit(jax.vmap(forward_one))
+    return evaluate, reverse, forward
 
 
 def candidate_keys(seeds: Any) -> Array:
@@ -469,6 +484,19 @@ class _Log:
         return r
 
 
+def _grad_mode(backend: str, grad_mode: str | None) -> str:
+    """The gradient mode of ``backend``: ``grad_mode`` or its default (reverse on the unicycle,
+    forward on MJX, whose solver's ``while_loop`` has no reverse-mode derivative)."""
+    if grad_mode is None:
+        return "forward" if backend == "mjx" else "reverse"
+    one_of("grad_mode", grad_mode, GRAD_MODES)
+    if backend == "mjx" and grad_mode == "reverse":
+        raise ValueError("grad_mode must be 'forward' on the mjx backend (MJX's constraint "
+                         "solver is a while_loop, which reverse-mode autodiff cannot "
+                         "transpose), got 'reverse'")
+    return grad_mode
+
+
 def _check_common(scenario: Scenario, requirement: str, method: str, controller: str,
                   backend: str, budget: int) -> None:
     if not isinstance(scenario, Scenario):
@@ -478,9 +506,6 @@ def _check_common(scenario: Scenario, requirement: str, method: str, controller:
     one_of("controller", controller, CONTROLLERS)
     one_of("backend", backend, SEARCH_BACKENDS)
     positive_int("budget", budget)
-    if method == "gradient" and backend != "unicycle":
-        raise ValueError(f"backend must be 'unicycle' for method 'gradient' (the differentiable "
-                         f"abstraction), got {backend!r}")
 
 
 def _cem(log: _Log, space: SearchSpace, evaluate: Callable, scenario: Scenario,
@@ -545,8 +570,8 @@ def falsify(scenario: Scenario, requirement: str = "safety", budget: int = 300,
             backend: str = "unicycle", space: SearchSpace | None = None,
             safety: str | float = "collision", goal_time: float | None = None,
             population: int | None = None, elite_frac: float = 0.2, smoothing: float = 0.7,
-            min_std: float = 0.02, starts: int | None = None, lr: float = 0.25
-            ) -> FalsificationResult:
+            min_std: float = 0.02, starts: int | None = None, lr: float = 0.25,
+            grad_mode: str | None = None) -> FalsificationResult:
     """Search the behaviour space of ``scenario`` for the trial of lowest robustness.
 
     Args:
@@ -555,11 +580,13 @@ def falsify(scenario: Scenario, requirement: str = "safety", budget: int = 300,
         budget: the most closed-loop trials to simulate (>= 1).
         controller: ``"cbf"`` or ``"nominal"``.
         method: ``"cem"`` (cross-entropy, ``population`` per generation, default
-            ``clip(budget // 6, 8, 128)``) or ``"gradient"`` (Adam with ``jax.grad`` through the
+            ``clip(budget // 6, 8, 128)``) or ``"gradient"`` (Adam with the gradient through the
             closed loop from ``starts`` points, default ``min(16, budget)``, learning rate ``lr``
             in logit space).
         seed: the search's seed (candidate seeds and samples are drawn from it).
-        backend: ``"unicycle"`` (differentiable abstraction) or ``"mjx"`` (CEM only).
+        backend: ``"unicycle"`` (the paper's dynamic unicycle) or ``"mjx"`` (the MJX physics).
+        grad_mode: ``"reverse"`` or ``"forward"`` autodiff for ``"gradient"`` (default: reverse
+            on the unicycle, forward on MJX, the only mode MJX supports).
         space: the :class:`SearchSpace` (default :func:`search_space`).
         safety, goal_time: thresholds of :func:`cbfkit_mj.requirements.requirements`.
 
@@ -572,8 +599,10 @@ def falsify(scenario: Scenario, requirement: str = "safety", budget: int = 300,
     space = search_space(scenario) if space is None else space
     formulas = requirements(scenario, safety, goal_time)
     items = tuple(formulas.items())
-    evaluate, value_and_grad = _programs(scenario, controller, backend, space, items,
-                                         requirement)
+    mode = _grad_mode(backend, grad_mode)
+    evaluate, reverse, forward = _programs(scenario, controller, backend, space, items,
+                                           requirement)
+    value_and_grad = forward if mode == "forward" else reverse
     rng = np.random.default_rng(int(seed))
     log = _Log()
     t0 = time.perf_counter()
@@ -593,7 +622,8 @@ def falsify(scenario: Scenario, requirement: str = "safety", budget: int = 300,
         n_starts = min(n_starts, budget)
         _gradient(log, space, value_and_grad, scenario, rng, requirement, budget, n_starts,
                   float(lr))
-        settings = {"starts": n_starts, "iterations": budget // n_starts, "lr": float(lr)}
+        settings = {"starts": n_starts, "iterations": budget // n_starts, "lr": float(lr),
+                    "grad_mode": mode}
     wall = time.perf_counter() - t0
     settings.update({"safety": safety, "goal_time": goal_time})
 
@@ -641,7 +671,7 @@ def evaluate_candidates(scenario: Scenario, u: Any, seeds: Any, controller: str 
     if np.any((u < 0) | (u > 1)):
         raise ValueError("u must lie in the unit cube [0, 1]^dim")
     items = tuple(requirements(scenario, safety, goal_time).items())
-    evaluate, _ = _programs(scenario, controller, backend, space, items, items[0][0])
+    evaluate = _programs(scenario, controller, backend, space, items, items[0][0])[0]
     rho, aux = evaluate(jnp.asarray(u, jnp.result_type(float)), candidate_keys(seeds))
     return ({k: np.asarray(v) for k, v in rho.items()}, {k: np.asarray(v) for k, v in aux.items()})
 
@@ -835,9 +865,9 @@ def register(subparsers: Any) -> None:
         "falsify", help="search for the human behaviour that violates a requirement",
         description="Minimise the STL robustness of an HSR requirement over the human's "
                     "behaviour parameters (the scenario's ranges) and the sensor noise, with the "
-                    "cross-entropy method or gradients through the differentiable unicycle "
-                    "closed loop; write the worst case (scenario TOML, figures, Rerun file) "
-                    "and a report.")
+                    "cross-entropy method or gradients through the differentiable closed loop "
+                    "(unicycle or MJX physics); write the worst case (scenario TOML, figures, "
+                    "Rerun file) and a report.")
     p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), metavar="SCENARIO",
                    help="scenario TOML (default: %(default)s)")
     p.add_argument("--requirement", choices=REQUIREMENTS, default="safety",
@@ -852,7 +882,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", default="out/falsify", metavar="DIR",
                    help="output directory (default: %(default)s)")
     p.add_argument("--backend", choices=SEARCH_BACKENDS, default="unicycle",
-                   help="plant of the search (gradient: unicycle only; default: %(default)s)")
+                   help="plant of the search (default: %(default)s)")
+    p.add_argument("--grad-mode", choices=GRAD_MODES, default=None,
+                   help="gradient: reverse- or forward-mode autodiff (default: reverse on the "
+                        "unicycle, forward on mjx)")
     p.add_argument("--population", type=_positive_int, default=None,
                    help="CEM candidates per generation (default: clip(budget // 6, 8, 128))")
     p.add_argument("--starts", type=_positive_int, default=None,
@@ -900,8 +933,6 @@ def _main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out must be a directory, got the file {str(out)!r}")
-    if args.method == "gradient" and args.backend != "unicycle":
-        raise UsageError(f"--backend must be unicycle for --method gradient, got {args.backend}")
     try:
         noise: Any = False if args.no_noise_search else (
             None if args.noise_range is None else tuple(args.noise_range))
@@ -912,7 +943,7 @@ def _main(args: argparse.Namespace) -> int:
         for kind in kinds:
             res = falsify(scenario, args.requirement, args.budget, kind, args.method, args.seed,
                           args.backend, space, args.safety, args.goal_time, args.population,
-                          starts=args.starts)
+                          starts=args.starts, grad_mode=args.grad_mode)
             target = out / kind if args.compare else out
             summaries[kind] = write_report(res, target, rerun=not args.no_rerun,
                                            confirm_backend=args.confirm_backend)
@@ -938,6 +969,7 @@ def _main(args: argparse.Namespace) -> int:
 
 __all__ = [
     "CONTROLLERS",
+    "GRAD_MODES",
     "METHODS",
     "MODEL_PARAMETERS",
     "SEARCH_BACKENDS",

@@ -29,8 +29,12 @@ Entity layout (``G/`` is the optional group, ``worst/`` or ``sample/`` in Monte 
     metrics/G/L/u/accel|omega          Scalars per step, two series: [u, u_nom]
     metrics/G/L/qp/status|slack        Scalars per step
     metrics/G/L/distance               Scalars per step: robot-human distance
-    batch/stats/<name>                 static Scalars: batch statistics (Monte Carlo only)
-    batch/trials/<metric>              Scalars on the ``trial`` timeline, one row per trial
+    batch/stats/<name>                 static Scalars: batch statistics (Monte Carlo only),
+                                       with the lowest STL robustness and the violation count of
+                                       every ``robustness_<requirement>`` metric
+    batch/trials/<metric>              Scalars on the ``trial`` timeline, one row per trial (the
+                                       contract's metrics and every numeric ``result.metrics``
+                                       column, e.g. ``robustness_safety``)
     batch/summary                      static TextDocument (markdown table)
 
 Timelines: ``step`` (sequence ``0..T-1``) and ``sim_time`` (duration, ``t`` in seconds) on every
@@ -489,11 +493,22 @@ _METRICS = ("collision", "goal_reached", "min_distance", "corridor_violation",
 
 
 def _batch_metrics(result: Any) -> dict[str, np.ndarray]:
+    """Per-trial metrics ``{name: (B,)}``: the contract's attributes (:data:`_METRICS`), then any
+    other numeric column of ``result.metrics`` (a dict, e.g. ``contact`` or the STL robustness
+    ``robustness_<requirement>`` of :mod:`cbfkit_mj.requirements`)."""
     out: dict[str, np.ndarray] = {}
     B = None
-    for name in _METRICS:
-        v = getattr(result, name, None)
+    extra = getattr(result, "metrics", None)
+    extra = extra if isinstance(extra, Mapping) else {}
+    names = list(_METRICS) + [n for n in extra if n not in _METRICS]
+    for name in names:
+        v = getattr(result, name, None) if name in _METRICS else None
         if v is None:
+            v = extra.get(name)
+        if v is None or _entity_name(str(name)) != name:
+            continue
+        kind = np.asarray(v).dtype.kind
+        if kind not in "biuf":  # numbers and flags only
             continue
         arr = np.asarray(v, dtype=float).reshape(-1)
         if B is None:
@@ -531,6 +546,10 @@ def _batch_stats(m: dict[str, np.ndarray], result: Any) -> dict[str, float]:
         ttg = m["time_to_goal"][np.isfinite(m["time_to_goal"])]
         if ttg.size:
             s["time_to_goal_mean"] = float(np.mean(ttg))
+    for name, values in m.items():  # STL robustness columns: lowest value, violations
+        if name.startswith("robustness_"):
+            s[f"{name}_min"] = float(np.min(values))
+            s[f"{name.removeprefix('robustness_')}_violations"] = float(np.sum(values < 0))
     for name in ("wall_s", "env_steps_per_s"):
         v = getattr(result, name, None)
         if v is not None:
@@ -598,7 +617,9 @@ def record_monte_carlo(
     replacement from the other kept trials with the ``jax.random`` ``key`` (default:
     ``jax.random.key(result.seed)``), go under ``world/sample/trial_<i>`` (same under
     ``metrics/``). Batch statistics are static scalars ``batch/stats/<name>``; every per-trial
-    metric is a series ``batch/trials/<metric>`` on the ``trial`` timeline; ``batch/summary`` is
+    metric (the contract's, plus any numeric column of ``result.metrics``, such as the STL
+    robustness ``robustness_<requirement>``) is a series ``batch/trials/<metric>`` on the
+    ``trial`` timeline; ``batch/summary`` is
     a markdown table. Returns what was recorded.
     """
     if isinstance(worst_k, bool) or not isinstance(worst_k, int) or worst_k < 0:

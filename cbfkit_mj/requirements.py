@@ -18,7 +18,10 @@ backend, which has no engine contacts).
 
 Everything here is JAX and batched: :func:`signals` broadcasts over leading axes and
 :func:`robustness_batch` is one ``jit(vmap(...))`` over a batch of traces, so a Monte Carlo gets
-the robustness of every trial in one call (:func:`trial_robustness`).
+the robustness of every trial of a chunk in one call: :func:`robustness_metrics` gives the
+per-trial metric columns ``robustness_<requirement>`` of a chunk's recorded trajectories and
+:func:`robustness_summary` their batch statistics (:func:`trial_robustness` runs the trials
+itself).
 """
 
 from __future__ import annotations
@@ -109,15 +112,57 @@ def robustness_batch(phi: stl.Formula, sigs: dict[str, Array], dt: float) -> Arr
     return jax.vmap(lambda s: stl.robustness(phi, s, dt)[0])(sigs)
 
 
+@functools.partial(jax.jit, static_argnames=("scenario", "items"))
+def _trajectory_robustness(scenario: Scenario, items: tuple[tuple[str, stl.Formula], ...],
+                           robot: Array, human: Array) -> dict[str, Array]:
+    sigs = signals(scenario, robot, human)
+    dt = scenario.simulation.dt
+    return {name: jax.vmap(lambda s, phi=phi: stl.robustness(phi, s, dt)[0])(sigs)
+            for name, phi in items}
+
+
 def record_robustness(scenario: Scenario, robot: Any, human: Any,
                       formulas: dict[str, stl.Formula] | None = None) -> dict[str, np.ndarray]:
     """Robustness ``{name: (B,)}`` of recorded trials: ``robot (B, T, 4)``, ``human (B, T, 2)``
-    (a :class:`~cbfkit_mj.hsr.closed_loop.StepRecord`'s or ``Trajectories``' fields).
+    (a :class:`~cbfkit_mj.hsr.closed_loop.StepRecord`'s or ``Trajectories``' fields), all
+    requirements in one compiled call (cached per scenario, formulas and batch shape).
     ``formulas`` defaults to :func:`requirements` of the scenario."""
     formulas = requirements(scenario) if formulas is None else formulas
-    sigs = signals(scenario, robot, human)
-    dt = scenario.simulation.dt
-    return {name: np.asarray(robustness_batch(phi, sigs, dt)) for name, phi in formulas.items()}
+    robot, human = jnp.asarray(robot), jnp.asarray(human)
+    if robot.ndim != 3 or robot.shape[-1] != 4:
+        raise ValueError(f"robot must have shape (B, T, 4), got {robot.shape}")
+    if human.shape != robot.shape[:2] + (2,):
+        raise ValueError(f"human must have shape {robot.shape[:2] + (2,)}, got {human.shape}")
+    rho = _trajectory_robustness(scenario, tuple(formulas.items()), robot, human)
+    return {name: np.asarray(v) for name, v in rho.items()}
+
+
+METRIC_PREFIX = "robustness_"
+
+
+def robustness_metrics(scenario: Scenario, robot: Any, human: Any,
+                       formulas: dict[str, stl.Formula] | None = None) -> dict[str, np.ndarray]:
+    """Per-trial metric columns of a Monte Carlo chunk: ``{"robustness_<name>": (B,)}`` [m] of
+    every requirement (default :func:`requirements`) over the chunk's recorded trajectories
+    ``robot (B, T, 4)``, ``human (B, T, 2)``, in one batched JAX call per requirement."""
+    rho = record_robustness(scenario, robot, human, formulas)
+    return {f"{METRIC_PREFIX}{name}": v for name, v in rho.items()}
+
+
+def robustness_summary(metrics: dict[str, Any]) -> dict[str, float | int]:
+    """Batch statistics of the ``robustness_<name>`` columns of ``metrics`` (``(B,)`` each; other
+    keys are ignored): ``robustness_<name>_min`` [m], ``robustness_<name>_mean`` [m] and
+    ``<name>_violations`` (trials of robustness ``< 0``)."""
+    out: dict[str, float | int] = {}
+    for key, values in metrics.items():
+        if not key.startswith(METRIC_PREFIX):
+            continue
+        v = np.asarray(values, dtype=np.float64).reshape(-1)
+        name = key[len(METRIC_PREFIX):]
+        out[f"{key}_min"] = float(v.min())
+        out[f"{key}_mean"] = float(v.mean())
+        out[f"{name}_violations"] = int(np.sum(v < 0))
+    return out
 
 
 def trial_robustness(scenario: Scenario, keys: Array, backend: str = "unicycle",
@@ -140,6 +185,7 @@ def trial_robustness(scenario: Scenario, keys: Array, backend: str = "unicycle",
 
 
 __all__ = [
+    "METRIC_PREFIX",
     "REQUIREMENTS",
     "SAFETY_THRESHOLDS",
     "SIGNAL_NAMES",
@@ -147,6 +193,8 @@ __all__ = [
     "record_robustness",
     "requirements",
     "robustness_batch",
+    "robustness_metrics",
+    "robustness_summary",
     "safety_distance",
     "signals",
     "trial_robustness",

@@ -8,25 +8,30 @@ Two layers over the fused closed loop of :mod:`cbfkit_mj.hsr.closed_loop` (``"un
   :class:`~jax.sharding.NamedSharding`. One compiled program per batch size runs the whole batch:
   XLA partitions it along the batch axis (the trials never talk to each other, so there is no
   communication). The batch is padded to a multiple of the device count (the padding trials are
-  computed and dropped). Trial ``i`` is a pure function of its key, so the sharded result is the
-  single-device result: bit for bit on the unicycle plant (tests check it on 4 forced host
-  devices), up to MJX's float32 batch effects (~1e-5 m, see NOTES) on MJX.
-- **Streaming** (:func:`run_streaming`): ``trials`` trials run in chunks sized to a memory budget
-  (:func:`chunk_size_for_budget`, from XLA's own memory analysis of the compiled program). Every
-  trial is reduced on the device to its metrics while it runs (the scan carry holds
-  :class:`~cbfkit_mj.hsr.closed_loop.TrialMetrics`, never a trajectory), every chunk is reduced on
-  the device to per-device totals (counts, sums, extrema: :data:`TOTAL_NAMES`), and only the
-  minimum distances cross to the host to pick the trials to keep (the ``keep_worst`` smallest and
-  the first ``keep_sample``, as :func:`~cbfkit_mj.hsr.montecarlo.run_monte_carlo` does). Their
-  full trajectories are computed at the end by running those trials again with recording on
-  (same keys, so the same trials). Host memory is then one chunk's metrics plus the kept
-  trajectories, whatever the number of trials; ``keep_metrics=True`` (the default) also keeps the
-  per-trial metrics (~34 bytes a trial).
+  computed and dropped). Trial ``i`` is a pure function of its key and each device runs the
+  per-trial program on its slice of the batch, so the sharded result *is* the single-device
+  result of the same per-device batch, bit for bit (tests check it on 4 forced host devices).
+  Against one device running the whole batch at once the results agree to float32 rounding
+  (~1e-7 m on the unicycle plant: XLA vectorises a program differently for different batch
+  sizes), and up to MJX's float32 batch effects (~1e-5 m, see NOTES) on MJX.
+- **Streaming** (:func:`run_streaming`): ``trials`` trials run in chunks sized to a per-device
+  memory budget (:func:`chunk_size_for_budget`, from XLA's own memory analysis of the compiled
+  program). Every trial is reduced on the device to its metrics while it runs (the scan carry
+  holds :class:`~cbfkit_mj.hsr.closed_loop.TrialMetrics`, never a trajectory), every chunk is
+  reduced on the device to per-device totals (counts, sums, extrema: :func:`total_kind`), and
+  only the minimum distances cross to the host to pick the trials to keep (the ``keep_worst``
+  smallest and the first ``keep_sample``, as :func:`~cbfkit_mj.hsr.montecarlo.run_monte_carlo`
+  does). Their full trajectories are computed at the end by running those trials again with
+  recording on (same keys, so the same trials, to float32 rounding: the re-run is another batch
+  size). Host memory is then one chunk's metrics plus the kept trajectories, whatever the number
+  of trials; ``keep_metrics=True`` (the default) also keeps the per-trial metrics (~34 bytes a
+  trial, 34 MB for 1M trials).
 
 The ``"mujoco"`` plant (MuJoCo C on the host's threads) streams the same way, without sharding.
 
 Trial numbering and seeds are those of :func:`~cbfkit_mj.hsr.closed_loop.trial_keys`: for the
-same ``seed`` and ``trials`` the metrics equal ``run_monte_carlo``'s.
+same ``seed`` and ``trials`` the metrics equal ``run_monte_carlo``'s (to float32 rounding where
+the chunk sizes differ).
 """
 
 from __future__ import annotations
@@ -48,7 +53,12 @@ from jax.sharding import PartitionSpec as P
 from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import closed_loop as cl
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
-from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, MonteCarloResult, Trajectories
+from cbfkit_mj.hsr.montecarlo import (
+    METRIC_NAMES,
+    MonteCarloResult,
+    Trajectories,
+    explain_infeasible,
+)
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
@@ -58,17 +68,22 @@ FUSED_BACKENDS = ("unicycle", "mjx")
 BACKENDS = cl.BACKENDS
 _INT32_MAX = 2**31 - 1
 
-# on-device totals of a chunk (each a Python number once summed over devices and chunks)
-TOTAL_NAMES = (
-    "trials", "collisions", "contacts", "goal_reached", "time_to_goal_sum", "time_to_goal_max",
-    "min_distance", "min_distance_sum", "corridor_violations", "corridor_penetration_max",
-    "qp_infeasible_steps", "qp_infeasible_trials", "qp_infeasible_steps_max",
-    "qp_inaccurate_steps", "collisions_in_infeasible_trials", "max_speed",
-)
-_SUM = {"trials", "collisions", "contacts", "goal_reached", "time_to_goal_sum",
-        "min_distance_sum", "corridor_violations", "qp_infeasible_steps", "qp_infeasible_trials",
-        "qp_inaccurate_steps", "collisions_in_infeasible_trials"}
-_MIN = {"min_distance"}
+# Totals of a run (reduced on the devices chunk by chunk; see `total_kind`): "trials"; for every
+# per-trial metric `m` of TrialMetrics, by its dtype: bool -> "m.count"; int -> "m.sum",
+# "m.max"; float -> "m.min" (of all), "m.max", "m.sum" and "m.finite" (max, sum and count of
+# its finite values: time_to_goal is inf where the goal was never reached); and the
+# cross-metric counts below.
+SPECIAL_TOTALS = ("qp_infeasible_trials", "collisions_in_infeasible_trials",
+                  "qp_infeasible_min_distance")
+
+
+def total_kind(name: str) -> str:
+    """How a total merges over chunks and devices: ``"sum"``, ``"min"`` or ``"max"``."""
+    if name.endswith(".min") or name == "qp_infeasible_min_distance":
+        return "min"
+    if name.endswith(".max"):
+        return "max"
+    return "sum"
 
 
 # --- devices and meshes ------------------------------------------------------------------------
@@ -133,35 +148,26 @@ def _chunk_totals(n_dev: int) -> Callable[[cl.TrialMetrics, Array, Array], dict[
         def count(b: Array) -> Array:
             return jnp.sum(per_dev(b & valid).astype(jnp.int32), axis=1)
 
-        def fsum(x: Array, where: Array) -> Array:
-            return jnp.sum(per_dev(jnp.where(where, x, 0.0)), axis=1)
-
-        def fmax(x: Array, where: Array, fill: float = -jnp.inf) -> Array:
-            return jnp.max(per_dev(jnp.where(where, x, fill)), axis=1)
-
-        reached = m.goal_reached & valid
+        out = {"trials": count(jnp.ones_like(valid))}
+        for name, x in m._asdict().items():
+            if x.dtype == jnp.bool_:
+                out[f"{name}.count"] = count(x)
+            elif jnp.issubdtype(x.dtype, jnp.integer):
+                out[f"{name}.sum"] = jnp.sum(per_dev(jnp.where(valid, x, 0)), axis=1)
+                out[f"{name}.max"] = jnp.max(per_dev(jnp.where(valid, x, jnp.iinfo(x.dtype).min)),
+                                             axis=1)
+            else:
+                fin = valid & jnp.isfinite(x)
+                out[f"{name}.min"] = jnp.min(per_dev(jnp.where(valid, x, jnp.inf)), axis=1)
+                out[f"{name}.max"] = jnp.max(per_dev(jnp.where(fin, x, -jnp.inf)), axis=1)
+                out[f"{name}.sum"] = jnp.sum(per_dev(jnp.where(fin, x, 0.0)), axis=1)
+                out[f"{name}.finite"] = count(fin)
         infeasible = m.qp_infeasible_steps > 0
-        return {
-            "trials": count(jnp.ones_like(valid)),
-            "collisions": count(m.collision),
-            "contacts": count(m.contact),
-            "goal_reached": count(m.goal_reached),
-            "time_to_goal_sum": fsum(m.time_to_goal, reached),
-            "time_to_goal_max": fmax(m.time_to_goal, reached),
-            "min_distance": jnp.min(per_dev(jnp.where(valid, m.min_distance, jnp.inf)), axis=1),
-            "min_distance_sum": fsum(m.min_distance, valid),
-            "corridor_violations": count(m.corridor_violation),
-            "corridor_penetration_max": fmax(m.corridor_penetration, valid),
-            "qp_infeasible_steps": jnp.sum(per_dev(jnp.where(valid, m.qp_infeasible_steps, 0)),
-                                           axis=1),
-            "qp_infeasible_trials": count(infeasible),
-            "qp_infeasible_steps_max": jnp.max(
-                per_dev(jnp.where(valid, m.qp_infeasible_steps, 0)), axis=1),
-            "qp_inaccurate_steps": jnp.sum(per_dev(jnp.where(valid, m.qp_inaccurate_steps, 0)),
-                                           axis=1),
-            "collisions_in_infeasible_trials": count(m.collision & infeasible),
-            "max_speed": fmax(m.max_speed, valid),
-        }
+        out["qp_infeasible_trials"] = count(infeasible)
+        out["collisions_in_infeasible_trials"] = count(m.collision & infeasible)
+        out["qp_infeasible_min_distance"] = jnp.min(
+            per_dev(jnp.where(valid & infeasible, m.min_distance, jnp.inf)), axis=1)
+        return out
 
     return totals
 
@@ -230,14 +236,17 @@ def simulate_sharded(scenario: Scenario, keys: Array, backend: str = "unicycle",
     """
     one_of("backend", backend, FUSED_BACKENDS)
     one_of("kind", kind, CONTROLLER_KINDS)
+    seg = _seg_len(scenario, segment_steps)
     mesh = local_mesh() if mesh is None else mesh
     keys = jnp.asarray(keys) if not isinstance(keys, jax.Array) else keys
+    if keys.ndim != 1 or keys.shape[0] < 1:
+        raise ValueError(f"keys must be a (B,) array of trial keys with B >= 1, got shape "
+                         f"{tuple(keys.shape)}")
     b = int(keys.shape[0])
     b_pad = padded_size(b, mesh.size)
     if b_pad > b:
         keys = jnp.concatenate([keys, jnp.repeat(keys[:1], b_pad - b, axis=0)])
-    progs = sharded_programs(scenario, backend, kind, bool(record), _seg_len(scenario,
-                                                                             segment_steps), mesh)
+    progs = sharded_programs(scenario, backend, kind, bool(record), seg, mesh)
     keys = jax.device_put(keys, batch_sharding(mesh))
     n_steps = scenario.simulation.num_steps
     metrics, recs = _run_programs(progs, keys, n_steps, record)
@@ -252,9 +261,10 @@ def simulate_sharded(scenario: Scenario, keys: Array, backend: str = "unicycle",
 
 
 def default_memory_budget(mesh: Mesh | None = None) -> int:
-    """Bytes one chunk may use: half the free memory of the smallest device of ``mesh`` where
-    JAX reports it (GPUs), else a quarter of the host's available memory (CPU devices share
-    it), capped at 8 GiB."""
+    """Bytes a chunk may use **on each device** of ``mesh``: half the free memory of the
+    smallest device where JAX reports it (GPUs: ``bytes_limit - bytes_in_use``), else a quarter
+    of the host's available memory shared by the mesh's devices (forced host devices share the
+    host RAM), capped at 8 GiB a device."""
     mesh = local_mesh() if mesh is None else mesh
     per_dev = []
     for d in mesh.devices.flat:
@@ -262,9 +272,8 @@ def default_memory_budget(mesh: Mesh | None = None) -> int:
         if stats and "bytes_limit" in stats:
             per_dev.append(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
     if per_dev:
-        return int(min(per_dev) // 2 * mesh.size)
-    avail = _host_available_bytes()
-    return int(min(avail // 4, 8 * 2**30))
+        return int(max(1, min(per_dev) // 2))
+    return int(max(1, min(_host_available_bytes() // 4 // mesh.size, 8 * 2**30)))
 
 
 def _host_available_bytes() -> int:
@@ -278,44 +287,69 @@ def _host_available_bytes() -> int:
     return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
 
 
-@functools.lru_cache(maxsize=32)
-def trial_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
-                mesh: Mesh, probe_per_device: int = 8) -> int:
-    """Device bytes one trial needs while a chunk runs (the whole mesh, summed), from XLA's
-    memory analysis of the segment program compiled for ``probe_per_device`` trials a device:
-    (arguments + outputs + temporaries) / probe batch, plus the start program's outputs. An
-    over-estimate (the probe's fixed overheads are charged to its few trials). Cached."""
+def program_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
+                  mesh: Mesh, per_device: int) -> int:
+    """Bytes one device needs to run a segment of ``per_device`` trials (the chunk
+    ``per_device * mesh.size``), from XLA's memory analysis of the compiled sharded segment
+    program: arguments (the trials' initial conditions and carry) + outputs + temporaries -
+    aliased (donated) buffers. Compiles the program for that chunk size if it is not compiled
+    yet: the same program a run at that chunk size uses, so the run does not compile again."""
     progs = sharded_programs(scenario, backend, kind, record, seg_len, mesh)
-    b = probe_per_device * mesh.size
+    b = int(per_device) * mesh.size
     key_shape = jax.ShapeDtypeStruct((b,), jax.random.key(0).dtype,
                                      sharding=batch_sharding(mesh))
     inits, carry = jax.eval_shape(progs.start, key_shape)
     k0 = jax.ShapeDtypeStruct((), jnp.int32)
     mem = progs.segment.lower(inits, carry, k0).compile().memory_analysis()
     if mem is None:  # a backend without memory analysis: count the live state only, x4
-        live = sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves((inits, carry)))
-        return int(4 * live // b) + 1
-    used = (mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-            - mem.alias_size_in_bytes)
-    return int(math.ceil(used / b))
+        live = sum(int(np.prod(x.shape)) * x.dtype.itemsize
+                   for x in jax.tree.leaves((inits, carry)))
+        return int(4 * live // mesh.size)
+    return int(mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
+               - mem.alias_size_in_bytes)
+
+
+@functools.lru_cache(maxsize=32)
+def trial_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
+                mesh: Mesh, probe_per_device: int = 1024) -> int:
+    """Device bytes one trial needs while a chunk runs, on its device: :func:`program_bytes` of
+    a probe chunk of ``probe_per_device`` trials a device, divided by ``probe_per_device`` and
+    rounded up (the probe's fixed overheads are charged to its trials, so for chunks of at least
+    the probe's size this over-estimates: device memory is affine in the batch size). Cached."""
+    p = positive_int("probe_per_device", probe_per_device)
+    used = program_bytes(scenario, backend, kind, record, seg_len, mesh, p)
+    return max(1, -(-used // p))
 
 
 def chunk_size_for_budget(scenario: Scenario, backend: str = "unicycle", kind: str = "cbf",
                           memory_budget: int | None = None, mesh: Mesh | None = None,
                           record: bool = False, segment_steps: int | None = None,
-                          max_chunk: int | None = None) -> int:
-    """Trials per chunk that fit ``memory_budget`` bytes (default
-    :func:`default_memory_budget`): ``budget // trial_bytes``, rounded down to a multiple of the
-    device count (at least one trial a device), capped at ``max_chunk`` (rounded up to a
-    multiple of the device count) and at what keeps the per-device int32 step counts exact."""
+                          max_chunk: int | None = None, probe_per_device: int | None = None
+                          ) -> int:
+    """Trials per chunk so that every device stays within ``memory_budget`` bytes (default
+    :func:`default_memory_budget`): ``mesh.size * (budget // trial_bytes)``, at least one trial
+    a device, at most ``max_chunk`` (rounded up to a multiple of the device count) and at most
+    what keeps the per-device int32 sums of per-step counts exact.
+
+    The probe (:func:`trial_bytes`) compiles the segment for ``probe_per_device`` trials a
+    device, by default ``ceil(max_chunk / mesh.size)`` capped at 1024: when the budget admits
+    ``max_chunk`` trials (the usual case for a sweep cell), the probe is the very program the run
+    uses. The result is non-decreasing in ``memory_budget``, and the chunk's program fits the
+    budget whenever the chunk is at least the probe's size (memory is affine in the batch size).
+    """
     one_of("backend", backend, FUSED_BACKENDS)
     mesh = local_mesh() if mesh is None else mesh
     budget = default_memory_budget(mesh) if memory_budget is None else positive_int(
-        "memory_budget", int(memory_budget))
+        "memory_budget", memory_budget)
     seg = _seg_len(scenario, segment_steps)
-    per_trial = trial_bytes(scenario, backend, kind, bool(record), seg, mesh)
     d = mesh.size
-    chunk = max(d, budget // per_trial // d * d)
+    if max_chunk is not None:
+        positive_int("max_chunk", max_chunk)
+    if probe_per_device is None:
+        probe_per_device = 1024 if max_chunk is None else min(1024, -(-int(max_chunk) // d))
+    per_trial = trial_bytes(scenario, backend, kind, bool(record), seg, mesh,
+                            positive_int("probe_per_device", probe_per_device))
+    chunk = d * max(1, budget // per_trial)
     chunk = min(chunk, _max_chunk(scenario, d))
     if max_chunk is not None:
         chunk = min(chunk, padded_size(int(max_chunk), d))
@@ -335,12 +369,14 @@ def _max_chunk(scenario: Scenario, n_dev: int) -> int:
 class StreamingResult:
     """A streamed Monte Carlo run.
 
-    ``totals``: :data:`TOTAL_NAMES` over all trials (reduced on the devices; Python numbers).
+    ``totals``: the run's totals (see :func:`total_kind`; reduced on the devices; Python
+    numbers).
     ``metrics``: per-trial NumPy arrays (``(trials,)`` each, :data:`METRIC_NAMES`) when kept,
     else ``None``. ``trajectories``: the kept trials (worst + sample). ``chunk_size`` trials per
     compiled chunk (a multiple of ``n_devices``), ``chunk_wall_s`` [s] per chunk (the first
     includes compilation), ``trajectory_wall_s`` [s] of re-running the kept trials, ``wall_s`` [s]
-    of the whole run and ``env_steps_per_s`` = trials x steps / ``wall_s``;
+    of the whole run and ``env_steps_per_s`` = trials x steps / (``wall_s`` -
+    ``trajectory_wall_s``), compilation included;
     ``peak_device_bytes`` the largest ``peak_bytes_in_use`` the devices report (``None`` where
     they report none, as on CPU).
     """
@@ -385,43 +421,22 @@ class StreamingResult:
             metrics=m, trajectories=self.trajectories, scenario=self.scenario,
             backend=self.backend, controller=self.controller, seed=self.seed,
             wall_s=self.wall_s, env_steps_per_s=self.env_steps_per_s,
-            chunk_wall_s=list(self.chunk_wall_s))
+            chunk_wall_s=list(self.chunk_wall_s), first_trial=self.first_trial)
 
 
 def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
-    """The summary of :func:`cbfkit_mj.hsr.montecarlo.summarize` from ``result.totals``."""
-    t = result.totals
-    n = int(t["trials"])
-    reached = int(t["goal_reached"])
-    steady = result.chunk_wall_s[1:]
-    out: dict[str, Any] = {
-        "scenario": result.scenario.name,
-        "backend": result.backend,
-        "controller": result.controller,
-        "seed": int(result.seed),
-        "trials": n,
-        "steps_per_trial": result.num_steps,
-        "dt": result.scenario.simulation.dt,
-        "collisions": int(t["collisions"]),
-        "collision_rate": t["collisions"] / n,
-        "contacts": int(t["contacts"]),
-        "goal_reached": reached,
-        "goal_reached_rate": reached / n,
-        "time_to_goal_mean": t["time_to_goal_sum"] / reached if reached else None,
-        "time_to_goal_max": float(t["time_to_goal_max"]) if reached else None,
-        "min_distance": float(t["min_distance"]),
-        "min_distance_mean": t["min_distance_sum"] / n,
-        "collision_distance": result.scenario.collision_distance,
-        "safe_distance": result.scenario.safe_distance,
-        "corridor_violations": int(t["corridor_violations"]),
-        "corridor_penetration_max": float(t["corridor_penetration_max"]),
-        "qp_infeasible_steps": int(t["qp_infeasible_steps"]),
-        "qp_infeasible_trials": int(t["qp_infeasible_trials"]),
-        "qp_infeasible_steps_max": int(t["qp_infeasible_steps_max"]),
-        "qp_infeasible_fraction": t["qp_infeasible_steps"] / (n * result.num_steps),
-        "qp_inaccurate_steps": int(t["qp_inaccurate_steps"]),
-        "collisions_in_infeasible_trials": int(t["collisions_in_infeasible_trials"]),
-        "max_speed": float(t["max_speed"]),
+    """A JSON-ready summary: the keys of :func:`cbfkit_mj.hsr.montecarlo.summarize` plus the
+    streaming figures (``chunk_size``, ``n_devices``, ``trajectory_wall_s``,
+    ``peak_device_bytes``).
+
+    With the per-trial metrics kept it *is* ``summarize`` of :meth:`StreamingResult.
+    to_monte_carlo` (timings replaced by the streaming run's); without them it is computed from
+    the on-device totals: the same counts, rates and extrema, and for every per-trial integer
+    metric its sum under its own name, for every float metric its minimum as ``<name>_min``.
+    """
+    from cbfkit_mj.hsr.montecarlo import summarize
+
+    streaming = {
         "wall_s": float(result.wall_s),
         "env_steps_per_s": float(result.env_steps_per_s),
         "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
@@ -430,63 +445,104 @@ def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
         "trajectory_wall_s": float(result.trajectory_wall_s),
         "peak_device_bytes": result.peak_device_bytes,
     }
+    steady = result.chunk_wall_s[1:]
     if steady:
-        out["steady_env_steps_per_s"] = float(
+        streaming["steady_env_steps_per_s"] = float(
             result.chunk_size * result.num_steps * len(steady) / sum(steady))
+    if result.metrics is not None:
+        out = summarize(result.to_monte_carlo())
+        out.pop("steady_env_steps_per_s", None)
+        out.update(streaming)
+        return out
+    t = result.totals
+    n = int(t["trials"])
+    reached = int(t["goal_reached.count"])
+    inf_trials = int(t["qp_infeasible_trials"])
+    steps = t["qp_infeasible_steps.sum"]
+    out: dict[str, Any] = {
+        "scenario": result.scenario.name,
+        "backend": result.backend,
+        "controller": result.controller,
+        "seed": int(result.seed),
+        "trials": n,
+        "first_trial": int(result.first_trial),
+        "steps_per_trial": result.num_steps,
+        "dt": result.scenario.simulation.dt,
+        "collisions": int(t["collision.count"]),
+        "collision_rate": t["collision.count"] / n,
+        "contacts": int(t["contact.count"]),
+        "goal_reached": reached,
+        "goal_reached_rate": reached / n,
+        "time_to_goal_mean": t["time_to_goal.sum"] / reached if reached else None,
+        "time_to_goal_max": float(t["time_to_goal.max"]) if reached else None,
+        "min_distance": float(t["min_distance.min"]),
+        "min_distance_mean": t["min_distance.sum"] / n,
+        "collision_distance": result.scenario.collision_distance,
+        "safe_distance": result.scenario.safe_distance,
+        "corridor_violations": int(t["corridor_violation.count"]),
+        "corridor_penetration_max": float(t["corridor_penetration.max"]),
+        "qp_infeasible_steps": int(steps),
+        "qp_infeasible_trials": inf_trials,
+        "qp_infeasible_steps_max": int(t["qp_infeasible_steps.max"]),
+        "qp_infeasible_fraction": steps / (n * result.num_steps),
+        "collisions_in_infeasible_trials": int(t["collisions_in_infeasible_trials"]),
+        "qp_infeasible_min_distance": float(t["qp_infeasible_min_distance"])
+        if inf_trials else None,
+        "max_speed": float(t["max_speed.max"]),
+    }
+    for k, v in t.items():
+        name, _, kind = k.partition(".")
+        if kind == "sum" and isinstance(v, int):
+            out.setdefault(name, v)
+        elif kind == "min":
+            out.setdefault(f"{name}_min", float(v) if math.isfinite(v) else None)
+    out["qp_infeasible_explanation"] = explain_infeasible(out, result.scenario)
+    out.update(streaming)
     return out
 
 
 def _host_totals(m: dict[str, np.ndarray]) -> dict[str, Any]:
-    """:data:`TOTAL_NAMES` of per-trial NumPy metrics (the ``mujoco`` path)."""
-    reached = m["goal_reached"]
+    """The totals of per-trial NumPy metrics (the ``mujoco`` path), as the devices make them."""
+    out: dict[str, Any] = {"trials": int(m["min_distance"].shape[0])}
+    for name, x in m.items():
+        if x.dtype == np.bool_:
+            out[f"{name}.count"] = int(x.sum())
+        elif np.issubdtype(x.dtype, np.integer):
+            out[f"{name}.sum"] = int(x.sum(dtype=np.int64))
+            out[f"{name}.max"] = int(x.max())
+        else:
+            fin = np.isfinite(x)
+            out[f"{name}.min"] = float(x.min())
+            out[f"{name}.max"] = float(x[fin].max()) if fin.any() else -math.inf
+            out[f"{name}.sum"] = float(np.sum(x[fin], dtype=np.float64))
+            out[f"{name}.finite"] = int(fin.sum())
     infeasible = m["qp_infeasible_steps"] > 0
-    return {
-        "trials": int(reached.shape[0]),
-        "collisions": int(m["collision"].sum()),
-        "contacts": int(m["contact"].sum()),
-        "goal_reached": int(reached.sum()),
-        "time_to_goal_sum": float(np.sum(m["time_to_goal"][reached], dtype=np.float64)),
-        "time_to_goal_max": float(m["time_to_goal"][reached].max()) if reached.any()
-        else -math.inf,
-        "min_distance": float(m["min_distance"].min()),
-        "min_distance_sum": float(np.sum(m["min_distance"], dtype=np.float64)),
-        "corridor_violations": int(m["corridor_violation"].sum()),
-        "corridor_penetration_max": float(m["corridor_penetration"].max()),
-        "qp_infeasible_steps": int(m["qp_infeasible_steps"].sum(dtype=np.int64)),
-        "qp_infeasible_trials": int(infeasible.sum()),
-        "qp_infeasible_steps_max": int(m["qp_infeasible_steps"].max()),
-        "qp_inaccurate_steps": int(m["qp_inaccurate_steps"].sum(dtype=np.int64)),
-        "collisions_in_infeasible_trials": int((m["collision"] & infeasible).sum()),
-        "max_speed": float(m["max_speed"].max()),
-    }
+    out["qp_infeasible_trials"] = int(infeasible.sum())
+    out["collisions_in_infeasible_trials"] = int((m["collision"] & infeasible).sum())
+    out["qp_infeasible_min_distance"] = (float(m["min_distance"][infeasible].min())
+                                         if infeasible.any() else math.inf)
+    return out
 
 
 def _merge_totals(acc: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, Any]:
     if acc is None:
         return dict(new)
-    out = {}
-    for k in TOTAL_NAMES:
-        if k in _SUM:
-            out[k] = acc[k] + new[k]
-        elif k in _MIN:
-            out[k] = min(acc[k], new[k])
-        else:
-            out[k] = max(acc[k], new[k])
-    return out
+    merge = {"sum": lambda a, b: a + b, "min": min, "max": max}
+    return {k: merge[total_kind(k)](acc[k], new[k]) for k in new}
 
 
 def _device_totals(tot: dict[str, Array]) -> dict[str, Any]:
     """Per-device ``(D,)`` totals -> Python numbers (int64 / float64 sums on the host)."""
     out: dict[str, Any] = {}
-    for k in TOTAL_NAMES:
-        v = np.asarray(tot[k])
-        if k in _SUM:
-            out[k] = int(v.sum(dtype=np.int64)) if v.dtype.kind in "iub" else float(
-                v.sum(dtype=np.float64))
-        elif k in _MIN:
-            out[k] = float(v.min())
+    for k, v in tot.items():
+        v = np.asarray(v)
+        integer = v.dtype.kind in "iub"
+        kind = total_kind(k)
+        if kind == "sum":
+            out[k] = int(v.sum(dtype=np.int64)) if integer else float(v.sum(dtype=np.float64))
         else:
-            out[k] = int(v.max()) if v.dtype.kind in "iub" else float(v.max())
+            r = v.min() if kind == "min" else v.max()
+            out[k] = int(r) if integer else float(r)
     return out
 
 
@@ -541,7 +597,8 @@ def run_streaming(
         chunk_size: trials per chunk (rounded up to a multiple of the device count); default
             from ``memory_budget`` (:func:`chunk_size_for_budget`; the mujoco backend uses the
             scenario's ``montecarlo.chunk_size``).
-        memory_budget: device bytes a chunk may use (default :func:`default_memory_budget`).
+        memory_budget: bytes a chunk may use on each device (default
+            :func:`default_memory_budget`).
         keep_worst, keep_sample: trajectories kept (default the scenario's ``montecarlo``).
         keep_metrics: also return the per-trial metrics (host memory ~34 bytes a trial).
         mesh: devices (default :func:`local_mesh`, all of them).
@@ -707,7 +764,7 @@ def host_peak_rss_bytes() -> int:
 __all__ = [
     "AXIS",
     "FUSED_BACKENDS",
-    "TOTAL_NAMES",
+    "SPECIAL_TOTALS",
     "ShardedPrograms",
     "StreamingResult",
     "batch_sharding",
@@ -716,11 +773,13 @@ __all__ = [
     "host_peak_rss_bytes",
     "local_mesh",
     "padded_size",
+    "program_bytes",
     "replicated",
     "run_streaming",
     "select_kept",
     "sharded_programs",
     "simulate_sharded",
     "summarize_streaming",
+    "total_kind",
     "trial_bytes",
 ]

@@ -31,6 +31,8 @@ import jax.numpy as jnp
 
 Array = jax.Array
 
+_NARROW = 32  # windows up to this many samples use reduce_window / an unrolled loop
+
 
 @dataclass(frozen=True)
 class Predicate:
@@ -100,17 +102,35 @@ def _shift(x: Array, a: int, fill: float) -> Array:
 
 
 def _window(x: Array, a: int, b: int | None, op: str) -> Array:
-    """``y[t] = op_{k in [t+a, t+b], k < T} x[k]``, ``op`` is ``"min"`` or ``"max"``."""
+    """``y[t] = op_{k in [t+a, t+b], k < T} x[k]``, ``op`` is ``"min"`` or ``"max"``.
+
+    Cost ``O(T)`` whatever the window: an unbounded window (or one reaching past the end of the
+    trace from every ``t``) is a suffix scan; a narrow one (``<= _NARROW`` samples) a
+    ``reduce_window``; a wide one the van Herk / Gil-Werman block algorithm (prefix and suffix
+    scans inside blocks of the window's width, one ``min``/``max`` per sample).
+    """
+    T = x.shape[0]
     fill = jnp.inf if op == "min" else -jnp.inf
     xs = _shift(x, a, fill)
-    if b is None:  # unbounded: suffix reduction
+    if b is None or b - a >= T - 1:  # the window runs to the end of the trace from every t
         acc = jax.lax.cummin if op == "min" else jax.lax.cummax
         return acc(xs, reverse=True)
     width = b - a + 1
-    reducer = jax.lax.min if op == "min" else jax.lax.max
-    return jax.lax.reduce_window(
-        xs, jnp.asarray(fill, xs.dtype), reducer, (width,), (1,), ((0, width - 1),)
-    )
+    if width <= _NARROW:
+        reducer = jax.lax.min if op == "min" else jax.lax.max
+        return jax.lax.reduce_window(
+            xs, jnp.asarray(fill, xs.dtype), reducer, (width,), (1,), ((0, width - 1),)
+        )
+    # van Herk / Gil-Werman: blocks of `width` samples; y[t] = op(suffix of t's block from t,
+    # prefix of the next block up to t + width - 1).
+    n_blocks = -(-T // width) + 1
+    padded = jnp.concatenate([xs, jnp.full((n_blocks * width - T,), fill, xs.dtype)])
+    blocks = padded.reshape(n_blocks, width)
+    acc = jax.lax.cummin if op == "min" else jax.lax.cummax
+    suffix = acc(blocks, axis=1, reverse=True).reshape(-1)
+    prefix = acc(blocks, axis=1).reshape(-1)
+    pick = jnp.minimum if op == "min" else jnp.maximum
+    return pick(suffix[:T], prefix[width - 1:width - 1 + T])
 
 
 def _until(rphi: Array, rpsi: Array, a: int, b: int | None) -> Array:
@@ -128,14 +148,34 @@ def _until(rphi: Array, rpsi: Array, a: int, b: int | None) -> Array:
             return u0
         # phi must hold on [t, t+a) and the a=0 until from t+a on.
         return jnp.minimum(_window(rphi, 0, a - 1, "min"), _shift(u0, a, -jnp.inf))
-    # Bounded: unroll over the window offset k with a running min of phi on [t, t+k).
-    prefix = jnp.full((T,), jnp.inf, rphi.dtype)
-    best = jnp.full((T,), -jnp.inf, rphi.dtype)
-    for k in range(b + 1):
-        if k >= a:
-            best = jnp.maximum(best, jnp.minimum(_shift(rpsi, k, -jnp.inf), prefix))
-        prefix = jnp.minimum(prefix, _shift(rphi, k, jnp.inf))
-    return best
+    # Bounded: over the window offset k, a running min of phi on [t, t+k) (unrolled for short
+    # windows, a fori_loop with a dynamic shift otherwise; O(T (b + 1)) either way). Offsets
+    # past the end of the trace add nothing (psi is -inf there).
+    b = min(b, T - 1)
+    if a > b:
+        return jnp.full((T,), -jnp.inf, rphi.dtype)
+    if b + 1 <= _NARROW:
+        prefix = jnp.full((T,), jnp.inf, rphi.dtype)
+        best = jnp.full((T,), -jnp.inf, rphi.dtype)
+        for k in range(b + 1):
+            if k >= a:
+                best = jnp.maximum(best, jnp.minimum(_shift(rpsi, k, -jnp.inf), prefix))
+            prefix = jnp.minimum(prefix, _shift(rphi, k, jnp.inf))
+        return best
+    idx = jnp.arange(T)
+
+    def shifted(x: Array, k: Array, fill: float) -> Array:
+        j = idx + k
+        return jnp.where(j < T, x[jnp.minimum(j, T - 1)], fill)
+
+    def body(k: Array, carry: tuple[Array, Array]) -> tuple[Array, Array]:
+        prefix, best = carry
+        cand = jnp.maximum(best, jnp.minimum(shifted(rpsi, k, -jnp.inf), prefix))
+        best = jnp.where(k >= a, cand, best)
+        return jnp.minimum(prefix, shifted(rphi, k, jnp.inf)), best
+
+    init = (jnp.full((T,), jnp.inf, rphi.dtype), jnp.full((T,), -jnp.inf, rphi.dtype))
+    return jax.lax.fori_loop(0, b + 1, body, init)[1]
 
 
 def robustness(phi: Formula, signals: dict[str, Array], dt: float = 1.0) -> Array:

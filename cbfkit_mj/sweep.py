@@ -10,7 +10,7 @@ Cartesian product of the lists, in the file's order (the last field varies faste
 
     "controller.alpha" = [0.5, 1.0, 2.0]
     "controller.horizon" = [1.0, 3.0]          # T of the future-focused CBF [s]
-    "controller.safety_margin" = [0.05, 0.1]   # R = r_robot + r_human + margin [m]
+    "controller.safe_distance" = [0.5, 0.6]    # R of h_ff [m] (sets controller.safety_margin)
     "human.speed" = [[0.3, 0.6], [0.6, 0.9]]   # a range [lo, hi] per value (or one number)
 
 (nested tables, ``[controller] alpha = [...]``, mean the same). Every cell is a validated
@@ -35,8 +35,10 @@ import csv
 import itertools
 import json
 import math
+import os
 import time
 import tomllib
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -151,16 +153,47 @@ def load_grid(path: str | Path) -> Grid:
     return parse_grid(data)
 
 
+# grid fields that are not scenario fields but set one: name -> (scenario field, doc)
+DERIVED_FIELDS = {
+    "controller.safe_distance": ("controller.safety_margin",
+                                 "R of h_ff [m]: sets safety_margin = R - r_robot - r_human"),
+}
+
+
 def cell_scenario(scenario: Any, cell: Mapping[str, Any]) -> Any:
     """``scenario`` with the cell's dotted fields replaced, validated again (a bad value raises
-    :class:`~cbfkit_mj.hsr.scenario.ScenarioError` naming the field)."""
-    from cbfkit_mj.hsr.scenario import replace
+    :class:`~cbfkit_mj.hsr.scenario.ScenarioError` naming the field).
+
+    ``controller.safe_distance`` (the ``R`` of ``h_ff`` [m], see :data:`DERIVED_FIELDS`) sets
+    ``controller.safety_margin = R - r_robot - r_human`` with the cell's human radius; it must
+    leave the margin ``>= 0`` and cannot be swept together with ``controller.safety_margin``.
+    """
+    from cbfkit_mj.hsr import constants as C
+    from cbfkit_mj.hsr.scenario import ScenarioError, replace
 
     tables: dict[str, dict[str, Any]] = {}
+    derived = {}
     for name, value in cell.items():
+        if name in DERIVED_FIELDS:
+            derived[name] = _plain(value)
+            continue
         table, key = name.split(".")
         tables.setdefault(table, {})[key] = _plain(value)
-    return replace(scenario, **tables)
+    out = replace(scenario, **tables)
+    if "controller.safe_distance" in derived:
+        r = derived["controller.safe_distance"]
+        if "safety_margin" in tables.get("controller", {}):
+            raise ScenarioError("controller.safe_distance", r,
+                                "cannot be swept together with controller.safety_margin")
+        if isinstance(r, bool) or not isinstance(r, int | float):
+            raise ScenarioError("controller.safe_distance", r, "must be a number [m]")
+        margin = float(r) - C.BASE_RADIUS - out.human.radius
+        if not margin >= -1e-12:
+            raise ScenarioError("controller.safe_distance", r,
+                                f"must be >= r_robot + r_human = "
+                                f"{C.BASE_RADIUS + out.human.radius:g} m")
+        out = replace(out, controller={"safety_margin": max(0.0, margin)})
+    return out
 
 
 def check_grid(scenario: Any, grid: Grid) -> list[Any]:
@@ -295,7 +328,8 @@ def run_sweep(scenario: Any, grid: Grid, trials: int, seed: int = 0, backend: st
               controller: str = "cbf", ray_address: str | None = None,
               chunk_size: int | None = None, memory_budget: int | None = None,
               return_metrics: bool = False, ray_init_kwargs: Mapping[str, Any] | None = None,
-              progress: Callable[[int, int], None] | None = None) -> SweepResult:
+              progress: Callable[[int, int], None] | None = None,
+              ray_gpus_per_cell: float = 0.0) -> SweepResult:
     """Run every cell of ``grid`` on ``scenario`` (see the module docstring).
 
     Args:
@@ -311,6 +345,8 @@ def run_sweep(scenario: Any, grid: Grid, trials: int, seed: int = 0, backend: st
         return_metrics: keep every cell's per-trial metrics in the result.
         ray_init_kwargs: extra ``ray.init`` arguments (e.g. ``num_cpus``).
         progress: called as ``progress(done_cells, total_cells)``.
+        ray_gpus_per_cell: GPUs each Ray task asks for (Ray hides the GPUs from tasks that ask
+            for none, so a GPU sweep on Ray needs this >= 1; the cell shards over those it gets).
     """
     from cbfkit_mj._validate import one_of, positive_int
 
@@ -319,6 +355,9 @@ def run_sweep(scenario: Any, grid: Grid, trials: int, seed: int = 0, backend: st
         raise ValueError(f"seed must be an integer, got {seed!r}")
     one_of("backend", backend, BACKENDS)
     one_of("controller", controller, CONTROLLERS)
+    if isinstance(ray_gpus_per_cell, bool) or not isinstance(ray_gpus_per_cell, int | float) \
+            or not ray_gpus_per_cell >= 0:
+        raise ValueError(f"ray_gpus_per_cell must be a number >= 0, got {ray_gpus_per_cell!r}")
     check_grid(scenario, grid)
     cells = grid.cells()
     base = scenario.to_dict()
@@ -332,7 +371,8 @@ def run_sweep(scenario: Any, grid: Grid, trials: int, seed: int = 0, backend: st
                 progress(i + 1, len(cells))
         engine = "local"
     else:
-        outs = _run_ray(base, cells, args, ray_address, dict(ray_init_kwargs or {}), progress)
+        outs = _run_ray(base, cells, args, ray_address, dict(ray_init_kwargs or {}), progress,
+                        float(ray_gpus_per_cell))
         engine = "ray"
     wall = time.perf_counter() - t0
     rows = []
@@ -347,26 +387,68 @@ def run_sweep(scenario: Any, grid: Grid, trials: int, seed: int = 0, backend: st
         trials=trials, engine=engine, wall_s=wall)
 
 
-def _run_ray(base: dict[str, Any], cells: list[dict[str, Any]], args: tuple,
-             address: str, init_kwargs: dict[str, Any],
-             progress: Callable[[int, int], None] | None) -> list[dict[str, Any]]:
+def _import_ray() -> Any:
     try:
         import ray
     except ModuleNotFoundError as exc:  # pragma: no cover - ray is the 'cluster' extra
         raise SweepError("--ray needs the 'ray' package (pip install 'cbfkit-mj[cluster]')") \
             from exc
+    return ray
+
+
+# Ray takes 127.0.0.1 for a mistake and swaps in the machine's external address, on which its
+# daemons then listen, unless "clusters" are off (as Ray does on macOS and Windows): then every
+# daemon binds loopback only.
+_RAY_CLUSTER_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def start_local_ray(num_cpus: int | None = None, **init_kwargs: Any) -> Any:
+    """Start a private single-node Ray on this machine, every daemon bound to 127.0.0.1 (no
+    dashboard, nothing reachable from the network). Returns the ``ray.init`` context; stop it
+    with ``ray.shutdown()``. ``init_kwargs`` go to ``ray.init``."""
+    ray = _import_ray()
+    from ray._private import ray_constants
+
+    kwargs: dict[str, Any] = {"address": "local", "include_dashboard": False,
+                              "log_to_driver": False, "_node_ip_address": "127.0.0.1"}
+    if num_cpus is not None:
+        kwargs["num_cpus"] = int(num_cpus)
+    kwargs.update(init_kwargs)
+    saved_env = os.environ.get(_RAY_CLUSTER_ENV)
+    saved_const = ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[_RAY_CLUSTER_ENV] = "0"  # read by the daemons Ray starts
+    ray_constants.ENABLE_RAY_CLUSTER = False  # read by this process (Ray already imported)
+    try:
+        with warnings.catch_warnings():
+            # Ray starts its daemons by fork + exec; JAX warns about any fork once it runs
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called",
+                                    category=RuntimeWarning)
+            return ray.init(**kwargs)
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved_const
+        if saved_env is None:
+            os.environ.pop(_RAY_CLUSTER_ENV, None)
+        else:
+            os.environ[_RAY_CLUSTER_ENV] = saved_env
+
+
+def _run_ray(base: dict[str, Any], cells: list[dict[str, Any]], args: tuple,
+             address: str, init_kwargs: dict[str, Any],
+             progress: Callable[[int, int], None] | None, gpus: float = 0.0
+             ) -> list[dict[str, Any]]:
+    ray = _import_ray()
     started = False
     if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
         if address == "local":
-            kwargs.update(address="local", _node_ip_address="127.0.0.1")
+            start_local_ray(**init_kwargs)
         else:
-            kwargs.update(address=address)
-        kwargs.update(init_kwargs)
-        ray.init(**kwargs)
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called",
+                                        category=RuntimeWarning)
+                ray.init(**{"address": address, "log_to_driver": False, **init_kwargs})
         started = True
     try:
-        remote = ray.remote(num_cpus=1)(run_cell)
+        remote = ray.remote(num_cpus=1, num_gpus=gpus)(run_cell)
         pending = {remote.remote(base, cell, *args): i for i, cell in enumerate(cells)}
         outs: list[dict[str, Any] | None] = [None] * len(cells)
         refs = list(pending)
@@ -520,10 +602,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--chunk-size", type=_positive_int, default=None,
                    help="trials per compiled batch (default: from the memory budget)")
     p.add_argument("--memory-budget", type=float, default=None, metavar="GB",
-                   help="device memory per chunk [GB] (default: cbfkit_mj.scale's)")
+                   help="memory a chunk may use on each device [GiB] (default: half the free "
+                        "GPU memory, or a share of the host's)")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run the cells as Ray tasks: a cluster address, or 'local' to start a "
                         "private Ray on 127.0.0.1")
+    p.add_argument("--ray-gpus", type=float, default=0.0, metavar="N",
+                   help="GPUs each Ray task (cell) asks for (default: %(default)s)")
     p.add_argument("--out", default="out/sweep", metavar="DIR",
                    help="output directory (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -561,7 +646,8 @@ def _main(args: argparse.Namespace) -> int:
     try:
         result = run_sweep(scenario, grid, args.trials, seed=args.seed, backend=args.backend,
                            controller=args.controller, ray_address=args.ray,
-                           chunk_size=args.chunk_size, memory_budget=budget, progress=show)
+                           chunk_size=args.chunk_size, memory_budget=budget, progress=show,
+                           ray_gpus_per_cell=args.ray_gpus)
     except (SweepError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
     report = write_outputs(result, out)
@@ -575,6 +661,7 @@ def _main(args: argparse.Namespace) -> int:
 
 __all__ = [
     "Grid",
+    "DERIVED_FIELDS",
     "RESULT_COLUMNS",
     "SweepError",
     "SweepResult",
@@ -588,6 +675,7 @@ __all__ = [
     "register",
     "run_cell",
     "run_sweep",
+    "start_local_ray",
     "wilson_interval",
     "write_outputs",
 ]

@@ -59,8 +59,11 @@ def test_subcommands_are_registered(capsys):
     assert "--backend" in out and "--rerun" in out
 
 
-def test_montecarlo_writes_summary_table_and_figures(tiny: Path, tmp_path: Path, capsys):
-    out = tmp_path / "mc"
+def test_montecarlo_writes_summary_table_and_figures(tiny: Path, tmp_path: Path, capsys,
+                                                     monkeypatch):
+    # a narrow COLUMNS and a long path: not a TTY, so the summary keeps its fixed width
+    monkeypatch.setenv("COLUMNS", "30")
+    out = tmp_path / ("a_long_output_directory_name_" * 3) / "mc"
     rc = main(["montecarlo", str(tiny), "--trials", "6", "--seed", "3", "--backend", "unicycle",
                "--controller", "nominal", "--out", str(out), "--no-progress"])
     assert rc == 0
@@ -83,7 +86,12 @@ def test_montecarlo_writes_summary_table_and_figures(tiny: Path, tmp_path: Path,
     scenario = json.loads((out / "scenario.json").read_text())
     assert scenario["name"] == "tiny" and scenario["simulation"]["duration"] == 3.0
     printed = capsys.readouterr().out
-    assert "collision rate" in printed and "summary.json" in printed
+    lines = printed.splitlines()
+    for label in ("collision rate", "goal reached rate", "trials with an infeasible QP",
+                  "env steps / s"):
+        assert any(label in line for line in lines), label  # each row on one line
+    assert any(str(out / "summary.json") in line for line in lines)  # paths never wrapped
+    assert "\x1b[" not in printed  # no colour codes in a pipe
 
     # same seed, same summary (timings aside); another seed, other trials
     again = tmp_path / "mc2"

@@ -70,6 +70,56 @@ def test_robustness_batch_is_the_per_trace_robustness():
         np.asarray(sigs["distance"]).min(axis=1) - sc.collision_distance, atol=1e-6)
 
 
+def _rtamt_value(phi, sigs, dt):
+    """rtamt's discrete-time robustness of the whole trace (``rho[0]``), intervals in steps."""
+    rtamt = pytest.importorskip("rtamt")
+    spec = rtamt.StlDiscreteTimeSpecification()
+    for n in stl.signal_names(phi):
+        spec.declare_var(n, "float")
+    spec.spec = stl.to_rtamt(phi, dt)
+    spec.parse()
+    T = len(next(iter(sigs.values())))
+    data = {"time": list(range(T))}
+    data.update({n: [float(v) for v in sigs[n]] for n in stl.signal_names(phi)})
+    return spec.evaluate(data)[0][1]
+
+
+def test_monte_carlo_robustness_metrics_match_the_metrics_and_rtamt():
+    """The robustness columns of a batch of closed-loop trials: safety < 0 exactly for the
+    collisions, corridor = -penetration, reach >= 0 iff the goal was reached; and every value
+    equals rtamt's on the same traces to 1e-6 (a deadline of 6 s exercises the wide-window
+    path)."""
+    B = 6
+    roll = simulate(WIDE, F.candidate_keys(np.arange(B)), "unicycle", "nominal")
+    rec, met = roll.record, roll.metrics
+    m = R.robustness_metrics(WIDE, rec.robot, rec.human)
+    assert set(m) == {f"robustness_{n}" for n in R.REQUIREMENTS}
+    assert all(v.shape == (B,) for v in m.values())
+    np.testing.assert_allclose(m["robustness_safety"], met.min_distance - WIDE.collision_distance,
+                               atol=1e-6)
+    np.testing.assert_array_equal(m["robustness_safety"] < 0, met.collision)
+    assert 0 < met.collision.sum() < B  # both outcomes occur in this batch
+    np.testing.assert_allclose(np.minimum(m["robustness_corridor"], 0.0),
+                               -met.corridor_penetration, atol=1e-6)
+    np.testing.assert_array_equal(m["robustness_reach"] >= 0, met.goal_reached)
+    np.testing.assert_allclose(m["robustness_mission"], np.minimum.reduce(
+        [m["robustness_safety"], m["robustness_corridor"], m["robustness_reach"]]))
+    summary = R.robustness_summary({**m, "collision": met.collision})
+    assert summary["safety_violations"] == int(met.collision.sum())
+    assert summary["robustness_safety_min"] == pytest.approx(float(m["robustness_safety"].min()))
+    assert "collision_violations" not in summary
+    # rtamt on the very same traces
+    sigs = {k: np.asarray(v, np.float64) for k, v in R.signals(WIDE, rec.robot, rec.human).items()}
+    dt = WIDE.simulation.dt
+    formulas = {**R.requirements(WIDE), "reach_6s": R.requirements(WIDE, goal_time=6.0)["reach"]}
+    six = R.record_robustness(WIDE, rec.robot, rec.human, {"reach_6s": formulas["reach_6s"]})
+    ours = {**{k.removeprefix("robustness_"): v for k, v in m.items()}, **six}
+    for name, phi in formulas.items():
+        for b in range(B):
+            ref = _rtamt_value(phi, {k: v[b] for k, v in sigs.items()}, dt)
+            assert abs(float(ours[name][b]) - ref) < 1e-6, (name, b)
+
+
 def test_requirement_thresholds_and_errors():
     sc = Scenario()
     assert R.safety_distance(sc) == pytest.approx(C.BASE_RADIUS + sc.human.radius)
@@ -162,23 +212,46 @@ def test_reproducing_scenario_file_reproduces_the_robustness(nominal_cem, tmp_pa
     assert (tmp_path / "worst_case.rrd").stat().st_size > 0
 
 
-def test_cbf_with_a_slow_human_is_not_falsified():
-    r = F.falsify(SLOW, "safety", budget=60, controller="cbf", method="cem", seed=0,
-                  population=20)
+@pytest.fixture(scope="module")
+def slow_cbf():
+    return F.falsify(SLOW, "safety", budget=60, controller="cbf", method="cem", seed=0,
+                     population=20)
+
+
+def test_cbf_with_a_slow_human_is_not_falsified(slow_cbf):
+    r = slow_cbf
     assert r.evaluations == 60
     assert not r.falsified and r.first_falsified is None
     assert r.robustness > 0 and r.min_distance > SLOW.collision_distance
     assert np.all(r.trace_robustness > 0)
+    assert r.robustness == pytest.approx(r.trace_robustness.min())
     md = F.report_markdown(r)
     assert "not falsified" in md and f"lowest robustness found: {r.robustness:.6g} m" in md
-    table, rows = F.comparison({"cbf": r})
-    assert rows[0]["lowest_robustness"] == r.robustness and "| cbf | safety |" in table
+
+
+def test_comparison_nominal_against_cbf_at_the_same_budget(slow_cbf):
+    nominal = F.falsify(SLOW, "safety", budget=60, controller="nominal", method="cem", seed=0,
+                        population=20)
+    assert nominal.falsified and nominal.first_falsified <= 60
+    table, rows = F.comparison({"nominal": nominal, "cbf": slow_cbf})
+    assert [r["controller"] for r in rows] == ["nominal", "cbf"]
+    assert {r["evaluations"] for r in rows} == {60} and {r["budget"] for r in rows} == {60}
+    by = {r["controller"]: r for r in rows}
+    assert by["nominal"]["falsified"] and not by["cbf"]["falsified"]
+    assert by["cbf"]["lowest_robustness"] == slow_cbf.robustness > 0
+    assert by["nominal"]["violations"] == int(np.sum(nominal.trace_robustness < 0)) > 0
+    assert by["cbf"]["violations"] == 0
+    lines = table.splitlines()
+    assert lines[0].startswith("| controller | requirement | method | evaluations |")
+    assert lines[2].startswith("| nominal | safety | cem | 60 |")
+    assert lines[3].startswith("| cbf | safety | cem | 60 |")
 
 
 def test_gradient_matches_finite_differences_and_descends():
     space = F.search_space(WIDE)
     items = tuple(R.requirements(WIDE).items())
-    _, value_and_grad = F._programs(WIDE, "nominal", "unicycle", space, items, "safety")
+    _, value_and_grad, forward = F._programs(WIDE, "nominal", "unicycle", space, items,
+                                             "safety")
     rng = np.random.default_rng(1)
     u0 = rng.uniform(0.2, 0.8, space.dim)
     d1 = rng.normal(size=space.dim)
@@ -191,6 +264,11 @@ def test_gradient_matches_finite_differences_and_descends():
     fd = (val[1] - val[2]) / (2 * h)
     assert np.isfinite(grad[0]).all() and np.abs(grad[0]).max() > 0
     assert grad[0] @ d1 == pytest.approx(fd, rel=0.1, abs=2e-3)
+    # forward mode (the MJX path: jacfwd differentiates through while_loops) gives the same
+    (val_f, (rho_f, _)), grad_f = forward(jnp.asarray(pts, jnp.float32), F.candidate_keys(seed))
+    np.testing.assert_array_equal(np.asarray(val_f), val)
+    np.testing.assert_allclose(np.asarray(grad_f), grad, rtol=1e-3, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(rho_f["safety"]), val)
     # the gradient search from 8 starts lowers the robustness of (almost) every start
     r = F.falsify(WIDE, "safety", budget=48, controller="nominal", method="gradient", seed=2,
                   starts=8)
@@ -209,9 +287,9 @@ def test_cli_errors_are_usage_errors(tmp_path, capsys):
     bad.write_text("[human]\nspeed = [1.0, 0.5]\n")
     assert main(["falsify", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "human.speed" in capsys.readouterr().err
-    assert main(["falsify", "--method", "gradient", "--backend", "mjx",
-                 "--out", str(tmp_path / "o")]) == 2
-    assert "unicycle" in capsys.readouterr().err
+    assert main(["falsify", "--method", "gradient", "--backend", "mjx", "--grad-mode",
+                 "reverse", "--out", str(tmp_path / "o")]) == 2
+    assert "forward" in capsys.readouterr().err
     afile = tmp_path / "file"
     afile.write_text("")
     assert main(["falsify", "--out", str(afile)]) == 2
@@ -246,8 +324,10 @@ def test_evaluate_candidates_validates_input():
         F.evaluate_candidates(WIDE, np.full((2, 5), 2.0), [0, 1])
     with pytest.raises(ValueError, match="method"):
         F.falsify(WIDE, method="annealing")
-    with pytest.raises(ValueError, match="unicycle"):
-        F.falsify(WIDE, method="gradient", backend="mjx")
+    with pytest.raises(ValueError, match="grad_mode must be 'forward' on the mjx backend"):
+        F.falsify(WIDE, method="gradient", backend="mjx", grad_mode="reverse")
+    with pytest.raises(ValueError, match="grad_mode"):
+        F.falsify(WIDE, method="gradient", grad_mode="sideways")
     with pytest.raises(ValueError, match="budget"):
         F.falsify(WIDE, budget=0)
 

@@ -315,10 +315,13 @@ def test_mujoco_backend_tracks_the_unicycle_model_and_is_safe():
     assert muj.metrics.goal_reached.all()
     np.testing.assert_allclose(muj.record.robot[:, 0], uni.record.robot[:, 0], atol=1e-6)
     # same controller on the wheeled MuJoCo base: the same paths up to the wheel servo's lag
-    # until the first encounter with the human (where small differences may change decisions)
+    # (tau ~ 12 ms: ~3 mm at top speed) until the first encounter with the human (where small
+    # differences may change decisions). The speed target integrates the commanded
+    # acceleration (controller.speed_command); anchored at the measured speed instead
+    # (v + a dt) the servo realised ~56 % of each acceleration and the paths drifted ~6 cm apart.
     k = int(3.0 / SHORT.simulation.dt)
     gap = np.linalg.norm(muj.record.robot[:, :k, :2] - uni.record.robot[:, :k, :2], axis=-1)
-    assert gap.max() < 0.02
+    assert gap.max() < 0.005
 
 
 @pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SKIP_MJX") == "1", reason="MJX compile skipped")

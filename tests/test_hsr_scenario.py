@@ -59,10 +59,11 @@ def test_replace_validates_again():
 BAD_FIELDS = [
     ({"simulation": {"dt": -0.02}}, "simulation.dt", -0.02),
     ({"simulation": {"dt": "fast"}}, "simulation.dt", "fast"),
-    ({"simulation": {"duration": 0.01}}, "simulation.duration", 0.01),
+    ({"simulation": {"duration": 0.005}}, "simulation.duration", 0.005),  # < dt (0.01 s)
     ({"physics": {"n_substeps": 0}}, "physics.n_substeps", 0),
     ({"physics": {"n_substeps": 1.5}}, "physics.n_substeps", 1.5),
-    ({"physics": {"n_substeps": 1}}, "physics.n_substeps", 1),  # 20 ms physics step
+    # a 20 ms physics step: the wheel servo would be unstable under Euler
+    ({"simulation": {"dt": 0.02}, "physics": {"n_substeps": 1}}, "physics.n_substeps", 1),
     ({"corridor": {"ymax": -0.9}}, "corridor.ymax", -0.9),
     ({"corridor": {"xmin": float("nan")}}, "corridor.xmin", None),
     ({"robot": {"v_max": 0.5}}, "robot.v_max", 0.5),
@@ -105,6 +106,15 @@ def test_bad_field_names_field_and_value(data, field, value):
         assert repr(value) in str(e.value)
     assert str(e.value).startswith(f"{field}: ")
     assert isinstance(e.value, ValueError)
+
+
+def test_physics_timestep_is_the_control_period_over_the_substeps():
+    s = parse_scenario({})
+    assert s.simulation.dt / s.physics.n_substeps <= 0.01  # the default: one 10 ms step
+    coarse = parse_scenario({"simulation": {"dt": 0.02}, "physics": {"n_substeps": 2}})
+    assert coarse.simulation.dt / coarse.physics.n_substeps == pytest.approx(0.01)
+    one = parse_scenario({"simulation": {"duration": 0.01}})  # a single control step
+    assert one.simulation.num_steps == 1
 
 
 def test_load_errors(tmp_path: Path):

@@ -295,7 +295,7 @@ def test_exact_fallback_closed_form():
 
 
 # --------------------------------------------------------------------------- hypothesis
-finite = st.floats(-3.0, 3.0, allow_nan=False, width=32)
+finite = st.floats(-3.0, 3.0, allow_nan=False, allow_subnormal=False, width=32)
 
 
 @st.composite

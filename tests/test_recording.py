@@ -79,6 +79,7 @@ class Result(NamedTuple):
     seed: int
     wall_s: float
     env_steps_per_s: float
+    metrics: dict | None = None
 
 
 CORRIDOR = (-1.0, 6.0, -1.2, 1.3)
@@ -460,6 +461,31 @@ def test_record_monte_carlo_worst_sample_and_stats(tmp_path: Path):
     assert "trial (7) has no kept trajectory" in summary  # its worst trial was not kept
 
 
+def test_monte_carlo_records_extra_metrics_and_robustness(tmp_path: Path):
+    """Numeric columns of ``result.metrics`` beyond the contract (the STL robustness a Monte Carlo
+    adds) become per-trial series, with the lowest robustness and the violations as stats."""
+    result = synthetic_result()
+    B = result.min_distance.shape[0]
+    rho = result.min_distance - 0.46  # the safety robustness of these trials
+    extra = {"robustness_safety": rho, "contact": result.collision.copy(),
+             "label": np.array(["x"] * B), "min_distance": result.min_distance + 99.0}
+    out = record_monte_carlo(result._replace(metrics=extra), tmp_path / "rho.rrd", worst_k=1,
+                             sample=0)
+    verify(tmp_path / "rho.rrd")
+    rb = read(tmp_path / "rho.rrd")
+    got = col(rb.temporal["/batch/trials/robustness_safety"], "Scalars:scalars")[:, 0]
+    np.testing.assert_array_equal(got, rho)
+    assert "/batch/trials/contact" in rb.temporal and "/batch/trials/label" not in rb.temporal
+    # the contract's attribute wins over a same-named column
+    np.testing.assert_array_equal(
+        col(rb.temporal["/batch/trials/min_distance"], "Scalars:scalars")[:, 0],
+        result.min_distance)
+    assert out.stats["robustness_safety_min"] == pytest.approx(rho.min())
+    assert out.stats["safety_violations"] == np.sum(rho < 0) > 0
+    stats = rb.static["/batch/stats/safety_violations"]["Scalars:scalars"][0]
+    assert stats == np.sum(rho < 0)
+
+
 def test_monte_carlo_sample_is_a_function_of_the_key(tmp_path: Path):
     result = synthetic_result()
 
@@ -482,8 +508,10 @@ def test_monte_carlo_real_small_run(tmp_path: Path):
     from cbfkit_mj.hsr.scenario import Scenario, replace
 
     scenario = replace(Scenario(), simulation={"duration": 2.0})
+    # the nominal controller compiles in half the time of the CBF-QP; the synthetic tests above
+    # cover non-trivial QP status and slack
     result = run_monte_carlo(scenario, trials=8, seed=0, backend="unicycle", keep_worst=3,
-                             keep_sample=1)
+                             keep_sample=1, controller="nominal")
     path = tmp_path / "real.rrd"
     out = record_monte_carlo(result, path, worst_k=2, sample=1, key=jax.random.key(0))
     verify(path)

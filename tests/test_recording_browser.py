@@ -226,7 +226,7 @@ def test_web_viewer_draws_the_recording(tmp_path: Path):
         previous, rgb, orange = None, None, 0
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:
-            time.sleep(3)
+            time.sleep(1.5)
             png = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
             rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
             orange = _orange_pixels(rgb)

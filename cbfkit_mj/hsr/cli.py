@@ -204,14 +204,13 @@ def _execute(args: argparse.Namespace, trials: int, first_trial: int = 0,
 
 def _print_summary(summary: dict[str, Any], out: Path, figures: list[Path],
                    rerun: Path | None) -> None:
-    from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=f"{summary['scenario']}: {summary['controller']} controller, "
                         f"{summary['backend']} backend, seed {summary['seed']}")
-    table.add_column("metric")
-    table.add_column("value", justify="right")
+    table.add_column("metric", no_wrap=True)
+    table.add_column("value", justify="right", no_wrap=True)
 
     def fmt(v: Any) -> str:
         if isinstance(v, float):
@@ -234,10 +233,26 @@ def _print_summary(summary: dict[str, Any], out: Path, figures: list[Path],
     ]
     for name, v in rows:
         table.add_row(escape(name), "-" if v is None else fmt(v))
-    console = Console(file=sys.stdout)
+    console = _console()
     console.print(table)
-    console.print(f"wrote {out / 'summary.json'}, {out / 'trials.csv'}, "
-                  f"{len(figures)} figures" + (f", {rerun}" if rerun else ""))
+    # file names are never wrapped (a wrapped path cannot be copied or grepped)
+    console.print(escape(f"wrote {out / 'summary.json'}, {out / 'trials.csv'}, "
+                         f"{len(figures)} figures" + (f", {rerun}" if rerun else "")),
+                  soft_wrap=True, highlight=False)
+
+
+#: width of the summary when stdout is not a terminal (a pipe, a file, a test's capture)
+PLAIN_WIDTH = 100
+
+
+def _console() -> Any:
+    """A rich console on stdout: the terminal's width on a TTY; otherwise a fixed
+    :data:`PLAIN_WIDTH` columns and no colour codes, whatever ``COLUMNS`` says."""
+    from rich.console import Console
+
+    if sys.stdout.isatty():
+        return Console(file=sys.stdout)
+    return Console(file=sys.stdout, width=PLAIN_WIDTH, no_color=True, color_system=None)
 
 
 def _montecarlo(args: argparse.Namespace) -> int:

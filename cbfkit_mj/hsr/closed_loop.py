@@ -47,9 +47,10 @@ from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.controller import (
     BARRIER_NAMES,
     CONTROLLER_KINDS,
-    constant_velocity_kalman,
     human_sensor,
+    kalman_schedule,
     make_controller,
+    scheduled_kalman_update,
     speed_command,
     unicycle_step,
 )
@@ -61,6 +62,8 @@ Array = jax.Array
 BACKENDS = ("mujoco", "mjx", "unicycle")
 INFEASIBLE = 1  # == cbfkit_mj.qp.INFEASIBLE
 INACCURATE = 2  # == cbfkit_mj.qp.INACCURATE
+#: a barrier condition counts as broken when its shortfall exceeds this (in the row's units)
+VIOLATION_TOL = 1e-4
 
 
 class TrialInit(NamedTuple):
@@ -80,7 +83,13 @@ class TrialMetrics(NamedTuple):
     came within the goal tolerance; ``time_to_goal`` [s] (``inf`` if never); ``min_distance`` [m]
     smallest centre distance; ``corridor_violation``: the base left the corridor;
     ``corridor_penetration`` [m] how far at worst (0 if never); ``qp_infeasible_steps`` /
-    ``qp_inaccurate_steps``: QP status counts; ``max_speed`` [m/s] largest ``|v|``.
+    ``qp_inaccurate_steps``: QP status counts; ``max_speed`` [m/s] largest ``|v|``;
+    and, to explain the infeasible QP steps: ``qp_infeasible_ff_steps`` those at which
+    ``h_ff < 0`` (the future-focused CBF predicts contact within its horizon),
+    ``qp_infeasible_wall_steps`` / ``qp_infeasible_speed_steps`` those at which the applied
+    (fallback) input breaks a corridor condition (``h_r1..h_r4``) / the speed-limit condition
+    by more than :data:`VIOLATION_TOL` (the rows that stood in the way of ``h_ff``), and
+    ``qp_infeasible_first_t`` [s] the time of the first one (``inf`` if none).
     """
 
     collision: Array
@@ -93,6 +102,10 @@ class TrialMetrics(NamedTuple):
     qp_infeasible_steps: Array
     qp_inaccurate_steps: Array
     max_speed: Array
+    qp_infeasible_ff_steps: Array
+    qp_infeasible_wall_steps: Array
+    qp_infeasible_speed_steps: Array
+    qp_infeasible_first_t: Array
 
 
 class StepRecord(NamedTuple):
@@ -148,12 +161,17 @@ def trial_init(key: Array, scenario: Scenario) -> TrialInit:
 def _metrics0(dtype: Any) -> TrialMetrics:
     f = jnp.zeros((), bool)
     z = jnp.zeros((), jnp.int32)
-    return TrialMetrics(f, f, f, jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype), f,
-                        jnp.zeros((), dtype), z, z, jnp.zeros((), dtype))
+    inf = jnp.asarray(jnp.inf, dtype)
+    return TrialMetrics(f, f, f, inf, inf, f, jnp.zeros((), dtype), z, z, jnp.zeros((), dtype),
+                        z, z, z, inf)
 
 
 def _update_metrics(m: TrialMetrics, scenario: Scenario, t: Array, robot: Array, human: Array,
-                    contact: Array, status: Array) -> tuple[TrialMetrics, Array]:
+                    contact: Array, status: Array, h: Array, violation: Array
+                    ) -> tuple[TrialMetrics, Array]:
+    """Fold one step into the metrics; ``h (nb,)`` barrier values and ``violation (nb,)`` their
+    conditions' shortfall at the applied input (order of ``BARRIER_NAMES``); -> (metrics,
+    centre distance)."""
     th = robot[3]
     centre = robot[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
     dist = jnp.linalg.norm(centre - human)
@@ -163,6 +181,7 @@ def _update_metrics(m: TrialMetrics, scenario: Scenario, t: Array, robot: Array,
     rad = C.BASE_RADIUS
     pen = jnp.max(jnp.stack([c.xmin - (centre[0] - rad), (centre[0] + rad) - c.xmax,
                              c.ymin - (centre[1] - rad), (centre[1] + rad) - c.ymax]))
+    infeasible = status == INFEASIBLE
     new = TrialMetrics(
         collision=m.collision | touch,
         contact=m.contact | contact,
@@ -171,9 +190,17 @@ def _update_metrics(m: TrialMetrics, scenario: Scenario, t: Array, robot: Array,
         min_distance=jnp.minimum(m.min_distance, dist),
         corridor_violation=m.corridor_violation | (pen > 0),
         corridor_penetration=jnp.maximum(m.corridor_penetration, jnp.maximum(pen, 0.0)),
-        qp_infeasible_steps=m.qp_infeasible_steps + (status == INFEASIBLE).astype(jnp.int32),
+        qp_infeasible_steps=m.qp_infeasible_steps + infeasible.astype(jnp.int32),
         qp_inaccurate_steps=m.qp_inaccurate_steps + (status == INACCURATE).astype(jnp.int32),
         max_speed=jnp.maximum(m.max_speed, jnp.abs(robot[2])),
+        qp_infeasible_ff_steps=m.qp_infeasible_ff_steps
+        + (infeasible & (h[0] < 0)).astype(jnp.int32),
+        qp_infeasible_wall_steps=m.qp_infeasible_wall_steps
+        + (infeasible & jnp.any(violation[1:5] > VIOLATION_TOL)).astype(jnp.int32),
+        qp_infeasible_speed_steps=m.qp_infeasible_speed_steps
+        + (infeasible & (violation[5] > VIOLATION_TOL)).astype(jnp.int32),
+        qp_infeasible_first_t=jnp.where(infeasible & ~jnp.isfinite(m.qp_infeasible_first_t), t,
+                                        m.qp_infeasible_first_t),
     )
     return new, dist
 
@@ -188,46 +215,51 @@ class _Loop(NamedTuple):
 
 
 def _make_loop(scenario: Scenario, kind: str) -> _Loop:
-    """Per-trial controller side of the loop: sensor, estimator, controller, metrics."""
+    """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
+
+    The controller carry is ``(z (4,), v_ref (), metrics)``: the human estimate, the speed
+    target of the last step (:func:`~cbfkit_mj.hsr.controller.speed_command`) and the metrics
+    (``carry[2]``). The Kalman filter runs on gains precomputed for the scenario's period
+    (:func:`~cbfkit_mj.hsr.controller.kalman_schedule`): the covariance does not depend on the
+    measurements, so it is not carried.
+    """
     dt = scenario.simulation.dt
     controller = make_controller(scenario, kind)
     sensor = human_sensor(scenario.sensor.position_noise)
-    est = constant_velocity_kalman(dt, scenario.sensor.position_noise,
-                                   scenario.estimator.accel_noise,
-                                   scenario.estimator.initial_velocity_std)
+    schedule = kalman_schedule(dt, scenario.sensor.position_noise,
+                               scenario.estimator.accel_noise,
+                               scenario.estimator.initial_velocity_std,
+                               scenario.simulation.num_steps)
     truth = scenario.estimator.kind == "ground_truth"
     v_max = scenario.robot.v_max
 
     def ctrl_init(init: TrialInit) -> Any:
         dtype = init.robot0.dtype
-        z0 = jnp.zeros(4, dtype)
-        return (z0, jnp.eye(4, dtype=dtype), _metrics0(dtype), init.robot0[2])
+        return (jnp.zeros(4, dtype), init.robot0[2], _metrics0(dtype))
 
     def ctrl_step(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
                   ) -> tuple[Any, Array, Array, Array, StepRecord]:
         """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
-        z, c, metrics, v_ref = carry
+        z, v_ref, metrics = carry
         dtype = robot.dtype
         t = k.astype(dtype) * dt
         xh = human_position(init.path, t).astype(dtype)
         y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
         if truth:
             z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
-            c_new = c
         else:
-            z0, c0 = est.init(y)
-            z1, c1 = est.step(t, y, z, None, c)
-            first = k == 0
-            z_new = jnp.where(first, z0, z1)
-            c_new = jnp.where(first, c0, c1)
+            # first measurement: z = [y, 0] (the prior of constant_velocity_kalman)
+            z_new = jnp.where(k == 0, jnp.concatenate([y, jnp.zeros(2, dtype)]),
+                              scheduled_kalman_update(schedule, k, y, z))
         x8 = jnp.concatenate([robot, z_new])
         u, data = controller(t, x8)
         v_cmd = speed_command(v_ref, robot[2], u[0], dt, v_max)
-        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data["status"])
+        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data["status"],
+                                        data["h"], data["violation"])
         h_next = human_position(init.path, t + dt).astype(dtype)
         rec = StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"], data["status"],
                          data["slack"], dist, contact)
-        return (z_new, c_new, metrics, v_cmd), v_cmd, u[1], h_next, rec
+        return (z_new, v_cmd, metrics), v_cmd, u[1], h_next, rec
 
     return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 
@@ -348,10 +380,13 @@ def _run_fused(scenario: Scenario, backend: str, kind: str, keys: Array, record:
 
 
 @functools.lru_cache(maxsize=32)
-def _host_programs(scenario: Scenario, kind: str) -> tuple[Callable, Callable]:
+def _host_programs(scenario: Scenario, kind: str, record: bool = True
+                   ) -> tuple[Callable, Callable]:
     """Jitted, vmapped pieces of the MuJoCo C loop: ``start(keys) -> (inits, carry, robot0,
-    human0)`` and ``control(inits, k, robot, contact, carry) -> (carry, wheels, human_next,
-    record)``."""
+    human0)`` and ``control(inits, k, robot, contact, carry) -> (carry, inputs, record)`` with
+    ``inputs (B, 4)`` float32 the wheel targets [rad/s] and the human's next position [m] side
+    by side (one output array: one transfer), ``record`` a :class:`StepRecord` (``None`` unless
+    ``record``)."""
     from cbfkit_mj.hsr.physics import unicycle_to_wheels
 
     loop = _make_loop(scenario, kind)
@@ -362,9 +397,20 @@ def _host_programs(scenario: Scenario, kind: str) -> tuple[Callable, Callable]:
 
     def control(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any) -> Any:
         carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
-        return carry, unicycle_to_wheels(v_cmd, omega), h_next, rec
+        inputs = jnp.concatenate([unicycle_to_wheels(v_cmd, omega), h_next])
+        return carry, inputs, (rec if record else None)
 
     return jax.jit(jax.vmap(start)), jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0)))
+
+
+@functools.lru_cache(maxsize=8)
+def _steppers(scenario: Scenario, nthread: int | None, size: int, lanes: int) -> tuple[Any, ...]:
+    """``lanes`` in-place MuJoCo steppers of ``size`` simulations each (cached: a Batch costs
+    more to make than a short run)."""
+    from cbfkit_mj.hsr.physics_mujoco import MujocoStepper
+
+    return tuple(MujocoStepper(hsr_model(scenario), size, 0 if nthread is None else nthread)
+                 for _ in range(lanes))
 
 
 @functools.lru_cache(maxsize=4)
@@ -381,44 +427,47 @@ def _run_mujoco(scenario: Scenario, kind: str, keys: Array, record: bool,
     """The MuJoCo C loop. With ``lanes = 2`` the batch is split in two halves stepped in
     alternation, so that MuJoCo steps one half on its threads while XLA runs the (asynchronously
     dispatched) controller of the other: the two engines overlap instead of taking turns. Every
-    trial sees exactly the same sequence of operations either way."""
-    vstart, vcontrol = _host_programs(scenario, kind)
+    trial sees exactly the same sequence of operations either way.
+
+    Per lane and step the host does: read ``[x, y, v, theta]`` and the contact flag off the
+    batch's rows (NumPy views), dispatch the jitted controller, and write its ``(B, 4)`` output
+    (wheel targets, next human position) into the rows before ``Batch.step``."""
+    vstart, vcontrol = _host_programs(scenario, kind, bool(record))
     backend = _mujoco_backend(scenario, nthread)
     n_steps = scenario.simulation.num_steps
     every = segment_length(n_steps)
     size = keys.shape[0] // lanes
-    parts = [keys[i * size:(i + 1) * size] for i in range(lanes)]
-    inits, carries, states = [], [], []
+    steppers = _steppers(scenario, nthread, size, lanes)
+    inits, carries = [], []
     dtype = None
-    for part in parts:
-        init, carry, robot0, human0 = vstart(part)
+    for i, stepper in enumerate(steppers):
+        init, carry, robot0, human0 = vstart(keys[i * size:(i + 1) * size])
         dtype = robot0.dtype
         inits.append(init)
         carries.append(carry)
-        states.append(backend.reset(np.asarray(robot0, np.float64),
-                                    np.asarray(human0, np.float64)))
+        stepper.load(backend.reset(np.asarray(robot0, np.float64),
+                                   np.asarray(human0, np.float64)))
     recs: list[list[StepRecord]] = [[] for _ in range(lanes)]
 
-    def dispatch(i: int, k: int) -> tuple[Any, Any, Any]:
-        robot, contact = backend.observe(states[i])
-        carries[i], wheels, h_next, rec = vcontrol(
-            inits[i], np.int32(k), np.asarray(robot, dtype), np.asarray(contact, bool),
-            carries[i])
+    def dispatch(i: int, k: int) -> Any:
+        robot, contact = steppers[i].observe()
+        carries[i], inputs, rec = vcontrol(inits[i], np.int32(k), robot.astype(dtype), contact,
+                                           carries[i])
         if record:
             recs[i].append(rec)
-        return wheels, h_next
+        return inputs
 
     pending = dispatch(0, 0)
     for k in range(n_steps):
         for i in range(lanes):
-            wheels, h_next = pending
+            inputs = pending
             # dispatch the next lane's controller before stepping this lane's physics
             nxt_i, nxt_k = (i + 1, k) if i + 1 < lanes else (0, k + 1)
             overlap = nxt_i != i and nxt_k < n_steps
             if overlap:  # the other lane's state is ready: queue its controller first
                 pending = dispatch(nxt_i, nxt_k)
-            states[i] = backend.step(states[i], np.asarray(wheels, np.float64),
-                                     np.asarray(h_next, np.float64))
+            inputs = np.asarray(inputs)  # waits for this lane's controller
+            steppers[i].step(inputs[:, :2], inputs[:, 2:])
             if not overlap and nxt_k < n_steps:
                 pending = dispatch(nxt_i, nxt_k)
         if progress is not None and (k + 1) % every == 0:

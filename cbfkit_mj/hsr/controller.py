@@ -16,7 +16,9 @@ Pieces (each a pure function or a curried factory of one):
   ``min 1/2 ||u - u0||^2`` s.t. ``Lf h_k + Lg h_k u >= -alpha(h_k)``, ``|u| <= limits``) or
   ``"nominal"`` (the LQR alone, saturated at the same input and speed limits). Both return the
   same ``data`` keys: ``u_nom (2,)``, ``h (nb,)``, ``status ()`` int32, ``slack ()``,
-  ``iterations ()`` int32, ``residual ()``.
+  ``iterations ()`` int32, ``residual ()``, ``violation (nb,)`` (the shortfall
+  ``-(L_f h + L_g h u + alpha(h))`` of each barrier's condition at the returned ``u``: ``> 0``
+  only where the condition is broken, i.e. on infeasible steps; zeros for ``"nominal"``).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from cbfkit_mj.certificates import (
 )
 from cbfkit_mj.certificates.barriers import speed_limit
 from cbfkit_mj.certificates.future_focused import corridor_hr, future_focused
-from cbfkit_mj.controllers import vanilla_cbf_clf_qp_controller
+from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller
 from cbfkit_mj.controllers.nominal import lqr_gain as controllers_lqr_gain
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.scenario import Scenario
@@ -166,6 +168,56 @@ def constant_velocity_kalman(dt: float, position_std: float, accel_noise: float,
     return HumanEstimator(init, step)
 
 
+class KalmanSchedule(NamedTuple):
+    """The gains of :func:`constant_velocity_kalman` precomputed for a fixed period.
+
+    With a fixed ``dt`` and fixed noise levels the covariance recursion of the filter does not
+    depend on the measurements, so every trial runs through the same gains; both axes share
+    them (``F``, ``Q``, ``R`` and the prior are per-axis copies). ``gains (N, 2)`` holds the
+    per-axis gain ``[k_p, k_v]`` of update ``k`` (``k = 1 .. N``, row ``k - 1``; the last row is
+    used beyond ``N``, where the recursion has converged), ``dt`` [s] the period.
+    """
+
+    gains: np.ndarray
+    dt: float
+
+
+def kalman_schedule(dt: float, position_std: float, accel_noise: float,
+                    initial_velocity_std: float, n_updates: int) -> KalmanSchedule:
+    """The :class:`KalmanSchedule` of :func:`constant_velocity_kalman` (same arguments) for
+    updates ``1 .. n_updates``, computed in float64 on the host (the per-axis 2 x 2 Riccati
+    recursion ``Pp = F P F' + Q``, ``k = Pp H' / (H Pp H' + s^2)``, ``P = (I - k H) Pp``)."""
+    n = max(1, int(n_updates))
+    s2 = max(float(position_std), 1e-3) ** 2
+    q = float(accel_noise)
+    f1 = np.array([[1.0, dt], [0.0, 1.0]])
+    q1 = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    p = np.diag([s2, float(initial_velocity_std) ** 2])
+    gains = np.empty((n, 2))
+    for k in range(n):
+        pp = f1 @ p @ f1.T + q1
+        gain = pp[:, 0] / (pp[0, 0] + s2)
+        ikh = np.eye(2) - np.outer(gain, [1.0, 0.0])
+        p = ikh @ pp @ ikh.T + s2 * np.outer(gain, gain)  # Joseph form, as the filter
+        gains[k] = gain
+    return KalmanSchedule(gains, float(dt))
+
+
+def scheduled_kalman_update(schedule: KalmanSchedule, k: Array, y: Array, z: Array) -> Array:
+    """Update ``k >= 1`` of the constant-velocity filter with the precomputed gains: predict one
+    period and correct with ``y (2,)`` [m]; ``z (4,) = [xh, yh, vxh, vyh]`` -> the new ``z``.
+
+    The same estimate as ``constant_velocity_kalman(...).step`` (which carries the covariance),
+    at a fraction of the cost: ``p' = p + dt v``, ``e = y - p'``, ``p = p' + k_p e``,
+    ``v = v + k_v e``.
+    """
+    gains = jnp.asarray(schedule.gains, z.dtype)
+    g = gains[jnp.clip(k - 1, 0, gains.shape[0] - 1)]
+    pos = z[:2] + schedule.dt * z[2:]
+    err = y - pos
+    return jnp.concatenate([pos + g[0] * err, z[2:] + g[1] * err])
+
+
 # --- nominal -----------------------------------------------------------------------------------
 
 
@@ -287,22 +339,33 @@ def make_controller(scenario: Scenario, kind: str = "cbf"
             u = u.at[0].set(a)
             zero_i = jnp.zeros((), jnp.int32)
             zero_f = jnp.zeros((), x.dtype)
-            return u, {"u_nom": u0, "h": h_values(t, x), "status": zero_i, "slack": zero_f,
-                       "iterations": zero_i, "residual": zero_f}
+            h = h_values(t, x)
+            return u, {"u_nom": u0, "h": h, "status": zero_i, "slack": zero_f,
+                       "iterations": zero_i, "residual": zero_f, "violation": jnp.zeros_like(h)}
 
         return nominal_only
 
-    qp = vanilla_cbf_clf_qp_controller(
+    def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
+        """The vanilla CBF-QP's rows, unchanged (zero shifts), handed out for diagnostics."""
+        del t, x, f, g
+        return (jnp.zeros_like(br.value), jnp.zeros_like(lr.value),
+                {"row_rhs": br.lf + br.cond, "row_lg": br.lg})
+
+    # the paper's CBF-QP (vanilla_cbf_clf_qp_controller is this builder without a hook)
+    qp = build_qp_controller(
         control_limits=limits,
         nominal_input=nominal,
         dynamics_func=joint_dynamics(),
         barriers=barrier_collection(scenario),
         solver=scenario.controller.solver,
+        tighten=expose_rows,
     )
 
     def cbf(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:
         u, data = qp(t, x)
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
+        # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u
+        keep["violation"] = -(data["row_rhs"] + data["row_lg"] @ u)
         return u, keep
 
     return cbf
@@ -315,6 +378,10 @@ __all__ = [
     "barrier_collection",
     "barrier_functions",
     "constant_velocity_kalman",
+    "KalmanSchedule",
+    "kalman_schedule",
+    "scheduled_kalman_update",
+    "speed_command",
     "control_limits",
     "human_sensor",
     "joint_dynamics",

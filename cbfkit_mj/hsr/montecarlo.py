@@ -26,6 +26,8 @@ from cbfkit_mj.hsr.scenario import Scenario
 METRIC_NAMES = (
     "collision", "contact", "goal_reached", "time_to_goal", "min_distance", "corridor_violation",
     "corridor_penetration", "qp_infeasible_steps", "qp_inaccurate_steps", "max_speed",
+    "qp_infeasible_ff_steps", "qp_infeasible_wall_steps", "qp_infeasible_speed_steps",
+    "qp_infeasible_first_t",
 )
 
 
@@ -144,15 +146,62 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
         "qp_infeasible_fraction": float(infeasible.sum() / (n * result.num_steps)),
         "qp_inaccurate_steps": int(m["qp_inaccurate_steps"].sum()),
         "collisions_in_infeasible_trials": int((m["collision"] & (infeasible > 0)).sum()),
+        "qp_infeasible_ff_steps": int(m["qp_infeasible_ff_steps"].sum()),
+        "qp_infeasible_wall_steps": int(m["qp_infeasible_wall_steps"].sum()),
+        "qp_infeasible_speed_steps": int(m["qp_infeasible_speed_steps"].sum()),
+        "qp_infeasible_min_distance": float(m["min_distance"][infeasible > 0].min())
+        if (infeasible > 0).any() else None,
+        "qp_infeasible_first_t_min": float(m["qp_infeasible_first_t"].min())
+        if (infeasible > 0).any() else None,
         "max_speed": float(m["max_speed"].max()),
         "wall_s": float(result.wall_s),
         "env_steps_per_s": float(result.env_steps_per_s),
         "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
     }
+    out["qp_infeasible_explanation"] = explain_infeasible(out, result.scenario)
     if steady:
         chunk = result.scenario.montecarlo.chunk_size
         out["steady_env_steps_per_s"] = float(chunk * result.num_steps * len(steady) / sum(steady))
     return out
+
+
+def explain_infeasible(summary: dict[str, Any], scenario: Scenario) -> str:
+    """One paragraph on the infeasible CBF-QP steps of a run, from the counts of a summary
+    (``controller``, ``trials``, ``steps_per_trial``, ``qp_infeasible_steps``,
+    ``qp_infeasible_trials``, ``qp_infeasible_ff_steps``, ``qp_infeasible_wall_steps``,
+    ``qp_infeasible_speed_steps``, ``collisions_in_infeasible_trials``,
+    ``qp_infeasible_min_distance``, ``qp_infeasible_first_t_min``): how many, why, what the
+    controller did and how those trials ended."""
+    if summary["controller"] != "cbf":
+        return "no QP: the nominal controller alone (saturated LQR) was run"
+    steps, trials = summary["qp_infeasible_steps"], summary["qp_infeasible_trials"]
+    total = summary["trials"] * summary["steps_per_trial"]
+    if steps == 0:
+        return f"the CBF-QP was feasible at every one of the {total} control steps"
+    r, k, h = scenario.robot, scenario.controller, scenario.human
+    lo, hi = h.speed
+    speed = f"{lo:g}-{hi:g} m/s (the robot's top speed is {r.v_max:g} m/s)"
+    human = {
+        "careless": f"The human walks at {speed} straight at where the robot will be",
+        "crossing": f"The human crosses the corridor at {speed}",
+        "waypoints": f"The human walks between random waypoints at {speed}",
+        "static": "The human stands still",
+    }[h.model]
+    return (
+        f"{steps} of {total} control steps ({trials} of {summary['trials']} trials) had an "
+        f"infeasible CBF-QP: no input with |a| <= {r.a_max:g} m/s^2, |omega| <= "
+        f"{r.omega_max:g} rad/s met every barrier condition. {human}; at "
+        f"{summary['qp_infeasible_ff_steps']} of these steps h_ff < 0 (contact "
+        f"predicted within T = {k.horizon:g} s at the estimated human velocity). The input "
+        "applied there (the QP's fallback: within the box, the least largest violation of the "
+        f"conditions) broke a corridor condition (h_r1..h_r4) at "
+        f"{summary['qp_infeasible_wall_steps']} steps and the speed limit at "
+        f"{summary['qp_infeasible_speed_steps']}: the escape h_ff asks for was blocked by the "
+        "corridor walls or the top speed (where neither was broken, by the input limits alone). "
+        f"{summary['collisions_in_infeasible_trials']} of these {trials} trials collided; their "
+        f"smallest centre distance was {summary['qp_infeasible_min_distance']:.3f} m (contact "
+        f"at {scenario.collision_distance:.3f} m); the first infeasible step came at t = "
+        f"{summary['qp_infeasible_first_t_min']:.2f} s.")
 
 
 def _select_kept(min_distance: np.ndarray, index: np.ndarray, keep_worst: int,
@@ -311,6 +360,7 @@ def metrics_table(result: MonteCarloResult) -> tuple[list[str], list[list[Any]]]
 
 __all__ = [
     "METRIC_NAMES",
+    "explain_infeasible",
     "MonteCarloResult",
     "Trajectories",
     "metrics_table",

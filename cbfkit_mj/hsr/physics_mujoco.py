@@ -2,10 +2,11 @@
 
 The state is a :class:`MujocoState` of plain arrays (the ``mjSTATE_INTEGRATION`` rows of the
 batch, so a step continues exactly where it left off, warm start included); ``step`` copies the
-rows into a thread-pool ``Batch`` (one per batch size, made on first use) with the wheel targets
-and the human's position written in, runs the control step as one ``Batch.step(nstep=n_substeps)``
-and copies the rows back out, so old states stay valid. Float64. See :mod:`cbfkit_mj.hsr.physics`
-for the semantics of ``reset`` / ``step`` / ``observe``.
+rows into a :class:`MujocoStepper` (a thread-pool ``Batch``, one per batch size, made on first
+use) with the wheel targets and the human's position written in, runs the control step as one
+``Batch.step(nstep=n_substeps)`` and copies the rows back out, so old states stay valid.
+:class:`MujocoStepper` itself steps in place (the closed loop's fast path). Float64. See
+:mod:`cbfkit_mj.hsr.physics` for the semantics of ``reset`` / ``step`` / ``observe``.
 """
 
 from __future__ import annotations
@@ -63,6 +64,86 @@ def state_slices(m: mujoco.MjModel) -> dict[str, slice]:
     return out
 
 
+class MujocoStepper:
+    """``size`` simulations stepped in place on one ``mujoco.batch.Batch``: the closed loop's fast
+    path (no copies of the state rows, no validation of the inputs; callers own the shapes).
+
+    ``load(state)`` copies a :class:`MujocoState` in; ``step(wheel_targets (size, 2),
+    human_xy (size, 2))`` writes the inputs into the rows and advances one control step
+    (``model.n_substeps`` physics steps); ``observe() -> (robot (size, 4), contact (size,))``
+    as :func:`~cbfkit_mj.hsr.physics.Backend` ``observe``; ``state()`` a copy of the current
+    :class:`MujocoState`. Raises :class:`PhysicsError` from ``step`` when the engine warns.
+    The :func:`make_mujoco_backend` functions are built on it, so both give the same numbers.
+    """
+
+    def __init__(self, model: HSRModel, size: int, nthread: int = 0):
+        m = model.mj_model
+        self.model = model
+        self.size = int(size)
+        self.n_substeps = model.n_substeps
+        self.batch = mujoco.batch.Batch(m, nsim=self.size, nthread=int(nthread))
+        sl = state_slices(m)
+        rows = self.batch.state
+        self.rows = rows
+        self._qpos = rows[:, sl["qpos"]]
+        self._qvel = rows[:, sl["qvel"]]
+        self._ctrl = rows[:, sl["ctrl"]]
+        self._human = rows[:, sl["mocap_pos"]][:, :2]  # mocap x, y (views of the rows)
+        self._touch = C.BASE_RADIUS + model.human_radius
+        self._sensor = None
+        if model.human_contact == "pair":
+            col = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, DISTANCE_SENSOR)]
+            self._sensor = self.batch.bind("sensordata")[:, col]  # refreshed by every call
+        self._warnings = self.batch.warning[..., 1]  # (size, mjNWARNING) counts, live
+        self._warned = int(self._warnings.sum())
+        self._per_sim = self._warnings.sum(axis=-1)
+        self.contact = np.zeros(self.size, bool)
+
+    def robot(self) -> np.ndarray:
+        """``[x, y, v, theta]`` ``(size, 4)`` float64 of the current rows."""
+        return robot_from_qpos_qvel(np, self._qpos, self._qvel)
+
+    def centre_test(self) -> np.ndarray:
+        """``|centre - human| < BASE_RADIUS + human_radius`` ``(size,)`` of the current rows."""
+        robot = self.robot()
+        th = robot[:, 3]
+        gap = np.hypot(robot[:, 0] + C.BASE_OFFSET * np.cos(th) - self._human[:, 0],
+                       robot[:, 1] + C.BASE_OFFSET * np.sin(th) - self._human[:, 1])
+        return gap < self._touch
+
+    def load(self, state: MujocoState) -> None:
+        """Copy ``state`` (``size`` rows) into the batch."""
+        self.rows[...] = state.rows
+        self.contact = np.array(state.contact, bool)
+
+    def step(self, wheel_targets: np.ndarray, human_xy: np.ndarray) -> None:
+        """One control step with the wheel targets [rad/s] and the human at ``human_xy`` [m]
+        held over it (any float dtype; written into the float64 rows)."""
+        self._ctrl[...] = wheel_targets
+        self._human[...] = human_xy
+        self.batch.step(nstep=self.n_substeps)
+        warned = int(self._warnings.sum())
+        if warned != self._warned:  # counts only grow: those above the last snapshot warned now
+            per_sim = self._warnings.sum(axis=-1)
+            raised = np.nonzero(per_sim > self._per_sim)[0]
+            self._warned, self._per_sim = warned, per_sim
+            raise PhysicsError(
+                f"MuJoCo warnings in {raised.size} of {self.size} simulations (first: "
+                f"{raised[:5]}); the state diverged or overflowed: reduce the timestep")
+        if self._sensor is not None:
+            # sensors of the last physics step (computed before its integration, with the
+            # human already in place), as MJX's contact distances
+            self.contact = self._sensor < 0.0
+        else:
+            self.contact = self.centre_test()
+
+    def observe(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.robot(), self.contact
+
+    def state(self) -> MujocoState:
+        return MujocoState(self.rows.copy(), self.contact.copy())
+
+
 def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
     """The MuJoCo C :class:`~cbfkit_mj.hsr.physics.Backend` on ``model``.
 
@@ -76,39 +157,24 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
         raise ValueError(f"nthread must be an integer >= 0, got {nthread!r}")
     m = model.mj_model
     nq, nv, nstate = m.nq, m.nv, mujoco.mj_stateSize(m, _SPEC)
-    n_sub = model.n_substeps
     sl = state_slices(m)
-    use_pair = model.human_contact == "pair"
-    sensor_col = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, DISTANCE_SENSOR)] \
-        if use_pair else -1
     touch = C.BASE_RADIUS + model.human_radius
-    ctrl_cols = sl["ctrl"]
-    human_cols = slice(sl["mocap_pos"].start, sl["mocap_pos"].start + 2)  # mocap x, y
 
     template = np.empty(nstate)
     data = mujoco.MjData(m)
     mujoco.mj_getState(m, data, template, _SPEC)
-    batches: dict[int, mujoco.batch.Batch] = {}
+    steppers: dict[int, MujocoStepper] = {}
 
-    def get_batch(size: int) -> mujoco.batch.Batch:
-        if size not in batches:
-            batch = mujoco.batch.Batch(m, nsim=size, nthread=int(nthread))
-            if use_pair:
-                batch.bind("sensordata")  # register the output before the first call fills it
-            batches[size] = batch
-        return batches[size]
+    def get_stepper(size: int) -> MujocoStepper:
+        if size not in steppers:
+            steppers[size] = MujocoStepper(model, size, int(nthread))
+        return steppers[size]
 
     def robot_of(rows: np.ndarray) -> np.ndarray:
         return robot_from_qpos_qvel(np, rows[:, sl["qpos"]], rows[:, sl["qvel"]])
 
     def human_of(rows: np.ndarray) -> np.ndarray:
         return rows[:, sl["mocap_pos"]][:, :2]
-
-    def centre_test(rows: np.ndarray) -> np.ndarray:
-        robot = robot_of(rows)
-        th = robot[:, 3]
-        centre = robot[:, :2] + C.BASE_OFFSET * np.stack([np.cos(th), np.sin(th)], axis=-1)
-        return np.linalg.norm(centre - human_of(rows), axis=-1) < touch
 
     def reset(robot0, human0) -> MujocoState:
         r, h = check_batch(robot0, human0)
@@ -118,33 +184,19 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
         rows[:, sl["qvel"]] = qvel
         rows[:, sl["mocap_pos"]][:, :2] = h  # a view of rows
         # the engine has not run yet: the flag at reset is the centre-distance test (both modes)
-        return MujocoState(rows, centre_test(rows))
+        robot = robot_of(rows)
+        th = robot[:, 3]
+        centre = robot[:, :2] + C.BASE_OFFSET * np.stack([np.cos(th), np.sin(th)], axis=-1)
+        return MujocoState(rows, np.linalg.norm(centre - h, axis=-1) < touch)
 
     def step(state: MujocoState, wheel_targets, human_xy) -> MujocoState:
-        rows = state.rows
-        size = rows.shape[0]
+        size = state.rows.shape[0]
         u = _validate.as_array("wheel_targets", wheel_targets, shape=(size, 2))
         goal = _validate.as_array("human_xy", human_xy, shape=(size, 2))
-        batch = get_batch(size)
-        batch.state[...] = rows
-        batch.state[:, ctrl_cols] = u
-        batch.state[:, human_cols] = goal
-        warnings_before = batch.warning[..., 1].sum(axis=-1)
-        batch.step(nstep=n_sub)
-        raised = np.nonzero(batch.warning[..., 1].sum(axis=-1) > warnings_before)[0]
-        if raised.size:
-            raise PhysicsError(
-                f"MuJoCo warnings in {raised.size} of {size} simulations (first: {raised[:5]}); "
-                "the state diverged or overflowed: reduce the timestep"
-            )
-        new_rows = batch.state.copy()
-        if use_pair:
-            # sensors of the last physics step (computed before its integration, with the human
-            # already in place), as MJX's contact distances
-            contact = batch.sensordata[:, sensor_col] < 0.0
-        else:
-            contact = centre_test(new_rows)
-        return MujocoState(new_rows, contact)
+        stepper = get_stepper(size)
+        stepper.load(state)
+        stepper.step(u, goal)
+        return stepper.state()
 
     def observe(state: MujocoState) -> tuple[np.ndarray, np.ndarray]:
         return robot_of(state.rows), state.contact

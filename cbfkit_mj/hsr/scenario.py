@@ -128,7 +128,9 @@ class Simulation:
 
 @dataclass(frozen=True)
 class Physics:
-    """MuJoCo options: ``n_substeps`` physics steps per control step (timestep dt/n_substeps)."""
+    """MuJoCo options: ``n_substeps`` physics steps per control step; the physics timestep
+    ``simulation.dt / n_substeps`` must be at most 0.01 s (the wheel servo's stability limit
+    under Euler is ~0.012 s; see ``scenarios/hsr_corridor.toml``)."""
 
     n_substeps: int = 1
 

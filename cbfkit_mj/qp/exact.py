@@ -2,38 +2,54 @@
 
 Problem: ``min 1/2 u'Pu + q'u  s.t.  G u <= h,  lb <= u <= ub`` with ``P`` positive definite.
 
-Method. The box is appended to ``G`` as rows ``e_i' u <= ub_i`` and ``-e_i' u <= -lb_i``, giving
-``N = k + 2m`` rows ``A u <= b``. Because ``P`` is positive definite the minimiser ``u*`` is unique
-and satisfies the KKT conditions with multipliers supported on a *linearly independent* subset
-``S`` of the active rows (a vertex of the set of multipliers), ``|S| <= m``; ``u*`` is then the
-unique minimiser of the cost subject to ``A_S u = b_S``. Every subset of ``0..m`` rows (fixed at
-trace time; sets holding both bounds of one coordinate are skipped) is solved in closed form:
+**The QP.** The box is appended to ``G`` as rows ``e_j' u <= ub_j`` and ``-e_j' u <= -lb_j``,
+giving ``N = k + 2m`` rows ``a_r' u <= b_r``. Since ``P`` is positive definite the minimiser
+``u*`` is unique and satisfies the KKT conditions with multipliers on a *linearly independent*
+set ``S`` of active rows, ``|S| <= m``; ``u*`` is then the point of least cost on the flat
+``a_r' u = b_r (r in S)``. Every such set (fixed at trace time; sets holding both bounds of one
+coordinate are skipped) is solved in closed form:
 
-- ``|S| = 0``: ``u = u0 = -P^{-1} q``;
-- ``|S| = 1``: ``u = u0 - P^{-1}a (a'u0 - b) / (a'P^{-1}a)``, multiplier
-  ``nu = (a'u0 - b) / (a'P^{-1}a)``, plus one step of iterative refinement;
-- ``|S| = 2, m = 3``: the line ``A_S u = b_S`` has direction ``d = a1 x a2``; ``u`` is its
-  point of least cost, multipliers by the dual basis ``(a2 x d, d x a1) / |d|^2``;
+- ``|S| = 0``: ``u0 = -P^{-1} q``;
+- ``|S| = 1``: ``u = u0 - P^{-1}a (a'u0 - b) / (a'P^{-1}a)`` plus one step of iterative
+  refinement; multiplier ``nu = (a'u0 - b) / (a'P^{-1}a)``;
+- ``|S| = 2, m = 3``: the line ``A_S u = b_S`` has direction ``d = a1 x a2``; ``u`` is its point
+  of least cost, multipliers by the dual basis ``(a2 x d, d x a1) / |d|^2``;
 - ``|S| = m``: the vertex ``u = A_S^{-1} b_S`` (adjugate), ``nu = -A_S^{-T}(P u + q)``.
 
-A subset whose system is singular (duplicate, parallel or zero rows, an infinite bound) is marked
+A set whose system is singular (duplicate, parallel or zero rows, an infinite bound) is marked
 invalid by a guard relative to the rows' scale (``|det| <= 4 eps`` times the product of the row
 norms), never divided by zero. Each candidate is checked for primal feasibility
-``a_i'u - b_i <= 32 eps (|a_i|(|u| + |u0|) + |b_i|)`` (``eps`` of the dtype) and dual feasibility
-``nu_j |a_j| >= -64 eps (|P||u| + |q|)``; the answer is the cheapest candidate passing both (all
-such candidates are the same point up to rounding; preferring them avoids comparing costs that
-differ only by rounding), or, should rounding reject every one, the cheapest primal-feasible one.
+``a_r'u - b_r <= 32 eps (max_j |a_rj| s + |b_r|)`` with ``s = sum_j |u_j|``, plus
+``sum_j |u0_j|`` for candidates on flats of fewer than ``m`` rows (they are computed from
+``u0``, so its size enters their rounding; vertices are not), ``eps`` of the dtype; and for
+dual feasibility ``nu_j |a_j| >= -64 eps (|P||u| + |q|)``. The QP is feasible iff some
+candidate is primal feasible; the answer is then the cheapest candidate passing both checks (all
+such are the same point up to rounding), or, should rounding reject every one, the cheapest
+primal-feasible one.
 
-Infeasibility and the fallback come from one LP solved the same way, before the QP:
-``t* = min t  s.t.  G u - t <= h,  box,  t >= 0`` in ``x = (u, t)``. Its optimum lies on a
-minimal face: a vertex, or, where the feasible set holds lines (missing bounds, rank-deficient
-``G``), a flat whose least-norm point is feasible; all subsets of ``1..m+1`` rows holding a ``G``
-row or ``t >= 0`` are solved. ``t* = 0`` (exactly, from the ``t >= 0`` row) iff the QP is feasible;
-otherwise the QP above is solved with ``h + t* + 8 eps (scale)`` (a rounding margin), which
-gives the least-cost point among the least-violating ones: the fallback. The result is clipped
-to the box (so it is always box-feasible). No loops, no iteration cap: the work is fixed at trace
-time (``m = 2`` with ``k = 5`` rows and a box: 44 QP and 149 LP candidates) and ``vmap`` costs
-every problem the same.
+**The fallback** of an infeasible QP is the box-feasible point minimising
+``f(u) = max_i (g_i'u - h_i)``, ties broken by the cost. ``f`` attains its least value
+``t* > 0`` over the box on a face ``F`` of the LP ``min t s.t. G u - t <= h, box``. The affine
+hull of ``F`` is cut out by box rows and by rows ``g_i'u - h_i = t`` for ``i`` in a set ``J``
+of ``G`` rows, that is by the *difference rows* ``(g_i - g_l)'u = h_i - h_l`` (``i = min J``,
+``l`` in ``J``); the point of ``F`` of least cost is the least-cost point of a flat cut out by
+such rows (those active on all of ``F`` plus those active at the point). So the same closed
+forms, applied to every set of at most ``m`` rows made of box rows and difference rows of one
+base ``i`` (at least one), give candidates that hold both an LP optimum and the fallback
+itself: ``t*`` is the least ``f`` over the box-feasible candidates (the QP candidates made of
+box rows alone are among them), and the fallback is the cheapest candidate with
+``f <= t* + 32 eps (scale)``. No second QP over ``G u <= h + t*`` and no safety margin: on
+degenerate faces (antiparallel rows, a line of least violation) the fallback is exact to
+rounding. The result is clipped to the box.
+
+**Layout.** No loops and no iteration cap: the work is fixed at trace time (``m = 2`` with
+``k = 6`` rows and a box: 54 QP and 95 fallback candidates) and ``vmap`` costs every problem the
+same. Every formula is written out elementwise on ``(C, *batch)`` arrays, one per coordinate:
+the candidate axis first, any batch axes *last*. Under ``jax.vmap`` a ``custom_vmap`` rule moves
+the batch axis to the end, so XLA's loops run over contiguous batch elements (vectorised), and
+candidate reductions are elementwise over the batch. Gradients (``jvp``/``grad``) go through the
+plain implementation (a ``custom_jvp``), so the solver stays differentiable where the active
+set does not change.
 """
 
 from __future__ import annotations
@@ -42,346 +58,367 @@ import functools
 import itertools
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from cbfkit_mj.qp.status import INFEASIBLE, SOLVED, QPStatus, constraint_violation
+from cbfkit_mj.qp.status import INFEASIBLE, SOLVED, QPStatus
 
 MAX_VARIABLES = 3
 TOL_PRIMAL = 32.0  # primal feasibility tolerance, in units of eps * row scale
 TOL_DUAL = 64.0  # dual feasibility tolerance, in units of eps * gradient scale
-MARGIN = 8.0  # fallback: h + t* + MARGIN * eps * scale
 TOL_SINGULAR = 4.0  # a system is singular when |det| <= TOL_SINGULAR * eps * Hadamard bound
 
 
 # --------------------------------------------------------------------------- static structure
+class _Layout(NamedTuple):
+    """Row table and candidate sets, fixed at trace time.
+
+    Rows ``0..k-1`` are ``G``, then ``+e_j`` (ub) and ``-e_j`` (lb) box rows (``n_rows`` in all),
+    then one difference row ``g_i - g_l`` per pair ``i < l`` of ``G`` rows (``pairs``).
+    ``qp_sets`` and ``lp_sets`` are ``(C, s)`` int arrays of row-table indices, ``s = 1..m``.
+    """
+
+    n_rows: int
+    box_coord: tuple[int, ...]  # coordinate of box row k + r
+    box_sign: tuple[float, ...]  # +1 (ub) or -1 (lb)
+    pairs: np.ndarray  # (n_pairs, 2)
+    qp_sets: tuple[np.ndarray, ...]
+    lp_sets: tuple[np.ndarray, ...]
+
+    @property
+    def n_qp(self) -> int:
+        return 1 + sum(len(s) for s in self.qp_sets)
+
+    @property
+    def n_candidates(self) -> int:
+        return self.n_qp + sum(len(s) for s in self.lp_sets)
+
+
 @functools.lru_cache(maxsize=256)
-def _subsets(n_rows: int, size: int, pairs: tuple[tuple[int, int], ...],
-             required: tuple[int, ...] | None) -> np.ndarray:
-    """All ``size``-subsets of ``range(n_rows)`` holding no pair from ``pairs`` and (unless
-    ``required`` is None) at least one index from ``required``; shape ``(C, size)`` int32."""
-    out = []
-    need = None if required is None else set(required)
-    for comb in itertools.combinations(range(n_rows), size):
-        s = set(comb)
-        if any(i in s and j in s for i, j in pairs):
-            continue
-        if need is not None and not s & need:
-            continue
-        out.append(comb)
-    return np.asarray(out, dtype=np.int32).reshape(len(out), size)
+def _layout(m: int, k: int, has_lb: bool, has_ub: bool) -> _Layout:
+    coord = tuple(range(m)) * (int(has_ub) + int(has_lb))
+    sign = (1.0,) * (m if has_ub else 0) + (-1.0,) * (m if has_lb else 0)
+    n_rows = k + len(coord)
+    box = list(range(k, n_rows))
+
+    def box_ok(rows) -> bool:  # no two bounds of one coordinate
+        cs = [coord[r - k] for r in rows if r >= k]
+        return len(set(cs)) == len(cs)
+
+    def as_sets(sets, s):
+        return np.asarray(sets, np.int32).reshape(len(sets), s)
+
+    qp = tuple(as_sets([c for c in itertools.combinations(range(n_rows), s) if box_ok(c)], s)
+               for s in range(1, m + 1))
+    pairs = as_sets(list(itertools.combinations(range(k), 2)), 2)
+    pair_row = {(int(i), int(j)): n_rows + n for n, (i, j) in enumerate(pairs)}
+    lp: dict[int, list] = {s: [] for s in range(1, m + 1)}
+    for base in range(k):
+        for n_diff in range(1, m + 1):
+            for others in itertools.combinations(range(base + 1, k), n_diff):
+                diff = tuple(pair_row[(base, o)] for o in others)
+                for n_box in range(m - n_diff + 1):
+                    for fixes in itertools.combinations(box, n_box):
+                        if box_ok(fixes):
+                            lp[n_diff + n_box].append(diff + fixes)
+    return _Layout(n_rows, coord, sign, pairs, qp,
+                   tuple(as_sets(lp[s], s) for s in range(1, m + 1)))
 
 
 def candidate_count(m: int, k: int, has_lb: bool = True, has_ub: bool = True) -> int:
-    """Number of candidate sets (QP active sets plus minimax-LP vertices and flats) the exact
-    solver examines for ``m`` inputs and ``k`` rows: its ``iterations``, fixed at trace time."""
-    n_rows, pairs = _layout(m, k, has_lb, has_ub)
-    n_qp = sum(len(_subsets(n_rows, s, pairs, None)) for s in range(m + 1))
-    if k == 0:
-        return n_qp
-    required = (*range(k), n_rows)
-    return n_qp + sum(len(_subsets(n_rows + 1, s, pairs, required)) for s in range(1, m + 2))
+    """Number of candidate points (QP active sets plus fallback flats) the exact solver
+    examines for ``m`` inputs and ``k`` rows: its ``iterations``, fixed at trace time."""
+    return _layout(m, k, has_lb, has_ub).n_candidates
 
 
-def _layout(m: int, k: int, has_lb: bool, has_ub: bool):
-    n_rows = k + m * (int(has_lb) + int(has_ub))
-    pairs = tuple((k + i, k + m + i) for i in range(m)) if has_lb and has_ub else ()
-    return n_rows, pairs
+# --------------------------------------------------------------------------- elementwise algebra
+# Vectors are tuples of m arrays; matrices are nested tuples of arrays. Every array has the
+# shape (*batch) (per-problem data) or (C, *batch) (one entry per candidate).
+def _sum(xs):
+    return functools.reduce(lambda s, t: s + t, xs)
 
 
-# --------------------------------------------------------------------------- small linear algebra
-def _cross(a: Array, b: Array) -> Array:
-    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+def _dot(x, y):
+    return _sum([a * b for a, b in zip(x, y, strict=True)])
 
 
-def _adj_det(A: Array) -> tuple[Array, Array]:
-    """Adjugate and determinant of ``A (..., n, n)`` for ``n <= 3`` (closed form)."""
-    n = A.shape[-1]
-    if n == 1:
-        return jnp.ones_like(A), A[..., 0, 0]
-    if n == 2:
-        a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
-        adj = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2)
-        return adj, a * d - b * c
-    r0, r1, r2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
-    c0, c1, c2 = _cross(r1, r2), _cross(r2, r0), _cross(r0, r1)
-    return jnp.stack([c0, c1, c2], axis=-1), jnp.sum(r0 * c0, axis=-1)
+def _cross(x, y):
+    return (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
 
 
-def _hadamard(A: Array) -> Array:
-    """Product of the row norms of ``A (..., n, n)``: an upper bound of ``|det A|``."""
-    return jnp.prod(jnp.sqrt(jnp.sum(A * A, axis=-1)), axis=-1)
+def _matvec(M, x):
+    return tuple(_dot(row, x) for row in M)
 
 
-def _solve_small(A: Array, b: Array) -> tuple[Array, Array]:
-    """Solve ``A x = b`` for ``A (..., n, n)``, ``n <= 4``; returns ``(x, ok)``.
-
-    ``ok`` is False where ``|det A| <= TOL_SINGULAR * eps * prod(row norms)`` or the result is not
-    finite; there ``x`` is 0. ``n <= 3`` by the adjugate, ``n = 4`` by Gaussian elimination with
-    partial pivoting (unrolled, branch-free).
-    """
-    eps = jnp.finfo(A.dtype).eps
-    n = A.shape[-1]
-    bound = _hadamard(A)
-    if n <= 3:
-        adj, det = _adj_det(A)
-        ok = jnp.abs(det) > TOL_SINGULAR * eps * bound
-        x = jnp.einsum("...ij,...j->...i", adj, b) / jnp.where(ok, det, 1.0)[..., None]
-    else:
-        M = jnp.concatenate([A, b[..., None]], axis=-1)
-        det = jnp.ones(A.shape[:-2], A.dtype)
-        rows = jnp.arange(n)
-        for c in range(n):
-            col = jnp.where(rows >= c, jnp.abs(M[..., :, c]), -1.0)
-            p = jnp.argmax(col, axis=-1)
-            onehot_p = rows == p[..., None]
-            row_c, row_p = M[..., c, :], jnp.take_along_axis(M, p[..., None, None], axis=-2)[
-                ..., 0, :]
-            M = jnp.where(onehot_p[..., None], row_c[..., None, :], M)
-            M = M.at[..., c, :].set(row_p)
-            piv = M[..., c, c]
-            det = det * piv
-            safe = jnp.where(piv == 0, 1.0, piv)
-            factor = jnp.where(rows > c, M[..., :, c] / safe[..., None], 0.0)
-            M = M - factor[..., None] * M[..., c, None, :]
-        ok = jnp.abs(det) > TOL_SINGULAR * eps * bound
-        x = jnp.zeros(b.shape, A.dtype)
-        U = M[..., :, :n]
-        y = M[..., :, n]
-        for c in reversed(range(n)):
-            piv = jnp.where(ok, U[..., c, c], 1.0)
-            x = x.at[..., c].set((y[..., c] - jnp.sum(U[..., c, :] * x, axis=-1)) / piv)
-    ok = ok & jnp.all(jnp.isfinite(x), axis=-1)
-    return jnp.where(ok[..., None], x, 0.0), ok
+def _all(xs):
+    return functools.reduce(jnp.logical_and, xs)
 
 
-def _sym_inverse(P: Array) -> Array:
-    adj, det = _adj_det(P)
-    return adj / det
+def _inverse(P):
+    """Inverse of a symmetric ``m x m`` matrix (nested tuples), ``m <= 3``, by the adjugate."""
+    m = len(P)
+    if m == 1:
+        return ((1.0 / P[0][0],),)
+    if m == 2:
+        det = P[0][0] * P[1][1] - P[0][1] * P[1][0]
+        return ((P[1][1] / det, -P[0][1] / det), (-P[1][0] / det, P[0][0] / det))
+    c = (_cross(P[1], P[2]), _cross(P[2], P[0]), _cross(P[0], P[1]))
+    det = _dot(P[0], c[0])
+    return tuple(tuple(c[j][i] / det for j in range(3)) for i in range(3))
 
 
-# --------------------------------------------------------------------------- the enumeration
 class _Problem(NamedTuple):
-    P: Array  # (m, m) symmetric part
-    q: Array  # (m,)
-    Pinv: Array  # (m, m)
-    u0: Array  # (m,) unconstrained minimiser
-    A: Array  # (N, m) rows: G, then +I (ub), then -I (lb)
-    b: Array  # (N,) may hold +inf for missing bounds
+    P: tuple  # (m, m) symmetric part, nested tuples of (*batch) arrays
+    q: tuple  # m arrays
+    Pinv: tuple  # (m, m), symmetrised
+    u0: tuple  # m arrays: the unconstrained minimiser
+    a: tuple  # m arrays (R, *batch): column j of the row table
+    b: Array  # (R, *batch) right-hand sides, +inf on missing bounds
+    norm: Array  # (R, *batch) Euclidean norms of the rows
 
 
-class _Candidates(NamedTuple):
-    u: Array  # (C, m)
-    primal_ok: Array  # (C,)
-    kkt_ok: Array  # (C,)
-    cost: Array  # (C,)
+def _problem(P, q, G, h, lb, ub, lay: _Layout) -> _Problem:
+    """Row table from ``P (m, m, *batch)``, ``q (m, *batch)``, ``G (k, m, *batch)``, ..."""
+    m = P.shape[0]
+    dtype = P.dtype
+    bs = P.shape[2:]
+    Ps = tuple(tuple(0.5 * (P[i, j] + P[j, i]) for j in range(m)) for i in range(m))
+    Pi = _inverse(Ps)
+    Pinv = tuple(tuple(0.5 * (Pi[i][j] + Pi[j][i]) for j in range(m)) for i in range(m))
+    qv = tuple(q[j] for j in range(m))
+    u0 = tuple(-x for x in _matvec(Pinv, qv))
+    i, j = lay.pairs[:, 0], lay.pairs[:, 1]
+    cols = []
+    for c in range(m):
+        box = np.array([s if cc == c else 0.0
+                        for cc, s in zip(lay.box_coord, lay.box_sign, strict=True)])
+        box = jnp.broadcast_to(jnp.asarray(box, dtype).reshape((-1,) + (1,) * len(bs)),
+                               (len(box), *bs))
+        cols.append(jnp.concatenate([G[:, c], box, G[i, c] - G[j, c]], axis=0))
+    rhs = [h] + ([ub] if ub is not None else []) + ([-lb] if lb is not None else [])
+    b = jnp.concatenate([*rhs, h[i] - h[j]], axis=0)
+    norm = jnp.sqrt(_sum([x * x for x in cols]))
+    return _Problem(Ps, qv, Pinv, u0, tuple(cols), b, norm)
 
 
-def _candidates_of_size(pr: _Problem, b: Array, idx: np.ndarray) -> tuple[Array, Array, Array]:
-    """Solve the equality-constrained QP for every row subset in ``idx (C, s)``.
-
-    Returns ``u (C, m)``, ``nu (C, s)`` multipliers (``P u + q + A_S' nu = 0``) and ``ok (C,)``.
-    """
-    m = pr.P.shape[0]
-    dtype = pr.P.dtype
-    eps = jnp.finfo(dtype).eps
-    C, s = idx.shape
-    if s == 0:
-        return pr.u0[None, :], jnp.zeros((1, 0), dtype), jnp.ones((1,), bool)
-    A_S = pr.A[idx]  # (C, s, m)
-    b_raw = b[idx]  # (C, s)
-    finite = jnp.all(jnp.isfinite(b_raw), axis=-1)
-    b_S = jnp.where(jnp.isfinite(b_raw), b_raw, 0.0)
-    if s == m:
-        adj, det = _adj_det(A_S)
-        ok = finite & (jnp.abs(det) > TOL_SINGULAR * eps * _hadamard(A_S))
-        inv = adj / jnp.where(ok, det, 1.0)[:, None, None]
-        u = jnp.einsum("cij,cj->ci", inv, b_S)
-        g = u @ pr.P + pr.q  # P symmetric
-        nu = -jnp.einsum("cij,ci->cj", inv, g)
-    elif s == 1:
-        a = A_S[:, 0, :]
-        w = a @ pr.Pinv  # Pinv symmetric: rows P^{-1} a
-        S = jnp.sum(a * w, axis=-1)
-        ok = finite & (S > 0)
-        S_safe = jnp.where(ok, S, 1.0)
-        nu1 = (a @ pr.u0 - b_S[:, 0]) / S_safe
-        u = pr.u0[None, :] - w * nu1[:, None]
+def _points(pr: _Problem, idx: np.ndarray, eps: float):
+    """Least-cost point on the flat ``a_r'u = b_r (r in S)`` for every set ``S`` in
+    ``idx (C, s)``: ``u`` (m arrays (C, *batch)), ``nu`` (s arrays, ``P u + q + A_S' nu = 0``),
+    ``ok`` (the system is regular, its right-hand sides finite) and the row norms."""
+    m = len(pr.q)
+    s = idx.shape[1]
+    rows = [tuple(col[idx[:, p]] for col in pr.a) for p in range(s)]
+    b_raw = [pr.b[idx[:, p]] for p in range(s)]
+    norms = [pr.norm[idx[:, p]] for p in range(s)]
+    ok = _all([jnp.isfinite(x) for x in b_raw])
+    bs = [jnp.where(jnp.isfinite(x), x, 0.0) for x in b_raw]
+    if s == 1:
+        a, b = rows[0], bs[0]
+        w = _matvec(pr.Pinv, a)
+        S = _dot(a, w)
+        ok = ok & (S > 0)
+        S = jnp.where(ok, S, 1.0)
+        nu = (_dot(a, pr.u0) - b) / S
+        u = tuple(pr.u0[j] - w[j] * nu for j in range(m))
         # one step of iterative refinement: the residual a'u - b is computed from the small u,
         # not from u0 (which may be large), so the active row holds to rounding of |a||u| + |b|
-        r = jnp.sum(a * u, -1) - b_S[:, 0]
-        u = u - w * (r / S_safe)[:, None]
-        nu = (nu1 + r / S_safe)[:, None]
+        r = (_dot(a, u) - b) / S
+        u = tuple(u[j] - w[j] * r for j in range(m))
+        nus = (nu + r,)
+    elif s == m == 2:
+        (a1x, a1y), (a2x, a2y) = rows
+        b1, b2 = bs
+        det = a1x * a2y - a1y * a2x
+        ok = ok & (jnp.abs(det) > TOL_SINGULAR * eps * norms[0] * norms[1])
+        det = jnp.where(ok, det, 1.0)
+        u = ((a2y * b1 - a1y * b2) / det, (a1x * b2 - a2x * b1) / det)
+        g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
+        nus = (-(a2y * g[0] - a2x * g[1]) / det, -(a1x * g[1] - a1y * g[0]) / det)
+    elif s == m == 3:
+        c = (_cross(rows[1], rows[2]), _cross(rows[2], rows[0]), _cross(rows[0], rows[1]))
+        det = _dot(rows[0], c[0])
+        ok = ok & (jnp.abs(det) > TOL_SINGULAR * eps * norms[0] * norms[1] * norms[2])
+        det = jnp.where(ok, det, 1.0)
+        u = tuple((c[0][j] * bs[0] + c[1][j] * bs[1] + c[2][j] * bs[2]) / det
+                  for j in range(3))
+        g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
+        nus = tuple(-_dot(ci, g) / det for ci in c)
     else:  # s == 2, m == 3: a line
-        a1, a2 = A_S[:, 0, :], A_S[:, 1, :]
+        a1, a2 = rows
+        b1, b2 = bs
         d = _cross(a1, a2)
-        dd = jnp.sum(d * d, axis=-1)
-        n1n2 = jnp.sum(a1 * a1, -1) * jnp.sum(a2 * a2, -1)
-        ok = finite & (dd > (TOL_SINGULAR * eps) ** 2 * n1n2)
-        dd_safe = jnp.where(ok, dd, 1.0)
+        dd = _dot(d, d)
+        ok = ok & (dd > (TOL_SINGULAR * eps * norms[0] * norms[1]) ** 2)
+        dd = jnp.where(ok, dd, 1.0)
         e1, e2 = _cross(a2, d), _cross(d, a1)  # dual basis times |d|^2
-        p0 = (b_S[:, 0:1] * e1 + b_S[:, 1:2] * e2) / dd_safe[:, None]
-        Pd = d @ pr.P
-        dPd = jnp.sum(d * Pd, -1)
-        step = -jnp.sum(d * (p0 @ pr.P + pr.q), -1) / jnp.where(ok, dPd, 1.0)
-        u = p0 + step[:, None] * d
-        g = u @ pr.P + pr.q
-        nu = -jnp.stack([jnp.sum(g * e1, -1), jnp.sum(g * e2, -1)], -1) / dd_safe[:, None]
-    ok = ok & jnp.all(jnp.isfinite(u), axis=-1) & jnp.all(jnp.isfinite(nu), axis=-1)
-    return jnp.where(ok[:, None], u, 0.0), jnp.where(ok[:, None], nu, 0.0), ok
+        p0 = tuple((b1 * e1[j] + b2 * e2[j]) / dd for j in range(3))
+        g0 = tuple(x + y for x, y in zip(_matvec(pr.P, p0), pr.q, strict=True))
+        dPd = _dot(d, _matvec(pr.P, d))
+        step = -_dot(d, g0) / jnp.where(ok, dPd, 1.0)
+        u = tuple(p0[j] + step * d[j] for j in range(3))
+        g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
+        nus = (-_dot(g, e1) / dd, -_dot(g, e2) / dd)
+    ok = ok & _all([jnp.isfinite(x) for x in (*u, *nus)])
+    u = tuple(jnp.where(ok, x, 0.0) for x in u)
+    nus = tuple(jnp.where(ok, x, 0.0) for x in nus)
+    return u, nus, ok, norms
 
 
-def _enumerate(pr: _Problem, b: Array, subsets: tuple[np.ndarray, ...],
-               b_scale: Array | None = None) -> _Candidates:
-    """All candidates of all sizes with their feasibility flags and costs.
-
-    ``b_scale (N,)``: magnitude of the right-hand sides for the rounding tolerance (default
-    ``|b|``; for ``h + t*`` it is ``|h| + |t*|``, since that sum may cancel).
-    """
-    eps = jnp.finfo(pr.P.dtype).eps
-    us, pok, kok = [], [], []
-    absA = jnp.abs(pr.A)
-    absb = jnp.abs(b) if b_scale is None else b_scale
-    for idx in subsets:
-        u, nu, ok = _candidates_of_size(pr, b, idx)
-        viol = u @ pr.A.T - b  # (C, N); -inf on missing bounds
-        # rounding scale of row i at candidate u: the candidates are computed from u0, whose
-        # size enters their rounding error, so |u0| counts next to |u|
-        scale = (jnp.abs(u) + jnp.abs(pr.u0)) @ absA.T + absb
-        p_ok = ok & jnp.all(viol <= TOL_PRIMAL * eps * scale, axis=-1)
-        if idx.shape[1]:
-            g_scale = jnp.max(jnp.abs(u) @ jnp.abs(pr.P) + jnp.abs(pr.q), axis=-1)
-            a_norm = jnp.sqrt(jnp.sum(pr.A[idx] ** 2, axis=-1))  # (C, s)
-            d_ok = jnp.all(nu * a_norm >= -TOL_DUAL * eps * g_scale[:, None], axis=-1)
-        else:
-            d_ok = jnp.ones_like(ok)
-        us.append(u)
-        pok.append(p_ok)
-        kok.append(p_ok & d_ok)
-    u = jnp.concatenate(us, 0)
-    du = u - pr.u0
-    cost = 0.5 * jnp.sum(du * (du @ pr.P), axis=-1)
-    return _Candidates(u, jnp.concatenate(pok), jnp.concatenate(kok), cost)
+def _dual_ok(pr: _Problem, u, nus, norms, eps: float) -> Array:
+    au = [jnp.abs(x) for x in u]
+    g_scale = functools.reduce(jnp.maximum, [
+        _dot([jnp.abs(p) for p in row], au) + jnp.abs(qi) for row, qi in zip(pr.P, pr.q,
+                                                                            strict=True)])
+    tol = -TOL_DUAL * eps * g_scale
+    return _all([nu * n >= tol for nu, n in zip(nus, norms, strict=True)])
 
 
-def _select(c: _Candidates) -> tuple[Array, Array]:
-    """Cheapest KKT candidate, else cheapest primal-feasible one; returns ``(u, feasible)``."""
-    inf = jnp.asarray(jnp.inf, c.cost.dtype)
-    any_kkt = jnp.any(c.kkt_ok)
-    key = jnp.where(any_kkt, jnp.where(c.kkt_ok, c.cost, inf), jnp.where(c.primal_ok, c.cost, inf))
-    i = jnp.argmin(key)
-    return c.u[i], jnp.any(c.primal_ok)
+# --------------------------------------------------------------------------- the solve
+def _solve_t(P, q, G, h, lb, ub):
+    """The solve on arrays with trailing batch axes ``(*batch)`` (none for one problem):
+    ``P (m, m, *batch)``, ``q (m, *batch)``, ``G (k, m, *batch)``, ``h (k, *batch)``,
+    ``lb, ub (m, *batch)`` or None. Returns ``u (m, *batch)`` (clipped to the box),
+    ``infeasible (*batch)`` bool and ``residual (*batch)``."""
+    m, k = P.shape[0], G.shape[0]
+    dtype = P.dtype
+    bs = P.shape[2:]
+    eps = float(jnp.finfo(dtype).eps)
+    lay = _layout(m, k, lb is not None, ub is not None)
+    pr = _problem(P, q, G, h, lb, ub, lay)
+    n_cand = lay.n_candidates
 
+    # candidates: u0, the QP active sets, then the fallback flats
+    # (u, from_u0): candidates on flats of fewer than m rows are computed from u0, so the size
+    # of u0 enters their rounding; vertices are not (a large u0 must not loosen their checks)
+    us = [(tuple(x[None] for x in pr.u0), True)]
+    valid, dual = [jnp.ones((1, *bs), bool)], [jnp.ones((1, *bs), bool)]
+    for idx in lay.qp_sets:
+        u, nus, ok, norms = _points(pr, idx, eps)
+        us.append((u, idx.shape[1] < m))
+        valid.append(ok)
+        dual.append(_dual_ok(pr, u, nus, norms, eps))
+    for idx in lay.lp_sets:
+        u, _, ok, _ = _points(pr, idx, eps)
+        us.append((u, idx.shape[1] < m))
+        valid.append(ok)
+    dual.append(jnp.zeros((n_cand - lay.n_qp, *bs), bool))
+    U = tuple(jnp.concatenate([c[j] for c, _ in us], axis=0) for j in range(m))
+    valid = jnp.concatenate(valid, axis=0)
+    dual_ok = jnp.concatenate(dual, axis=0)
+    is_qp = jnp.asarray(np.arange(n_cand) < lay.n_qp).reshape((n_cand,) + (1,) * len(bs))
 
-def _minimax(pr: _Problem, k: int, subsets: tuple[np.ndarray, ...]) -> tuple[Array, Array, Array]:
-    """Solve the LP ``min t  s.t.  G u - t <= h,  box,  t >= 0`` by enumeration.
+    # rows at every candidate: violation, checked against the rounding scale
+    # 32 eps (max_j |a_rj| s + |b_r|), s = sum_j |u_j| (+ sum_j |u0_j| where computed from u0),
+    # an upper bound of 32 eps (|a_r|'|u| + |b_r|) that costs one multiply-add per row
+    u0_abs = _sum([jnp.abs(x) for x in pr.u0])
+    u_abs = jnp.concatenate([_sum([jnp.abs(x) for x in c]) + (u0_abs if from_u0 else 0.0)
+                             for c, from_u0 in us], axis=0)
+    tol = TOL_PRIMAL * eps
+    g_ok = box_ok = valid
+    f = None
+    for r in range(k):
+        v = _dot([col[r] for col in pr.a], U) - pr.b[r]
+        a_max = functools.reduce(jnp.maximum, [jnp.abs(col[r]) for col in pr.a])
+        g_ok = g_ok & (v <= (tol * a_max) * u_abs + tol * jnp.abs(pr.b[r]))
+        f = v if f is None else jnp.maximum(f, v)
+    for r, (c, sgn) in enumerate(zip(lay.box_coord, lay.box_sign, strict=True)):
+        b = pr.b[k + r]  # may be +inf
+        box_ok = box_ok & (sgn * U[c] - b <= tol * u_abs + tol * jnp.abs(b))
+    if k:
+        a_max = jnp.max(jnp.stack([jnp.abs(col[:k]) for col in pr.a]), axis=(0, 1))
+        f_scale = a_max * u_abs + jnp.max(jnp.abs(pr.b[:k]), axis=0)
+    du = tuple(x - y for x, y in zip(U, pr.u0, strict=True))
+    cost = 0.5 * _dot(du, _matvec(pr.P, du))
+    inf = jnp.asarray(jnp.inf, dtype)
 
-    In ``x = (u, t)`` the rows are ``[G, -1]``, the box rows ``[+-I, 0]`` and ``[0, -1]``. The
-    LP is bounded (``t >= 0``); its optimum lies on a minimal face, an affine flat fixed by at most
-    ``m + 1`` independent active rows, one of them a ``G`` row or ``t >= 0``. Each subset in
-    ``subsets`` gives the vertex (``m + 1`` rows) or the least-norm point of its flat; the least
-    ``t`` over the feasible ones is the optimum. Returns ``u (m,)``, ``t ()`` (exactly 0 where the
-    QP is feasible) and a rounding scale ``()`` of the ``G`` rows at that point; ``t = +inf``
-    only if the box is empty.
-    """
-    m = pr.P.shape[0]
-    dtype = pr.P.dtype
-    eps = jnp.finfo(dtype).eps
-    N = pr.A.shape[0]
-    tcol = jnp.concatenate([-jnp.ones((k,), dtype), jnp.zeros((N - k,), dtype)])
-    Ae = jnp.concatenate([pr.A, tcol[:, None]], axis=1)
-    Ae = jnp.concatenate([Ae, jnp.zeros((1, m + 1), dtype).at[0, m].set(-1.0)], axis=0)
-    b = jnp.concatenate([pr.b, jnp.zeros((1,), dtype)])
-    absAe, absb = jnp.abs(Ae), jnp.abs(b)
-    xs, feas = [], []
-    for idx in subsets:
-        A_S = Ae[idx]  # (C, s, m+1)
-        b_raw = b[idx]
-        finite = jnp.all(jnp.isfinite(b_raw), axis=-1)
-        b_S = jnp.where(jnp.isfinite(b_raw), b_raw, 0.0)
-        s = idx.shape[1]
-        if s == m + 1:
-            x, ok = _solve_small(A_S, b_S)
-        else:  # least-norm point of the flat A_S x = b_S
-            gram = jnp.einsum("cik,cjk->cij", A_S, A_S)
-            y, ok = _solve_small(gram, b_S)
-            x = jnp.einsum("cik,ci->ck", A_S, y)
-        t_row = np.any(idx == N, axis=1)  # static: t = 0 exactly on these
-        x = x.at[:, m].set(jnp.where(t_row, 0.0, x[:, m]))
-        ok = ok & finite & jnp.all(jnp.isfinite(x), axis=-1)
-        x = jnp.where(ok[:, None], x, 0.0)
-        viol = x @ Ae.T - b
-        scale = jnp.abs(x) @ absAe.T + absb
-        xs.append(x)
-        feas.append(ok & jnp.all(viol <= TOL_PRIMAL * eps * scale, axis=-1))
-    x = jnp.concatenate(xs, 0)
-    feas = jnp.concatenate(feas)
-    i = jnp.argmin(jnp.where(feas, x[:, m], jnp.inf))
-    u, t = x[i, :m], jnp.where(jnp.any(feas), x[i, m], jnp.inf)
-    g_scale = jnp.max(jnp.abs(pr.A[:k]) @ jnp.abs(u) + jnp.abs(pr.b[:k]))
-    return u, t, g_scale
-
-
-def _clip(u: Array, lb: Array | None, ub: Array | None) -> Array:
+    primal = box_ok & g_ok & is_qp
+    feasible = jnp.any(primal, axis=0)
+    kkt = primal & dual_ok
+    key = jnp.where(jnp.where(jnp.any(kkt, axis=0), kkt, primal), cost, inf)
+    if k:
+        t_star = jnp.min(jnp.where(box_ok, f, inf), axis=0)
+        face = box_ok & (f - t_star <= TOL_PRIMAL * eps * f_scale)
+        key = jnp.where(feasible, key, jnp.where(face, cost, inf))
+    # the first candidate of least key, by two plain reductions (faster than argmin)
+    kmin = jnp.min(key, axis=0)
+    iota = jnp.arange(n_cand).reshape((n_cand,) + (1,) * len(bs))
+    first = jnp.min(jnp.where(key == kmin, iota, n_cand), axis=0)
+    pick = iota == first
+    found = jnp.isfinite(kmin)  # False only for an empty box
+    u = [jnp.where(found, jnp.sum(jnp.where(pick, x, 0.0), axis=0), 0.0) for x in U]
     if lb is not None:
-        u = jnp.maximum(u, lb)
+        u = [jnp.maximum(x, lb[j]) for j, x in enumerate(u)]
     if ub is not None:
-        u = jnp.minimum(u, ub)
-    return u
+        u = [jnp.minimum(x, ub[j]) for j, x in enumerate(u)]
+    # residual: max(0, G u - h, lb - u, u - ub), as cbfkit_mj.qp.status.constraint_violation
+    res = jnp.zeros(bs, dtype)
+    for r in range(k):
+        res = jnp.maximum(res, _dot([G[r, j] for j in range(m)], u) - h[r])
+    for j in range(m):
+        if lb is not None:
+            res = jnp.maximum(res, lb[j] - u[j])
+        if ub is not None:
+            res = jnp.maximum(res, u[j] - ub[j])
+    return jnp.stack(u), jnp.logical_not(feasible), res
 
 
-def _setup(P, q, G, h, lb, ub):
+# --------------------------------------------------------------------------- vmap and autodiff
+def _plain(has_lb: bool, has_ub: bool):
+    """``(P, q, G, h, *box) -> (u, infeasible, residual)`` for one problem."""
+    def fn(P, q, G, h, *box):
+        lb = box[0] if has_lb else None
+        ub = box[-1] if has_ub else None
+        return _solve_t(P, q, G, h, lb, ub)
+    return fn
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel(has_lb: bool, has_ub: bool):
+    """The solve for one problem, with a vmap rule that puts the batch axis last and a jvp
+    through the plain implementation (``custom_vmap`` alone has no autodiff)."""
+    plain = _plain(has_lb, has_ub)
+    # custom_vmap of a jitted function: its constants stay inside the jit, so a cond branch
+    # under vmap (which batches every constant it closes over) can call it
+    fast = jax.custom_batching.custom_vmap(jax.jit(plain))
+
+    @fast.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        # one (F, B) array holding every input, batch last: a real copy, so that XLA does not
+        # turn the transposes into layouts that every later loop would read with strides
+        flat = [jnp.moveaxis(a, 0, -1).reshape(-1, axis_size) if bat else
+                jnp.broadcast_to(a.reshape(-1, 1), (a.size, axis_size))
+                for a, bat in zip(args, in_batched, strict=True)]
+        packed = jax.lax.optimization_barrier(jnp.concatenate(flat, axis=0))
+        moved, start = [], 0
+        for a, bat in zip(args, in_batched, strict=True):
+            shape = a.shape[1:] if bat else a.shape
+            size = int(np.prod(shape))
+            moved.append(packed[start:start + size].reshape(*shape, axis_size))
+            start += size
+        u, infeasible, res = plain(*moved)
+        return (jnp.moveaxis(u, -1, 0), infeasible, res), (True, True, True)
+
+    kernel = jax.custom_jvp(fast)
+
+    @kernel.defjvp
+    def _jvp(primals, tangents):
+        return jax.jvp(plain, primals, tangents)
+
+    return kernel
+
+
+def _solve(P, q, G, h, lb, ub) -> tuple[Array, Array, Array, int]:
+    """``(u, infeasible, residual, n_candidates)`` for one problem (vmap-able)."""
     m, k = P.shape[0], G.shape[0]
     if m > MAX_VARIABLES:
         raise ValueError(
             f"backend 'exact' handles m <= {MAX_VARIABLES} decision variables, got m={m}; "
             "use backend='qpax' or 'osqp'")
-    dtype = P.dtype
-    Ps = 0.5 * (P + P.T)
-    Pinv = _sym_inverse(Ps)
-    Pinv = 0.5 * (Pinv + Pinv.T)
-    u0 = -(Pinv @ q)
-    rows, rhs = [G], [h]
-    if ub is not None:
-        rows.append(jnp.eye(m, dtype=dtype))
-        rhs.append(ub)
-    if lb is not None:
-        rows.append(-jnp.eye(m, dtype=dtype))
-        rhs.append(-lb)
-    pr = _Problem(Ps, q, Pinv, u0, jnp.concatenate(rows, 0), jnp.concatenate(rhs, 0))
-    n_rows, pairs = _layout(m, k, lb is not None, ub is not None)
-    qp_subsets = tuple(s for s in (_subsets(n_rows, size, pairs, None) for size in range(m + 1))
-                       if len(s))
-    required = (*range(k), n_rows)  # a G row or the row t >= 0
-    lp_subsets = () if k == 0 else tuple(
-        s for s in (_subsets(n_rows + 1, size, pairs, required) for size in range(1, m + 2))
-        if len(s))
-    return pr, qp_subsets, lp_subsets
-
-
-def _solve(P, q, G, h, lb, ub) -> tuple[Array, Array, int]:
-    """``(u, infeasible, n_candidates)``; ``u`` is the QP solution or the fallback, clipped."""
-    k = G.shape[0]
-    pr, qp_subsets, lp_subsets = _setup(P, q, G, h, lb, ub)
-    n = sum(len(s) for s in qp_subsets) + sum(len(s) for s in lp_subsets)
-    if k == 0:  # box only: always feasible (for lb <= ub)
-        u, found = _select(_enumerate(pr, pr.b, qp_subsets))
-        u = jnp.where(found, u, jnp.zeros_like(u))
-        return _clip(u, lb, ub), jnp.logical_not(found), n
-    eps = jnp.finfo(P.dtype).eps
-    u_lp, t, g_scale = _minimax(pr, k, lp_subsets)
-    infeasible = t > TOL_PRIMAL * eps * g_scale
-    # shift by t* plus a margin of the LP's rounding, so that {G u <= h + shift} is not empty
-    # by rounding (where it is a single line or point); the fallback may exceed t* by the margin
-    shift = jnp.where(infeasible & jnp.isfinite(t), t + MARGIN * eps * (g_scale + t), 0.0)
-    b_scale = jnp.abs(pr.b).at[:k].add(jnp.abs(shift))
-    u, found = _select(_enumerate(pr, pr.b.at[:k].add(shift), qp_subsets, b_scale))
-    u = jnp.where(found, u, u_lp)  # only if rounding rejected every candidate
-    u = jnp.where(jnp.isfinite(t), u, jnp.zeros_like(u))  # empty box: no valid point at all
-    return _clip(u, lb, ub), infeasible | jnp.logical_not(jnp.isfinite(t)), n
+    box = [b for b in (lb, ub) if b is not None]
+    u, infeasible, res = _kernel(lb is not None, ub is not None)(P, q, G, h, *box)
+    return u, infeasible, res, candidate_count(m, k, lb is not None, ub is not None)
 
 
 def least_violation(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
@@ -398,9 +435,9 @@ def solve_exact(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
     Args: ``P (m, m)`` positive definite (symmetrised), ``q (m,)``, ``G (k, m)``, ``h (k,)``,
     ``lb, ub (m,)`` or None, all of one float dtype; ``m <= 3``.
     Returns ``u (m,)`` and ``QPStatus`` with status ``SOLVED`` or ``INFEASIBLE`` (this backend
-    never reports ``INACCURATE``) and ``iterations`` = number of candidate sets examined
-    (:func:`candidate_count`).
+    never reports ``INACCURATE``), ``iterations`` = number of candidate points examined
+    (:func:`candidate_count`) and ``residual`` = the largest constraint violation of ``u``.
     """
-    u, infeasible, n = _solve(P, q, G, h, lb, ub)
+    u, infeasible, res, n = _solve(P, q, G, h, lb, ub)
     status = jnp.where(infeasible, INFEASIBLE, SOLVED).astype(jnp.int32)
-    return u, QPStatus(status, jnp.asarray(n, jnp.int32), constraint_violation(u, G, h, lb, ub))
+    return u, QPStatus(status, jnp.asarray(n, jnp.int32), res)
