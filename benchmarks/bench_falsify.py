@@ -6,8 +6,14 @@ scenarios:
 
 - ``default``: the shipped ``scenarios/hsr_corridor.toml`` (a careless human at 0.3-0.6 m/s,
   faster than the HSR's top speed of 0.222 m/s, aimed at where the nominal robot will be);
-- ``slow_human``: the same with the human slower than the robot can back away
-  (``human.speed = [0.1, 0.2]`` m/s), written next to the results as ``slow_human.toml``.
+- ``slow_human``: the same with the human slower than the robot's top speed
+  (``human.speed = [0.1, 0.2]`` m/s);
+- ``slow_human_aim_behind``: the slow human aimed anywhere from 1.5 m behind to 0.25 m ahead of
+  the nominal robot (``human.aim_offset = [-1.5, 0.25]``), i.e. also where a robot that slowed
+  down for it will be;
+- ``fast_human_aim_behind``: the same aims with a running human (``human.speed = [0.8, 1.4]``).
+
+Each scenario is written next to the results as ``<name>.toml``.
 
 Methods: ``cem`` (cross-entropy) and ``gradient`` (Adam with reverse-mode gradients through the
 unicycle closed loop) on the ``unicycle`` plant; with ``--mjx`` also both on the MJX physics
@@ -42,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--methods", nargs="+", default=["cem", "gradient"],
                     choices=["cem", "gradient"])
-    ap.add_argument("--scenarios", nargs="+", default=["default", "slow_human"],
-                    choices=["default", "slow_human"])
+    names = ["default", "slow_human", "slow_human_aim_behind", "fast_human_aim_behind"]
+    ap.add_argument("--scenarios", nargs="+", default=names, choices=names)
     ap.add_argument("--mjx", action="store_true", help="also search on the MJX physics")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "bench_falsify")
@@ -69,6 +75,16 @@ def main(argv: list[str] | None = None) -> int:
                               description="the HSR corridor with a careless human slower than "
                                           "the robot's top speed (0.1-0.2 < 0.222 m/s)",
                               human={"speed": [0.1, 0.2]}),
+        "slow_human_aim_behind": replace(
+            base, name="hsr_corridor_slow_human_aim_behind",
+            description="the slow human (0.1-0.2 m/s) aimed from 1.5 m behind to 0.25 m ahead "
+                        "of the nominal robot", human={"speed": [0.1, 0.2],
+                                                       "aim_offset": [-1.5, 0.25]}),
+        "fast_human_aim_behind": replace(
+            base, name="hsr_corridor_fast_human_aim_behind",
+            description="a running human (0.8-1.4 m/s) aimed from 1.5 m behind to 0.25 m ahead "
+                        "of the nominal robot", human={"speed": [0.8, 1.4],
+                                                       "aim_offset": [-1.5, 0.25]}),
     }
     backends = ["unicycle"] + (["mjx"] if args.mjx else [])
     out: dict = {

@@ -2,20 +2,31 @@
 
 One *env step* is one control step of one trial (``scenario.physics.n_substeps`` physics steps,
 the sensor, the estimator, the CBF-QP and the metric reduction). For every backend and batch size
-the closed loop runs ``--steps`` control steps twice: the first call compiles (``compile_s``,
-which includes its own run), the second is timed (``wall_s``). Baselines measured in the same run:
+the closed loop (``closed_loop.simulate``, no recording) runs ``--steps`` control steps twice: the
+first call compiles (``compile_s``, which includes its own run), the second is timed (``wall_s``,
+and ``cpu_us_per_env_step``: process CPU time over env steps, all threads, which a shared
+machine disturbs less than the wall clock). Baselines measured in the same run, same batch:
 
-- ``physics_only_env_steps_per_s``: the physics backend alone, constant wheel targets (mujoco,
-  mjx), the same batch and steps;
-- ``controller_only_env_steps_per_s``: the jitted, vmapped controller alone on a batch of states.
+- ``physics_only``: the physics alone with constant wheel targets and a static human: for
+  ``mujoco`` the closed loop's own in-place stepper (``MujocoStepper``, one ``Batch.step`` per
+  control step on all CPUs), for ``mjx`` one ``jit(vmap(lax.scan(mjx step)))`` over the steps;
+- ``control_only``: the jitted, vmapped per-step program the MuJoCo loop calls between physics
+  steps (sensor + Kalman filter + CBF-QP + metrics), on the default scenario's trial states;
+- ``controller_only``: the bare CBF-QP controller ``(t, x8) -> u`` on a batch of states.
+
+The machine's load average (1 min) is recorded before and after every measurement: on a shared
+machine compare the ratios within one run, not the absolute figures across runs.
 
 Usage::
 
     python benchmarks/bench_hsr.py                              # CPU: all backends, 1/64/1024
     python benchmarks/bench_hsr.py --backends mjx --batches 1024,4096,16384,65536 \\
         --out benchmarks/results/hsr_gpu.json                   # on a GPU
+    python benchmarks/bench_hsr.py --montecarlo                 # + the 1024-trial must-show
 
-Writes ``benchmarks/results/hsr.json`` (or ``--out``).
+Writes ``benchmarks/results/hsr.json`` (or ``--out``); with ``--montecarlo`` also
+``benchmarks/results/hsr_montecarlo.json``: the summaries of ``--mc-trials`` trials of the default
+scenario with the CBF-QP and with the nominal controller, per ``--mc-backends``.
 """
 
 from __future__ import annotations
@@ -32,28 +43,55 @@ import jax.numpy as jnp
 import numpy as np
 
 from cbfkit_mj._paths import DEFAULT_SCENARIO
-from cbfkit_mj.hsr.closed_loop import hsr_model, simulate, trial_keys
+from cbfkit_mj.hsr.closed_loop import _host_programs, hsr_model, simulate, trial_keys
 from cbfkit_mj.hsr.controller import make_controller
 from cbfkit_mj.hsr.scenario import load_scenario, replace
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def _physics_only(backend: str, scenario, batch: int, steps: int) -> float:
-    """env-steps/s of the physics backend alone (constant wheel targets, a static human)."""
+def _load() -> float:
+    return float(os.getloadavg()[0])
+
+
+class _Clock:
+    """Wall and process-CPU time of a block, and the load average around it."""
+
+    def __enter__(self) -> _Clock:
+        self.load0 = _load()
+        self.w0, self.c0 = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall = time.perf_counter() - self.w0
+        self.cpu = time.process_time() - self.c0
+        self.load = (self.load0, _load())
+
+
+def _rates(clock: _Clock, env_steps: int) -> dict:
+    return {"env_steps_per_s": env_steps / clock.wall,
+            "cpu_us_per_env_step": 1e6 * clock.cpu / env_steps,
+            "wall_s": clock.wall, "loadavg_1min": list(clock.load)}
+
+
+def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
+    """The physics backend alone (constant wheel targets, a static human)."""
     from cbfkit_mj.hsr.physics import make_backend
 
-    be = make_backend(backend, hsr_model(scenario))
     robot0 = np.tile([0.0, 0.0, 0.0, 0.0], (batch, 1))
     human0 = np.tile([3.0, 3.0], (batch, 1))
     wheels = np.full((batch, 2), 4.0)
     if backend == "mujoco":
-        state = be.reset(robot0, human0)
-        be.step(state, wheels, human0)  # allocate the batch
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            state = be.step(state, wheels, human0)
-        return batch * steps / (time.perf_counter() - t0)
+        from cbfkit_mj.hsr.physics_mujoco import MujocoStepper
+
+        stepper = MujocoStepper(hsr_model(scenario), batch)
+        stepper.load(make_backend("mujoco", hsr_model(scenario)).reset(robot0, human0))
+        stepper.step(wheels, human0)
+        with _Clock() as clock:
+            for _ in range(steps):
+                stepper.step(wheels, human0)
+                stepper.observe()
+        return _rates(clock, batch * steps)
     from cbfkit_mj.hsr.physics_mjx import mjx_env
 
     env = mjx_env(hsr_model(scenario))
@@ -67,12 +105,27 @@ def _physics_only(backend: str, scenario, batch: int, steps: int) -> float:
     f = jax.jit(jax.vmap(roll))
     r0, h0 = jnp.asarray(robot0, jnp.float32), jnp.asarray(human0, jnp.float32)
     jax.block_until_ready(f(r0, h0))
-    t0 = time.perf_counter()
-    jax.block_until_ready(f(r0, h0))
-    return batch * steps / (time.perf_counter() - t0)
+    with _Clock() as clock:
+        jax.block_until_ready(f(r0, h0))
+    return _rates(clock, batch * steps)
 
 
-def _controller_only(scenario, batch: int, repeats: int = 20) -> float:
+def _control_only(scenario, batch: int, steps: int) -> dict:
+    """The per-step program of the MuJoCo loop (sensor, Kalman filter, CBF-QP, metrics) on the
+    trials' initial states, ``steps`` calls in a row (each waits for the last)."""
+    vstart, vcontrol = _host_programs(scenario, "cbf", False)
+    init, carry, robot0, _ = vstart(trial_keys(0, batch))
+    robot = np.asarray(robot0)
+    contact = np.zeros(batch, bool)
+    jax.block_until_ready(vcontrol(init, np.int32(0), robot, contact, carry))
+    with _Clock() as clock:
+        for k in range(steps):
+            carry, inputs, _ = vcontrol(init, np.int32(k), robot, contact, carry)
+            np.asarray(inputs)
+    return _rates(clock, batch * steps)
+
+
+def _controller_only(scenario, batch: int, repeats: int = 20) -> dict:
     ctrl = jax.jit(jax.vmap(make_controller(scenario, "cbf"), in_axes=(None, 0)))
     rng = np.random.default_rng(0)
     x = np.zeros((batch, 8), np.float32)
@@ -83,10 +136,10 @@ def _controller_only(scenario, batch: int, repeats: int = 20) -> float:
     x[:, 6:] = rng.normal(size=(batch, 2)) * 0.3
     xj = jnp.asarray(x)
     jax.block_until_ready(ctrl(0.0, xj))
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        jax.block_until_ready(ctrl(0.0, xj))
-    return batch * repeats / (time.perf_counter() - t0)
+    with _Clock() as clock:
+        for _ in range(repeats):
+            jax.block_until_ready(ctrl(0.0, xj))
+    return _rates(clock, batch * repeats)
 
 
 def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> dict:
@@ -96,28 +149,52 @@ def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> di
     t0 = time.perf_counter()
     simulate(sc, keys, backend, controller, record=False, **kw)
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    roll = simulate(sc, keys, backend, controller, record=False, **kw)
-    wall = time.perf_counter() - t0
+    with _Clock() as clock:
+        roll = simulate(sc, keys, backend, controller, record=False, **kw)
     n = batch * sc.simulation.num_steps
-    out = {
-        "backend": backend,
-        "controller": controller,
-        "batch": batch,
-        "steps": sc.simulation.num_steps,
-        "n_substeps": scenario.physics.n_substeps,
-        "compile_s": compile_s,
-        "wall_s": wall,
-        "env_steps_per_s": n / wall,
-        "physics_steps_per_s": n * scenario.physics.n_substeps / wall
-        if backend != "unicycle" else None,
-        "qp_infeasible_steps": int(roll.metrics.qp_infeasible_steps.sum()),
-    }
+    out = {"backend": backend, "controller": controller, "batch": batch,
+           "steps": sc.simulation.num_steps, "n_substeps": scenario.physics.n_substeps,
+           "compile_s": compile_s, **_rates(clock, n),
+           "qp_infeasible_steps": int(roll.metrics.qp_infeasible_steps.sum())}
     if backend != "unicycle":
+        out["physics_steps_per_s"] = out["env_steps_per_s"] * scenario.physics.n_substeps
         phys = _physics_only(backend, sc, batch, sc.simulation.num_steps)
-        out["physics_only_env_steps_per_s"] = phys
-        out["closed_loop_over_physics_only"] = out["env_steps_per_s"] / phys
+        out["physics_only"] = phys
+        out["physics_only_env_steps_per_s"] = phys["env_steps_per_s"]
+        out["closed_loop_over_physics_only"] = (out["env_steps_per_s"]
+                                                / phys["env_steps_per_s"])
+    if backend == "mujoco":
+        out["control_only"] = _control_only(sc, batch, min(sc.simulation.num_steps, 100))
+        out["control_only_env_steps_per_s"] = out["control_only"]["env_steps_per_s"]
     return out
+
+
+def montecarlo(scenario, trials: int, backends: list[str], seed: int = 0) -> dict:
+    """The must-show: ``trials`` trials with the CBF-QP and with the nominal LQR alone."""
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
+
+    out = {}
+    for backend in backends:
+        for controller in ("cbf", "nominal"):
+            load0 = _load()
+            s = summarize(run_monte_carlo(scenario, trials, seed=seed, backend=backend,
+                                          controller=controller))
+            s["loadavg_1min"] = [load0, _load()]
+            out[f"{backend}/{controller}"] = s
+            print(f"{backend:8s} {controller:8s} collisions {s['collisions']:5d}  goal "
+                  f"{s['goal_reached_rate']:.3f}  min distance {s['min_distance']:.3f} m  "
+                  f"infeasible steps {s['qp_infeasible_steps']} in {s['qp_infeasible_trials']} "
+                  f"trials  {s['env_steps_per_s']:,.0f} env-steps/s", flush=True)
+    return out
+
+
+def _machine() -> dict:
+    import mujoco
+
+    return {"jax_backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
+            "cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version(), "jax": jax.__version__,
+            "mujoco": mujoco.__version__}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,6 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
     p.add_argument("--controller", default="cbf", choices=("cbf", "nominal"))
     p.add_argument("--out", default=str(RESULTS / "hsr.json"))
+    p.add_argument("--montecarlo", action="store_true",
+                   help="also run the must-show Monte Carlo (writes hsr_montecarlo.json)")
+    p.add_argument("--mc-trials", type=int, default=1024)
+    p.add_argument("--mc-backends", default="mujoco,unicycle")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
     backends = [b for b in args.backends.split(",") if b]
@@ -144,20 +225,25 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "hsr closed loop (physics + sensor + Kalman filter + CBF-QP)",
         "scenario": scenario.name,
         "env_step": f"one control step of one trial = {scenario.physics.n_substeps} physics "
-                    f"steps of {scenario.simulation.dt / scenario.physics.n_substeps:g} s",
-        "jax_backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "cpu_count": os.cpu_count(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
+                    f"step(s) of {scenario.simulation.dt / scenario.physics.n_substeps:g} s",
+        "command": "python benchmarks/bench_hsr.py " + " ".join(argv or []),
+        **_machine(),
         "results": rows,
-        "controller_only_env_steps_per_s": ctrl,
+        "controller_only": ctrl,
+        "controller_only_env_steps_per_s": {b: r["env_steps_per_s"] for b, r in ctrl.items()},
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
+    if args.montecarlo:
+        mc = {"benchmark": "hsr Monte Carlo must-show (default scenario, seed 0)",
+              "trials": args.mc_trials, **_machine(),
+              "runs": montecarlo(scenario, args.mc_trials,
+                                 [b for b in args.mc_backends.split(",") if b])}
+        mc_out = out.parent / "hsr_montecarlo.json"
+        mc_out.write_text(json.dumps(mc, indent=2) + "\n")
+        print(f"wrote {mc_out}")
     return 0
 
 

@@ -15,7 +15,8 @@ For each batch size ``b`` per GPU (``--per-gpu``):
    one-GPU throughput at batch ``b``.
 2. **k GPUs** for every ``k`` of ``--gpu-counts`` (default 1, 2, 4, ..., G): trials
    ``0 .. b k - 1`` sharded over ``devices[:k]`` (``b`` each), compiled ahead of time
-   (``compile_s``) and run once (``run_s``). ``speedup = throughput(k) / throughput(1)`` and
+   (``compile_s``; all configurations compile in parallel threads before any run) and run
+   once (``run_s``). ``speedup = throughput(k) / throughput(1)`` and
    ``efficiency = speedup / k`` (weak scaling: the work per GPU is fixed).
 3. **Equality**: every per-trial metric of each sharded run against the reference's same
    trials: ``bitwise`` (all metrics identical), the largest difference of each float metric,
@@ -50,6 +51,7 @@ import os
 import platform
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 # never let NCCL (or anything else) use NVLink multicast on the shared machines
@@ -80,6 +82,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
                     help="run on N forced CPU host devices instead of GPUs (a check)")
     ap.add_argument("--time-limit", type=float, default=540.0,
                     help="start no new configuration after this many seconds")
+    ap.add_argument("--compile-threads", type=int, default=8,
+                    help="configurations compiled at once, ahead of the runs")
     ap.add_argument("--out", type=Path, required=True)
     return ap.parse_args(argv)
 
@@ -195,12 +199,27 @@ def main(argv: list[str] | None = None) -> int:
             return True
         return False
 
+    # compile every configuration up front, in parallel threads (XLA compiles without the GIL)
+    mesh1 = scale.local_mesh(devs[:1])
+    meshes = {k: scale.local_mesh(devs[:k]) for k in counts}
+    configs = sorted({(1, b) for b in per_gpu} | {(k, b * k) for b in per_gpu for k in counts}
+                     | ({(1, b * n_gpu) for b in per_gpu} if args.full_batch_one_gpu else set()))
+    cl._fused_programs(s, args.backend, args.controller, False, seg)
+    t = time.perf_counter()
+    with ThreadPoolExecutor(max(1, min(len(configs), args.compile_threads))) as ex:
+        compile_s = dict(zip(configs, ex.map(
+            lambda c: aot_compile(meshes.get(c[0], mesh1), c[1]), configs), strict=True))
+    report["precompile"] = {"configs": len(configs), "wall_s": time.perf_counter() - t,
+                            "threads": min(len(configs), args.compile_threads)}
+    print(f"compiled {len(configs)} configurations in {report['precompile']['wall_s']:.1f} s",
+          flush=True)
+    write()
+
     for b in per_gpu:
         if too_late():
             break
         total = b * n_gpu
-        mesh1 = scale.local_mesh(devs[:1])
-        c1 = aot_compile(mesh1, b)
+        c1 = compile_s[(1, b)]
         t = time.perf_counter()
         ref = scale.run_streaming(s, total, seed=args.seed, backend=args.backend,
                                   controller=args.controller, chunk_size=b, mesh=mesh1,
@@ -223,9 +242,9 @@ def main(argv: list[str] | None = None) -> int:
         for k in counts:
             if too_late():
                 break
-            mesh = scale.local_mesh(devs[:k])
+            mesh = meshes[k]
             n = b * k
-            ck = aot_compile(mesh, n)
+            ck = compile_s[(k, n)]
             keys = cl.trial_keys(args.seed, n)
             t = time.perf_counter()
             roll = scale.simulate_sharded(s, keys, args.backend, args.controller, record=False,
@@ -245,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{max(cmp['max_abs_diff'].values(), default=0.0):.2e}", flush=True)
             write()
         if args.full_batch_one_gpu and not too_late():
-            c = aot_compile(mesh1, total)
+            c = compile_s[(1, total)]
             t = time.perf_counter()
             roll = scale.simulate_sharded(s, cl.trial_keys(args.seed, total), args.backend,
                                           args.controller, record=False, mesh=mesh1)

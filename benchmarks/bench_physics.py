@@ -1,9 +1,9 @@
 """Benchmark of the HSR physics layer alone (issue 4, part 2): env-steps/s of both backends.
 
-Work: the default HSR scene (``build_model()``: timestep 0.005 s, 4 physics steps per control
-step; ``--timestep`` / ``--substeps`` change them) in a corridor too wide to reach, every robot
-driving a steady arc with constant wheel targets, the mocap human walking a straight line (its
-pose set before every physics step). No controller.
+Work: the default HSR scene (``build_model()``: timestep 0.01 s, one physics step per control
+step, as the default scenario; ``--timestep`` / ``--substeps`` change them) in a corridor too
+wide to reach, every robot driving a steady arc with constant wheel targets, the mocap human
+walking a straight line (its pose set before every physics step). No controller.
 
 - ``mujoco``: ``Backend.step`` in a Python loop, one ``mujoco.batch.Batch`` rollout per control
   step on ``--nthread`` threads (0: all CPUs).
@@ -120,8 +120,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="target env-steps per measurement (50 to 2000 control steps)")
     parser.add_argument("--scan", type=int, default=50, help="MJX control steps per call")
     parser.add_argument("--nthread", type=int, default=0)
-    parser.add_argument("--timestep", type=float, default=0.005)
-    parser.add_argument("--substeps", type=int, default=4)
+    parser.add_argument("--timestep", type=float, default=0.01)
+    parser.add_argument("--substeps", type=int, default=1)
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
 

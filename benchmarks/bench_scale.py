@@ -91,12 +91,16 @@ def throughput(backend: str, batches: list[int], steps: int) -> list[dict]:
         t = time.perf_counter()
         scale.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
         first = time.perf_counter() - t
-        t = time.perf_counter()
-        roll = scale.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
-        jax.block_until_ready(roll.metrics.min_distance)
-        run = time.perf_counter() - t
+        runs: list[float] = []
+        while len(runs) < 3 or (sum(runs) < 1.0 and len(runs) < 20):  # median of >= 3 runs
+            t = time.perf_counter()
+            roll = scale.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
+            jax.block_until_ready(roll.metrics.min_distance)
+            runs.append(time.perf_counter() - t)
+        run = float(np.median(runs))
         row = {"backend": backend, "batch": b, "steps": steps, "devices": mesh.size,
                "first_call_s": first, "compile_s": max(0.0, first - run), "run_s": run,
+               "runs": len(runs),
                "env_steps_per_s": b * steps / run, "trials_per_s": b / run,
                "collision_rate": float(np.mean(roll.metrics.collision)),
                "loadavg": os.getloadavg()[0]}
@@ -334,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stream-steps", type=int, default=None,
                     help="control steps per trial of the streaming runs (default --steps)")
     ap.add_argument("--stream-sizes", type=_ints, default=None, help="e.g. 2000,20000")
-    ap.add_argument("--stream-budget-mb", type=float, default=512.0,
+    ap.add_argument("--stream-budget-mb", type=float, default=64.0,
                     help="device memory per chunk [MiB] of the streaming runs")
     ap.add_argument("--batches-unicycle", type=_ints, default=None)
     ap.add_argument("--batches-mjx", type=_ints, default=None)
@@ -344,6 +348,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip", default="", help="comma list of parts to skip: "
                     "throughput,streaming,pool,sweep")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the parts of an existing --out file that this run skips")
     ap.add_argument("--_stream-worker", nargs=4, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -387,12 +393,18 @@ def main(argv: list[str] | None = None) -> int:
         result["plot"] = png.name
     if "streaming" not in skip and not args.gpu:
         rows = streaming(sizes, stream_steps, args.stream_budget_mb, keep_metrics=False)
-        result["streaming"] = rows
+        key = "streaming_million" if args.million else "streaming"
+        result[key] = rows
         if len(rows) >= 2:
             a, b = rows[0], rows[-1]
-            result["streaming_peak_rss_ratio"] = {
+            result[f"{key}_peak_rss_ratio"] = {
                 "trials_ratio": b["trials"] / a["trials"],
                 "peak_rss_ratio": b["peak_rss_bytes"] / a["peak_rss_bytes"]}
+            if args.million:
+                full = _scenario(None).simulation.num_steps
+                result["streaming_million"][-1]["projected_s_for_full_trials"] = (
+                    b["trials"] * full / b["env_steps_per_s"])
+                result["streaming_million"][-1]["full_trial_steps"] = full
     if "pool" not in skip and not args.gpu:
         result["pool"] = pool_baseline(pool_trials, args.steps, min(2, os.cpu_count() or 1))
     if "sweep" not in skip:
@@ -400,6 +412,13 @@ def main(argv: list[str] | None = None) -> int:
     result["machine"]["loadavg_end"] = list(os.getloadavg())
     result["machine"]["peak_rss_bytes_main"] = resource.getrusage(
         resource.RUSAGE_SELF).ru_maxrss * 1024
+    if args.merge and args.out.exists():  # this run's parts into the earlier file
+        old = json.loads(args.out.read_text())
+        parts = [k for k in result if k not in ("benchmark", "command", "work", "machine")]
+        old.setdefault("merged_runs", []).append(
+            {"command": result["command"], "machine": result["machine"], "parts": parts})
+        old.update({k: result[k] for k in parts})
+        result = old
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")

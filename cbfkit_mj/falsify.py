@@ -27,12 +27,21 @@ searched ranges to the candidate's values, and trial 0 of the candidate's seed
 (``closed_loop.trial_keys(seed, 1)[0]``) is exactly the evaluated trial, so
 ``cbfkit-mj run worst_case.toml --seed S --backend unicycle --controller KIND`` replays it (the
 scenario schema has no seed field: the seed is written in the file's header comment and the JSON
-report).
+report). :func:`write_report` replays it that way and records the difference. The search runs
+the same closed loop with the same Kalman gains (see :class:`SearchSpace` for the noise level),
+but its behaviour parameters are traced values where ``run`` has constants, so the two compiled
+programs may round differently in the last bit: on the unicycle the replay gave the search's
+robustness to <= 3e-7 m, except on trials at the edge of safety (many infeasible QP steps),
+where such differences grew to ~3e-4 m. On MJX a trial agrees with ``run``'s until base and
+human touch; after that, contact amplifies the differences (a few millimetres). The verdict
+(violated or not) reproduced in every case we ran.
 
-The closed loop is assembled here from the public pieces of :mod:`cbfkit_mj.hsr` (trial init,
-controller, unicycle / MJX plant), step for step as in :mod:`cbfkit_mj.hsr.closed_loop`, because
-the behaviour parameters and the noise level are traced values here; the test suite checks it
-against :func:`cbfkit_mj.hsr.closed_loop.simulate`.
+A candidate's trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate` itself (its
+trial init, controller side and plant, driven by one ``lax.scan`` with the behaviour parameters
+as traced values), so the search evaluates exactly what ``cbfkit-mj run`` replays. Only a
+searched noise level needs its own controller side (:func:`_noisy_loop`: the sensor and the
+scheduled Kalman filter with a traced std, step for step the same); the test suite checks both
+against :func:`~cbfkit_mj.hsr.closed_loop.simulate`.
 """
 
 from __future__ import annotations
@@ -56,7 +65,7 @@ from cbfkit_mj import stl
 from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.requirements import REQUIREMENTS, SIGNAL_NAMES, requirements, signals
+from cbfkit_mj.requirements import REQUIREMENTS, requirements, signals
 
 Array = jax.Array
 
@@ -84,31 +93,61 @@ class SearchSpace:
     """Box of behaviour parameters: ``names`` (dotted scenario fields, ``"human.speed"``,
     ``"sensor.position_noise"``), ``low`` / ``high`` (same order, SI units), and ``sides``
     whether the side the human comes from (``+1`` left of the start-goal line, ``-1`` right) is
-    searched too."""
+    searched too.
+
+    The noise level takes one of ``noise_levels`` values evenly spaced over its range
+    (:meth:`noise_grid`): the Kalman gains of each level are computed on the host exactly as
+    ``cbfkit-mj run`` computes them, so a candidate replays bit for bit (a gain that differs in
+    its last bit can change the outcome of a trial on the edge of safety). The human's
+    parameters are continuous.
+    """
 
     names: tuple[str, ...]
     low: tuple[float, ...]
     high: tuple[float, ...]
     sides: bool
+    noise_levels: int = 16
 
     @property
     def dim(self) -> int:
         return len(self.names)
 
+    def noise_grid(self) -> np.ndarray:
+        """The noise levels ``(noise_levels,)`` [m] (float32-representable, as float64)."""
+        if NOISE not in self.names:
+            return np.zeros(0)
+        i = self.names.index(NOISE)
+        grid = np.linspace(self.low[i], self.high[i], self.noise_levels)
+        return grid.astype(np.float32).astype(np.float64)
+
+    def noise_index(self, u: Array) -> Array:
+        """Index ``(...)`` int32 into :meth:`noise_grid` of unit-cube point(s) ``u (..., dim)``."""
+        i = self.names.index(NOISE)
+        x = jnp.clip(u[..., i], 0.0, 1.0) * (self.noise_levels - 1)
+        return jnp.round(x).astype(jnp.int32)
+
     def to_physical(self, u: Array) -> Array:
-        """Unit-cube point(s) ``u (..., dim)`` -> parameters ``(..., dim)``."""
+        """Unit-cube point(s) ``u (..., dim)`` -> parameters ``(..., dim)`` (the noise level
+        snapped to its grid)."""
         lo = jnp.asarray(self.low, u.dtype)
         hi = jnp.asarray(self.high, u.dtype)
-        return lo + u * (hi - lo)
+        theta = lo + u * (hi - lo)
+        if NOISE in self.names:
+            level = jnp.asarray(self.noise_grid(), u.dtype)[self.noise_index(u)]
+            theta = theta.at[..., self.names.index(NOISE)].set(level)
+        return theta
 
 
-def search_space(scenario: Scenario, noise_range: tuple[float, float] | None | bool = None
-                 ) -> SearchSpace:
+def search_space(scenario: Scenario, noise_range: tuple[float, float] | None | bool = None,
+                 noise_levels: int = 16) -> SearchSpace:
     """The behaviour space of ``scenario``: the ranges of ``scenario.human`` that its model reads
     and that are not a single value, the human's side (``careless`` and ``crossing`` models), and
     the sensor noise std [m] over ``noise_range`` (``None``: ``[0.5, 2] x`` the scenario's, if
-    that is > 0; ``False``: not searched). The noise range must lie in ``[1e-3, inf)`` (the
-    filter floors the noise at 1 mm)."""
+    that is > 0; ``False``: not searched) on a grid of ``noise_levels >= 2`` values. The noise
+    range must lie in ``[1e-3, inf)`` (the filter floors the noise at 1 mm)."""
+    positive_int("noise_levels", noise_levels)
+    if noise_levels < 2:
+        raise ValueError(f"noise_levels must be an integer >= 2, got {noise_levels!r}")
     h = scenario.human
     names, low, high = [], [], []
     for f in MODEL_PARAMETERS[h.model]:
@@ -129,7 +168,8 @@ def search_space(scenario: Scenario, noise_range: tuple[float, float] | None | b
             names.append(NOISE)
             low.append(lo)
             high.append(hi)
-    return SearchSpace(tuple(names), tuple(low), tuple(high), h.model in ("careless", "crossing"))
+    return SearchSpace(tuple(names), tuple(low), tuple(high), h.model in ("careless", "crossing"),
+                       int(noise_levels))
 
 
 def _scenario_at(scenario: Scenario, space: SearchSpace, theta: Array) -> Scenario:
@@ -162,124 +202,113 @@ def worst_case_scenario(scenario: Scenario, space: SearchSpace, params: dict[str
 # --- the closed loop of one candidate (traced parameters) --------------------------------------
 
 
-def _kalman(dt: float, std: Any, accel_noise: float, velocity_std: float
-            ) -> tuple[Callable, Callable]:
-    """:func:`cbfkit_mj.hsr.controller.constant_velocity_kalman` with a possibly traced noise
-    std (same matrices, same operations)."""
-    s2 = max(float(std), 1e-3) ** 2 if isinstance(std, int | float) else jnp.maximum(
-        std, 1e-3) ** 2
-    f1 = np.array([[1.0, dt], [0.0, 1.0]])
-    q1 = float(accel_noise) * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
-    F = jnp.asarray(np.kron(f1, np.eye(2)))
-    Q = jnp.asarray(np.kron(q1, np.eye(2)))
-    H = jnp.asarray(np.hstack([np.eye(2), np.zeros((2, 2))]))
-    if isinstance(s2, float):
-        R = jnp.asarray(s2 * np.eye(2))
-        P0 = jnp.asarray(np.diag([s2, s2, float(velocity_std) ** 2, float(velocity_std) ** 2]))
-    else:
-        R = s2 * jnp.eye(2, dtype=s2.dtype)
-        sv2 = jnp.asarray(float(velocity_std) ** 2, s2.dtype)
-        P0 = jnp.diag(jnp.stack([s2, s2, sv2, sv2]))
+def _noisy_loop(scenario: Scenario, kind: str, levels: np.ndarray) -> Callable:
+    """``make(i) -> (ctrl_init, ctrl_step)``: the controller side of
+    ``closed_loop._make_loop(scenario, kind)`` with the position noise std ``levels[i]`` [m] (the
+    sensor's and the Kalman filter's) picked by a traced index ``i ()``, step for step the same
+    operations. The Kalman gains of every level are :func:`~cbfkit_mj.hsr.controller.
+    kalman_schedule`'s, computed on the host as ``_make_loop`` computes them, so the trial is the
+    one ``cbfkit-mj run`` gives for ``sensor.position_noise = levels[i]``; the test suite checks
+    it against :func:`cbfkit_mj.hsr.closed_loop.simulate`."""
+    from cbfkit_mj.hsr import closed_loop as CL
+    from cbfkit_mj.hsr.controller import (
+        KalmanSchedule,
+        kalman_schedule,
+        make_controller,
+        scheduled_kalman_update,
+        speed_command,
+    )
+    from cbfkit_mj.hsr.humans import human_position, human_velocity
 
-    def init(y: Array) -> tuple[Array, Array]:
-        return jnp.concatenate([y, jnp.zeros(2, dtype=y.dtype)]), P0.astype(y.dtype)
+    dt = scenario.simulation.dt
+    controller = make_controller(scenario, kind)
+    truth = scenario.estimator.kind == "ground_truth"
+    v_max = scenario.robot.v_max
+    est = scenario.estimator
+    table = np.stack([kalman_schedule(dt, float(v), est.accel_noise, est.initial_velocity_std,
+                                      scenario.simulation.num_steps).gains for v in levels])
+    stds = np.asarray(levels, np.float64)
 
-    def step(y: Array, z: Array, c: Array) -> tuple[Array, Array]:
-        zp = F.astype(z.dtype) @ z
-        cp = F @ c @ F.T + Q
-        S = H @ cp @ H.T + R
-        K = jnp.linalg.solve(S, H @ cp).T
-        zn = zp + K @ (y - H @ zp)
-        IKH = jnp.eye(4, dtype=c.dtype) - K @ H
-        cn = IKH @ cp @ IKH.T + K @ R @ K.T
-        return zn.astype(z.dtype), cn.astype(c.dtype)
+    def make(i: Array) -> tuple[Callable, Callable]:
+        # gains as _make_loop's (float64 on the host, cast to the state's dtype when used)
+        schedule = KalmanSchedule(jnp.asarray(table)[i], dt)
+        std = jnp.asarray(stds)[i]
 
-    return init, step
+        def ctrl_init(init: Any) -> Any:
+            dtype = init.robot0.dtype
+            return (jnp.zeros(4, dtype), init.robot0[2], CL._metrics0(dtype))
 
+        def ctrl_step(init: Any, k: Array, robot: Array, contact: Array, carry: Any) -> Any:
+            z, v_ref, metrics = carry
+            dtype = robot.dtype
+            t = k.astype(dtype) * dt
+            xh = human_position(init.path, t).astype(dtype)
+            noise = jax.random.normal(jax.random.fold_in(init.sensor_key, k), (2,), dtype=dtype)
+            y = xh[:2] + std.astype(dtype) * noise
+            if truth:
+                z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
+            else:
+                z_new = jnp.where(k == 0, jnp.concatenate([y, jnp.zeros(2, dtype)]),
+                                  scheduled_kalman_update(schedule, k, y, z))
+            u, data = controller(t, jnp.concatenate([robot, z_new]))
+            v_cmd = speed_command(v_ref, robot[2], u[0], dt, v_max)
+            metrics, dist = CL._update_metrics(metrics, scenario, t, robot, xh, contact,
+                                               data["status"], data["h"], data["violation"])
+            h_next = human_position(init.path, t + dt).astype(dtype)
+            rec = CL.StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"],
+                                data["status"], data["slack"], dist, contact)
+            return (z_new, v_cmd, metrics), v_cmd, u[1], h_next, rec
 
-def _plant(scenario: Scenario, backend: str) -> Any:
-    """``(reset(robot0, human0), step(state, v_cmd, omega, human_xy), observe(state) -> (robot,
-    contact))`` of one trial, as the closed loop's fused plants."""
-    dt, v_max = scenario.simulation.dt, scenario.robot.v_max
-    if backend == "unicycle":
-        from cbfkit_mj.hsr.controller import unicycle_step
+        return ctrl_init, ctrl_step
 
-        def step(robot: Array, v_cmd: Array, omega: Array, human_xy: Array) -> Array:
-            a = (v_cmd - robot[2]) / dt
-            return unicycle_step(robot, jnp.stack([a, omega]), dt, v_max)
-
-        return (lambda robot0, human0: robot0, step,
-                lambda robot: (robot, jnp.zeros((), bool)))
-    from cbfkit_mj.hsr.closed_loop import hsr_model
-    from cbfkit_mj.hsr.physics import unicycle_to_wheels
-    from cbfkit_mj.hsr.physics_mjx import mjx_env
-
-    env = mjx_env(hsr_model(scenario))
-
-    def mjx_step(state: Any, v_cmd: Array, omega: Array, human_xy: Array) -> Any:
-        return env.step(state, unicycle_to_wheels(v_cmd, omega), human_xy)
-
-    return env.reset, mjx_step, env.observe
+    return make
 
 
 def _trial_function(scenario: Scenario, kind: str, backend: str, space: SearchSpace,
                     formulas: tuple[tuple[str, stl.Formula], ...]) -> Callable:
     """``run(u (dim,), key) -> (signals {name: (T,)}, aux)`` of one candidate (unit-cube point
     ``u`` of ``space``, trial key ``key``); aux ``min_distance ()`` [m], ``qp_infeasible_steps ()``,
-    ``contact ()`` (engine contact, MJX only)."""
-    from cbfkit_mj.hsr.closed_loop import trial_init
-    from cbfkit_mj.hsr.controller import make_controller
-    from cbfkit_mj.hsr.humans import human_position, human_velocity
+    ``contact ()`` (engine contact, MJX only).
 
-    dt = scenario.simulation.dt
+    The trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate` itself: its
+    trial init (with the searched human ranges collapsed to the candidate's values), its
+    controller side (``closed_loop._make_loop``) and its plant. Only when the noise level is
+    searched does the controller side come from :func:`_noisy_loop` (the same steps with a
+    traced std)."""
+    from cbfkit_mj.hsr import closed_loop as CL
+    from cbfkit_mj.hsr.humans import human_position
+
     n_steps = scenario.simulation.num_steps
-    v_max = scenario.robot.v_max
-    controller = make_controller(scenario, kind)
-    reset, plant_step, observe = _plant(scenario, backend)
-    truth = scenario.estimator.kind == "ground_truth"
+    plant = CL._unicycle_plant(scenario) if backend == "unicycle" else CL._mjx_plant(scenario)
     i_noise = space.names.index(NOISE) if NOISE in space.names else None
-    est = scenario.estimator
+    if i_noise is None:
+        loop = CL._make_loop(scenario, kind)
+        fixed = (loop.ctrl_init, loop.ctrl_step)
+    else:
+        make_noisy = _noisy_loop(scenario, kind, space.noise_grid())
 
     def run(u: Array, key: Array) -> tuple[dict[str, Array], dict[str, Array]]:
         theta = space.to_physical(u)
-        init = trial_init(key, _scenario_at(scenario, space, theta))
-        dtype = init.robot0.dtype
-        std = scenario.sensor.position_noise if i_noise is None else theta[i_noise].astype(dtype)
-        kf_init, kf_step = _kalman(dt, std, est.accel_noise, est.initial_velocity_std)
-        state0 = reset(init.robot0, human_position(init.path, jnp.zeros(())))
-        carry0 = (state0, jnp.zeros(4, dtype), jnp.eye(4, dtype=dtype), jnp.zeros((), jnp.int32),
-                  jnp.zeros((), bool))
+        init = CL.trial_init(key, _scenario_at(scenario, space, theta))
+        ctrl_init, ctrl_step = fixed if i_noise is None else make_noisy(space.noise_index(u))
+        human0 = human_position(init.path, jnp.zeros(()))
+        carry0 = (plant.reset(init.robot0, human0), ctrl_init(init))
 
-        def body(carry: Any, k: Array) -> tuple[Any, Array]:
-            state, z, c, n_inf, touched = carry
-            robot, contact = observe(state)
-            robot = robot.astype(dtype)
-            t = k.astype(dtype) * dt
-            xh = human_position(init.path, t).astype(dtype)
-            noise = jax.random.normal(jax.random.fold_in(init.sensor_key, k), (2,), dtype=dtype)
-            y = xh[:2] + std * noise
-            if truth:
-                z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
-                c_new = c
-            else:
-                z0, c0 = kf_init(y)
-                z1, c1 = kf_step(y, z, c)
-                z_new = jnp.where(k == 0, z0, z1)
-                c_new = jnp.where(k == 0, c0, c1)
-            u_k, data = controller(t, jnp.concatenate([robot, z_new]))
-            v_cmd = jnp.clip(robot[2] + u_k[0] * dt, -v_max, v_max)
-            h_next = human_position(init.path, t + dt).astype(dtype)
-            state = plant_step(state, v_cmd, u_k[1], h_next)
-            n_inf = n_inf + (data["status"] == 1).astype(jnp.int32)
-            sig = signals(scenario, robot[None], xh[None])
-            row = jnp.stack([sig[n][0] for n in SIGNAL_NAMES])
-            return (state, z_new, c_new, n_inf, touched | contact), row
+        def body(carry: Any, k: Array) -> tuple[Any, tuple[Array, Array]]:
+            state, ctrl = carry
+            robot, contact = plant.observe(state)
+            robot = robot.astype(init.robot0.dtype)
+            ctrl, v_cmd, omega, h_next, rec = ctrl_step(init, k, robot, contact, ctrl)
+            state = plant.step(state, v_cmd, omega, h_next)
+            return (state, ctrl), (rec.robot, rec.human)
 
-        (_, _, _, n_inf, touched), rows = jax.lax.scan(
+        (_, ctrl), (robots, humans) = jax.lax.scan(
             body, carry0, jnp.arange(n_steps, dtype=jnp.int32))
-        sigs = {n: rows[:, i] for i, n in enumerate(SIGNAL_NAMES)}
-        aux = {"min_distance": jnp.min(sigs["distance"]), "qp_infeasible_steps": n_inf,
-               "contact": touched}
+        metrics = ctrl[-1]
+        sigs = signals(scenario, robots, humans)
+        aux = {"min_distance": metrics.min_distance,
+               "qp_infeasible_steps": metrics.qp_infeasible_steps,
+               "contact": metrics.contact}
         return sigs, aux
 
     return run
@@ -892,6 +921,8 @@ def register(subparsers: Any) -> None:
                    help="gradient: parallel starting points (default: min(16, budget))")
     p.add_argument("--noise-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                    help="sensor noise std range [m] (default: 0.5x..2x the scenario's)")
+    p.add_argument("--noise-levels", type=_positive_int, default=16,
+                   help="noise levels searched over the range (default: %(default)s)")
     p.add_argument("--no-noise-search", action="store_true",
                    help="keep the scenario's sensor noise level")
     p.add_argument("--safety", choices=("collision", "cbf"), default="collision",
@@ -936,7 +967,7 @@ def _main(args: argparse.Namespace) -> int:
     try:
         noise: Any = False if args.no_noise_search else (
             None if args.noise_range is None else tuple(args.noise_range))
-        space = search_space(scenario, noise)
+        space = search_space(scenario, noise, args.noise_levels)
         kinds = CONTROLLERS[::-1] if args.compare else (args.controller,)
         results: dict[str, FalsificationResult] = {}
         summaries: dict[str, Any] = {}

@@ -127,7 +127,8 @@ class ShardedPrograms(NamedTuple):
     ``segment(inits, carry, k0) -> (carry, record | None)`` (``seg_len`` steps from step ``k0``;
     the carry is donated). ``totals(metrics, index (B,), end) -> {name: (D,)}``: per-device
     totals of the trials with ``index < end`` (the others are padding). All batch arguments and
-    results are sharded on their leading axis over ``mesh``.
+    results are sharded on their leading axis over ``mesh``; every program is a
+    :func:`jax.shard_map` of the per-device program, so no device waits for another.
     """
 
     keys: Callable[[Array, Array], Array]
@@ -138,38 +139,33 @@ class ShardedPrograms(NamedTuple):
     seg_len: int
 
 
-def _chunk_totals(n_dev: int) -> Callable[[cl.TrialMetrics, Array, Array], dict[str, Array]]:
-    def totals(m: cl.TrialMetrics, index: Array, end: Array) -> dict[str, Array]:
-        valid = index < end
+def _local_totals(m: cl.TrialMetrics, index: Array, end: Array) -> dict[str, Array]:
+    """Totals (each ``(1,)``) of one device's trials with ``index < end``."""
+    valid = index < end
 
-        def per_dev(x: Array) -> Array:  # (B,) -> (D, B / D): one row per device's shard
-            return x.reshape(n_dev, -1)
+    def count(b: Array) -> Array:
+        return jnp.sum((b & valid).astype(jnp.int32), keepdims=True)
 
-        def count(b: Array) -> Array:
-            return jnp.sum(per_dev(b & valid).astype(jnp.int32), axis=1)
-
-        out = {"trials": count(jnp.ones_like(valid))}
-        for name, x in m._asdict().items():
-            if x.dtype == jnp.bool_:
-                out[f"{name}.count"] = count(x)
-            elif jnp.issubdtype(x.dtype, jnp.integer):
-                out[f"{name}.sum"] = jnp.sum(per_dev(jnp.where(valid, x, 0)), axis=1)
-                out[f"{name}.max"] = jnp.max(per_dev(jnp.where(valid, x, jnp.iinfo(x.dtype).min)),
-                                             axis=1)
-            else:
-                fin = valid & jnp.isfinite(x)
-                out[f"{name}.min"] = jnp.min(per_dev(jnp.where(valid, x, jnp.inf)), axis=1)
-                out[f"{name}.max"] = jnp.max(per_dev(jnp.where(fin, x, -jnp.inf)), axis=1)
-                out[f"{name}.sum"] = jnp.sum(per_dev(jnp.where(fin, x, 0.0)), axis=1)
-                out[f"{name}.finite"] = count(fin)
-        infeasible = m.qp_infeasible_steps > 0
-        out["qp_infeasible_trials"] = count(infeasible)
-        out["collisions_in_infeasible_trials"] = count(m.collision & infeasible)
-        out["qp_infeasible_min_distance"] = jnp.min(
-            per_dev(jnp.where(valid & infeasible, m.min_distance, jnp.inf)), axis=1)
-        return out
-
-    return totals
+    out = {"trials": count(jnp.ones_like(valid))}
+    for name, x in m._asdict().items():
+        if x.dtype == jnp.bool_:
+            out[f"{name}.count"] = count(x)
+        elif jnp.issubdtype(x.dtype, jnp.integer):
+            out[f"{name}.sum"] = jnp.sum(jnp.where(valid, x, 0), keepdims=True)
+            out[f"{name}.max"] = jnp.max(jnp.where(valid, x, jnp.iinfo(x.dtype).min),
+                                         keepdims=True)
+        else:
+            fin = valid & jnp.isfinite(x)
+            out[f"{name}.min"] = jnp.min(jnp.where(valid, x, jnp.inf), keepdims=True)
+            out[f"{name}.max"] = jnp.max(jnp.where(fin, x, -jnp.inf), keepdims=True)
+            out[f"{name}.sum"] = jnp.sum(jnp.where(fin, x, 0.0), keepdims=True)
+            out[f"{name}.finite"] = count(fin)
+    infeasible = m.qp_infeasible_steps > 0
+    out["qp_infeasible_trials"] = count(infeasible)
+    out["collisions_in_infeasible_trials"] = count(m.collision & infeasible)
+    out["qp_infeasible_min_distance"] = jnp.min(
+        jnp.where(valid & infeasible, m.min_distance, jnp.inf), keepdims=True)
+    return out
 
 
 @functools.lru_cache(maxsize=32)
@@ -177,23 +173,36 @@ def sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, 
                      mesh: Mesh) -> ShardedPrograms:
     """The :class:`ShardedPrograms` of ``scenario`` on a fused ``backend`` (cached).
 
-    Built from the per-trial programs of :mod:`cbfkit_mj.hsr.closed_loop` (its vmapped ``start``
-    and ``segment``), re-jitted with explicit batch shardings over ``mesh``.
+    The per-trial programs of :mod:`cbfkit_mj.hsr.closed_loop` (its vmapped ``start`` and
+    ``segment``) wrapped in :func:`jax.shard_map` over ``mesh``: each device runs the vmapped
+    program on its own slice of the batch, as one device would on a batch of that size. This
+    matters for MJX, whose constraint solver loops until every trial of *its* batch has
+    converged: partitioned by XLA alone, that loop's exit test would be an all-reduce over every
+    device at every solver iteration (a sync per physics step, and results that depend on the
+    other devices' trials).
     """
     one_of("backend", backend, FUSED_BACKENDS)
     one_of("kind", kind, CONTROLLER_KINDS)
     start_v, segment_v = cl._fused_programs(scenario, backend, kind, bool(record), int(seg_len))
-    batch, rep = batch_sharding(mesh), replicated(mesh)
+    batch, rep = P(AXIS), P()
 
     def keys(base: Array, index: Array) -> Array:
         return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
 
+    def per_device(f: Callable, in_specs: Any, out_specs: Any = batch) -> Callable:
+        return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                             check_vma=False)
+
+    # explicit shardings: a program compiled ahead of time from shape structs (program_bytes)
+    # is then the very one the calls find
+    sb, sr = NamedSharding(mesh, batch), NamedSharding(mesh, rep)
     return ShardedPrograms(
-        keys=jax.jit(keys, in_shardings=(rep, batch), out_shardings=batch),
-        start=jax.jit(lambda k: start_v(k), in_shardings=batch, out_shardings=batch),
-        segment=jax.jit(lambda i, c, k0: segment_v(i, c, k0), in_shardings=(batch, batch, rep),
-                        out_shardings=batch, donate_argnums=(1,)),
-        totals=jax.jit(_chunk_totals(mesh.size), in_shardings=(batch, batch, rep)),
+        keys=jax.jit(per_device(keys, (rep, batch)), in_shardings=(sr, sb), out_shardings=sb),
+        start=jax.jit(per_device(start_v, batch), in_shardings=sb, out_shardings=sb),
+        segment=jax.jit(per_device(segment_v, (batch, batch, rep)), in_shardings=(sb, sb, sr),
+                        out_shardings=sb, donate_argnums=(1,)),
+        totals=jax.jit(per_device(_local_totals, (batch, batch, rep)),
+                       in_shardings=(sb, sb, sr), out_shardings=sb),
         mesh=mesh,
         seg_len=int(seg_len),
     )
@@ -634,6 +643,7 @@ def run_streaming(
     first = int(first_trial)
     n_steps = scenario.simulation.num_steps
     fused = backend in FUSED_BACKENDS
+    t_start = time.perf_counter()  # wall_s includes sizing the chunk (it may compile)
     if fused:
         mesh = local_mesh() if mesh is None else mesh
         seg = _seg_len(scenario, segment_steps)
@@ -658,7 +668,6 @@ def run_streaming(
     kept_idx = np.zeros(0, np.int64)
     walls: list[float] = []
     want_md = worst_k > 0
-    t_start = time.perf_counter()
     end = first + trials
     for lo in range(first, end, chunk):
         n_real = min(chunk, end - lo)

@@ -3,7 +3,7 @@
 ::
 
     cbfkit-mj sweep [SCENARIO] --grid GRID.toml --trials N --seed S --backend unicycle
-                    [--controller cbf] [--ray ADDRESS | --ray local] --out DIR
+                    [--controller cbf] [--ray ADDRESS | --ray local] [--ray-gpus N] --out DIR
 
 The grid file (TOML or JSON) maps dotted scenario fields to lists of values; the sweep runs the
 Cartesian product of the lists, in the file's order (the last field varies fastest)::
@@ -16,12 +16,16 @@ Cartesian product of the lists, in the file's order (the last field varies faste
 (nested tables, ``[controller] alpha = [...]``, mean the same). Every cell is a validated
 scenario (:func:`cbfkit_mj.hsr.scenario.replace`), so a bad field or value is a one-line error
 before anything runs. Every cell runs the same trials ``0 .. N-1`` of the same seed (common random
-numbers): cell ``c`` gives exactly what ``run_monte_carlo(cell_scenario(c), N, seed)`` gives, and
-differences between cells are the parameters', not the noise's.
+numbers): cell ``c`` gives what ``run_monte_carlo(cell_scenario(c), N, seed)`` gives (bit for bit
+when both run the trials in batches of one size; to float32 rounding otherwise), and differences
+between cells are the parameters', not the noise's.
 
 Cells run locally one after the other (each one sharded over every local JAX device by
 :mod:`cbfkit_mj.scale` on the ``unicycle`` and ``mjx`` backends) or as Ray tasks (``--ray
-ADDRESS`` of a running cluster, or ``--ray local`` to start a private one on 127.0.0.1). Outputs in
+ADDRESS`` of a running cluster, or ``--ray local`` to start a private one whose daemons all
+listen on 127.0.0.1 only; ``--ray-gpus N`` GPUs per task on a GPU cluster). Each cell compiles
+its own closed loop (its scenario is a compile-time constant): a few seconds on a CPU, so cells
+of a few hundred trials are compile-bound. Outputs in
 ``DIR``: ``sweep.csv`` and ``sweep.md`` (one row per cell: the swept values, rates with 95 %
 Wilson intervals, distances, QP infeasibility, wall time), ``sweep.json`` (the same plus the
 grid and provenance) and, per swept field, ``rates_<field>.png``: collision rate and goal rate

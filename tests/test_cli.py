@@ -129,9 +129,10 @@ def test_run_is_one_trial_of_the_same_sequence(tiny: Path, tmp_path: Path):
 def test_rerun_recording_is_written(tiny: Path, tmp_path: Path):
     pytest.importorskip("rerun")
     rrd = tmp_path / "rec" / "mc.rrd"
-    assert main(["montecarlo", str(tiny), "--trials", "4", "--backend", "unicycle",
-                 "--controller", "nominal", "--out", str(tmp_path / "o"), "--rerun", str(rrd),
-                 "--quiet"]) == 0
+    # (6 trials: the program of the summary test, compiled once)
+    assert main(["montecarlo", str(tiny), "--trials", "6", "--seed", "3", "--backend",
+                 "unicycle", "--controller", "nominal", "--out", str(tmp_path / "o"), "--rerun",
+                 str(rrd), "--quiet"]) == 0
     assert rrd.is_file() and rrd.stat().st_size > 1000
 
 

@@ -144,6 +144,17 @@ def test_search_space_and_worst_case_scenario():
     assert "human.speed" not in F.search_space(fixed).names
     with pytest.raises(ValueError, match="noise_range"):
         F.search_space(WIDE, (0.0, 0.1))
+    with pytest.raises(ValueError, match="noise_levels"):
+        F.search_space(WIDE, noise_levels=1)
+    # the noise level is snapped to a grid of float32-representable levels over its range
+    grid = space.noise_grid()
+    assert grid.shape == (16,) and grid[0] == np.float32(0.015) and grid[-1] == np.float32(0.06)
+    np.testing.assert_array_equal(grid.astype(np.float32).astype(np.float64), grid)
+    u = np.full((3, space.dim), 0.5)
+    u[:, -1] = [0.0, 0.49, 1.0]
+    theta = np.asarray(space.to_physical(jnp.asarray(u, jnp.float32)))
+    np.testing.assert_array_equal(theta[:, -1], grid[[0, 7, 15]].astype(np.float32))
+    np.testing.assert_allclose(theta[:, 0], 0.5, atol=1e-7)  # speed: [0.2, 0.8], continuous
     params = {n: float(np.float32(lo + 0.3 * (hi - lo)))
               for n, lo, hi in zip(space.names, space.low, space.high, strict=True)}
     worst = F.worst_case_scenario(WIDE, space, params)
@@ -227,6 +238,20 @@ def test_cbf_with_a_slow_human_is_not_falsified(slow_cbf):
     assert r.robustness == pytest.approx(r.trace_robustness.min())
     md = F.report_markdown(r)
     assert "not falsified" in md and f"lowest robustness found: {r.robustness:.6g} m" in md
+
+
+def test_cbf_worst_case_replays_from_its_scenario_file(slow_cbf, tmp_path):
+    """The CBF's worst case (noise level searched: the traced-noise controller side) replayed by
+    ``cbfkit-mj run``'s path from the written scenario file gives the same robustness."""
+    r = slow_cbf
+    assert "sensor.position_noise" in r.space.names
+    summary = F.write_report(r, tmp_path, rerun=False)
+    assert summary["replay"]["abs_difference"] < 1e-5
+    assert summary["replay"]["collision"] is False
+    sc = load_scenario(tmp_path / "worst_case.toml")
+    assert sc.sensor.position_noise == r.params["sensor.position_noise"]
+    assert sc.sensor.position_noise in r.space.noise_grid()
+    assert r.qp_infeasible_steps >= 0 and summary["recording"] is None
 
 
 def test_comparison_nominal_against_cbf_at_the_same_budget(slow_cbf):

@@ -19,7 +19,12 @@ from cbfkit_mj.certificates.future_focused import (
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import controller as HC
 from cbfkit_mj.hsr.closed_loop import segment_length, simulate, trial_init, trial_keys
-from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, run_monte_carlo, summarize
+from cbfkit_mj.hsr.montecarlo import (
+    METRIC_NAMES,
+    explain_infeasible,
+    run_monte_carlo,
+    summarize,
+)
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
 # A short, dense version of the default scenario: the human crosses the robot's path between
@@ -169,6 +174,79 @@ def test_kalman_filter_recovers_a_constant_velocity():
     assert vel.std(axis=0).max() < 0.06  # the filter smooths the 3 cm noise to a few cm/s
 
 
+def test_scheduled_kalman_matches_the_covariance_filter():
+    dt, s, q, sv = 0.01, 0.03, 0.02, 0.5
+    rng = np.random.default_rng(4)
+    ys = np.cumsum(rng.normal(size=(400, 2)) * 0.01, axis=0)
+    with jax.enable_x64(True):
+        est = HC.constant_velocity_kalman(dt, s, q, sv)
+        sched = HC.kalman_schedule(dt, s, q, sv, 300)  # beyond 300 updates: the last gain
+        step = jax.jit(est.step)
+        update = jax.jit(lambda k, y, z: HC.scheduled_kalman_update(sched, k, y, z))
+        z, c = est.init(jnp.asarray(ys[0]))
+        z2 = z
+        for k in range(1, ys.shape[0]):
+            z, c = step(0.0, jnp.asarray(ys[k]), z, None, c)
+            z2 = update(jnp.asarray(k), jnp.asarray(ys[k]), z2)
+            np.testing.assert_allclose(z2, z, atol=1e-9)
+    # the gains converge to the steady-state Kalman gain of one axis (discrete Riccati equation)
+    from scipy.linalg import solve_discrete_are
+
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    P = solve_discrete_are(F.T, np.array([[1.0], [0.0]]), Q, np.array([[s**2]]))
+    steady = P[:, 0] / (P[0, 0] + s**2)
+    np.testing.assert_allclose(HC.kalman_schedule(dt, s, q, sv, 3000).gains[-1], steady,
+                               rtol=1e-6)
+
+
+def test_speed_command_integrates_the_acceleration_within_a_band():
+    dt, v_max = 0.01, 0.222
+    # the target integrates a from the last target, not from the measured speed
+    assert float(HC.speed_command(0.10, 0.095, 0.5, dt, v_max)) == pytest.approx(0.105)
+    # held within the band of the measured speed (a blocked base does not wind up) ...
+    band = C.SPEED_COMMAND_BAND
+    assert float(HC.speed_command(0.20, 0.0, 0.5, dt, v_max)) == pytest.approx(band)
+    assert float(HC.speed_command(-0.2, 0.0, -0.5, dt, v_max)) == pytest.approx(-band)
+    # ... and within the top speed
+    assert float(HC.speed_command(0.221, 0.221, 0.5, dt, v_max)) == pytest.approx(v_max)
+    assert float(HC.speed_command(-0.221, -0.221, -0.5, dt, v_max)) == pytest.approx(-v_max)
+
+
+def test_mujoco_base_realises_the_commanded_acceleration():
+    """Through speed_command the wheeled base follows the dynamic unicycle's a: the speed lags
+    a t by about the servo's time constant (~12 ms), where the target v + a dt (anchored at the
+    measured speed) gives only a fraction of a."""
+    from cbfkit_mj.hsr import physics as P
+
+    model = P.build_model()
+    b = P.make_backend("mujoco", model, nthread=1)
+    dt = b.dt
+    accel = np.array([0.4, -0.5])  # from rest forward; braking from 0.2 m/s
+    robot0 = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.2, 0.0]])
+    far = np.full((2, 2), 5.0)
+    speeds = {}
+    for name in ("integrated", "anchored"):
+        s = b.reset(robot0, far)
+        v_ref = robot0[:, 2].copy()
+        vs = []
+        for _ in range(30):
+            v = b.observe(s)[0][:, 2]
+            v_ref = (np.asarray(HC.speed_command(v_ref, v, accel, dt, 0.222), float)
+                     if name == "integrated" else v + accel * dt)
+            s = b.step(s, np.asarray(P.unicycle_to_wheels(v_ref, np.zeros(2)), float), far)
+            vs.append(b.observe(s)[0][:, 2])
+        speeds[name] = np.array(vs)
+    t = dt * np.arange(1, 31)
+    ideal = robot0[:, 2] + accel * t[:, None]
+    late = t >= 0.1
+    lag = (ideal - speeds["integrated"])[late] / accel  # [s]
+    assert np.all((lag > 0.0) & (lag < 0.03))
+    # the anchored target realises well under the commanded acceleration
+    realised = (speeds["anchored"][-1] - speeds["anchored"][9]) / (t[-1] - t[9])
+    assert np.all(np.abs(realised) < 0.8 * np.abs(accel))
+
+
 # --- the controller ----------------------------------------------------------------------------
 
 
@@ -253,7 +331,15 @@ def test_unicycle_cbf_is_safe_where_the_nominal_collides():
     assert np.all(np.abs(rec.u) <= HC.control_limits(SHORT) + 1e-6)
     # metrics are the reductions of the records
     np.testing.assert_allclose(cbf.metrics.min_distance, rec.distance.min(axis=1), rtol=1e-6)
-    assert np.array_equal(cbf.metrics.qp_infeasible_steps, (rec.status == 1).sum(axis=1))
+    infeasible = rec.status == 1
+    m = cbf.metrics
+    assert np.array_equal(m.qp_infeasible_steps, infeasible.sum(axis=1))
+    assert np.array_equal(m.qp_infeasible_ff_steps, (infeasible & (rec.h[..., 0] < 0)).sum(1))
+    for part in (m.qp_infeasible_wall_steps, m.qp_infeasible_speed_steps):
+        assert np.all(part <= m.qp_infeasible_steps)
+    first = np.where(infeasible.any(axis=1), np.argmax(infeasible, axis=1) * SHORT.simulation.dt,
+                     np.inf)
+    np.testing.assert_allclose(m.qp_infeasible_first_t, first, rtol=1e-6)
     # the controller sees the estimate, not the truth, and the estimate is close to it
     err = np.linalg.norm(rec.human_est[:, 50:, :2] - rec.human[:, 50:], axis=-1)
     assert 0.0 < err.mean() < 0.03
@@ -267,8 +353,7 @@ def test_same_keys_same_trials_in_any_batch():
     for name in METRIC_NAMES:
         np.testing.assert_array_equal(getattr(a.metrics, name), getattr(b.metrics, name))
     full = simulate(SHORT, keys, "unicycle", "nominal")
-    half = simulate(SHORT, keys[4:], "unicycle", "nominal", record=False)
-    assert half.record is None
+    half = simulate(SHORT, keys[4:], "unicycle", "nominal")  # (the Monte Carlo test's chunks)
     np.testing.assert_allclose(half.metrics.min_distance, full.metrics.min_distance[4:],
                                atol=1e-5)
     np.testing.assert_array_equal(half.metrics.collision, full.metrics.collision[4:])
@@ -279,8 +364,12 @@ def test_segments_do_not_change_the_result():
     assert n % segment_length(n) == 0 and segment_length(n) < n
     keys = trial_keys(0, 8)
     a = simulate(SHORT, keys, "unicycle", "nominal")
-    b = simulate(SHORT, keys, "unicycle", "nominal", segment_steps=n)
-    np.testing.assert_allclose(a.record.robot, b.record.robot, atol=1e-6)
+    b = simulate(SHORT, keys, "unicycle", "nominal", segment_steps=n, record=False)
+    assert b.record is None  # metrics only: reduced in the carry
+    for name in METRIC_NAMES:
+        np.testing.assert_allclose(getattr(b.metrics, name), getattr(a.metrics, name),
+                                   atol=1e-6)
+    np.testing.assert_allclose(b.metrics.min_distance, a.record.distance.min(axis=1), atol=1e-6)
     with pytest.raises(ValueError, match="segment_steps"):
         simulate(SHORT, keys, "unicycle", "nominal", segment_steps=7)
 
@@ -300,11 +389,29 @@ def test_monte_carlo_reduces_chunks_and_keeps_the_worst():
     np.testing.assert_array_equal(small.collision, res.collision)
     s = summarize(res)
     assert s["trials"] == 12 and s["collisions"] == int(res.collision.sum())
+    assert s["qp_infeasible_steps"] == 0 and "nominal" in s["qp_infeasible_explanation"]
     assert s["collision_rate"] == pytest.approx(res.collision.mean())
     off = run_monte_carlo(SHORT, 4, seed=0, backend="unicycle", controller="nominal",
                           first_trial=5, chunk_size=4)
     np.testing.assert_allclose(off.min_distance, res.min_distance[5:9], atol=1e-5)
     assert off.trajectories.trial_index.tolist()[:2] == [5, 6]
+
+
+def test_infeasible_steps_are_explained_in_the_summary():
+    s = Scenario()
+    base = {"controller": "cbf", "trials": 10, "steps_per_trial": 100,
+            "qp_infeasible_steps": 0, "qp_infeasible_trials": 0}
+    assert "feasible at every one of the 1000" in explain_infeasible(base, s)
+    assert "nominal" in explain_infeasible(base | {"controller": "nominal"}, s)
+    some = base | {"qp_infeasible_steps": 12, "qp_infeasible_trials": 2,
+                   "qp_infeasible_ff_steps": 11, "qp_infeasible_wall_steps": 9,
+                   "qp_infeasible_speed_steps": 3, "collisions_in_infeasible_trials": 0,
+                   "qp_infeasible_min_distance": 0.55, "qp_infeasible_first_t_min": 4.5}
+    text = explain_infeasible(some, s)
+    for piece in ("12 of 1000 control steps (2 of 10 trials)", "at 11 of these steps h_ff < 0",
+                  "corridor condition (h_r1..h_r4) at 9 steps", "the speed limit at 3",
+                  "0 of these 2 trials collided", "0.550 m", "t = 4.50 s"):
+        assert piece in text, piece
 
 
 def test_mujoco_backend_tracks_the_unicycle_model_and_is_safe():
@@ -335,6 +442,9 @@ def test_mjx_backend_agrees_with_mujoco():
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SLOW") != "1",
+                    reason="the 1024-trial must-show (~1 min per controller on 2 cores): set "
+                           "CBFKIT_MJ_SLOW=1, or run benchmarks/bench_hsr.py --montecarlo")
 def test_default_scenario_1024_trials_zero_collisions():
     """The must-show claim (about a minute per controller on 2 CPU cores with MuJoCo C)."""
     s = Scenario()

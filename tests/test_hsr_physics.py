@@ -138,6 +138,16 @@ def test_model_loads_and_has_only_cheap_explicit_contacts(model):
     assert d._impl.contact.dist.shape == (9,)
 
 
+def test_default_physics_is_the_scenarios(model):
+    # the tests of this file run the physics the default scenario runs: one 10 ms step per
+    # control step
+    from cbfkit_mj.hsr.scenario import Scenario
+
+    s = Scenario()
+    assert model.timestep == pytest.approx(s.simulation.dt / s.physics.n_substeps)
+    assert model.control_dt == pytest.approx(s.simulation.dt)
+
+
 def test_build_model_edits_the_scene_per_scenario():
     hm = P.build_model(corridor=(-2.0, 8.0, -0.75, 1.25), human_radius=0.4, timestep=0.002,
                        n_substeps=5)
@@ -365,6 +375,34 @@ def test_mujoco_state_is_a_value(model):
     sl = state_slices(model.mj_model)
     for field in ("qpos", "qvel", "ctrl", "mocap_pos"):
         np.testing.assert_array_equal(batch.bind(field).reshape(2, -1), s1.rows[:, sl[field]])
+
+
+def test_stepper_steps_in_place_as_the_backend(model, tmp_path, monkeypatch):
+    from cbfkit_mj.hsr.physics_mujoco import MujocoStepper, PhysicsError
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its warnings to ./MUJOCO_LOG.TXT
+
+    b = P.make_backend("mujoco", model, nthread=1)
+    robot0 = np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0], [2.0, 0.2, 0.0, 0.0]])
+    human = np.array([[3.0, 3.0], [4.0, 0.0], [2.0 + C.BASE_OFFSET + TOUCH - 0.02, 0.2]])
+    w = np.array([[4.0, 5.0], [-2.0, 2.0], [0.0, 0.0]])
+    s = b.reset(robot0, human)
+    stepper = MujocoStepper(model, 3, nthread=1)
+    stepper.load(s)
+    for _ in range(5):
+        s = b.step(s, w, human)
+        stepper.step(w.astype(np.float32), human)  # any float dtype goes into the rows
+        robot, contact = stepper.observe()
+        np.testing.assert_array_equal(robot, b.observe(s)[0])
+        np.testing.assert_array_equal(contact, s.contact)
+    np.testing.assert_array_equal(stepper.state().rows, s.rows)
+    assert contact.tolist() == [False, False, True]
+    # a diverging state is an error naming the simulation
+    bad = stepper.state()
+    bad.rows[1, state_slices(model.mj_model)["qvel"]] = 1e12
+    stepper.load(bad)
+    with pytest.raises(PhysicsError, match=r"1 of 3 simulations \(first: \[1\]\)"):
+        stepper.step(w, human)
 
 
 def test_mjx_single_env_traces_under_vmap_and_scan(model):

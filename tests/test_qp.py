@@ -282,16 +282,87 @@ def test_exact_box_only_and_one_sided():
 
 def test_exact_fallback_closed_form():
     """Two contradictory half-planes u1 <= -1, u1 >= 1: t* = 1 on the line u1 = 0; the cost
-    (u2 - 0.3)^2 + ... picks u2 = 0.3 on it; the box then cuts u2 to 0.2."""
+    (u2 - 0.3)^2 + ... picks u2 = 0.3 on it; a box cuts u2 to 0.2. A third row u2 <= -1
+    (violation u2 + 1 <= t* = 1 on the face) leaves the face {u1 = 0, u2 <= 0}, whose cheapest
+    point (0, 0) is a vertex of two difference rows. (One batch: the two-row cases get a zero
+    third row 0 u <= 1 and an infinite box.)"""
     P, q = jnp.eye(2), jnp.array([-5.0, -0.3])
-    G, h = jnp.array([[1.0, 0.0], [-1.0, 0.0]]), jnp.array([-1.0, -1.0])
-    u, status = solve_qp(P, q, G, h)
-    np.testing.assert_allclose(u, [0.0, 0.3], atol=1e-6)
-    assert status.status == INFEASIBLE
+    G = jnp.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])
+    G3 = G.at[2, 1].set(1.0)
+    h, h3 = jnp.array([-1.0, -1.0, 1.0]), jnp.array([-1.0, -1.0, -1.0])
+    inf = jnp.full(2, jnp.inf)
+    cases = [(G, h, -inf, inf), (G, h, jnp.array([-2.0, -2.0]), jnp.array([2.0, 0.2])),
+             (G3, h3, -inf, inf)]
+    stack = lambda xs: jnp.stack(xs)
+    u, status = jax.jit(jax.vmap(solve_qp, in_axes=(None, None, 0, 0, 0, 0)))(
+        P, q, *map(stack, zip(*cases, strict=True)))
+    np.testing.assert_allclose(u, [[0.0, 0.3], [0.0, 0.2], [0.0, 0.0]], atol=1e-6)
+    assert np.all(status.status == INFEASIBLE)
     np.testing.assert_allclose(status.residual, 1.0, rtol=1e-6)
-    u, _ = solve_qp(P, q, G, h, lb=jnp.array([-2.0, -2.0]), ub=jnp.array([2.0, 0.2]))
-    np.testing.assert_allclose(u, [0.0, 0.2], atol=1e-6)
-    np.testing.assert_allclose(least_violation(P, q, G, h), [0.0, 0.3], atol=1e-6)
+    np.testing.assert_allclose(jax.jit(least_violation)(P, q, G, h), [0.0, 0.3], atol=1e-6)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_exact_rounding_scale_regressions(dtype):
+    """Two degenerate cases found by random testing. (a) m = 1, two rows through the origin and
+    u0 = 0.7: u = 0 exactly (the vertex b / a, not u0 minus a step). (b) u0 = (100, 0) far away:
+    the vertex of u1 - u2 <= 1, u1 + u2 <= 1 + 1e-4 is cheaper but violates u1 <= 1 by 5e-5,
+    far above the rounding of a vertex (which must not be measured against |u0|); the answer is
+    (1, 0)."""
+    with jax.enable_x64(dtype == "float64"):
+        dt = jnp.dtype(dtype)
+        fn = jax.jit(solve_qp)
+        u, status = fn(jnp.ones((1, 1), dt), jnp.array([-0.7], dt),
+                       jnp.array([[0.25], [1.1875]], dt), jnp.zeros(2, dt),
+                       jnp.array([-0.5], dt), jnp.array([0.6], dt))
+        assert float(u[0]) == 0.0 and status.status == SOLVED
+        if dtype == "float64":  # (b) is a float32 case: in float64 the margin is 1e8 eps
+            return
+        P, q = jnp.eye(2, dtype=dt), jnp.array([-100.0, 0.0], dt)
+        G = jnp.array([[1.0, 0.0], [1.0, -1.0], [1.0, 1.0]], dt)
+        h = jnp.array([1.0, 1.0, 1.0 + 1e-4], dt)
+        u, status = fn(P, q, G, h, -10 * jnp.ones(2, dt), 10 * jnp.ones(2, dt))
+        np.testing.assert_allclose(u, [1.0, 0.0], atol=1e-6)
+        assert status.status == SOLVED and float(status.residual) <= 1e-6
+
+
+def test_exact_under_transformations():
+    """The vmap rule (batch axis moved last) agrees with one-by-one solves, also nested, in a
+    cond branch under vmap, and with P and the box shared (unbatched, as in a controller); jvp
+    and grad go through the plain implementation: with one active row a'u <= b and P = I,
+    du/dq = -(I - a a' / |a|^2)."""
+    rng = np.random.default_rng(3)
+    probs = [random_qp(rng, 2, ("generic", "infeasible", "parallel")[i % 3], k=2)
+             for i in range(8)]
+    sub = [jnp.asarray(np.stack([p[a] for p in probs]), jnp.float32) for a in range(6)]
+    one = jax.jit(solve_qp)
+    u_one = np.stack([np.asarray(one(*(a[i] for a in sub))[0]) for i in range(8)])
+    u_vmap, st_vmap = jax.jit(jax.vmap(solve_qp))(*sub)
+    np.testing.assert_allclose(u_vmap, u_one, atol=1e-6)
+    assert 0 < int(np.sum(st_vmap.status == INFEASIBLE)) < 8
+    # nested vmap of a cond branch, with P and the box shared (closed over, unbatched)
+    P0, lb0, ub0 = sub[0][0], sub[4][0], sub[5][0]
+
+    def branch(q, G, h):
+        return jax.lax.cond(q[0] > 0, lambda: jnp.zeros(2),
+                            lambda: solve_qp(P0, q, G, h, lb0, ub0)[0])
+
+    pairs = [a.reshape(2, 4, *a.shape[1:]) for a in sub[1:4]]
+    u_nested = np.asarray(jax.jit(jax.vmap(jax.vmap(branch)))(*pairs)).reshape(8, 2)
+    u_shared = np.stack([np.asarray(one(P0, sub[1][i], sub[2][i], sub[3][i], lb0, ub0)[0])
+                         for i in range(8)])
+    np.testing.assert_allclose(u_nested, np.where(np.asarray(sub[1][:, :1]) > 0, 0.0, u_shared),
+                               atol=1e-6)
+
+    a = jnp.array([1.0, 2.0])
+    P, G, h = jnp.eye(2), a[None], jnp.array([0.5])
+    lb, ub = -5 * jnp.ones(2), 5 * jnp.ones(2)
+    jac_ref = -(np.eye(2) - np.outer(a, a) / 5.0)
+    qs = jnp.array([[-1.0, -1.0], [-2.0, 0.5], [-0.5, -3.0]])  # a'(-q) > 0.5: the row is active
+    u_of_q = lambda q: solve_qp(P, q, G, h, lb, ub)[0]
+    for jac in (jax.jacfwd(u_of_q), jax.jacrev(u_of_q)):
+        np.testing.assert_allclose(jax.jit(jax.vmap(jac))(qs), np.stack([jac_ref] * 3),
+                                   atol=1e-5)
 
 
 # --------------------------------------------------------------------------- hypothesis
@@ -397,11 +468,13 @@ def test_qpax_more_than_three_inputs():
     P, q = L @ L.T + np.eye(m), rng.normal(size=m)
     G, h = rng.normal(size=(3, m)), rng.uniform(0.1, 1.0, size=3)
     lb, ub = -np.ones(m), np.ones(m)
-    u, status = jax.jit(functools.partial(solve_qp, backend="qpax"))(P, q, G, h, lb, ub)
+    qpax_solve = jax.jit(functools.partial(solve_qp, backend="qpax"))
+    u, status = qpax_solve(P, q, G, h, lb, ub)
     np.testing.assert_allclose(u, quadprog_solve(P, q, G, h, lb, ub), atol=1e-4)
     assert status.status == SOLVED
-    G2 = np.concatenate([G[:1], -G[:1]])  # g u <= -1 and -g u <= -1: t* = 1
-    u, status = solve_qp(P, q, G2, -np.ones(2), lb, ub, backend="qpax")
+    # g u <= -1 and -g u <= -1 (t* = 1) and a zero row 0 u <= 1, so that the shapes stay
+    G2 = np.concatenate([G[:1], -G[:1], np.zeros((1, m))])
+    u, status = qpax_solve(P, q, G2, np.array([-1.0, -1.0, 1.0]), lb, ub)
     assert status.status == INFEASIBLE and np.all(np.isfinite(u))
     assert np.all(np.abs(u) <= 1) and abs(float(status.residual) - 1.0) <= 1e-2
     with pytest.raises(ValueError, match="m <= 3"):

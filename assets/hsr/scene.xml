@@ -11,7 +11,7 @@
 -->
 <mujoco model="hsr_scene">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" integrator="Euler" solver="Newton" cone="pyramidal" jacobian="dense"
+  <option timestep="0.01" integrator="Euler" solver="Newton" cone="pyramidal" jacobian="dense"
           iterations="8" ls_iterations="8" tolerance="1e-8">
     <!-- one small kinematic tree: constraint islands only cost time -->
     <flag island="disable"/>

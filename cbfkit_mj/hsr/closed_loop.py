@@ -2,26 +2,29 @@
 
 One interface, three plants (``BACKENDS``):
 
-- ``"unicycle"``: the paper's dynamic unicycle in pure JAX (Euler; the speed command
-  ``v_cmd = clip(v + a dt, +-v_max)`` is reached within the step). No contact physics: a collision
-  is the centre-distance test.
+- ``"unicycle"``: the paper's dynamic unicycle in pure JAX (Euler; the speed target ``v_cmd``
+  below is reached within the step). No contact physics: a collision is the centre-distance
+  test.
 - ``"mjx"``: the MJX model of the base (wheels, casters, walls, a mocap human), the controller
   fused with the physics in one ``jit(vmap(lax.scan(...)))``: the GPU path.
-- ``"mujoco"``: MuJoCo C stepping the batch on its threads (``physics.make_backend("mujoco")``),
-  with the jitted, vmapped controller called on the whole batch between control steps: the fast
-  path on a CPU.
+- ``"mujoco"``: MuJoCo C stepping the batch on its threads (in place, on
+  :class:`~cbfkit_mj.hsr.physics_mujoco.MujocoStepper`), with the jitted, vmapped controller
+  called on the whole batch between control steps: the fast path on a CPU.
 
-For the physics backends the QP's ``[a, omega]`` becomes wheel-speed targets through
-``v_cmd = clip(v + a dt, +-v_max)`` and ``physics.unicycle_to_wheels(v_cmd, omega)``.
+The QP's ``[a, omega]`` becomes a speed target ``v_cmd = speed_command(v_ref, v, a, dt, v_max)``
+(the last target plus ``a dt``, held within a band of the measured speed ``v`` and within
+``+-v_max``; see :func:`~cbfkit_mj.hsr.controller.speed_command`) and, for the physics
+backends, wheel-speed targets ``physics.unicycle_to_wheels(v_cmd, omega)``.
 
 Per control step ``k`` (``t = k dt``), for every trial::
 
     robot, contact = observe(plant)              # ground-truth robot state (odometry)
     xh = human_position(path, t)                 # the human's true position
     y = xh + noise(key_k)                        # the sensor (only this reaches the controller)
-    z, c = kalman(y, z, c)                       # estimated [xh, yh, vxh, vyh]
+    z = kalman(k, y, z)                          # estimated [xh, yh, vxh, vyh] (fixed gains)
     u, data = controller(t, [robot, z])          # CBF-QP (or the nominal alone)
-    plant = step(plant, wheels(v + a dt, omega), human_position(path, t + dt))
+    v_ref = speed_command(v_ref, v, a, dt)       # the speed target
+    plant = step(plant, wheels(v_ref, omega), human_position(path, t + dt))
 
 Metrics are reduced on the fly in the scan carry (:class:`TrialMetrics`), so a run that keeps no
 trajectories (``record=False``) needs memory independent of its length. Row ``k`` of a recorded
@@ -502,7 +505,8 @@ def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: s
 
     Returns a :class:`Rollout` of NumPy arrays. Compiled programs are cached per scenario,
     backend, kind, ``record`` and batch size: a second call with the same ones does not compile
-    again.
+    again; so are the MuJoCo batches (per scenario, ``nthread`` and batch size), which makes
+    concurrent calls from several Python threads with the same ones unsafe.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

@@ -172,9 +172,9 @@ def plot_controls(result: MonteCarloResult, path: Path, k: int | None = None) ->
         axes[j].plot(tr.t, tr.u[k, :, j], color="C0", lw=0.9, label="applied")
         axes[j].set_ylabel(names[j])
     infeasible = tr.status[k] == 1
-    if infeasible.any():
-        for ax in axes[:2]:
-            ax.plot(tr.t[infeasible], np.zeros(int(infeasible.sum())), "x", color="red", ms=4,
+    if infeasible.any():  # marked at the input applied there (the QP's fallback)
+        for j, ax in enumerate(axes[:2]):
+            ax.plot(tr.t[infeasible], tr.u[k, infeasible, j], "x", color="red", ms=4,
                     label="QP infeasible")
     axes[0].legend(fontsize=7, loc="upper right")
     for j, name in enumerate(tr.h_names):

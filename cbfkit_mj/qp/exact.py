@@ -10,11 +10,12 @@ set ``S`` of active rows, ``|S| <= m``; ``u*`` is then the point of least cost o
 coordinate are skipped) is solved in closed form:
 
 - ``|S| = 0``: ``u0 = -P^{-1} q``;
-- ``|S| = 1``: ``u = u0 - P^{-1}a (a'u0 - b) / (a'P^{-1}a)`` plus one step of iterative
-  refinement; multiplier ``nu = (a'u0 - b) / (a'P^{-1}a)``;
+- ``|S| = 1 < m``: ``u = u0 - P^{-1}a nu``, ``nu = (a'u0 - b) / (a'P^{-1}a)``, plus one step
+  of iterative refinement of the KKT system (residuals at the small ``u``, not at ``u0``);
 - ``|S| = 2, m = 3``: the line ``A_S u = b_S`` has direction ``d = a1 x a2``; ``u`` is its point
   of least cost, multipliers by the dual basis ``(a2 x d, d x a1) / |d|^2``;
-- ``|S| = m``: the vertex ``u = A_S^{-1} b_S`` (adjugate), ``nu = -A_S^{-T}(P u + q)``.
+- ``|S| = m``: the vertex ``u = A_S^{-1} b_S`` (adjugate; ``b / a`` for ``m = 1``),
+  ``nu = -A_S^{-T}(P u + q)``.
 
 A set whose system is singular (duplicate, parallel or zero rows, an infinite bound) is marked
 invalid by a guard relative to the rows' scale (``|det| <= 4 eps`` times the product of the row
@@ -23,9 +24,11 @@ norms), never divided by zero. Each candidate is checked for primal feasibility
 ``sum_j |u0_j|`` for candidates on flats of fewer than ``m`` rows (they are computed from
 ``u0``, so its size enters their rounding; vertices are not), ``eps`` of the dtype; and for
 dual feasibility ``nu_j |a_j| >= -64 eps (|P||u| + |q|)``. The QP is feasible iff some
-candidate is primal feasible; the answer is then the cheapest candidate passing both checks (all
-such are the same point up to rounding), or, should rounding reject every one, the cheapest
-primal-feasible one.
+candidate is primal feasible. The candidates passing both checks are the optimum up to rounding,
+unless one violates a row by less than the tolerance yet more than rounding (a flat or vertex
+next to the optimum, cheaper than it): the answer is the cheapest of the least violating ones
+(violation in distance units, ``(a_r'u - b_r) / max_j |a_rj|``), or, should rounding reject
+every one, the cheapest primal-feasible candidate.
 
 **The fallback** of an infeasible QP is the box-feasible point minimising
 ``f(u) = max_i (g_i'u - h_i)``, ties broken by the cost. ``f`` attains its least value
@@ -214,7 +217,13 @@ def _points(pr: _Problem, idx: np.ndarray, eps: float):
     norms = [pr.norm[idx[:, p]] for p in range(s)]
     ok = _all([jnp.isfinite(x) for x in b_raw])
     bs = [jnp.where(jnp.isfinite(x), x, 0.0) for x in b_raw]
-    if s == 1:
+    if s == m == 1:  # a vertex u = b / a: exact to one rounding (b = 0 gives u = 0)
+        a, b = rows[0][0], bs[0]
+        ok = ok & (jnp.abs(a) > 0)
+        a = jnp.where(ok, a, 1.0)
+        u = (b / a,)
+        nus = (-(pr.P[0][0] * u[0] + pr.q[0]) / a,)
+    elif s == 1:
         a, b = rows[0], bs[0]
         w = _matvec(pr.Pinv, a)
         S = _dot(a, w)
@@ -222,11 +231,14 @@ def _points(pr: _Problem, idx: np.ndarray, eps: float):
         S = jnp.where(ok, S, 1.0)
         nu = (_dot(a, pr.u0) - b) / S
         u = tuple(pr.u0[j] - w[j] * nu for j in range(m))
-        # one step of iterative refinement: the residual a'u - b is computed from the small u,
-        # not from u0 (which may be large), so the active row holds to rounding of |a||u| + |b|
-        r = (_dot(a, u) - b) / S
-        u = tuple(u[j] - w[j] * r for j in range(m))
-        nus = (nu + r,)
+        # one step of iterative refinement of the KKT system [P a; a' 0] (u, nu) = (-q, b):
+        # u0 - w nu cancels where u0 is large, leaving an error of eps |u0| along the row; the
+        # residuals, computed at the small u, bring it down to the conditioning of the problem
+        rs = tuple(x + y + aj * nu for x, y, aj in zip(_matvec(pr.P, u), pr.q, a, strict=True))
+        y = _matvec(pr.Pinv, rs)
+        dnu = (_dot(a, u) - b - _dot(a, y)) / S
+        u = tuple(u[j] - y[j] - w[j] * dnu for j in range(m))
+        nus = (nu + dnu,)
     elif s == m == 2:
         (a1x, a1y), (a2x, a2y) = rows
         b1, b2 = bs
@@ -289,58 +301,90 @@ def _solve_t(P, q, G, h, lb, ub):
     pr = _problem(P, q, G, h, lb, ub, lay)
     n_cand = lay.n_candidates
 
-    # candidates: u0, the QP active sets, then the fallback flats
+    # candidates: u0 and the QP active sets (block "qp"), then the fallback flats (block "lp");
     # (u, from_u0): candidates on flats of fewer than m rows are computed from u0, so the size
     # of u0 enters their rounding; vertices are not (a large u0 must not loosen their checks)
-    us = [(tuple(x[None] for x in pr.u0), True)]
-    valid, dual = [jnp.ones((1, *bs), bool)], [jnp.ones((1, *bs), bool)]
-    for idx in lay.qp_sets:
-        u, nus, ok, norms = _points(pr, idx, eps)
-        us.append((u, idx.shape[1] < m))
-        valid.append(ok)
-        dual.append(_dual_ok(pr, u, nus, norms, eps))
-    for idx in lay.lp_sets:
-        u, _, ok, _ = _points(pr, idx, eps)
-        us.append((u, idx.shape[1] < m))
-        valid.append(ok)
-    dual.append(jnp.zeros((n_cand - lay.n_qp, *bs), bool))
-    U = tuple(jnp.concatenate([c[j] for c, _ in us], axis=0) for j in range(m))
-    valid = jnp.concatenate(valid, axis=0)
-    dual_ok = jnp.concatenate(dual, axis=0)
-    is_qp = jnp.asarray(np.arange(n_cand) < lay.n_qp).reshape((n_cand,) + (1,) * len(bs))
-
-    # rows at every candidate: violation, checked against the rounding scale
-    # 32 eps (max_j |a_rj| s + |b_r|), s = sum_j |u_j| (+ sum_j |u0_j| where computed from u0),
-    # an upper bound of 32 eps (|a_r|'|u| + |b_r|) that costs one multiply-add per row
+    # the sets of one size are solved together (fewer, larger loops), then split by block
+    qp = [(tuple(x[None] for x in pr.u0), True, jnp.ones((1, *bs), bool), None)]
+    lp = []
+    for s in range(1, m + 1):
+        n_qp, n_lp = len(lay.qp_sets[s - 1]), len(lay.lp_sets[s - 1])
+        if n_qp + n_lp == 0:
+            continue
+        u, nus, ok, norms = _points(pr, np.concatenate([lay.qp_sets[s - 1],
+                                                        lay.lp_sets[s - 1]]), eps)
+        if n_qp:
+            head = lambda xs: tuple(x[:n_qp] for x in xs)  # noqa: B023
+            qp.append((head(u), s < m, ok[:n_qp],
+                       _dual_ok(pr, head(u), head(nus), head(norms), eps)))
+        if n_lp:
+            lp.append((tuple(x[n_qp:] for x in u), s < m, ok[n_qp:], None))
     u0_abs = _sum([jnp.abs(x) for x in pr.u0])
-    u_abs = jnp.concatenate([_sum([jnp.abs(x) for x in c]) + (u0_abs if from_u0 else 0.0)
-                             for c, from_u0 in us], axis=0)
-    tol = TOL_PRIMAL * eps
-    g_ok = box_ok = valid
-    f = None
-    for r in range(k):
-        v = _dot([col[r] for col in pr.a], U) - pr.b[r]
-        a_max = functools.reduce(jnp.maximum, [jnp.abs(col[r]) for col in pr.a])
-        g_ok = g_ok & (v <= (tol * a_max) * u_abs + tol * jnp.abs(pr.b[r]))
-        f = v if f is None else jnp.maximum(f, v)
-    for r, (c, sgn) in enumerate(zip(lay.box_coord, lay.box_sign, strict=True)):
-        b = pr.b[k + r]  # may be +inf
-        box_ok = box_ok & (sgn * U[c] - b <= tol * u_abs + tol * jnp.abs(b))
-    if k:
-        a_max = jnp.max(jnp.stack([jnp.abs(col[:k]) for col in pr.a]), axis=(0, 1))
-        f_scale = a_max * u_abs + jnp.max(jnp.abs(pr.b[:k]), axis=0)
-    du = tuple(x - y for x, y in zip(U, pr.u0, strict=True))
-    cost = 0.5 * _dot(du, _matvec(pr.P, du))
-    inf = jnp.asarray(jnp.inf, dtype)
 
-    primal = box_ok & g_ok & is_qp
+    def block(cands, is_qp: bool):
+        """Rows at every candidate of a block: ``U``, ``valid``, ``box_ok``, ``f = max_i (g_i'u
+        - h_i)`` and ``f_scale``; for the QP block also ``g_ok``, ``viol`` and ``dual_ok``.
+
+        Each row is checked against the rounding scale 32 eps (max_j |a_rj| s + |b_r|),
+        s = sum_j |u_j| (+ sum_j |u0_j| where computed from u0): an upper bound of
+        32 eps (|a_r|'|u| + |b_r|) that costs one multiply-add per row. ``viol`` is the largest
+        violation in distance units, v_r / max_j |a_rj| (0 if none)."""
+        U = tuple(jnp.concatenate([c[0][j] for c in cands], axis=0) for j in range(m))
+        valid = jnp.concatenate([c[2] for c in cands], axis=0)
+        u_abs = jnp.concatenate([_sum([jnp.abs(x) for x in c[0]]) + (u0_abs if c[1] else 0.0)
+                                 for c in cands], axis=0)
+        out = {"U": U, "valid": valid}
+        g_ok, box_ok, f, viol = valid, valid, None, jnp.zeros((), dtype)
+        for r in range(k):
+            v = _dot([col[r] for col in pr.a], U) - pr.b[r]
+            f = v if f is None else jnp.maximum(f, v)
+            if is_qp:
+                a_max = functools.reduce(jnp.maximum, [jnp.abs(col[r]) for col in pr.a])
+                g_ok = g_ok & (v <= (tol * a_max) * u_abs + tol * jnp.abs(pr.b[r]))
+                viol = jnp.maximum(viol, v * jnp.where(a_max > 0, 1.0 / a_max, 0.0))
+        for r, (c, sgn) in enumerate(zip(lay.box_coord, lay.box_sign, strict=True)):
+            b = pr.b[k + r]  # may be +inf
+            v = sgn * U[c] - b
+            box_ok = box_ok & (v <= tol * u_abs + tol * jnp.abs(b))
+            if is_qp:
+                viol = jnp.maximum(viol, v)
+        out["box_ok"] = box_ok
+        if k:
+            a_max = jnp.max(jnp.stack([jnp.abs(col[:k]) for col in pr.a]), axis=(0, 1))
+            out["f"] = f
+            out["f_scale"] = a_max * u_abs + jnp.max(jnp.abs(pr.b[:k]), axis=0)
+        if is_qp:
+            out["g_ok"], out["viol"] = g_ok, viol
+            out["dual_ok"] = jnp.concatenate(
+                [jnp.ones((1, *bs), bool)] + [c[3] for c in cands[1:]], axis=0)
+        du = tuple(x - y for x, y in zip(U, pr.u0, strict=True))
+        out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
+        return out
+
+    tol = TOL_PRIMAL * eps
+    inf = jnp.asarray(jnp.inf, dtype)
+    a = block(qp, True)
+    primal = a["box_ok"] & a["g_ok"]
     feasible = jnp.any(primal, axis=0)
-    kkt = primal & dual_ok
-    key = jnp.where(jnp.where(jnp.any(kkt, axis=0), kkt, primal), cost, inf)
+    kkt = primal & a["dual_ok"]
+    # all KKT candidates are the optimum up to rounding, except ones that violate a row by less
+    # than the tolerance yet more than rounding: keep the least violating, then the cheapest
+    least = kkt & (a["viol"] <= jnp.min(jnp.where(kkt, a["viol"], inf), axis=0))
+    key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), a["cost"], inf)
+    if k and lp:
+        b = block(lp, False)
+        U = tuple(jnp.concatenate([x, y], axis=0) for x, y in zip(a["U"], b["U"], strict=True))
+        cat = {n: jnp.concatenate([a[n], b[n]], axis=0) for n in ("box_ok", "f", "f_scale",
+                                                                  "cost")}
+        key_qp = jnp.concatenate([key_qp, jnp.full(b["cost"].shape, inf)], axis=0)
+    else:
+        U, cat = a["U"], a
     if k:
-        t_star = jnp.min(jnp.where(box_ok, f, inf), axis=0)
-        face = box_ok & (f - t_star <= TOL_PRIMAL * eps * f_scale)
-        key = jnp.where(feasible, key, jnp.where(face, cost, inf))
+        t_star = jnp.min(jnp.where(cat["box_ok"], cat["f"], inf), axis=0)
+        face = cat["box_ok"] & (cat["f"] - t_star <= tol * cat["f_scale"])
+        key = jnp.where(feasible, key_qp, jnp.where(face, cat["cost"], inf))
+    else:
+        key = key_qp
     # the first candidate of least key, by two plain reductions (faster than argmin)
     kmin = jnp.min(key, axis=0)
     iota = jnp.arange(n_cand).reshape((n_cand,) + (1,) * len(bs))
