@@ -144,9 +144,18 @@ def _stream_worker(trials: int, steps: int, budget_mb: float, keep_metrics: bool
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
+    done = [0, time.perf_counter()]
+
+    def progress(env_steps: int) -> None:  # a line on stderr every ~30 s
+        done[0] += env_steps
+        if time.perf_counter() - done[1] > 30:
+            done[1] = time.perf_counter()
+            print(f"  {done[0] // steps} / {trials} trials, RSS "
+                  f"{proc.memory_info().rss / 2**20:.0f} MiB", file=sys.stderr, flush=True)
+
     res = scale.run_streaming(s, trials, seed=SEED, backend="unicycle", controller="cbf",
                               memory_budget=int(budget_mb * 2**20), keep_metrics=keep_metrics,
-                              keep_worst=8, keep_sample=8)
+                              keep_worst=8, keep_sample=8, progress=progress)
     stop.set()
     th.join()
     summ = res.summary()
@@ -179,10 +188,10 @@ def streaming(sizes: list[int], steps: int, budget_mb: float, keep_metrics: bool
         cmd = [sys.executable, __file__, "--_stream-worker", str(n), str(steps), str(budget_mb),
                "1" if keep_metrics else "0"]
         t = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True,
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=None, text=True,
                               env={**os.environ, "JAX_PLATFORMS": "cpu"})
         if proc.returncode != 0:
-            raise RuntimeError(f"streaming worker failed: {proc.stderr[-3000:]}")
+            raise RuntimeError(f"streaming worker failed (exit {proc.returncode})")
         row = json.loads(proc.stdout.strip().splitlines()[-1])
         row["process_wall_s"] = time.perf_counter() - t
         rows.append(row)

@@ -39,6 +39,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,12 +54,7 @@ from jax.sharding import PartitionSpec as P
 from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import closed_loop as cl
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
-from cbfkit_mj.hsr.montecarlo import (
-    METRIC_NAMES,
-    MonteCarloResult,
-    Trajectories,
-    explain_infeasible,
-)
+from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, MonteCarloResult, Trajectories
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
@@ -75,6 +71,18 @@ _INT32_MAX = 2**31 - 1
 # cross-metric counts below.
 SPECIAL_TOTALS = ("qp_infeasible_trials", "collisions_in_infeasible_trials",
                   "qp_infeasible_min_distance")
+
+
+# summary keys computed from the totals alone (keep_metrics=False), equal to summarize's
+TOTALS_SUMMARY_KEYS = (
+    "scenario", "backend", "controller", "seed", "trials", "first_trial", "steps_per_trial", "dt",
+    "collisions", "collision_rate", "contacts", "goal_reached", "goal_reached_rate",
+    "time_to_goal_mean", "time_to_goal_max", "min_distance", "min_distance_mean",
+    "collision_distance", "safe_distance", "corridor_violations", "corridor_penetration_max",
+    "qp_infeasible_steps", "qp_infeasible_trials", "qp_infeasible_steps_max",
+    "qp_infeasible_fraction", "qp_inaccurate_steps", "collisions_in_infeasible_trials",
+    "qp_infeasible_min_distance", "max_speed",
+)
 
 
 def total_kind(name: str) -> str:
@@ -168,9 +176,21 @@ def _local_totals(m: cl.TrialMetrics, index: Array, end: Array) -> dict[str, Arr
     return out
 
 
-@functools.lru_cache(maxsize=32)
+_PROGRAMS_LOCK = threading.Lock()
+
+
 def sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
                      mesh: Mesh) -> ShardedPrograms:
+    """The :class:`ShardedPrograms` of ``scenario`` on a fused ``backend`` over ``mesh``
+    (cached; thread-safe, so programs compiled ahead of time in several threads, e.g. by
+    :func:`program_bytes`, are the ones later calls find). See :func:`_sharded_programs`."""
+    with _PROGRAMS_LOCK:
+        return _sharded_programs(scenario, backend, kind, bool(record), int(seg_len), mesh)
+
+
+@functools.lru_cache(maxsize=32)
+def _sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
+                      mesh: Mesh) -> ShardedPrograms:
     """The :class:`ShardedPrograms` of ``scenario`` on a fused ``backend`` (cached).
 
     The per-trial programs of :mod:`cbfkit_mj.hsr.closed_loop` (its vmapped ``start`` and
@@ -439,9 +459,11 @@ def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
     ``peak_device_bytes``).
 
     With the per-trial metrics kept it *is* ``summarize`` of :meth:`StreamingResult.
-    to_monte_carlo` (timings replaced by the streaming run's); without them it is computed from
-    the on-device totals: the same counts, rates and extrema, and for every per-trial integer
-    metric its sum under its own name, for every float metric its minimum as ``<name>_min``.
+    to_monte_carlo` (timings replaced by the streaming run's). Without them it is computed from
+    the on-device totals: the counts, rates and extrema of ``summarize`` listed in
+    :data:`TOTALS_SUMMARY_KEYS`, and for every per-trial integer metric its sum under its own
+    name, for every float metric its minimum as ``<name>_min``; the statistics ``summarize``
+    derives otherwise (and its ``qp_infeasible_explanation``) need the per-trial metrics.
     """
     from cbfkit_mj.hsr.montecarlo import summarize
 
@@ -505,7 +527,6 @@ def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
             out.setdefault(name, v)
         elif kind == "min":
             out.setdefault(f"{name}_min", float(v) if math.isfinite(v) else None)
-    out["qp_infeasible_explanation"] = explain_infeasible(out, result.scenario)
     out.update(streaming)
     return out
 
@@ -774,6 +795,7 @@ __all__ = [
     "AXIS",
     "FUSED_BACKENDS",
     "SPECIAL_TOTALS",
+    "TOTALS_SUMMARY_KEYS",
     "ShardedPrograms",
     "StreamingResult",
     "batch_sharding",

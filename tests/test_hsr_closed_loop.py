@@ -405,11 +405,13 @@ def test_infeasible_steps_are_explained_in_the_summary():
     assert "nominal" in explain_infeasible(base | {"controller": "nominal"}, s)
     some = base | {"qp_infeasible_steps": 12, "qp_infeasible_trials": 2,
                    "qp_infeasible_ff_steps": 11, "qp_infeasible_wall_steps": 9,
-                   "qp_infeasible_speed_steps": 3, "collisions_in_infeasible_trials": 0,
+                   "qp_infeasible_speed_steps": 3, "qp_infeasible_early_trials": 1,
+                   "collisions_in_infeasible_trials": 0,
                    "qp_infeasible_min_distance": 0.55, "qp_infeasible_first_t_min": 4.5}
     text = explain_infeasible(some, s)
     for piece in ("12 of 1000 control steps (2 of 10 trials)", "at 11 of these steps h_ff < 0",
                   "corridor condition (h_r1..h_r4) at 9 steps", "the speed limit at 3",
+                  "In 1 of the 2 trials the first came within 1 s",
                   "0 of these 2 trials collided", "0.550 m", "t = 4.50 s"):
         assert piece in text, piece
 
@@ -425,13 +427,38 @@ def test_mujoco_backend_tracks_the_unicycle_model_and_is_safe():
     # (tau ~ 12 ms: ~3 mm at top speed) until the first encounter with the human (where small
     # differences may change decisions). The speed target integrates the commanded
     # acceleration (controller.speed_command); anchored at the measured speed instead
-    # (v + a dt) the servo realised ~56 % of each acceleration and the paths drifted ~6 cm apart.
+    # (v + a dt) the servo realised ~70 % of each acceleration and the paths drifted ~6 cm apart.
     k = int(3.0 / SHORT.simulation.dt)
     gap = np.linalg.norm(muj.record.robot[:, :k, :2] - uni.record.robot[:, :k, :2], axis=-1)
     assert gap.max() < 0.005
+    # same keys, same trials (the batches are reused, the state is loaded anew)
+    again = simulate(SHORT, keys, "mujoco", "cbf", nthread=1)
+    for name in METRIC_NAMES:
+        np.testing.assert_array_equal(getattr(again.metrics, name), getattr(muj.metrics, name))
+    np.testing.assert_array_equal(again.record.robot, muj.record.robot)
 
 
-@pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SKIP_MJX") == "1", reason="MJX compile skipped")
+def test_mjx_fused_loop_traces_with_the_shapes_of_the_others():
+    """The GPU path's programs, traced (not compiled: the numeric comparison below needs ~20 s of
+    MJX compilation on a CPU) for a batch of 3: the same carry, metrics and records."""
+    from cbfkit_mj.hsr.closed_loop import _fused_programs
+
+    short = replace(SHORT, simulation={"duration": 0.5})
+    keys = trial_keys(0, 3)
+    shapes = {}
+    for backend in ("mjx", "unicycle"):
+        start, segment = _fused_programs(short, backend, "cbf", True, 10)
+        inits, carry = jax.eval_shape(start, keys)
+        carry, rec = jax.eval_shape(segment, inits, carry, jnp.int32(0))
+        shapes[backend] = (jax.tree.map(lambda a: (a.shape, a.dtype), carry[1]),
+                           jax.tree.map(lambda a: (a.shape, a.dtype), rec))
+    assert shapes["mjx"] == shapes["unicycle"]
+    assert shapes["mjx"][1].robot == ((3, 10, 4), jnp.float32)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SLOW") != "1",
+                    reason="MJX closed loop (~20 s of compilation on a CPU): set CBFKIT_MJ_SLOW=1")
 def test_mjx_backend_agrees_with_mujoco():
     short = replace(SHORT, simulation={"duration": 1.0})
     keys = trial_keys(0, 2)

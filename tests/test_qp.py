@@ -461,6 +461,32 @@ def test_iterative_backends_agree_with_reference(backend, options, tol):
     assert np.mean(status.status[[f for _, f, _ in refs]] == SOLVED) > 0.95
 
 
+def test_qpax_never_reports_a_short_iterate_as_solved():
+    """CBF-QPs of the paper's unicycle example (rows scaled ~100 times the box): 30 interior-point
+    iterations leave feasible iterates far from the optimum, and qpax stalls on two of them at
+    any cap (duality gap ~5): the gap flags those INACCURATE; SOLVED only with the optimum
+    (quadprog)."""
+    P, lb, ub = np.diag([1.0, 0.1]), np.array([-1.0, -np.pi]), np.array([1.0, np.pi])
+    q = np.array([[-1.96091938, 0.05975951], [-4.43119669, 0.01204944],
+                  [-1.15322423, 0.03633937]])
+    G = np.array([[[-1.04290581, -5.30038929], [-1.62633061, 0.0]],
+                  [[0.31362092, 5.41701698], [-1.84290576, 0.0]],
+                  [[-3.45831275, -4.66277981], [-1.37139773, 0.0]]])
+    h = np.array([[98.43094635, 0.33876219], [89.02298737, 0.15092459],
+                  [117.85659027, 0.52981704]])
+    refs = np.stack([quadprog_solve(P, q[i], G[i], h[i], lb, ub) for i in range(3)])
+    from cbfkit_mj.qp.qpax_backend import solve_qpax
+
+    for max_iter in (30, 100):
+        fn = jax.jit(jax.vmap(functools.partial(solve_qpax, max_iter=max_iter),
+                              in_axes=(None, 0, 0, 0, None, None)))
+        u, status = fn(*(jnp.asarray(a, jnp.float32) for a in (P, q, G, h, lb, ub)))
+        err = np.max(np.abs(np.asarray(u) - refs), axis=1)
+        assert np.all((status.status == SOLVED) == (err <= 1e-4)), (max_iter, err, status)
+        assert np.all((status.status == INACCURATE) == (err > 1e-2)), (max_iter, err, status)
+        assert np.sum(status.status == SOLVED) == (0 if max_iter == 30 else 1)
+
+
 def test_qpax_more_than_three_inputs():
     rng = np.random.default_rng(5)
     m = 4

@@ -79,10 +79,14 @@ _WORKER = textwrap.dedent(f"""
                                           probe_per_device={CHUNK}) for b in budgets]
     mc_sum = s1.to_monte_carlo().summary()
     st_sum = s4.summary()  # from the device totals: s4 kept no per-trial metrics
+    s1_sum = s1.summary()  # s1 kept them: montecarlo.summarize itself
     skip = ("wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s")
     info = {{
-        "summary_vs_mc": {{k: [st_sum.get(k), v] for k, v in mc_sum.items() if k not in skip}},
-        "summary_missing_keys": sorted(set(mc_sum) - set(st_sum) - set(skip)),
+        "totals_summary_vs_mc": {{k: [st_sum.get(k), v] for k, v in mc_sum.items()
+                                 if k not in skip and k in st_sum}},
+        "totals_summary_missing": sorted(set(scale.TOTALS_SUMMARY_KEYS) - set(st_sum)),
+        "kept_summary_vs_mc": {{k: [s1_sum.get(k), v] for k, v in mc_sum.items()
+                               if k not in skip}},
         "devices": len(jax.devices()),
         "s1_totals": s1.totals, "s4_totals": s4.totals,
         "s1_chunk": s1.chunk_size, "s4_chunk": s4.chunk_size, "s4_devices": s4.n_devices,
@@ -171,15 +175,24 @@ def test_device_totals_match_per_trial_metrics(run4):
 
 
 def test_streaming_summary_equals_monte_carlo_summary(run4):
-    """The summary from on-device totals alone (no per-trial metrics kept) has every key of
-    montecarlo.summarize, with the same values."""
+    """With per-trial metrics kept the streaming summary is montecarlo.summarize's; from the
+    on-device totals alone it has the keys of TOTALS_SUMMARY_KEYS (and every integer metric's
+    sum), with summarize's values."""
     _, info = run4
-    assert info["summary_missing_keys"] == []
-    for key, (got, want) in info["summary_vs_mc"].items():
+
+    def same(got, want, key):
         if want is None or isinstance(want, str):
             assert got == want, key
         else:
             assert got == pytest.approx(want, rel=1e-5, abs=1e-6), key
+
+    for key, (got, want) in info["kept_summary_vs_mc"].items():
+        same(got, want, key)
+    assert info["totals_summary_missing"] == []
+    shared = info["totals_summary_vs_mc"]
+    assert set(scale.TOTALS_SUMMARY_KEYS) <= set(shared)
+    for key, (got, want) in shared.items():
+        same(got, want, key)
 
 
 def test_kept_trials_are_the_worst_and_the_sample(run4):

@@ -69,8 +69,8 @@ def joint_dynamics() -> Callable[[Array], tuple[Array, Array]]:
 
 def unicycle_step(robot: Array, u: Array, dt: float, v_max: float) -> Array:
     """One Euler step of the dynamic unicycle ``robot (..., 4)`` under ``u (..., 2) = [a, omega]``,
-    the speed saturated at ``|v| <= v_max`` (what the wheel-speed targets of the physics backends
-    command: ``v_cmd = clip(v + a dt)``)."""
+    the speed saturated at ``|v| <= v_max`` (the speed target of :func:`speed_command` reached
+    within the step)."""
     x, y, v, th = robot[..., 0], robot[..., 1], robot[..., 2], robot[..., 3]
     v_next = jnp.clip(v + u[..., 0] * dt, -v_max, v_max)
     return jnp.stack([x + dt * v * jnp.cos(th), y + dt * v * jnp.sin(th), v_next,
@@ -90,9 +90,10 @@ def speed_command(v_ref: Array, v: Array, a: Array, dt: float, v_max: float,
 
     Anchoring the target to the measured speed instead (``v_cmd = v + a dt``) asks a servo of
     time constant ``tau`` for only ``a dt`` more speed per step, which it realises as an
-    acceleration of ``a (1 - exp(-dt / tau))``: 56 % of ``a`` for the HSR model at
-    ``dt = 0.01 s`` (``tau`` = 12 ms), a braking the CBF does not know about. With the integrated
-    reference the base follows ``a`` with a lag of ``tau`` (a few millimetres at top speed). For
+    acceleration of about ``a (1 - exp(-dt / tau))``: measured 68-72 % of ``a`` for the MuJoCo
+    HSR at ``dt = 0.01 s`` (``tau`` ~ 12 ms), a slower braking than the CBF assumes. With the
+    integrated reference the base realises 99.8 % of ``a``, lagging by ``tau`` (a few
+    millimetres at top speed). For
     an ideal plant (``v`` reaches ``v_cmd`` within the step, the ``"unicycle"`` backend) both
     are the same: ``v_ref = v``.
     """

@@ -23,6 +23,10 @@ from cbfkit_mj.hsr.closed_loop import BACKENDS, StepRecord, simulate, trial_keys
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
 from cbfkit_mj.hsr.scenario import Scenario
 
+#: infeasible steps before this time [s] come while the Kalman filter's velocity estimate still
+#: settles from its prior (its gains settle to 5 % of their steady state in ~0.5 s at 100 Hz)
+EARLY_S = 1.0
+
 METRIC_NAMES = (
     "collision", "contact", "goal_reached", "time_to_goal", "min_distance", "corridor_violation",
     "corridor_penetration", "qp_infeasible_steps", "qp_inaccurate_steps", "max_speed",
@@ -153,6 +157,7 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
         if (infeasible > 0).any() else None,
         "qp_infeasible_first_t_min": float(m["qp_infeasible_first_t"].min())
         if (infeasible > 0).any() else None,
+        "qp_infeasible_early_trials": int((m["qp_infeasible_first_t"] < EARLY_S).sum()),
         "max_speed": float(m["max_speed"].max()),
         "wall_s": float(result.wall_s),
         "env_steps_per_s": float(result.env_steps_per_s),
@@ -169,9 +174,10 @@ def explain_infeasible(summary: dict[str, Any], scenario: Scenario) -> str:
     """One paragraph on the infeasible CBF-QP steps of a run, from the counts of a summary
     (``controller``, ``trials``, ``steps_per_trial``, ``qp_infeasible_steps``,
     ``qp_infeasible_trials``, ``qp_infeasible_ff_steps``, ``qp_infeasible_wall_steps``,
-    ``qp_infeasible_speed_steps``, ``collisions_in_infeasible_trials``,
-    ``qp_infeasible_min_distance``, ``qp_infeasible_first_t_min``): how many, why, what the
-    controller did and how those trials ended."""
+    ``qp_infeasible_speed_steps``, ``qp_infeasible_early_trials``,
+    ``collisions_in_infeasible_trials``, ``qp_infeasible_min_distance``,
+    ``qp_infeasible_first_t_min``): how many, why, what the controller did and how those
+    trials ended."""
     if summary["controller"] != "cbf":
         return "no QP: the nominal controller alone (saturated LQR) was run"
     steps, trials = summary["qp_infeasible_steps"], summary["qp_infeasible_trials"]
@@ -198,6 +204,9 @@ def explain_infeasible(summary: dict[str, Any], scenario: Scenario) -> str:
         f"{summary['qp_infeasible_wall_steps']} steps and the speed limit at "
         f"{summary['qp_infeasible_speed_steps']}: the escape h_ff asks for was blocked by the "
         "corridor walls or the top speed (where neither was broken, by the input limits alone). "
+        f"In {summary['qp_infeasible_early_trials']} of the {trials} trials the first "
+        f"came within {EARLY_S:g} s of the start, while the Kalman filter's velocity estimate "
+        "was still settling from its prior (and can overstate the human's speed). "
         f"{summary['collisions_in_infeasible_trials']} of these {trials} trials collided; their "
         f"smallest centre distance was {summary['qp_infeasible_min_distance']:.3f} m (contact "
         f"at {scenario.collision_distance:.3f} m); the first infeasible step came at t = "

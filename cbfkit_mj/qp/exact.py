@@ -301,10 +301,13 @@ def _solve_t(P, q, G, h, lb, ub):
     pr = _problem(P, q, G, h, lb, ub, lay)
     n_cand = lay.n_candidates
 
-    # candidates: u0 and the QP active sets (block "qp"), then the fallback flats (block "lp");
-    # (u, from_u0): candidates on flats of fewer than m rows are computed from u0, so the size
-    # of u0 enters their rounding; vertices are not (a large u0 must not loosen their checks)
-    # the sets of one size are solved together (fewer, larger loops), then split by block
+    # candidates: u0 and the QP active sets (block "qp"), then the fallback flats (block "lp"),
+    # each family as (u, from_u0, ok, dual_ok). Candidates on flats of fewer than m rows are
+    # computed from u0, so the size of u0 enters their rounding; vertices are not (a large u0
+    # must not loosen their checks). The sets of one size are solved together (fewer, larger
+    # loops), then split by block.
+    tol = TOL_PRIMAL * eps
+    inf = jnp.asarray(jnp.inf, dtype)
     qp = [(tuple(x[None] for x in pr.u0), True, jnp.ones((1, *bs), bool), None)]
     lp = []
     for s in range(1, m + 1):
@@ -361,24 +364,23 @@ def _solve_t(P, q, G, h, lb, ub):
         out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
         return out
 
-    tol = TOL_PRIMAL * eps
-    inf = jnp.asarray(jnp.inf, dtype)
-    a = block(qp, True)
-    primal = a["box_ok"] & a["g_ok"]
+    qpb = block(qp, True)
+    primal = qpb["box_ok"] & qpb["g_ok"]
     feasible = jnp.any(primal, axis=0)
-    kkt = primal & a["dual_ok"]
+    kkt = primal & qpb["dual_ok"]
     # all KKT candidates are the optimum up to rounding, except ones that violate a row by less
     # than the tolerance yet more than rounding: keep the least violating, then the cheapest
-    least = kkt & (a["viol"] <= jnp.min(jnp.where(kkt, a["viol"], inf), axis=0))
-    key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), a["cost"], inf)
+    least = kkt & (qpb["viol"] <= jnp.min(jnp.where(kkt, qpb["viol"], inf), axis=0))
+    key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), qpb["cost"], inf)
     if k and lp:
-        b = block(lp, False)
-        U = tuple(jnp.concatenate([x, y], axis=0) for x, y in zip(a["U"], b["U"], strict=True))
-        cat = {n: jnp.concatenate([a[n], b[n]], axis=0) for n in ("box_ok", "f", "f_scale",
-                                                                  "cost")}
-        key_qp = jnp.concatenate([key_qp, jnp.full(b["cost"].shape, inf)], axis=0)
+        lpb = block(lp, False)
+        U = tuple(jnp.concatenate([x, y], axis=0)
+                  for x, y in zip(qpb["U"], lpb["U"], strict=True))
+        cat = {n: jnp.concatenate([qpb[n], lpb[n]], axis=0)
+               for n in ("box_ok", "f", "f_scale", "cost")}
+        key_qp = jnp.concatenate([key_qp, jnp.full(lpb["cost"].shape, inf)], axis=0)
     else:
-        U, cat = a["U"], a
+        U, cat = qpb["U"], qpb
     if k:
         t_star = jnp.min(jnp.where(cat["box_ok"], cat["f"], inf), axis=0)
         face = cat["box_ok"] & (cat["f"] - t_star <= tol * cat["f_scale"])

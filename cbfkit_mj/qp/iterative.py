@@ -4,7 +4,8 @@ An iterative solver's own convergence flag is not trusted (qpax's is unreliable 
 jaxopt's OSQP checks no infeasibility under ``jit``). Instead the returned iterate is clipped to
 the box and its constraint violation ``r`` measured:
 
-- ``r <= feas_tol``: ``SOLVED``;
+- ``r <= feas_tol``: ``SOLVED``, or ``INACCURATE`` where the backend passes an ``optimal`` flag
+  that is False (qpax: a duality gap too large for the iterate to be the optimum);
 - otherwise the least-violating point is computed; if even it violates by more than
   ``feas_tol`` the problem is infeasible: that point is returned with ``INFEASIBLE``;
 - else the problem is feasible and the solver fell short: its iterate, ``INACCURATE``.
@@ -75,8 +76,9 @@ def least_violation_point(raw: RawSolver, P, q, G, h, lb, ub) -> Array:
 
 
 def finish(raw: RawSolver, u: Array, iterations: Array, P, q, G, h, lb, ub,
-           rel_tol: float) -> tuple[Array, QPStatus]:
-    """Turn a raw iterate ``u (m,)`` into ``(u, QPStatus)`` by the rules of the module docstring."""
+           rel_tol: float, optimal: Array | None = None) -> tuple[Array, QPStatus]:
+    """Turn a raw iterate ``u (m,)`` into ``(u, QPStatus)`` by the rules of the module docstring;
+    ``optimal ()`` bool (or None: not checked) is the backend's own optimality certificate."""
     u = _clip(jnp.where(jnp.isfinite(u), u, 0.0), lb, ub)
     tol = feasibility_tolerance(G, h, lb, ub, rel_tol)
     r = constraint_violation(u, G, h, lb, ub)
@@ -89,6 +91,7 @@ def finish(raw: RawSolver, u: Array, iterations: Array, P, q, G, h, lb, ub,
         return jnp.where(infeasible, uf, u), infeasible
 
     u_out, infeasible = jax.lax.cond(ok, lambda: (u, jnp.bool_(False)), fallback)
-    status = jnp.where(ok, SOLVED, jnp.where(infeasible, INFEASIBLE, INACCURATE))
+    solved = SOLVED if optimal is None else jnp.where(optimal, SOLVED, INACCURATE)
+    status = jnp.where(ok, solved, jnp.where(infeasible, INFEASIBLE, INACCURATE))
     return u_out, QPStatus(status.astype(jnp.int32), jnp.asarray(iterations, jnp.int32),
                            constraint_violation(u_out, G, h, lb, ub))

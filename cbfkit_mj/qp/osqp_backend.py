@@ -3,7 +3,10 @@
 ``jaxopt.OSQP`` with its defaults (``tol=1e-3``, ``maxiter=4000``) unless given; the box is
 stacked under ``G`` as rows. Under ``jit`` OSQP detects no infeasibility and its status is not
 trusted: the status comes from the measured constraint violation
-(:mod:`cbfkit_mj.qp.iterative`), ``SOLVED`` when it is at most ``tol * (1 + row scale)``.
+(:mod:`cbfkit_mj.qp.iterative`), ``SOLVED`` when it is at most ``tol * (1 + row scale)`` and
+OSQP stopped before ``maxiter`` (it stops when its primal and dual residuals meet ``tol``; a
+feasible iterate at the cap is ``INACCURATE``). ``SOLVED`` means accurate to OSQP's own
+tolerance, about ``1e-3`` at the defaults, not to rounding.
 """
 
 from __future__ import annotations
@@ -57,4 +60,5 @@ def solve_osqp(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
     _jaxopt()
     raw = functools.partial(_raw, tol=tol, maxiter=maxiter)
     u, iters = raw(P, q, G, h, lb, ub)
-    return finish(raw, u, iters, P, q, G, h, lb, ub, rel_tol=tol)
+    # OSQP stops when its primal and dual residuals meet tol; at the cap they did not
+    return finish(raw, u, iters, P, q, G, h, lb, ub, rel_tol=tol, optimal=iters < maxiter)
