@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
-            # Only a missing optional third-party package may hide a command; our own modules must exist.
+            # A missing optional third-party package may hide a command; our own modules may not.
             if exc.name and exc.name.startswith("cbfkit_mj"):
                 raise
             continue
