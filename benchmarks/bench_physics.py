@@ -62,13 +62,13 @@ def bench_mujoco(model, b: int, steps: int, nthread: int) -> dict:
     wheels = np.asarray(P.unicycle_to_wheels(v, omega), dtype=np.float64)
     state = backend.reset(robot0, human0)
     state = backend.step(state, wheels, path[0])  # warm-up (makes the Batch)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(steps):
         state = backend.step(state, wheels, path[k + 1])
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     robot, _ = backend.observe(state)
     assert np.isfinite(robot).all()
-    return dict(wall_s=wall, compile_s=0.0, env_steps=b * steps)
+    return dict(wall_s=wall, cpu_s=cpu, compile_s=0.0, env_steps=b * steps)
 
 
 def bench_mjx(model, b: int, steps: int, scan: int) -> dict:
@@ -100,13 +100,13 @@ def bench_mjx(model, b: int, steps: int, scan: int) -> dict:
     compiled = run.lower(state, wheels, path[0]).compile()
     compile_s = time.perf_counter() - t0
     state = jax.block_until_ready(compiled(state, wheels, path[0]))  # warm-up
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(calls):
         state = compiled(state, wheels, path[k + 1])
     jax.block_until_ready(state)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     assert bool(jnp.isfinite(state.data.qpos).all())
-    return dict(wall_s=wall, compile_s=compile_s, env_steps=b * calls * scan,
+    return dict(wall_s=wall, cpu_s=cpu, compile_s=compile_s, env_steps=b * calls * scan,
                 scan_length=scan, device=str(jax.devices()[0]))
 
 
@@ -150,10 +150,14 @@ def main(argv: list[str] | None = None) -> int:
                 r.update(backend=name, scene=scene, batch=b, n_substeps=model.n_substeps,
                          timestep=model.timestep)
                 r["env_steps_per_s"] = r["env_steps"] / r["wall_s"]
+                # process CPU time (all threads) per env-step: less disturbed by a shared machine
+                r["cpu_us_per_env_step"] = 1e6 * r["cpu_s"] / r["env_steps"]
+                r["loadavg_1min"] = os.getloadavg()[0]
                 r["physics_steps_per_s"] = r["env_steps_per_s"] * model.n_substeps
                 rows.append(r)
                 print(f"{scene:9s} {name:7s} B={b:6d}  {r['env_steps_per_s']:12,.0f} env-steps/s"
                       f"  ({r['physics_steps_per_s']:12,.0f} physics steps/s)"
+                      f"  {r['cpu_us_per_env_step']:7.2f} us cpu/env-step"
                       f"  compile {r['compile_s']:.1f} s", flush=True)
     for r in rows:
         base = [q for q in rows if q["backend"] == "mujoco" and q["scene"] == r["scene"]

@@ -35,9 +35,10 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 
-def suite(quick: bool, gpu: bool, cpu: bool, n_gpus: int) -> list[tuple[str, list[str]]]:
-    """``(name, argv)`` of every benchmark to run; ``name`` is also the JSON's stem."""
-    r = RESULTS
+def suite(quick: bool, gpu: bool, cpu: bool, n_gpus: int,
+          r: Path = RESULTS) -> list[tuple[str, list[str]]]:
+    """``(name, argv)`` of every benchmark to run, writing into ``r``; ``name`` is also the
+    JSON's stem."""
     jobs: list[tuple[str, list[str]]] = []
     if cpu:
         jobs += [
@@ -95,7 +96,7 @@ def count_gpus() -> int:
 
 # a leaf is a headline figure if its key has one of these words (split at "_")...
 _HEADLINE_WORDS = {"speedup", "ratio", "efficiency", "equal", "bitwise", "matches", "met",
-                   "saturates", "rate", "peak", "us"}
+                   "saturates", "peak", "us", "projected"}
 # ... or ends so
 _HEADLINE_ENDS = ("per_s", "compile_s", "wall_s", "rss_bytes")
 # but not these (series, samples, per-metric details)
@@ -159,7 +160,11 @@ def figures(data: object, path: str = "", case: str = "") -> list[tuple[str, str
 
 def _machine_line(name: str, d: dict) -> str:
     m = d.get("machine", {}) if isinstance(d, dict) else {}
-    dev = m.get("device_kind") or m.get("device") or (m.get("devices") or ["?"])[0]
+    if not isinstance(m, dict):
+        return f"- `{name}.json`: {m}"
+    devices = m.get("devices")
+    dev = m.get("device_kind") or m.get("device") or (
+        devices[0] if isinstance(devices, list) and devices else devices or "?")
     cpus = m.get("cpu_count") or m.get("cpus")
     load = m.get("loadavg_start") or m.get("load_avg_1min_at_start")
     if isinstance(load, list):
@@ -220,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--table-only", action="store_true", help="only rebuild README.md")
     ap.add_argument("--dry-run", action="store_true", help="print the commands only")
     ap.add_argument("--results", type=Path, default=RESULTS,
-                    help="directory whose *.json make the table (default: %(default)s)")
+                    help="directory the benchmarks write into and whose *.json make the table "
+                         "(default: %(default)s)")
     args = ap.parse_args(argv)
 
     failed: list[str] = []
@@ -230,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         if gpu and n_gpus == 0 and not args.dry_run:
             print("run_all: --gpu given but JAX sees no GPU", file=sys.stderr)
             return 2
-        jobs = suite(args.quick, gpu, not args.gpu_only, n_gpus)
+        jobs = suite(args.quick, gpu, not args.gpu_only, n_gpus, args.results.resolve())
         only = set(args.only.split(",")) - {""}
         skip = set(args.skip.split(",")) - {""}
         known = {n for n, _ in jobs}
@@ -240,8 +246,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         jobs = [(n, a) for n, a in jobs if (not only or n in only) and n not in skip]
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        log = RESULTS / "run_all.log"
+        args.results.mkdir(parents=True, exist_ok=True)
+        log = args.results / "run_all.log"
         with open(log, "a") as logf:
             for name, argv_ in jobs:
                 cmd = [sys.executable, str(HERE / argv_[0]), *argv_[1:]]

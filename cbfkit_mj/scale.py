@@ -6,14 +6,17 @@ Two layers over the fused closed loop of :mod:`cbfkit_mj.hsr.closed_loop` (``"un
 - **Sharding** (:func:`simulate_sharded`, :func:`sharded_programs`): the batch of trials is split
   over a 1-D :class:`jax.sharding.Mesh` of ``jax.devices()`` (axis ``"trials"``) with
   :class:`~jax.sharding.NamedSharding`. One compiled program per batch size runs the whole batch:
-  XLA partitions it along the batch axis (the trials never talk to each other, so there is no
-  communication). The batch is padded to a multiple of the device count (the padding trials are
-  computed and dropped). Trial ``i`` is a pure function of its key and each device runs the
-  per-trial program on its slice of the batch, so the sharded result *is* the single-device
-  result of the same per-device batch, bit for bit (tests check it on 4 forced host devices).
-  Against one device running the whole batch at once the results agree to float32 rounding
-  (~1e-7 m on the unicycle plant: XLA vectorises a program differently for different batch
-  sizes), and up to MJX's float32 batch effects (~1e-5 m, see NOTES) on MJX.
+  a :func:`jax.shard_map` of the vmapped per-trial program, so every device runs it on its own
+  slice and no device ever waits for another (no communication at all; with XLA's automatic
+  partitioning instead, MJX's solver loop would all-reduce its exit test over the devices at
+  every iteration). The batch is padded to a multiple of the device count (the padding trials
+  are computed and dropped). Trial ``i`` is a pure function of its key, so the sharded result
+  *is* the single-device result of the same per-device batch: bit for bit on the unicycle plant
+  (tests check it on 4 forced host devices); on MJX over forced *CPU* devices to ~3e-8 (XLA's
+  CPU matrix kernels split their work by the threads a device gets). Against one device running
+  the whole batch at once the results agree to float32 rounding (~1e-7 m on the unicycle plant:
+  XLA vectorises a program differently for different batch sizes), and up to MJX's float32
+  batch effects (~1e-5 m, see NOTES) on MJX.
 - **Streaming** (:func:`run_streaming`): ``trials`` trials run in chunks sized to a per-device
   memory budget (:func:`chunk_size_for_budget`, from XLA's own memory analysis of the compiled
   program). Every trial is reduced on the device to its metrics while it runs (the scan carry
@@ -783,7 +786,17 @@ def _empty_trajectories(scenario: Scenario, t: np.ndarray) -> Trajectories:
 
 
 def host_peak_rss_bytes() -> int:
-    """Peak resident set size of this process [bytes] (``getrusage``; Linux reports KiB)."""
+    """Peak resident set size of this process [bytes]: ``VmHWM`` of ``/proc/self/status`` on
+    Linux (the high-water mark of this process image; ``getrusage``'s ``ru_maxrss`` is not used
+    there because Linux carries it over from the parent across ``fork`` + ``exec``), else
+    ``ru_maxrss``."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     import resource
     import sys
 

@@ -67,6 +67,9 @@ INFEASIBLE = 1  # == cbfkit_mj.qp.INFEASIBLE
 INACCURATE = 2  # == cbfkit_mj.qp.INACCURATE
 #: a barrier condition counts as broken when its shortfall exceeds this (in the row's units)
 VIOLATION_TOL = 1e-4
+#: the MuJoCo loop overlaps two half batches from this batch size on (measured on 2 cores: at
+#: 64 trials one lane is 1.3x faster, at 256 two lanes are 1.4-1.9x faster, at 128 a tie)
+PIPELINE_MIN_BATCH = 256
 
 
 class TrialInit(NamedTuple):
@@ -501,7 +504,9 @@ def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: s
             the whole trial).
         progress: called on the host with the number of steps every trial just advanced by.
         pipeline: ``"mujoco"`` only: step two halves of the batch in alternation so MuJoCo and
-            the controller overlap (default: for even batches of at least 64 trials).
+            the controller overlap (default: for even batches of at least
+            :data:`PIPELINE_MIN_BATCH` trials; below, the per-call cost of the controller
+            program outweighs the overlap).
 
     Returns a :class:`Rollout` of NumPy arrays. Compiled programs are cached per scenario,
     backend, kind, ``record`` and batch size: a second call with the same ones does not compile
@@ -519,7 +524,8 @@ def simulate(scenario: Scenario, keys: Array, backend: str = "unicycle", kind: s
             raise ValueError("segment_steps applies to the unicycle and mjx backends only, "
                              f"got {segment_steps!r}")
         b = int(keys.shape[0])
-        lanes = 2 if (pipeline if pipeline is not None else b >= 64) and b % 2 == 0 else 1
+        wanted = pipeline if pipeline is not None else b >= PIPELINE_MIN_BATCH
+        lanes = 2 if wanted and b % 2 == 0 else 1
         metrics, recs = _run_mujoco(scenario, kind, keys, record, nthread, progress, lanes)
     else:
         if nthread is not None or pipeline is not None:
