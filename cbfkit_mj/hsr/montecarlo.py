@@ -22,6 +22,12 @@ import numpy as np
 from cbfkit_mj.hsr.closed_loop import BACKENDS, StepRecord, simulate, trial_keys
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
 from cbfkit_mj.hsr.scenario import Scenario
+from cbfkit_mj.requirements import (
+    METRIC_PREFIX,
+    REQUIREMENTS,
+    robustness_metrics,
+    robustness_summary,
+)
 
 #: infeasible steps before this time [s] come while the Kalman filter's velocity estimate still
 #: settles from its prior (its gains settle to 5 % of their steady state in ~0.5 s at 100 Hz)
@@ -33,6 +39,9 @@ METRIC_NAMES = (
     "qp_infeasible_ff_steps", "qp_infeasible_wall_steps", "qp_infeasible_speed_steps",
     "qp_infeasible_first_t",
 )
+#: per-trial STL robustness [m] of every requirement (cbfkit_mj.requirements), computed batched
+#: on each chunk's trajectories; columns of ``MonteCarloResult.metrics`` next to METRIC_NAMES
+ROBUSTNESS_NAMES = tuple(f"{METRIC_PREFIX}{name}" for name in REQUIREMENTS)
 
 
 @dataclass(frozen=True)
@@ -159,6 +168,7 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
         if (infeasible > 0).any() else None,
         "qp_infeasible_early_trials": int((m["qp_infeasible_first_t"] < EARLY_S).sum()),
         "max_speed": float(m["max_speed"].max()),
+        **robustness_summary(m),
         "wall_s": float(result.wall_s),
         "env_steps_per_s": float(result.env_steps_per_s),
         "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
@@ -303,6 +313,9 @@ def run_monte_carlo(
         chunk_walls.append(time.perf_counter() - t0)
         metrics = {name: np.asarray(getattr(roll.metrics, name))[:n_real]
                    for name in METRIC_NAMES}
+        # the STL robustness of every trial of the chunk: one batched JAX call
+        metrics.update({k: np.asarray(v)[:n_real] for k, v in robustness_metrics(
+            scenario, roll.record.robot, roll.record.human).items()})
         metric_parts.append(metrics)
         rec = jax.tree.map(lambda a, n=n_real: np.asarray(a)[:n], roll.record)
         index = np.arange(lo, hi) + first_trial
@@ -318,7 +331,8 @@ def run_monte_carlo(
         kept_md, kept_idx = cand_md[pick], cand_idx[pick]
     wall = time.perf_counter() - t_start
 
-    all_metrics = {name: np.concatenate([p[name] for p in metric_parts]) for name in METRIC_NAMES}
+    all_metrics = {name: np.concatenate([p[name] for p in metric_parts])
+                   for name in (*METRIC_NAMES, *ROBUSTNESS_NAMES)}
     assert kept_rec is not None
     traj = Trajectories(
         t=np.arange(n_steps) * scenario.simulation.dt,
@@ -349,9 +363,9 @@ def run_monte_carlo(
 
 def metrics_table(result: MonteCarloResult) -> tuple[list[str], list[list[Any]]]:
     """Per-trial metrics as ``(header, rows)`` (one row per trial, ``trial`` first)."""
-    header = ["trial", *METRIC_NAMES]
-    cols = [np.arange(result.trials) + result.first_trial] + [result.metrics[n]
-                                                              for n in METRIC_NAMES]
+    names = [n for n in (*METRIC_NAMES, *ROBUSTNESS_NAMES) if n in result.metrics]
+    header = ["trial", *names]
+    cols = [np.arange(result.trials) + result.first_trial] + [result.metrics[n] for n in names]
     rows = []
     for i in range(result.trials):
         row: list[Any] = []
@@ -369,6 +383,7 @@ def metrics_table(result: MonteCarloResult) -> tuple[list[str], list[list[Any]]]
 
 __all__ = [
     "METRIC_NAMES",
+    "ROBUSTNESS_NAMES",
     "explain_infeasible",
     "MonteCarloResult",
     "Trajectories",
