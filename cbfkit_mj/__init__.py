@@ -1,9 +1,9 @@
 """cbfkit-mj: control barrier functions in JAX, with a MuJoCo/MJX lab for the Toyota HSR.
 
-The public API, re-exported here. The functional core (models, integrators, sensors,
-estimators, simulator, certificates, controllers, QP) is imported eagerly; the parts that pull in
-large optional dependencies (MuJoCo for the HSR lab, Rerun for recordings, ROS 2, Ray) are loaded
-on first attribute access, so ``import cbfkit_mj`` stays fast and works without them.
+The public API, re-exported here. Every name is loaded on first attribute access
+(``cbfkit_mj.execute`` imports :mod:`cbfkit_mj.simulator` then), so ``import cbfkit_mj`` is
+instant and pulls in neither JAX nor the large optional parts (MuJoCo, Rerun, ROS 2, Ray): the
+ROS bridge's pure core runs on a robot PC without them.
 
 The paper's listings run with ``cbfkit`` replaced by ``cbfkit_mj``::
 
@@ -20,62 +20,64 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from cbfkit_mj import (
-    certificates,
-    controllers,
-    estimators,
-    integration,
-    perturbations,
-    qp,
-    sensors,
-    simulation,
-    simulator,
-    stl,
-    systems,
-)
-from cbfkit_mj.certificates import (
-    certificate_package,
-    concatenate_certificates,
-    exponential_barrier,
-    linear_class_k,
-    rectify_relative_degree,
-    zeroing_barrier,
-)
-from cbfkit_mj.controllers import (
-    lqr,
-    proportional_unicycle,
-    risk_aware_cbf_qp_controller,
-    robust_cbf_qp_controller,
-    vanilla_cbf_clf_qp_controller,
-)
-from cbfkit_mj.estimators import (
-    extended_kalman_filter,
-    kalman_filter,
-    naive,
-    unscented_kalman_filter,
-)
-from cbfkit_mj.integration import euler_maruyama, forward_euler, runge_kutta_4
-from cbfkit_mj.perturbations import bounded_disturbance, stochastic
-from cbfkit_mj.qp import INFEASIBLE, SOLVED, QPStatus, solve_qp
-from cbfkit_mj.sensors import gaussian, perfect
-from cbfkit_mj.simulator import execute, monte_carlo
-from cbfkit_mj.systems import (
-    ODE,
-    SDE,
-    DisturbedODE,
-    PartialObservation,
-    disturbed_ode,
-    dynamic_unicycle,
-    kinematic_bicycle,
-    kinematic_unicycle,
-    partial_observation,
-    sde,
-)
-
 __version__ = "0.1.0"
+
+# the functional core
+_CORE = {
+    "certificates": ("cbfkit_mj.certificates", None),
+    "controllers": ("cbfkit_mj.controllers", None),
+    "estimators": ("cbfkit_mj.estimators", None),
+    "integration": ("cbfkit_mj.integration", None),
+    "perturbations": ("cbfkit_mj.perturbations", None),
+    "qp": ("cbfkit_mj.qp", None),
+    "sensors": ("cbfkit_mj.sensors", None),
+    "simulation": ("cbfkit_mj.simulation", None),
+    "simulator": ("cbfkit_mj.simulator", None),
+    "stl": ("cbfkit_mj.stl", None),
+    "systems": ("cbfkit_mj.systems", None),
+    "certificate_package": ("cbfkit_mj.certificates", "certificate_package"),
+    "concatenate_certificates": ("cbfkit_mj.certificates", "concatenate_certificates"),
+    "exponential_barrier": ("cbfkit_mj.certificates", "exponential_barrier"),
+    "linear_class_k": ("cbfkit_mj.certificates", "linear_class_k"),
+    "rectify_relative_degree": ("cbfkit_mj.certificates", "rectify_relative_degree"),
+    "zeroing_barrier": ("cbfkit_mj.certificates", "zeroing_barrier"),
+    "lqr": ("cbfkit_mj.controllers", "lqr"),
+    "proportional_unicycle": ("cbfkit_mj.controllers", "proportional_unicycle"),
+    "risk_aware_cbf_qp_controller": ("cbfkit_mj.controllers", "risk_aware_cbf_qp_controller"),
+    "robust_cbf_qp_controller": ("cbfkit_mj.controllers", "robust_cbf_qp_controller"),
+    "vanilla_cbf_clf_qp_controller": ("cbfkit_mj.controllers", "vanilla_cbf_clf_qp_controller"),
+    "extended_kalman_filter": ("cbfkit_mj.estimators", "extended_kalman_filter"),
+    "kalman_filter": ("cbfkit_mj.estimators", "kalman_filter"),
+    "naive": ("cbfkit_mj.estimators", "naive"),
+    "unscented_kalman_filter": ("cbfkit_mj.estimators", "unscented_kalman_filter"),
+    "euler_maruyama": ("cbfkit_mj.integration", "euler_maruyama"),
+    "forward_euler": ("cbfkit_mj.integration", "forward_euler"),
+    "runge_kutta_4": ("cbfkit_mj.integration", "runge_kutta_4"),
+    "bounded_disturbance": ("cbfkit_mj.perturbations", "bounded_disturbance"),
+    "stochastic": ("cbfkit_mj.perturbations", "stochastic"),
+    "INFEASIBLE": ("cbfkit_mj.qp", "INFEASIBLE"),
+    "SOLVED": ("cbfkit_mj.qp", "SOLVED"),
+    "QPStatus": ("cbfkit_mj.qp", "QPStatus"),
+    "solve_qp": ("cbfkit_mj.qp", "solve_qp"),
+    "gaussian": ("cbfkit_mj.sensors", "gaussian"),
+    "perfect": ("cbfkit_mj.sensors", "perfect"),
+    "execute": ("cbfkit_mj.simulator", "execute"),
+    "monte_carlo": ("cbfkit_mj.simulator", "monte_carlo"),
+    "ODE": ("cbfkit_mj.systems", "ODE"),
+    "SDE": ("cbfkit_mj.systems", "SDE"),
+    "DisturbedODE": ("cbfkit_mj.systems", "DisturbedODE"),
+    "PartialObservation": ("cbfkit_mj.systems", "PartialObservation"),
+    "disturbed_ode": ("cbfkit_mj.systems", "disturbed_ode"),
+    "dynamic_unicycle": ("cbfkit_mj.systems", "dynamic_unicycle"),
+    "kinematic_bicycle": ("cbfkit_mj.systems", "kinematic_bicycle"),
+    "kinematic_unicycle": ("cbfkit_mj.systems", "kinematic_unicycle"),
+    "partial_observation": ("cbfkit_mj.systems", "partial_observation"),
+    "sde": ("cbfkit_mj.systems", "sde"),
+}
 
 # name -> (module, attribute or None for the module itself): loaded on first access
 _LAZY = {
+    **_CORE,
     "hsr": ("cbfkit_mj.hsr", None),
     "codegen": ("cbfkit_mj.codegen", None),
     "recording": ("cbfkit_mj.recording", None),
@@ -111,55 +113,4 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
 
-__all__ = [
-    "DisturbedODE",
-    "INFEASIBLE",
-    "ODE",
-    "PartialObservation",
-    "QPStatus",
-    "SDE",
-    "SOLVED",
-    "bounded_disturbance",
-    "certificate_package",
-    "certificates",
-    "concatenate_certificates",
-    "controllers",
-    "disturbed_ode",
-    "dynamic_unicycle",
-    "estimators",
-    "euler_maruyama",
-    "execute",
-    "exponential_barrier",
-    "extended_kalman_filter",
-    "forward_euler",
-    "gaussian",
-    "integration",
-    "kalman_filter",
-    "kinematic_bicycle",
-    "kinematic_unicycle",
-    "linear_class_k",
-    "lqr",
-    "monte_carlo",
-    "naive",
-    "partial_observation",
-    "perfect",
-    "perturbations",
-    "proportional_unicycle",
-    "qp",
-    "rectify_relative_degree",
-    "risk_aware_cbf_qp_controller",
-    "robust_cbf_qp_controller",
-    "runge_kutta_4",
-    "sde",
-    "sensors",
-    "simulation",
-    "simulator",
-    "solve_qp",
-    "stl",
-    "stochastic",
-    "systems",
-    "unscented_kalman_filter",
-    "vanilla_cbf_clf_qp_controller",
-    "zeroing_barrier",
-    *_LAZY,
-]
+__all__ = sorted(_LAZY)
