@@ -254,7 +254,8 @@ def test_fixed_scene_closed_form_best_effort_pose_and_watchdog(tmp_path, ros_env
                                            for _, s in probe.status))
         stale = next(s for _, s in probe.status if s.startswith(core.STALE_HUMAN))
         age = float(re.search(r"age=([0-9.]+)", stale).group(1))
-        assert HUMAN_TIMEOUT < age <= HUMAN_TIMEOUT + params.dt + 0.1
+        # the status line prints the age to 1 ms (core.status_line): allow its rounding
+        assert HUMAN_TIMEOUT - 5e-4 <= age <= HUMAN_TIMEOUT + params.dt + 0.1
         probe.run(0.3, human=False)
         after = probe.cmd[n_before:][-3:]
         assert after and all(c.linear.x == 0.0 and c.angular.z == 0.0 for c in after)
