@@ -308,14 +308,22 @@ def default_memory_budget(mesh: Mesh | None = None) -> int:
     return int(max(1, min(_host_available_bytes() // 4 // mesh.size, 8 * 2**30)))
 
 
-def _host_available_bytes() -> int:
+def _proc_kib_field(path: str, field: str) -> int | None:
+    """``field`` (a ``"<name>: <n> kB"`` line) of a ``/proc`` file in bytes, None if absent."""
     try:
-        with open("/proc/meminfo") as f:
+        with open(path) as f:
             for line in f:
-                if line.startswith("MemAvailable:"):
+                if line.startswith(field + ":"):
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
+    return None
+
+
+def _host_available_bytes() -> int:
+    avail = _proc_kib_field("/proc/meminfo", "MemAvailable")
+    if avail is not None:
+        return avail
     return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
 
 
@@ -790,13 +798,9 @@ def host_peak_rss_bytes() -> int:
     Linux (the high-water mark of this process image; ``getrusage``'s ``ru_maxrss`` is not used
     there because Linux carries it over from the parent across ``fork`` + ``exec``), else
     ``ru_maxrss``."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
+    hwm = _proc_kib_field("/proc/self/status", "VmHWM")
+    if hwm is not None:
+        return hwm
     import resource
     import sys
 
