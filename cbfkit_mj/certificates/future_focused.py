@@ -90,24 +90,41 @@ def relative_motion(x: Array, offset: float = 0.0) -> tuple[Array, Array]:
     return r0, w
 
 
+def tube_minimum(r0: Array, w: Array, horizon: float, radius: Array | float,
+                 growth: Array | float = 0.0) -> tuple[Array, Array]:
+    """Minimum over ``tau in [0, T]`` of ``|r0 + tau w|^2 - (radius + tau growth)^2``.
+
+    ``r0, w (2,)`` relative position [m] and velocity [m/s]; ``radius`` [m] and ``growth``
+    [m/s] >= 0 of the (growing) safe distance. The objective is the quadratic
+    ``a tau^2 + b tau + c`` with ``a = |w|^2 - growth^2``, ``b = 2 r0.w - 2 radius growth``,
+    ``c = |r0|^2 - radius^2``; its minimum over the interval is the smallest of the end values
+    and, when ``a > 0`` and ``0 < -b / 2a < T``, the vertex value ``c - b^2 / 4a``. Returns the
+    minimiser ``tau* ()`` [s] and the minimum ``()`` [m^2]; each candidate is a closed form, so
+    autodiff gives the exact gradient of the active one (the value is C^1 where the minimiser
+    moves continuously, by Danskin's theorem).
+    """
+    rw = jnp.dot(r0, w)
+    a = jnp.dot(w, w) - growth * growth
+    b = 2.0 * rw - 2.0 * radius * growth
+    c = jnp.dot(r0, r0) - radius * radius
+    a_safe = jnp.where(a > 0.0, a, 1.0)
+    tau_v = -b / (2.0 * a_safe)
+    vertex_ok = (a > 0.0) & (tau_v > 0.0) & (tau_v < horizon)
+    end = c + horizon * (b + horizon * a)
+    v_vertex = jnp.where(vertex_ok, c - b * b / (4.0 * a_safe), jnp.inf)
+    value = jnp.minimum(jnp.minimum(c, end), v_vertex)
+    tau = jnp.where(vertex_ok & (v_vertex <= jnp.minimum(c, end)), tau_v,
+                    jnp.where(end < c, horizon, 0.0))
+    return tau, value
+
+
 def closest_approach(x: Array, horizon: float, offset: float = 0.0) -> tuple[Array, Array]:
     """Time and squared distance of closest approach within ``[0, horizon]``.
 
     ``x: (8,)`` -> ``tau*: ()`` [s] and ``min D^2: ()`` [m^2] under the zero-control prediction.
     """
     r0, w = relative_motion(x, offset)
-    rw = jnp.dot(r0, w)
-    ww = jnp.dot(w, w)
-    ww_safe = jnp.where(ww > 0.0, ww, 1.0)
-    tau_free = jnp.where(ww > 0.0, -rw / ww_safe, 0.0)
-    tau = jnp.clip(tau_free, 0.0, horizon)
-    rr = jnp.dot(r0, r0)
-    r_end = r0 + horizon * w
-    interior = jnp.logical_and(rw < 0.0, -rw < horizon * ww)
-    beyond = -rw >= horizon * ww
-    d2_interior = rr - rw * rw / ww_safe
-    d2 = jnp.where(interior, d2_interior, jnp.where(beyond & (rw < 0.0), jnp.dot(r_end, r_end), rr))
-    return tau, d2
+    return tube_minimum(r0, w, horizon, 0.0)
 
 
 def future_focused(horizon: float, safe_distance: float, offset: float = 0.0) -> CertificateFn:
@@ -123,10 +140,45 @@ def future_focused(horizon: float, safe_distance: float, offset: float = 0.0) ->
 
     def h_ff(t: Array, x: Array) -> Array:
         del t
-        _, d2 = closest_approach(x, T, d)
-        return d2 - R * R
+        r0, w = relative_motion(x, d)
+        return tube_minimum(r0, w, T, R)[1]
 
     return h_ff
+
+
+def future_focused_tube(horizon: float, safe_distance: float, offset: float = 0.0
+                        ) -> Callable[[Array, Array, Array, Array], Array]:
+    """Measurement-robust future-focused CBF for an agent known only up to its estimate.
+
+    If the agent's true position and velocity differ from the estimates in ``x8[4:8]`` by at
+    most ``eps_p`` [m] and ``eps_v`` [m/s] (in norm; e.g. ``k``-sigma bounds of a Kalman
+    filter's covariance, :func:`cbfkit_mj.certificates.uncertainty.error_radius`), the true
+    relative position along the zero-control prediction is ``r(tau) + e_p + tau e_v`` and
+
+        |r_true(tau)| >= |r(tau)| - eps_p - tau eps_v.
+
+    So the predicted true distance stays above ``R`` on ``[0, T]`` whenever the *estimated* one
+    stays above the growing tube ``R + eps_p + tau eps_v``::
+
+        h_tube(t, x8, eps_p, eps_v) = min_{tau in [0, T]} |r(tau)|^2 - (R + eps_p + tau eps_v)^2
+
+    (:func:`tube_minimum`, exact: no linearisation), and ``h_tube >= 0`` implies ``h_ff >= 0``
+    at the true state. With ``eps_p = eps_v = 0`` it is :func:`future_focused`. The velocity
+    error enters as it acts, growing with the look-ahead time; it also removes the degenerate
+    point of ``h_ff`` at a standing robot and agent (where ``dh_ff/dv = 0`` from the side of
+    backing away): with ``eps_v > 0`` the tube's minimiser is ``tau* > 0``, and the speed enters
+    ``h_tube``. Returns ``h(t (), x8 (8,), eps_p (), eps_v ()) -> ()`` [m^2].
+    """
+    T = positive("horizon", horizon)
+    R = positive("safe_distance", safe_distance)
+    d = _nonneg("offset", offset)
+
+    def h_tube(t: Array, x: Array, eps_p: Array, eps_v: Array) -> Array:
+        del t
+        r0, w = relative_motion(x, d)
+        return tube_minimum(r0, w, T, R + eps_p, eps_v)[1]
+
+    return h_tube
 
 
 def corridor_hr(
@@ -177,4 +229,11 @@ def corridor_hr(
     return h_r1, h_r2, h_r3, h_r4
 
 
-__all__ = ["future_focused", "corridor_hr", "closest_approach", "relative_motion"]
+__all__ = [
+    "closest_approach",
+    "corridor_hr",
+    "future_focused",
+    "future_focused_tube",
+    "relative_motion",
+    "tube_minimum",
+]

@@ -53,6 +53,7 @@ from cbfkit_mj.hsr.controller import (
     human_sensor,
     kalman_schedule,
     make_controller,
+    scheduled_covariance,
     scheduled_kalman_update,
     speed_command,
     unicycle_step,
@@ -173,11 +174,11 @@ def _metrics0(dtype: Any) -> TrialMetrics:
 
 
 def _update_metrics(m: TrialMetrics, scenario: Scenario, t: Array, robot: Array, human: Array,
-                    contact: Array, status: Array, h: Array, violation: Array
-                    ) -> tuple[TrialMetrics, Array]:
+                    contact: Array, data: dict[str, Array]) -> tuple[TrialMetrics, Array]:
     """Fold one step into the metrics; ``h (nb,)`` barrier values and ``violation (nb,)`` their
     conditions' shortfall at the applied input (order of ``BARRIER_NAMES``); -> (metrics,
     centre distance)."""
+    status, h, violation = data["status"], data["h"], data["violation"]
     th = robot[3]
     centre = robot[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
     dist = jnp.linalg.norm(centre - human)
@@ -253,15 +254,16 @@ def _make_loop(scenario: Scenario, kind: str) -> _Loop:
         y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
         if truth:
             z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
+            cov = jnp.zeros((4, 4), dtype)
         else:
             # first measurement: z = [y, 0] (the prior of constant_velocity_kalman)
             z_new = jnp.where(k == 0, jnp.concatenate([y, jnp.zeros(2, dtype)]),
                               scheduled_kalman_update(schedule, k, y, z))
+            cov = scheduled_covariance(schedule, k, dtype)
         x8 = jnp.concatenate([robot, z_new])
-        u, data = controller(t, x8)
-        v_cmd = speed_command(v_ref, robot[2], u[0], dt, v_max)
-        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data["status"],
-                                        data["h"], data["violation"])
+        u, data = controller(t, x8, cov)
+        v_cmd = speed_command(v_ref, robot[2], u[0], dt, v_max, toward=data["toward"])
+        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data)
         h_next = human_position(init.path, t + dt).astype(dtype)
         rec = StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"], data["status"],
                          data["slack"], dist, contact)

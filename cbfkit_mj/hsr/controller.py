@@ -6,19 +6,36 @@ Pieces (each a pure function or a curried factory of one):
   single integrator of constant (estimated) velocity, over ``x8 = [x, y, v, theta, xh, yh, vxh,
   vyh]``, ``u = [a, omega]``.
 - :func:`lqr_nominal`: LQR goal-reaching law (the nominal ``u0``), see its docstring.
-- :func:`barrier_collection`: ``h_ff`` (future-focused), ``h_r1..h_r4`` (corridor) and the speed
-  limit ``v_max^2 - v^2``, each with its class-K condition (``alpha(h) = alpha * h``; the paper's
+- :func:`barrier_functions`: ``h_ff`` (future-focused, as a tube barrier whose safe distance
+  grows with the estimate's uncertainty), ``h_r1..h_r4`` (corridor) and the speed limit
+  ``v_max^2 - v^2``, each with its class-K condition (``alpha(h) = alpha * h``; the paper's
   ``alpha(h) = h`` is ``controller.alpha = 1``).
-- :func:`human_sensor` and :func:`constant_velocity_kalman`: the human is *seen*, not read: its
-  position is measured with Gaussian noise and a constant-velocity Kalman filter estimates its
-  position and velocity, which fill ``x8[4:8]``.
-- :func:`make_controller`: ``controller(t, x8) -> (u (2,), data)`` of kind ``"cbf"`` (the CBF-QP
-  ``min 1/2 ||u - u0||^2`` s.t. ``Lf h_k + Lg h_k u >= -alpha(h_k)``, ``|u| <= limits``) or
-  ``"nominal"`` (the LQR alone, saturated at the same input and speed limits). Both return the
-  same ``data`` keys: ``u_nom (2,)``, ``h (nb,)``, ``status ()`` int32, ``slack ()``,
-  ``iterations ()`` int32, ``residual ()``, ``violation (nb,)`` (the shortfall
-  ``-(L_f h + L_g h u + alpha(h))`` of each barrier's condition at the returned ``u``: ``> 0``
-  only where the condition is broken, i.e. on infeasible steps; zeros for ``"nominal"``).
+- :func:`human_sensor` and the constant-velocity Kalman filter (:func:`cv_kalman_update`,
+  :func:`constant_velocity_kalman`, the precomputed :func:`kalman_schedule`): the human is
+  *seen*, not read; the filter's estimate fills ``x8[4:8]`` and its covariance drives the
+  robust kinds.
+- :func:`make_controller`: ``controller(t, x8, cov) -> (u (2,), data)`` of a kind in
+  :data:`CONTROLLER_KINDS`:
+
+  ``cbf``
+      the paper's CBF-QP on the estimate, as if it were the truth;
+  ``robust_cbf``
+      the same with ``h_ff`` replaced by the measurement-robust tube barrier
+      (:func:`~cbfkit_mj.certificates.future_focused.future_focused_tube`): the human's
+      position and velocity errors are bounded by ``k = controller.sigma_bound`` standard
+      deviations of the filter's covariance, and the safe distance along the prediction
+      grows to ``R + eps_p + tau eps_v``. Where ``h_tube >= 0`` the *true* ``h_ff >= 0`` for
+      every error in that bound; the filter's prior (zero velocity, large covariance) gives a
+      wide tube at the start, so the prior can neither hide nor invent a threat;
+  ``risk_cbf``
+      the tube with the radius of risk level ``p = controller.risk``
+      (:func:`sigma_multiplier`): at each step ``P(true h_ff < 0 | measurements) <= p``
+      wherever the QP keeps ``h_tube >= 0``;
+  ``nominal``
+      the LQR alone, saturated at the same input and speed limits.
+
+  :func:`passive_safety` follows the QP: an infeasible QP brakes toward a stop within the
+  hardware's limits, and a person seen inside the safe distance is never approached.
 """
 
 from __future__ import annotations
@@ -37,15 +54,16 @@ from cbfkit_mj.certificates import (
     linear_class_k,
 )
 from cbfkit_mj.certificates.barriers import speed_limit
-from cbfkit_mj.certificates.future_focused import corridor_hr, future_focused
+from cbfkit_mj.certificates.future_focused import corridor_hr, future_focused_tube
+from cbfkit_mj.certificates.uncertainty import chi_radius, error_radius
 from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller
 from cbfkit_mj.controllers.nominal import lqr_gain as controllers_lqr_gain
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.scenario import Scenario
+from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
+from cbfkit_mj.qp import INFEASIBLE
 
 Array = jax.Array
 
-CONTROLLER_KINDS = ("cbf", "nominal")
 BARRIER_NAMES = ("h_ff", "h_r1", "h_r2", "h_r3", "h_r4", "h_v")
 STATE_DIM = 8
 
@@ -78,7 +96,7 @@ def unicycle_step(robot: Array, u: Array, dt: float, v_max: float) -> Array:
 
 
 def speed_command(v_ref: Array, v: Array, a: Array, dt: float, v_max: float,
-                  band: float = C.SPEED_COMMAND_BAND) -> Array:
+                  band: float = C.SPEED_COMMAND_BAND, toward: Array | float = 0.0) -> Array:
     """Forward-speed target ``(...)`` [m/s] for the wheel servos that realises the acceleration
     ``a (...)`` [m/s^2] of the dynamic unicycle.
 
@@ -96,10 +114,18 @@ def speed_command(v_ref: Array, v: Array, a: Array, dt: float, v_max: float,
     millimetres at top speed). For
     an ideal plant (``v`` reaches ``v_cmd`` within the step, the ``"unicycle"`` backend) both
     are the same: ``v_ref = v``.
+
+    ``toward`` (``()``, from the controller's ``data["toward"]``) keeps a person the controller
+    sees inside the safe distance from being approached: ``+1`` (forward motion is toward the
+    person) caps the target at ``max(v, 0)``, ``-1`` (backward motion is) floors it at
+    ``min(v, 0)``: the base may brake, stand or move away, never gain speed toward the person,
+    and a base at rest is never commanded toward them. ``0``: no cap.
     """
     lo = v - band
     hi = v + band
-    return jnp.clip(jnp.clip(v_ref + a * dt, lo, hi), -v_max, v_max)
+    cmd = jnp.clip(jnp.clip(v_ref + a * dt, lo, hi), -v_max, v_max)
+    cmd = jnp.where(toward > 0, jnp.minimum(cmd, jnp.maximum(v, 0.0)), cmd)
+    return jnp.where(toward < 0, jnp.maximum(cmd, jnp.minimum(v, 0.0)), cmd)
 
 
 # --- human sensing and estimation --------------------------------------------------------------
@@ -127,59 +153,84 @@ class HumanEstimator(NamedTuple):
     step: Callable[..., tuple[Array, Array]]
 
 
-def constant_velocity_kalman(dt: float, position_std: float, accel_noise: float,
-                             initial_velocity_std: float) -> HumanEstimator:
-    """Kalman filter of a point moving at constant velocity, driven by white acceleration.
+def cv_kalman_update(z: Array, c: Array, y: Array, dt: Array | float, position_std: float,
+                     accel_noise: float) -> tuple[Array, Array]:
+    """One period of the constant-velocity Kalman filter: predict over ``dt`` [s], then update
+    with the position measurement ``y (2,)`` [m].
 
-    Discrete model over one period ``dt`` [s], per axis ``[p, v]``::
+    Per axis ``[p, v]``::
 
         F = [[1, dt], [0, 1]],  Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]],  H = [1, 0],  R = s^2
 
     with ``q = accel_noise`` [m^2/s^3] and ``s = position_std`` [m] (floored at 1 mm so the gain
-    stays finite for a perfect sensor). The first measurement initialises ``z = [y, 0]`` with
-    covariance ``diag(s^2, s^2, sv^2, sv^2)``, ``sv = initial_velocity_std``.
+    stays finite for a perfect sensor); ``z (4,) = [xh, yh, vxh, vyh]``, ``c (4, 4)`` its
+    covariance. Returns ``(z, c)`` (Joseph-form covariance update: stays symmetric PSD in
+    float32). Pure ``jax.numpy``: ``dt`` may be traced (the ROS bridge passes the time between
+    measurement stamps), and NumPy inputs work on the host.
     """
     s2 = max(float(position_std), 1e-3) ** 2
     q = float(accel_noise)
+    dtype = jnp.result_type(z, c)
+    dt = jnp.asarray(dt, dtype)
+    eye2 = jnp.eye(2, dtype=dtype)
+    zero2 = jnp.zeros((2, 2), dtype)
+    F = jnp.block([[eye2, dt * eye2], [zero2, eye2]])
+    Q = q * jnp.block([[dt**3 / 3 * eye2, dt**2 / 2 * eye2], [dt**2 / 2 * eye2, dt * eye2]])
+    H = jnp.concatenate([eye2, zero2], axis=1)
+    R = s2 * eye2
+    zp = F @ z
+    cp = F @ c @ F.T + Q
+    S = H @ cp @ H.T + R
+    K = jnp.linalg.solve(S, H @ cp).T  # S symmetric: (cp H' S^-1)
+    zn = zp + K @ (y - H @ zp)
+    IKH = jnp.eye(4, dtype=dtype) - K @ H
+    cn = IKH @ cp @ IKH.T + K @ R @ K.T
+    return zn.astype(dtype), cn.astype(dtype)
+
+
+def cv_kalman_prior(y: Array, position_std: float, initial_velocity_std: float
+                    ) -> tuple[Array, Array]:
+    """The filter's start from the first measurement ``y (2,)``: ``z = [y, 0, 0]`` with
+    covariance ``diag(s^2, s^2, sv^2, sv^2)``. The zero velocity is a guess, and the covariance
+    says so: the robust controller kinds read the covariance, so the prior can neither hide a
+    person walking at the robot nor invent one (see :mod:`cbfkit_mj.hsr.controller`)."""
+    s2 = max(float(position_std), 1e-3) ** 2
     sv2 = float(initial_velocity_std) ** 2
-    f1 = np.array([[1.0, dt], [0.0, 1.0]])
-    q1 = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
-    # state order [x, y, vx, vy]
-    F = jnp.asarray(np.kron(f1, np.eye(2)))
-    Q = jnp.asarray(np.kron(q1, np.eye(2)))
-    H = jnp.asarray(np.hstack([np.eye(2), np.zeros((2, 2))]))
-    R = jnp.asarray(s2 * np.eye(2))
-    P0 = jnp.asarray(np.diag([s2, s2, sv2, sv2]))
+    y = jnp.asarray(y)
+    return (jnp.concatenate([y, jnp.zeros(2, dtype=y.dtype)]),
+            jnp.diag(jnp.asarray([s2, s2, sv2, sv2], y.dtype)))
+
+
+def constant_velocity_kalman(dt: float, position_std: float, accel_noise: float,
+                             initial_velocity_std: float) -> HumanEstimator:
+    """The constant-velocity Kalman filter at a fixed period ``dt`` [s] as a template
+    estimator: ``init`` is :func:`cv_kalman_prior`, ``step`` one :func:`cv_kalman_update`."""
 
     def init(y: Array) -> tuple[Array, Array]:
-        z = jnp.concatenate([y, jnp.zeros(2, dtype=y.dtype)])
-        return z, P0.astype(y.dtype)
+        return cv_kalman_prior(y, position_std, initial_velocity_std)
 
     def step(t: Array, y: Array, z: Array, u: Any, c: Array) -> tuple[Array, Array]:
         del t, u
-        zp = F.astype(z.dtype) @ z
-        cp = F @ c @ F.T + Q
-        S = H @ cp @ H.T + R
-        K = jnp.linalg.solve(S, H @ cp).T  # S symmetric: (cp H' S^-1)
-        zn = zp + K @ (y - H @ zp)
-        IKH = jnp.eye(4, dtype=c.dtype) - K @ H
-        cn = IKH @ cp @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD in float32
-        return zn.astype(z.dtype), cn.astype(c.dtype)
+        return cv_kalman_update(z, c, y, dt, position_std, accel_noise)
 
     return HumanEstimator(init, step)
 
 
 class KalmanSchedule(NamedTuple):
-    """The gains of :func:`constant_velocity_kalman` precomputed for a fixed period.
+    """The gains and covariances of :func:`constant_velocity_kalman` precomputed for a fixed
+    period.
 
     With a fixed ``dt`` and fixed noise levels the covariance recursion of the filter does not
     depend on the measurements, so every trial runs through the same gains; both axes share
     them (``F``, ``Q``, ``R`` and the prior are per-axis copies). ``gains (N, 2)`` holds the
     per-axis gain ``[k_p, k_v]`` of update ``k`` (``k = 1 .. N``, row ``k - 1``; the last row is
-    used beyond ``N``, where the recursion has converged), ``dt`` [s] the period.
+    used beyond ``N``, where the recursion has converged); ``cov (N + 1, 3)`` the per-axis
+    posterior covariance ``[P_pp, P_pv, P_vv]`` after update ``k`` (row 0: the prior of
+    :func:`cv_kalman_prior`); ``dt`` [s] the period.
     """
 
     gains: np.ndarray
+    cov: np.ndarray
     dt: float
 
 
@@ -195,13 +246,25 @@ def kalman_schedule(dt: float, position_std: float, accel_noise: float,
     q1 = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     p = np.diag([s2, float(initial_velocity_std) ** 2])
     gains = np.empty((n, 2))
+    cov = np.empty((n + 1, 3))
+    cov[0] = p[0, 0], p[0, 1], p[1, 1]
     for k in range(n):
         pp = f1 @ p @ f1.T + q1
         gain = pp[:, 0] / (pp[0, 0] + s2)
         ikh = np.eye(2) - np.outer(gain, [1.0, 0.0])
         p = ikh @ pp @ ikh.T + s2 * np.outer(gain, gain)  # Joseph form, as the filter
         gains[k] = gain
-    return KalmanSchedule(gains, float(dt))
+        cov[k + 1] = p[0, 0], p[0, 1], p[1, 1]
+    return KalmanSchedule(gains, cov, float(dt))
+
+
+def scheduled_covariance(schedule: KalmanSchedule, k: Array, dtype: Any = jnp.float32) -> Array:
+    """The ``(4, 4)`` covariance of ``[xh, yh, vxh, vyh]`` after update ``k >= 0`` (``k = 0``:
+    the prior), from :class:`KalmanSchedule` (``kron([[pp, pv], [pv, vv]], I_2)``)."""
+    cov = jnp.asarray(schedule.cov, dtype)
+    pp, pv, vv = cov[jnp.clip(k, 0, cov.shape[0] - 1)]
+    eye2 = jnp.eye(2, dtype=dtype)
+    return jnp.block([[pp * eye2, pv * eye2], [pv * eye2, vv * eye2]])
 
 
 def scheduled_kalman_update(schedule: KalmanSchedule, k: Array, y: Array, z: Array) -> Array:
@@ -280,14 +343,25 @@ def lqr_nominal(scenario: Scenario) -> Callable[[Array, Array], tuple[Array, dic
 
 # --- barriers ----------------------------------------------------------------------------------
 
+#: the tube radii ``[eps_p, eps_v]`` ride behind ``x8`` as two constant entries (zero drift)
+TUBE_DIM = STATE_DIM + 2
+
 
 def barrier_functions(scenario: Scenario) -> tuple[Callable[[Array, Array], Array], ...]:
-    """``(h_ff, h_r1, h_r2, h_r3, h_r4, h_v)`` over ``x8`` (names in :data:`BARRIER_NAMES`)."""
+    """``(h_ff, h_r1, h_r2, h_r3, h_r4, h_v)`` over ``x10 = [x8, eps_p, eps_v]`` (names in
+    :data:`BARRIER_NAMES`): ``h_ff`` is the tube barrier
+    :func:`~cbfkit_mj.certificates.future_focused.future_focused_tube` with the human's
+    position and velocity error radii ``eps_p`` [m], ``eps_v`` [m/s] (both 0: the paper's
+    ``h_ff``); the corridor and speed barriers read ``x10[:4]``."""
     c, k = scenario.corridor, scenario.controller
-    h_ff = future_focused(k.horizon, scenario.safe_distance, offset=C.BASE_OFFSET)
+    tube = future_focused_tube(k.horizon, scenario.safe_distance, offset=C.BASE_OFFSET)
     h_r = corridor_hr(c.xmin, c.xmax, c.ymin, c.ymax, margin=C.BASE_RADIUS + k.corridor_margin,
                       offset=C.BASE_OFFSET)
     h_v = speed_limit(scenario.robot.v_max, index=2)
+
+    def h_ff(t: Array, x: Array) -> Array:
+        return tube(t, x[:STATE_DIM], x[STATE_DIM], x[STATE_DIM + 1])
+
     return (h_ff, *h_r, h_v)
 
 
@@ -298,13 +372,44 @@ def barrier_collection(scenario: Scenario) -> CertificateCollection:
     funcs = barrier_functions(scenario)
     alphas = (k.alpha,) * 5 + (k.speed_alpha,)
     packages = [
-        certificate_package(lambda f=f: f, n=STATE_DIM)(certificate_conditions=linear_class_k(a))
+        certificate_package(lambda f=f: f, n=TUBE_DIM)(certificate_conditions=linear_class_k(a))
         for f, a in zip(funcs, alphas, strict=True)
     ]
     return concatenate_certificates(*packages)
 
 
+def sigma_multiplier(scenario: Scenario, kind: str) -> float:
+    """The ``k`` of the error radii ``eps = k sqrt(lambda_max(P_block))`` for ``kind``:
+
+    - ``"cbf"``, ``"nominal"``: 0 (the estimate is taken for the truth);
+    - ``"robust_cbf"``: ``controller.sigma_bound`` (a bounded-error design: every error within
+      ``k`` standard deviations of the filter's covariance is covered);
+    - ``"risk_cbf"``: ``chi_radius(p / 2, 2) = sqrt(2 ln(2 / p))`` with ``p = controller.risk``,
+      so that ``P(|e_p| > eps_p) + P(|e_v| > eps_v) <= p`` for the filter's Gaussian posterior
+      (each 2-D error's norm has a Rayleigh tail ``exp(-r^2/2)`` in units of its largest
+      standard deviation). Where the QP keeps ``h_tube >= 0`` this bounds the probability that
+      the *true* ``h_ff`` is negative at that step by ``p`` (given the measurements; the
+      careless human walks at constant velocity, inside the filter's model).
+    """
+    if kind == "robust_cbf":
+        return float(scenario.controller.sigma_bound)
+    if kind == "risk_cbf":
+        return chi_radius(scenario.controller.risk / 2.0, 2)
+    return 0.0
+
+
+def tube_radii(cov: Array, k: float) -> Array:
+    """``[eps_p, eps_v]`` (2,): ``k`` times the largest standard deviation of the position and
+    velocity blocks of the human's ``cov (4, 4)`` (:func:`~cbfkit_mj.certificates.uncertainty.
+    error_radius`)."""
+    return jnp.stack([error_radius(cov, (0, 1), k), error_radius(cov, (2, 3), k)])
+
+
 # --- the controller ----------------------------------------------------------------------------
+
+#: ``data["fallback"]``: the QP's solution was applied / the QP was infeasible and the base
+#: brakes / a person is seen inside the safe distance and the input was limited to not approach
+FALLBACK_NONE, FALLBACK_BRAKE, FALLBACK_GUARD = 0, 1, 2
 
 
 def control_limits(scenario: Scenario) -> np.ndarray:
@@ -312,25 +417,96 @@ def control_limits(scenario: Scenario) -> np.ndarray:
     return np.array([scenario.robot.a_max, scenario.robot.omega_max])
 
 
-def make_controller(scenario: Scenario, kind: str = "cbf"
-                    ) -> Callable[[Array, Array], tuple[Array, dict[str, Array]]]:
-    """``controller(t, x8 (8,)) -> (u (2,) [m/s^2, rad/s], data)`` for ``kind`` in
-    :data:`CONTROLLER_KINDS` (see the module docstring for ``data``)."""
+def passive_safety(scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeasible: Array,
+                   dt: float) -> tuple[Array, Array, Array]:
+    """The safety supervisor after the QP: ``-> (u (2,), toward (), fallback ())``.
+
+    - An infeasible QP (no input meets every condition) brakes toward a stop at up to
+      ``a_max`` (``a = clip(-v / dt, -a_max, a_max)``), keeping the QP fallback's ``omega``: a
+      base that cannot keep its barrier stops (passive safety) instead of trading the speed
+      limit or the walls away; the speed target stays within ``+-v_max``
+      (:func:`speed_command`).
+    - When the estimated centre distance is inside the tube radius ``R + eps_p`` (the person
+      may be inside the safe distance), the input is limited so that the base's centre does not
+      approach: with ``n`` the unit vector from the centre to the person, forward motion
+      approaches when ``e(theta).n > 0`` (then ``toward = +1`` and ``a <= clip(-v/dt)``: brake
+      or back away), backward motion when ``< 0`` (``toward = -1``); the turn rate is zeroed
+      where ``omega d (e_perp.n) > 0`` (turning swings the centre, ``d`` ahead of the axle,
+      toward the person). :func:`speed_command` applies ``toward`` to the speed target. This
+      is the explicit treatment of ``h_ff``'s non-smooth point at ``v = 0``: there
+      ``dh_ff/dv`` jumps between ``0`` (backing away) and ``2 T r0.e`` (driving on), the QP row
+      loses its input and its fallback is arbitrary; the supervisor never is.
+    """
+    a_max = scenario.robot.a_max
+    v, th = x8[2], x8[3]
+    e = jnp.stack([jnp.cos(th), jnp.sin(th)])
+    e_perp = jnp.stack([-jnp.sin(th), jnp.cos(th)])
+    to_person = x8[4:6] - (x8[:2] + C.BASE_OFFSET * e)
+    dist = jnp.linalg.norm(to_person)
+    n = to_person / jnp.maximum(dist, 1e-9)
+    brake = jnp.clip(-v / dt, -a_max, a_max)
+    a = jnp.where(infeasible, brake, u[0])
+    omega = u[1]
+    inside = dist < scenario.safe_distance + eps_p
+    c_fwd = e @ n
+    toward = jnp.where(inside, jnp.sign(c_fwd), 0.0).astype(x8.dtype)
+    a_guard = jnp.where(c_fwd > 0, jnp.minimum(a, brake), jnp.maximum(a, brake))
+    a = jnp.where(inside, a_guard, a)
+    omega = jnp.where(inside & (omega * (e_perp @ n) > 0), 0.0, omega)
+    out = jnp.stack([a, omega]).astype(u.dtype)
+    changed = jnp.any(jnp.abs(out - u) > 1e-9)
+    fallback = jnp.where(infeasible, FALLBACK_BRAKE,
+                         jnp.where(inside & changed, FALLBACK_GUARD, FALLBACK_NONE))
+    return out, toward, fallback.astype(jnp.int32)
+
+
+ControllerFn = Callable[[Array, Array, Array], tuple[Array, dict[str, Array]]]
+
+
+def make_controller(scenario: Scenario, kind: str | None = None,
+                    dt: float | None = None) -> ControllerFn:
+    """``controller(t, x8 (8,), cov (4, 4)) -> (u (2,) [m/s^2, rad/s], data)``.
+
+    ``x8 = [x, y, v, theta, xh, yh, vxh, vyh]`` (robot, then the human's *estimate*), ``cov``
+    the estimate's covariance (zeros for ground truth). ``kind`` (default
+    ``scenario.controller.kind``) is one of :data:`CONTROLLER_KINDS`; ``dt`` [s] the control
+    period (default ``scenario.simulation.dt``) used by the braking fallback.
+
+    The CBF kinds solve the paper's CBF-QP ``min 1/2 ||u - u0||^2`` s.t.
+    ``Lf h_k + Lg h_k u >= -alpha(h_k)``, ``|u| <= limits``, with ``h_ff`` replaced by its tube
+    version of radii ``eps = k sigma`` (:func:`sigma_multiplier`, :func:`tube_radii`): ``k = 0``
+    for ``cbf``. The radii are held constant over the step (they ride in ``x10`` with zero
+    drift). :func:`passive_safety` then handles infeasible steps and a person inside the safe
+    distance.
+
+    ``data``: ``u_nom (2,)``, ``h (nb,)`` the barriers as enforced (``h_ff`` is the tube
+    barrier), ``status ()`` int32, ``slack ()``, ``iterations ()`` int32, ``residual ()``,
+    ``violation (nb,)`` (the shortfall ``-(L_f h + L_g h u + alpha(h))`` of each condition at
+    the returned ``u``: ``> 0`` only where it is broken), ``tube (2,)`` ``[eps_p, eps_v]``,
+    ``toward ()`` (for :func:`speed_command`) and ``fallback ()`` int32 (``FALLBACK_*``).
+    ``"nominal"`` returns the same keys with zero QP data.
+    """
+    kind = scenario.controller.kind if kind is None else kind
     if kind not in CONTROLLER_KINDS:
-        raise ValueError(f"kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
+        raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
+    dt = float(scenario.simulation.dt if dt is None else dt)
     nominal = lqr_nominal(scenario)
     funcs = barrier_functions(scenario)
     limits = control_limits(scenario)
     lim = jnp.asarray(limits)
     v_max = scenario.robot.v_max
     speed_alpha = scenario.controller.speed_alpha
+    k_sigma = sigma_multiplier(scenario, kind)
 
-    def h_values(t: Array, x: Array) -> Array:
-        return jnp.stack([f(t, x) for f in funcs])
+    def augment(x: Array, cov: Array) -> tuple[Array, Array]:
+        x = jnp.asarray(x)
+        tube = tube_radii(jnp.asarray(cov, x.dtype), k_sigma).astype(x.dtype)
+        return jnp.concatenate([x, tube]), tube
 
     if kind == "nominal":
 
-        def nominal_only(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:
+        def nominal_only(t: Array, x: Array, cov: Array) -> tuple[Array, dict[str, Array]]:
+            x10, tube = augment(x, cov)
             u0, _ = nominal(t, x)
             u = jnp.clip(u0, -lim.astype(x.dtype), lim.astype(x.dtype))
             # the speed row of the CBF-QP: -2 v a >= -speed_alpha (v_max^2 - v^2)
@@ -340,33 +516,43 @@ def make_controller(scenario: Scenario, kind: str = "cbf"
             u = u.at[0].set(a)
             zero_i = jnp.zeros((), jnp.int32)
             zero_f = jnp.zeros((), x.dtype)
-            h = h_values(t, x)
+            h = jnp.stack([f(t, x10) for f in funcs])
             return u, {"u_nom": u0, "h": h, "status": zero_i, "slack": zero_f,
-                       "iterations": zero_i, "residual": zero_f, "violation": jnp.zeros_like(h)}
+                       "iterations": zero_i, "residual": zero_f, "violation": jnp.zeros_like(h),
+                       "tube": tube, "toward": zero_f, "fallback": zero_i}
 
         return nominal_only
 
     def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
-        """The vanilla CBF-QP's rows, unchanged (zero shifts), handed out for diagnostics."""
+        """The CBF-QP's rows, unchanged (zero shifts), handed out for diagnostics."""
         del t, x, f, g
         return (jnp.zeros_like(br.value), jnp.zeros_like(lr.value),
                 {"row_rhs": br.lf + br.cond, "row_lg": br.lg})
 
-    # the paper's CBF-QP (vanilla_cbf_clf_qp_controller is this builder without a hook)
+    def dynamics10(x: Array) -> tuple[Array, Array]:
+        f, g = joint_dynamics()(x[:STATE_DIM])
+        return (jnp.concatenate([f, jnp.zeros(2, f.dtype)]),
+                jnp.concatenate([g, jnp.zeros((2, 2), g.dtype)], axis=0))
+
     qp = build_qp_controller(
         control_limits=limits,
         nominal_input=nominal,
-        dynamics_func=joint_dynamics(),
+        dynamics_func=dynamics10,
         barriers=barrier_collection(scenario),
         solver=scenario.controller.solver,
         tighten=expose_rows,
     )
 
-    def cbf(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:
-        u, data = qp(t, x)
+    def cbf(t: Array, x: Array, cov: Array) -> tuple[Array, dict[str, Array]]:
+        x10, tube = augment(x, cov)
+        u_qp, data = qp(t, x10)
+        infeasible = data["status"] == INFEASIBLE
+        u, toward, fallback = passive_safety(scenario, x10[:STATE_DIM], tube[0], u_qp,
+                                             infeasible, dt)
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
         # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u
         keep["violation"] = -(data["row_rhs"] + data["row_lg"] @ u)
+        keep.update(tube=tube, toward=toward, fallback=fallback)
         return u, keep
 
     return cbf
@@ -374,6 +560,16 @@ def make_controller(scenario: Scenario, kind: str = "cbf"
 
 __all__ = [
     "BARRIER_NAMES",
+    "FALLBACK_BRAKE",
+    "FALLBACK_GUARD",
+    "FALLBACK_NONE",
+    "TUBE_DIM",
+    "cv_kalman_prior",
+    "cv_kalman_update",
+    "passive_safety",
+    "scheduled_covariance",
+    "sigma_multiplier",
+    "tube_radii",
     "CONTROLLER_KINDS",
     "HumanEstimator",
     "barrier_collection",

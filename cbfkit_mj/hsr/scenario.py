@@ -292,6 +292,10 @@ class Estimator:
 
 
 QP_SOLVERS = ("exact", "qpax", "osqp")
+#: controller kinds: the paper's CBF-QP on the estimate (``cbf``), tightened by a ``k``-sigma
+#: bound of the estimator's covariance (``robust_cbf``) or by the radius of risk level ``p``
+#: (``risk_cbf``), and the nominal LQR alone (``nominal``); see cbfkit_mj.hsr.controller
+CONTROLLER_KINDS = ("cbf", "robust_cbf", "risk_cbf", "nominal")
 
 
 @dataclass(frozen=True)
@@ -303,6 +307,11 @@ class Controller:
     ``lqr_q`` (4,) weighs the error ``[along-track, cross-track, speed, heading]`` of the base
     centre w.r.t. the goal, ``lqr_r`` (2,) the inputs ``[a, omega]``; the gain is the LQR of the
     dynamic unicycle linearised at speed ``v_max`` along the start-goal line.
+
+    ``kind`` (one of :data:`CONTROLLER_KINDS`) picks the controller; ``sigma_bound`` is the
+    ``k`` of ``robust_cbf`` (the human's position and velocity errors are bounded by ``k``
+    standard deviations of the Kalman filter's covariance), ``risk`` the per-step probability
+    ``p`` in (0, 0.5) of ``risk_cbf`` (see :mod:`cbfkit_mj.hsr.controller`).
     """
 
     horizon: float = 3.0
@@ -313,6 +322,9 @@ class Controller:
     lqr_q: tuple[float, float, float, float] = (1.0, 4.0, 2.0, 1.0)
     lqr_r: tuple[float, float] = (1.0, 1.0)
     solver: str = "exact"
+    kind: str = "robust_cbf"
+    sigma_bound: float = 3.0
+    risk: float = 0.05
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Controller:
@@ -332,7 +344,24 @@ class Controller:
             _positive(f"{p}.speed_alpha", d.get("speed_alpha", cls.speed_alpha)),
             q, r,
             _choice(f"{p}.solver", d.get("solver", cls.solver), QP_SOLVERS),
+            _choice(f"{p}.kind", d.get("kind", cls.kind), CONTROLLER_KINDS),
+            _sigma_bound(f"{p}.sigma_bound", d.get("sigma_bound", cls.sigma_bound)),
+            _risk(f"{p}.risk", d.get("risk", cls.risk)),
         )
+
+
+def _sigma_bound(path: str, value: Any) -> float:
+    v = _nonneg(path, value)
+    if v > 10.0:
+        raise ScenarioError(path, value, "must lie in [0, 10] (standard deviations)")
+    return v
+
+
+def _risk(path: str, value: Any) -> float:
+    v = _number(path, value)
+    if not 0.0 < v < 0.5:
+        raise ScenarioError(path, value, "must be a probability in (0, 0.5)")
+    return v
 
 
 @dataclass(frozen=True)
@@ -501,6 +530,7 @@ __all__ = [
     "Estimator",
     "Controller",
     "MonteCarlo",
+    "CONTROLLER_KINDS",
     "HUMAN_MODELS",
     "load_scenario",
     "parse_scenario",
