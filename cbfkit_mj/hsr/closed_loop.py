@@ -13,8 +13,10 @@ One interface, three plants (``BACKENDS``):
 
 The QP's ``[a, omega]`` becomes a speed target ``v_cmd = speed_command(v_ref, v, a, dt, v_max)``
 (the last target plus ``a dt``, held within a band of the measured speed ``v`` and within
-``+-v_max``; see :func:`~cbfkit_mj.hsr.controller.speed_command`) and, for the physics
-backends, wheel-speed targets ``physics.unicycle_to_wheels(v_cmd, omega)``.
+``+-v_max``; see :func:`~cbfkit_mj.hsr.controller.speed_command`), a yaw-rate target
+``w_cmd = turn_command(w_ref, omega, dt, yaw_accel_max)`` (slew-limited: a yaw-rate step makes
+the physical base overshoot its top speed) and, for the physics backends, wheel-speed targets
+``physics.unicycle_to_wheels(v_cmd, w_cmd)``.
 
 Per control step ``k`` (``t = k dt``), for every trial::
 
@@ -24,7 +26,8 @@ Per control step ``k`` (``t = k dt``), for every trial::
     z = kalman(k, y, z)                          # estimated [xh, yh, vxh, vyh] (fixed gains)
     u, data = controller(t, [robot, z])          # CBF-QP (or the nominal alone)
     v_ref = speed_command(v_ref, v, a, dt)       # the speed target
-    plant = step(plant, wheels(v_ref, omega), human_position(path, t + dt))
+    w_ref = turn_command(w_ref, omega, dt)       # the yaw-rate target
+    plant = step(plant, wheels(v_ref, w_ref), human_position(path, t + dt))
 
 Metrics are reduced on the fly in the scan carry (:class:`TrialMetrics`), so a run that keeps no
 trajectories (``record=False``) needs memory independent of its length. Row ``k`` of a recorded
@@ -56,6 +59,7 @@ from cbfkit_mj.hsr.controller import (
     scheduled_covariance,
     scheduled_kalman_update,
     speed_command,
+    turn_command,
     unicycle_step,
 )
 from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
@@ -224,9 +228,9 @@ class _Loop(NamedTuple):
 def _make_loop(scenario: Scenario, kind: str) -> _Loop:
     """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
 
-    The controller carry is ``(z (4,), v_ref (), metrics)``: the human estimate, the speed
-    target of the last step (:func:`~cbfkit_mj.hsr.controller.speed_command`) and the metrics
-    (``carry[2]``). The Kalman filter runs on gains precomputed for the scenario's period
+    The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
+    and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.controller.speed_command`,
+    :func:`~cbfkit_mj.hsr.controller.turn_command`) and the metrics (``carry[2]``). The Kalman filter runs on gains precomputed for the scenario's period
     (:func:`~cbfkit_mj.hsr.controller.kalman_schedule`): the covariance does not depend on the
     measurements, so it is not carried.
     """
@@ -239,15 +243,17 @@ def _make_loop(scenario: Scenario, kind: str) -> _Loop:
                                scenario.simulation.num_steps)
     truth = scenario.estimator.kind == "ground_truth"
     v_max = scenario.robot.v_max
+    yaw_accel = scenario.robot.yaw_accel_max
 
     def ctrl_init(init: TrialInit) -> Any:
         dtype = init.robot0.dtype
-        return (jnp.zeros(4, dtype), init.robot0[2], _metrics0(dtype))
+        refs = jnp.stack([init.robot0[2], jnp.zeros((), dtype)])
+        return (jnp.zeros(4, dtype), refs, _metrics0(dtype))
 
     def ctrl_step(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
                   ) -> tuple[Any, Array, Array, Array, StepRecord]:
         """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
-        z, v_ref, metrics = carry
+        z, refs, metrics = carry
         dtype = robot.dtype
         t = k.astype(dtype) * dt
         xh = human_position(init.path, t).astype(dtype)
@@ -262,12 +268,13 @@ def _make_loop(scenario: Scenario, kind: str) -> _Loop:
             cov = scheduled_covariance(schedule, k, dtype)
         x8 = jnp.concatenate([robot, z_new])
         u, data = controller(t, x8, cov)
-        v_cmd = speed_command(v_ref, robot[2], u[0], dt, v_max, toward=data["toward"])
+        v_cmd = speed_command(refs[0], robot[2], u[0], dt, v_max, toward=data["toward"])
+        w_cmd = turn_command(refs[1], u[1], dt, yaw_accel)
         metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data)
         h_next = human_position(init.path, t + dt).astype(dtype)
         rec = StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"], data["status"],
                          data["slack"], dist, contact)
-        return (z_new, v_cmd, metrics), v_cmd, u[1], h_next, rec
+        return (z_new, jnp.stack([v_cmd, w_cmd]), metrics), v_cmd, w_cmd, h_next, rec
 
     return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 

@@ -128,6 +128,20 @@ def speed_command(v_ref: Array, v: Array, a: Array, dt: float, v_max: float,
     return jnp.where(toward < 0, jnp.maximum(cmd, jnp.minimum(v, 0.0)), cmd)
 
 
+def turn_command(omega_ref: Array, omega: Array, dt: float, yaw_accel_max: float) -> Array:
+    """Yaw-rate target ``(...)`` [rad/s]: the controller's ``omega (...)`` reached from the last
+    target ``omega_ref (...)`` at no more than ``yaw_accel_max`` [rad/s^2]::
+
+        omega_cmd = clip(omega, omega_ref - yaw_accel_max dt, omega_ref + yaw_accel_max dt)
+
+    A step in the yaw-rate target jerks the drive wheels, and the base's forward speed
+    overshoots: measured on the MuJoCo HSR at top speed, a step of 1 rad/s gives +15 % over
+    ``v_max`` (2 rad/s: +29 %), a ramp at 4 rad/s^2 +0.3 %, at 8 rad/s^2 +5 %.
+    """
+    step = yaw_accel_max * dt
+    return jnp.clip(omega, omega_ref - step, omega_ref + step)
+
+
 # --- human sensing and estimation --------------------------------------------------------------
 
 
@@ -343,16 +357,17 @@ def lqr_nominal(scenario: Scenario) -> Callable[[Array, Array], tuple[Array, dic
 
 # --- barriers ----------------------------------------------------------------------------------
 
-#: the tube radii ``[eps_p, eps_v]`` ride behind ``x8`` as two constant entries (zero drift)
-TUBE_DIM = STATE_DIM + 2
+#: the QP's state ``x12 = [x8, eps_p, eps_v, u0_a, u0_omega]``: the tube radii and the nominal
+#: input ride behind ``x8`` as constant entries (zero drift) of the step
+AUG_DIM = STATE_DIM + 4
 
 
 def barrier_functions(scenario: Scenario) -> tuple[Callable[[Array, Array], Array], ...]:
-    """``(h_ff, h_r1, h_r2, h_r3, h_r4, h_v)`` over ``x10 = [x8, eps_p, eps_v]`` (names in
+    """``(h_ff, h_r1, h_r2, h_r3, h_r4, h_v)`` over ``x12 = [x8, eps_p, eps_v, ...]`` (names in
     :data:`BARRIER_NAMES`): ``h_ff`` is the tube barrier
     :func:`~cbfkit_mj.certificates.future_focused.future_focused_tube` with the human's
     position and velocity error radii ``eps_p`` [m], ``eps_v`` [m/s] (both 0: the paper's
-    ``h_ff``); the corridor and speed barriers read ``x10[:4]``."""
+    ``h_ff``); the corridor and speed barriers read ``x12[:4]``."""
     c, k = scenario.corridor, scenario.controller
     tube = future_focused_tube(k.horizon, scenario.safe_distance, offset=C.BASE_OFFSET)
     h_r = corridor_hr(c.xmin, c.xmax, c.ymin, c.ymax, margin=C.BASE_RADIUS + k.corridor_margin,
@@ -372,7 +387,7 @@ def barrier_collection(scenario: Scenario) -> CertificateCollection:
     funcs = barrier_functions(scenario)
     alphas = (k.alpha,) * 5 + (k.speed_alpha,)
     packages = [
-        certificate_package(lambda f=f: f, n=TUBE_DIM)(certificate_conditions=linear_class_k(a))
+        certificate_package(lambda f=f: f, n=AUG_DIM)(certificate_conditions=linear_class_k(a))
         for f, a in zip(funcs, alphas, strict=True)
     ]
     return concatenate_certificates(*packages)
@@ -463,9 +478,13 @@ def passive_safety(scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeas
 ControllerFn = Callable[[Array, Array, Array], tuple[Array, dict[str, Array]]]
 
 
-def make_controller(scenario: Scenario, kind: str | None = None,
-                    dt: float | None = None) -> ControllerFn:
+def make_controller(scenario: Scenario, kind: str | None = None, dt: float | None = None,
+                    external_nominal: bool = False) -> ControllerFn:
     """``controller(t, x8 (8,), cov (4, 4)) -> (u (2,) [m/s^2, rad/s], data)``.
+
+    With ``external_nominal=True`` the nominal input is an argument instead of the LQR:
+    ``controller(t, x8, cov, u_nom (2,))`` (a safety filter for someone else's planner, as on
+    the ROS bridge).
 
     ``x8 = [x, y, v, theta, xh, yh, vxh, vyh]`` (robot, then the human's *estimate*), ``cov``
     the estimate's covariance (zeros for ground truth). ``kind`` (default
@@ -476,7 +495,7 @@ def make_controller(scenario: Scenario, kind: str | None = None,
     ``Lf h_k + Lg h_k u >= -alpha(h_k)``, ``|u| <= limits``, with ``h_ff`` replaced by its tube
     version of radii ``eps = k sigma`` (:func:`sigma_multiplier`, :func:`tube_radii`): ``k = 0``
     for ``cbf``. The radii are held constant over the step (they ride in ``x10`` with zero
-    drift). :func:`passive_safety` then handles infeasible steps and a person inside the safe
+    drift, as does the nominal input). :func:`passive_safety` then handles infeasible steps and a person inside the safe
     distance.
 
     ``data``: ``u_nom (2,)``, ``h (nb,)`` the barriers as enforced (``h_ff`` is the tube
@@ -490,7 +509,7 @@ def make_controller(scenario: Scenario, kind: str | None = None,
     if kind not in CONTROLLER_KINDS:
         raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
     dt = float(scenario.simulation.dt if dt is None else dt)
-    nominal = lqr_nominal(scenario)
+    lqr = lqr_nominal(scenario)
     funcs = barrier_functions(scenario)
     limits = control_limits(scenario)
     lim = jnp.asarray(limits)
@@ -498,16 +517,28 @@ def make_controller(scenario: Scenario, kind: str | None = None,
     speed_alpha = scenario.controller.speed_alpha
     k_sigma = sigma_multiplier(scenario, kind)
 
-    def augment(x: Array, cov: Array) -> tuple[Array, Array]:
+    def augment(x: Array, cov: Array, u_nom: Array | None) -> tuple[Array, Array]:
         x = jnp.asarray(x)
         tube = tube_radii(jnp.asarray(cov, x.dtype), k_sigma).astype(x.dtype)
-        return jnp.concatenate([x, tube]), tube
+        u0 = jnp.zeros(2, x.dtype) if u_nom is None else jnp.asarray(u_nom, x.dtype)
+        return jnp.concatenate([x, tube, u0]), tube
+
+    def nominal_input(t: Array, x12: Array) -> tuple[Array, dict[str, Array]]:
+        if external_nominal:
+            return x12[STATE_DIM + 2:], {}
+        return lqr(t, x12)
+
+    def with_nominal(fn: Callable[..., Any]) -> ControllerFn:
+        if external_nominal:
+            return fn
+        return lambda t, x, cov: fn(t, x, cov, None)
 
     if kind == "nominal":
 
-        def nominal_only(t: Array, x: Array, cov: Array) -> tuple[Array, dict[str, Array]]:
-            x10, tube = augment(x, cov)
-            u0, _ = nominal(t, x)
+        def nominal_only(t: Array, x: Array, cov: Array, u_nom: Array | None
+                         ) -> tuple[Array, dict[str, Array]]:
+            x12, tube = augment(x, cov, u_nom)
+            u0, _ = nominal_input(t, x12)
             u = jnp.clip(u0, -lim.astype(x.dtype), lim.astype(x.dtype))
             # the speed row of the CBF-QP: -2 v a >= -speed_alpha (v_max^2 - v^2)
             v = x[2]
@@ -516,12 +547,12 @@ def make_controller(scenario: Scenario, kind: str | None = None,
             u = u.at[0].set(a)
             zero_i = jnp.zeros((), jnp.int32)
             zero_f = jnp.zeros((), x.dtype)
-            h = jnp.stack([f(t, x10) for f in funcs])
+            h = jnp.stack([f(t, x12) for f in funcs])
             return u, {"u_nom": u0, "h": h, "status": zero_i, "slack": zero_f,
                        "iterations": zero_i, "residual": zero_f, "violation": jnp.zeros_like(h),
                        "tube": tube, "toward": zero_f, "fallback": zero_i}
 
-        return nominal_only
+        return with_nominal(nominal_only)
 
     def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
         """The CBF-QP's rows, unchanged (zero shifts), handed out for diagnostics."""
@@ -529,25 +560,26 @@ def make_controller(scenario: Scenario, kind: str | None = None,
         return (jnp.zeros_like(br.value), jnp.zeros_like(lr.value),
                 {"row_rhs": br.lf + br.cond, "row_lg": br.lg})
 
-    def dynamics10(x: Array) -> tuple[Array, Array]:
+    def dynamics12(x: Array) -> tuple[Array, Array]:
         f, g = joint_dynamics()(x[:STATE_DIM])
-        return (jnp.concatenate([f, jnp.zeros(2, f.dtype)]),
-                jnp.concatenate([g, jnp.zeros((2, 2), g.dtype)], axis=0))
+        return (jnp.concatenate([f, jnp.zeros(4, f.dtype)]),
+                jnp.concatenate([g, jnp.zeros((4, 2), g.dtype)], axis=0))
 
     qp = build_qp_controller(
         control_limits=limits,
-        nominal_input=nominal,
-        dynamics_func=dynamics10,
+        nominal_input=nominal_input,
+        dynamics_func=dynamics12,
         barriers=barrier_collection(scenario),
         solver=scenario.controller.solver,
         tighten=expose_rows,
     )
 
-    def cbf(t: Array, x: Array, cov: Array) -> tuple[Array, dict[str, Array]]:
-        x10, tube = augment(x, cov)
-        u_qp, data = qp(t, x10)
+    def cbf(t: Array, x: Array, cov: Array, u_nom: Array | None
+            ) -> tuple[Array, dict[str, Array]]:
+        x12, tube = augment(x, cov, u_nom)
+        u_qp, data = qp(t, x12)
         infeasible = data["status"] == INFEASIBLE
-        u, toward, fallback = passive_safety(scenario, x10[:STATE_DIM], tube[0], u_qp,
+        u, toward, fallback = passive_safety(scenario, x12[:STATE_DIM], tube[0], u_qp,
                                              infeasible, dt)
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
         # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u
@@ -555,7 +587,7 @@ def make_controller(scenario: Scenario, kind: str | None = None,
         keep.update(tube=tube, toward=toward, fallback=fallback)
         return u, keep
 
-    return cbf
+    return with_nominal(cbf)
 
 
 __all__ = [
@@ -563,7 +595,7 @@ __all__ = [
     "FALLBACK_BRAKE",
     "FALLBACK_GUARD",
     "FALLBACK_NONE",
-    "TUBE_DIM",
+    "AUG_DIM",
     "cv_kalman_prior",
     "cv_kalman_update",
     "passive_safety",
@@ -579,6 +611,7 @@ __all__ = [
     "kalman_schedule",
     "scheduled_kalman_update",
     "speed_command",
+    "turn_command",
     "control_limits",
     "human_sensor",
     "joint_dynamics",

@@ -163,13 +163,16 @@ class Corridor:
 @dataclass(frozen=True)
 class Robot:
     """Start pose of the base centre ``(x, y, theta)`` [m, m, rad], uniform jitter half-widths,
-    and the control limits ``v_max`` [m/s], ``a_max`` [m/s^2], ``omega_max`` [rad/s]."""
+    and the control limits ``v_max`` [m/s], ``a_max`` [m/s^2], ``omega_max`` [rad/s],
+    ``yaw_accel_max`` [rad/s^2] (the slew of the yaw-rate target, see
+    :func:`cbfkit_mj.hsr.controller.turn_command`)."""
 
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)
     v_max: float = C.MAX_SPEED
     a_max: float = 0.5
     omega_max: float = 1.0
+    yaw_accel_max: float = 4.0
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Robot:
@@ -190,7 +193,8 @@ class Robot:
             raise ScenarioError(f"{p}.omega_max", d.get("omega_max"),
                                 f"with v_max needs {wheel:.1f} rad/s at a wheel, over the "
                                 f"{C.WHEEL_SPEED_LIMIT} rad/s limit")
-        return cls(start, jitter, v_max, a_max, omega_max)
+        yaw_accel = _positive(f"{p}.yaw_accel_max", d.get("yaw_accel_max", cls.yaw_accel_max))
+        return cls(start, jitter, v_max, a_max, omega_max, yaw_accel)
 
 
 @dataclass(frozen=True)
