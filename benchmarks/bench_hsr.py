@@ -126,7 +126,7 @@ def _control_only(scenario, batch: int, steps: int) -> dict:
 
 
 def _controller_only(scenario, batch: int, repeats: int = 20) -> dict:
-    ctrl = jax.jit(jax.vmap(make_controller(scenario, "cbf"), in_axes=(None, 0)))
+    ctrl = jax.jit(jax.vmap(make_controller(scenario), in_axes=(None, 0, None)))
     rng = np.random.default_rng(0)
     x = np.zeros((batch, 8), np.float32)
     x[:, 0] = rng.uniform(0, 4, batch)
@@ -135,10 +135,11 @@ def _controller_only(scenario, batch: int, repeats: int = 20) -> dict:
     x[:, 5] = rng.uniform(-2, 2, batch)
     x[:, 6:] = rng.normal(size=(batch, 2)) * 0.3
     xj = jnp.asarray(x)
-    jax.block_until_ready(ctrl(0.0, xj))
+    cov = jnp.zeros((4, 4), jnp.float32)
+    jax.block_until_ready(ctrl(0.0, xj, cov))
     with _Clock() as clock:
         for _ in range(repeats):
-            jax.block_until_ready(ctrl(0.0, xj))
+            jax.block_until_ready(ctrl(0.0, xj, cov))
     return _rates(clock, batch * repeats)
 
 

@@ -24,7 +24,7 @@ For each batch size ``b`` per GPU (``--per-gpu``):
    and floats within ``--tol`` (MJX is float32; XLA may order a GPU reduction differently
    between runs unless ``--deterministic``).
 4. Optionally (``--full-batch-one-gpu``) one GPU running all ``b * G`` trials in one batch: a
-   different batch size, equal only to float32 batch effects (~1e-5 m, NOTES).
+   different batch size, equal only to float32 batch effects (~1e-5 m: XLA may reorder float32 reductions with the batch size).
 
 NVLink multicast stays off (``NCCL_NVLS_ENABLE=0`` and friends are forced before JAX starts:
 the device notes say a program using it can take the host's GPUs out of service).

@@ -154,6 +154,25 @@ def test_infeasible_qp_returns_fallback_and_flag_never_nan():
     np.testing.assert_allclose(data["residual"][infeasible], -xn[infeasible] - 1.0, atol=1e-4)
 
 
+def test_non_finite_state_is_flagged_invalid_input_not_solved():
+    """A NaN state gives a finite input and the distinct INVALID_INPUT status; finite states in
+    the same batch are unaffected."""
+    from cbfkit_mj.qp import INVALID_INPUT
+
+    bars = _pkg(lambda: half_plane((1.0,), 0.0, indices=(0,)), 1, 1.0)
+    ctrl = vanilla_cbf_clf_qp_controller(
+        jnp.array([1.0]), _const([-0.5]), single_integrator(1), bars
+    )
+    xs = jnp.asarray([[0.5], [float("nan")], [float("inf")], [2.0]])
+    u, data = _batched(ctrl, xs)
+    u = np.asarray(u)[:, 0]
+    assert np.all(np.isfinite(u))
+    np.testing.assert_array_equal(np.asarray(data["status"]), [SOLVED, INVALID_INPUT,
+                                                               INVALID_INPUT, SOLVED])
+    np.testing.assert_allclose(u[[0, 3]], [-0.5, -0.5], atol=1e-6)
+    np.testing.assert_allclose(u[[1, 2]], [-0.5, -0.5], atol=1e-6)  # the clipped nominal
+
+
 def test_auto_solver_uses_qpax_beyond_three_variables():
     """3 inputs + CLF slack = 4 decision variables: ``solver='auto'`` picks qpax; ``'exact'`` is
     refused. The qpax answer matches the closed form of the CLF test."""

@@ -250,9 +250,10 @@ def test_mujoco_base_realises_the_commanded_acceleration():
 # --- the controller ----------------------------------------------------------------------------
 
 
-def test_cbf_qp_keeps_every_barrier_row_and_the_box():
+@pytest.mark.parametrize("kind", ["cbf", "robust_cbf"])
+def test_cbf_qp_keeps_every_barrier_row_and_the_box(kind):
     s = Scenario()
-    ctrl = jax.jit(jax.vmap(HC.make_controller(s, "cbf"), in_axes=(None, 0)))
+    ctrl = jax.jit(jax.vmap(HC.make_controller(s, kind), in_axes=(None, 0, None)))
     funcs = HC.barrier_functions(s)
     dyn = HC.joint_dynamics()
     alphas = np.array([s.controller.alpha] * 5 + [s.controller.speed_alpha])
@@ -266,23 +267,31 @@ def test_cbf_qp_keeps_every_barrier_row_and_the_box():
     x[:, 4] = x[:, 0] + rng.uniform(0.5, 3.0, n)
     x[:, 5] = rng.uniform(-2.0, 2.0, n)
     x[:, 6:8] = rng.normal(size=(n, 2)) * 0.3
-    u, data = ctrl(0.0, jnp.asarray(x))
+    sched = HC.kalman_schedule(s.simulation.dt, 0.03, 0.02, 0.5, 200)
+    cov = HC.scheduled_covariance(sched, 200)  # the settled filter
+    u, data = ctrl(0.0, jnp.asarray(x), cov)
     u, status = np.asarray(u), np.asarray(data["status"])
+    tube = np.asarray(data["tube"])
+    k = HC.sigma_multiplier(s, kind)
+    np.testing.assert_allclose(tube[:, 0], k * np.sqrt(sched.cov[200, 0]), rtol=1e-5)
+    np.testing.assert_allclose(tube[:, 1], k * np.sqrt(sched.cov[200, 2]), rtol=1e-5)
     lim = HC.control_limits(s)
     assert np.all(np.abs(u) <= lim + 1e-6)
-    solved = status == 0
-    assert solved.mean() > 0.8
+    solved = (status == 0) & (np.asarray(data["fallback"]) == HC.FALLBACK_NONE)
+    assert solved.mean() > 0.6
 
-    def rows(xi, ui):
+    def rows(xi, ti, ui):
+        x12 = jnp.concatenate([xi, ti, jnp.zeros(2, xi.dtype)])
         f, g = dyn(xi)
         out = []
         for h in funcs:
-            grad = jax.grad(h, argnums=1)(0.0, xi)
-            out.append(jnp.stack([grad @ f + grad @ g @ ui, h(0.0, xi)]))
+            grad = jax.grad(h, argnums=1)(0.0, x12)[:8]
+            out.append(jnp.stack([grad @ f + grad @ g @ ui, h(0.0, x12)]))
         return jnp.stack(out)
 
-    r = np.asarray(jax.jit(jax.vmap(rows))(jnp.asarray(x), jnp.asarray(u)))  # (n, nb, 2)
+    r = np.asarray(jax.jit(jax.vmap(rows))(jnp.asarray(x), jnp.asarray(tube), jnp.asarray(u)))
     lhs, hval = r[..., 0], r[..., 1]
+    np.testing.assert_allclose(hval, np.asarray(data["h"]), rtol=1e-5, atol=1e-6)
     ok = lhs >= -alphas[None] * hval - 1e-4 * (1 + np.abs(lhs))
     assert ok[solved].all()
     # where the nominal input already satisfies every row the QP returns it

@@ -88,6 +88,12 @@ BAD_FIELDS = [
     ({"controller": {"lqr_r": [0.0, 1.0]}}, "controller.lqr_r[0]", 0.0),
     ({"controller": {"lqr_q": [1.0, 1.0, 1.0]}}, "controller.lqr_q", [1.0, 1.0, 1.0]),
     ({"controller": {"solver": "cvxpy"}}, "controller.solver", "cvxpy"),
+    ({"controller": {"kind": "safe"}}, "controller.kind", "safe"),
+    ({"controller": {"sigma_bound": -1.0}}, "controller.sigma_bound", -1.0),
+    ({"controller": {"sigma_bound": 50.0}}, "controller.sigma_bound", 50.0),
+    ({"controller": {"risk": 0.0}}, "controller.risk", 0.0),
+    ({"controller": {"risk": 0.7}}, "controller.risk", 0.7),
+    ({"robot": {"yaw_accel_max": 0.0}}, "robot.yaw_accel_max", 0.0),
     ({"montecarlo": {"chunk_size": 0}}, "montecarlo.chunk_size", 0),
     ({"montecarlo": {"keep_worst": -1}}, "montecarlo.keep_worst", -1),
     ({"robots": {}}, "robots", {}),
@@ -130,6 +136,12 @@ def test_load_errors(tmp_path: Path):
     typo.write_text("[human]\nspeed = [0.5, 0.4]\n")
     with pytest.raises(ScenarioError, match=r"human\.speed: must be \[lo, hi\]"):
         load_scenario(typo)
+    empty = tmp_path / "empty.toml"
+    for text in ("", "# only a comment\n"):
+        empty.write_text(text)
+        with pytest.raises(ScenarioError, match=r"<file>: is empty") as e:
+            load_scenario(empty)
+        assert e.value.value == str(empty)
 
 
 def test_single_number_range_and_partial_tables():

@@ -20,7 +20,8 @@ with ``H = blkdiag(P, p_delta)``, ``c = -[P u0, 0]``, barrier rows ``[-L_g h, 0]
 dh/dt + alpha(h)`` and CLF rows ``[L_g V, -1] z <= -L_f V - dV/dt - gamma(V)``. ``solver="auto"``
 uses the exact active-set enumeration when ``z`` has at most 3 entries and qpax otherwise. An
 infeasible QP returns the solver's fallback (the box-feasible ``z`` with the least worst
-violation) and ``status = INFEASIBLE``; the controller never returns NaN for finite input.
+violation) and ``status = INFEASIBLE``; a non-finite state or nominal input returns the clipped
+nominal (zero where not finite) and ``status = INVALID_INPUT``: the controller never returns NaN.
 
 ``controller(t, x) -> (u (m,), data)`` with ``data`` keys (same shapes at every call):
 ``u_nom (m,)``, ``h (k,)`` barrier values, ``v (l,)`` Lyapunov values (``(0,)`` if none),
@@ -43,7 +44,7 @@ from cbfkit_mj.certificates.package import (
     empty_collection,
     num_certificates,
 )
-from cbfkit_mj.qp import INFEASIBLE, solve_qp
+from cbfkit_mj.qp import INFEASIBLE, INVALID_INPUT, solve_qp
 
 Array = jax.Array
 SOLVERS = ("auto", "exact", "qpax", "osqp")
@@ -235,12 +236,17 @@ def build_qp_controller(
         lb = jnp.asarray(lb_np, dtype)
         ub = jnp.asarray(ub_np, dtype)
         z, st = solve_qp(hc, qc, a_mat, b_vec, lb, ub, backend=backend)
-        # never return NaN: an unusable solve (non-finite data) falls back to the clipped nominal
-        bad = ~jnp.all(jnp.isfinite(z))
-        u = jnp.where(bad, jnp.clip(u0, lb[:m], ub[:m]), z[:m])
+        # never return NaN: non-finite data (state, nominal, rows) or an unusable solve falls
+        # back to the clipped nominal (zero where that is not finite), flagged INVALID_INPUT
+        invalid = ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u0))
+                    & jnp.all(jnp.isfinite(a_mat)) & jnp.all(jnp.isfinite(b_vec)))
+        bad = invalid | ~jnp.all(jnp.isfinite(z))
+        u_safe = jnp.where(jnp.isfinite(u0), jnp.clip(u0, lb[:m], ub[:m]), 0.0)
+        u = jnp.where(bad, u_safe, z[:m])
         slack = z[m] if use_slack else jnp.zeros((), dtype)
         slack = jnp.where(bad, jnp.zeros((), dtype), slack)
-        status = jnp.where(bad, jnp.int32(INFEASIBLE), st.status).astype(jnp.int32)
+        status = jnp.where(invalid, jnp.int32(INVALID_INPUT),
+                           jnp.where(bad, jnp.int32(INFEASIBLE), st.status)).astype(jnp.int32)
         data = {
             "u_nom": u0,
             "h": br.value,

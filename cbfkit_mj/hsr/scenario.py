@@ -502,6 +502,9 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError("<file>", str(p), f"is not valid TOML ({exc})") from exc
+    if not data:
+        raise ScenarioError("<file>", str(p), "is empty (a scenario file needs at least one "
+                            "table, e.g. [human]; fields it leaves out take their defaults)")
     return parse_scenario(data)
 
 

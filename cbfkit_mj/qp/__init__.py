@@ -23,13 +23,21 @@ only the static things (shapes, backend name, ``m <= 3`` for "exact").
 """
 
 from cbfkit_mj.qp.solve import BACKENDS, solve_qp, solve_qp_batched
-from cbfkit_mj.qp.status import INACCURATE, INFEASIBLE, SOLVED, QPStatus, constraint_violation
+from cbfkit_mj.qp.status import (
+    INACCURATE,
+    INFEASIBLE,
+    INVALID_INPUT,
+    SOLVED,
+    QPStatus,
+    constraint_violation,
+)
 from cbfkit_mj.qp.validate import validate_qp
 
 __all__ = [
     "BACKENDS",
     "INACCURATE",
     "INFEASIBLE",
+    "INVALID_INPUT",
     "QPStatus",
     "SOLVED",
     "constraint_violation",

@@ -8,6 +8,10 @@ Status codes (module constants, ``int32``):
   the QP cost.
 - ``INACCURATE = 2``: an iterative backend stopped (iteration cap or tolerance) with a constraint
   violation larger than its tolerance although the problem is feasible; its iterate is returned.
+- ``INVALID_INPUT = 3``: the controller was handed a non-finite state or problem data (a NaN
+  from a sensor, an estimator that diverged): no QP was solved and the controller returned its
+  clipped nominal input (or zero where that is not finite) so the caller can tell a broken
+  input from a solved or infeasible QP.
 """
 
 from __future__ import annotations
@@ -20,12 +24,14 @@ from jax import Array
 SOLVED = 0
 INFEASIBLE = 1
 INACCURATE = 2
+INVALID_INPUT = 3
 
 
 class QPStatus(NamedTuple):
     """Outcome of one QP solve (a pytree; batched solves give leading batch axes).
 
-    status: () int32, one of ``SOLVED``, ``INFEASIBLE``, ``INACCURATE``.
+    status: () int32, one of ``SOLVED``, ``INFEASIBLE``, ``INACCURATE`` (controllers add
+        ``INVALID_INPUT`` for non-finite inputs).
     iterations: () int32, solver iterations ("exact": the number of candidate active sets it
         examined, fixed at trace time).
     residual: () float, the largest constraint violation of the returned ``u``:
