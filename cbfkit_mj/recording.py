@@ -29,9 +29,12 @@ Entity layout (``G/`` is the optional group, ``worst/`` or ``sample/`` in Monte 
     metrics/G/L/u/accel|omega          Scalars per step, two series: [u, u_nom]
     metrics/G/L/qp/status|slack        Scalars per step
     metrics/G/L/distance               Scalars per step: robot-human distance
-    batch/stats/<name>                 static Scalars: batch statistics (Monte Carlo only),
-                                       with the lowest STL robustness and the violation count of
-                                       every ``robustness_<requirement>`` metric
+    batch/stats/<name>                 static Scalars: batch statistics (Monte Carlo only):
+                                       the run summary's numbers of the metric table
+                                       (``cbfkit_mj.hsr.metrics``: collisions, safe-set,
+                                       speed-limit violations, ...), with the lowest STL
+                                       robustness and the violation count of every
+                                       ``robustness_<requirement>`` metric
     batch/trials/<metric>              Scalars on the ``trial`` timeline, one row per trial (the
                                        contract's metrics and every numeric ``result.metrics``
                                        column, e.g. ``robustness_safety``)
@@ -130,6 +133,7 @@ class MonteCarloRecording(NamedTuple):
 # Scene from a scenario (duck-typed)
 # ----------------------------------------------------------------------------------------------
 
+
 def _get(obj: Any, name: str) -> Any:
     """``obj.name`` or ``obj[name]``; ``None`` if absent."""
     if obj is None:
@@ -155,7 +159,8 @@ def scene_from_scenario(scenario: Any, **overrides: Any) -> Scene:
         bounds = [_get(corridor, n) for n in ("xmin", "xmax", "ymin", "ymax")]
         if any(v is None for v in bounds):
             raise ValueError(
-                f"scenario.corridor must have xmin, xmax, ymin, ymax, got {corridor!r}")
+                f"scenario.corridor must have xmin, xmax, ymin, ymax, got {corridor!r}"
+            )
         fields["corridor"] = tuple(float(v) for v in bounds)
     goal = _get(scenario, "goal")
     if goal is not None:
@@ -214,8 +219,9 @@ def _trial_arrays(traj: Any, k: int, center_offset: float) -> _TrialArrays:
         raise ValueError(f"k must be an integer in [0, {K}), got {k!r}")
 
     def get(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
-        arr = _validate.as_array(f"trajectories.{name}", getattr(traj, name), (K, T, *shape),
-                                 finite=False)
+        arr = _validate.as_array(
+            f"trajectories.{name}", getattr(traj, name), (K, T, *shape), finite=False
+        )
         return arr[k]
 
     robot = robot_all[k]
@@ -232,9 +238,7 @@ def _trial_arrays(traj: Any, k: int, center_offset: float) -> _TrialArrays:
         )
     theta = robot[:, 3]
     center = robot[:, :2] + center_offset * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-    quat = np.stack(
-        [np.zeros(T), np.zeros(T), np.sin(theta / 2), np.cos(theta / 2)], axis=-1
-    )
+    quat = np.stack([np.zeros(T), np.zeros(T), np.sin(theta / 2), np.cos(theta / 2)], axis=-1)
     human_est = get("human_est", (4,))
     return _TrialArrays(
         t=t,
@@ -275,21 +279,25 @@ def _circle(radius: float, z: float = 0.0, center: Sequence[float] = (0.0, 0.0))
 # ----------------------------------------------------------------------------------------------
 
 
-def _open(path: str | os.PathLike, blueprint: rrb.Blueprint, application_id: str,
-          recording_id: str | None) -> tuple[rr.RecordingStream, Path]:
+def _open(
+    path: str | os.PathLike, blueprint: rrb.Blueprint, application_id: str, recording_id: str | None
+) -> tuple[rr.RecordingStream, Path]:
     path = Path(path)
     if path.suffix != ".rrd":
         raise ValueError(f"path must end in .rrd, got {str(path)!r}")
     if not path.parent.is_dir():
         raise ValueError(f"path's folder must exist, got {str(path.parent)!r}")
     rec = rr.RecordingStream(
-        application_id, recording_id=recording_id or uuid.uuid4().hex, make_default=False,
+        application_id,
+        recording_id=recording_id or uuid.uuid4().hex,
+        make_default=False,
         make_thread_default=False,
     )
     if not rec.is_enabled():
         raise ValueError(
             f"Rerun logging must be enabled to write {str(path)!r}, got "
-            f"RERUN={os.environ.get('RERUN')!r} in the environment")
+            f"RERUN={os.environ.get('RERUN')!r} in the environment"
+        )
     rec.set_sinks(rr.FileSink(str(path)), default_blueprint=blueprint)
     return rec, path
 
@@ -302,28 +310,55 @@ def _log_scene(rec: rr.RecordingStream, scene: Scene) -> None:
         cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
         hx, hy = (xmax - xmin) / 2, (ymax - ymin) / 2
         m = 0.5  # floor margin beyond the walls [m]
-        rec.log("world/scene/floor", rr.Boxes3D(
-            centers=[[cx, cy, -0.005]], half_sizes=[[hx + m, hy + m, 0.005]],
-            colors=[(200, 200, 200, 255)], fill_mode="solid",
-        ), static=True)
+        rec.log(
+            "world/scene/floor",
+            rr.Boxes3D(
+                centers=[[cx, cy, -0.005]],
+                half_sizes=[[hx + m, hy + m, 0.005]],
+                colors=[(200, 200, 200, 255)],
+                fill_mode="solid",
+            ),
+            static=True,
+        )
         w, hz = _WALL_THICKNESS / 2, _WALL_HEIGHT / 2
-        rec.log("world/scene/walls", rr.Boxes3D(
-            centers=[[cx, ymin - w, hz], [cx, ymax + w, hz],
-                     [xmin - w, cy, hz], [xmax + w, cy, hz]],
-            half_sizes=[[hx + 2 * w, w, hz], [hx + 2 * w, w, hz], [w, hy, hz], [w, hy, hz]],
-            colors=[(110, 110, 120, 255)], fill_mode="solid",
-            labels=["y_min", "y_max", "x_min", "x_max"],
-        ), static=True)
+        rec.log(
+            "world/scene/walls",
+            rr.Boxes3D(
+                centers=[
+                    [cx, ymin - w, hz],
+                    [cx, ymax + w, hz],
+                    [xmin - w, cy, hz],
+                    [xmax + w, cy, hz],
+                ],
+                half_sizes=[[hx + 2 * w, w, hz], [hx + 2 * w, w, hz], [w, hy, hz], [w, hy, hz]],
+                colors=[(110, 110, 120, 255)],
+                fill_mode="solid",
+                labels=["y_min", "y_max", "x_min", "x_max"],
+            ),
+            static=True,
+        )
     if scene.goal is not None:
         gx, gy = scene.goal
-        rec.log("world/scene/goal", rr.Points3D(
-            [[gx, gy, 0.01]], radii=[0.05], colors=[(30, 170, 60, 255)], labels=["goal"],
-        ), static=True)
+        rec.log(
+            "world/scene/goal",
+            rr.Points3D(
+                [[gx, gy, 0.01]],
+                radii=[0.05],
+                colors=[(30, 170, 60, 255)],
+                labels=["goal"],
+            ),
+            static=True,
+        )
         if scene.goal_tolerance is not None:
-            rec.log("world/scene/goal/region", rr.LineStrips3D(
-                [_circle(scene.goal_tolerance, 0.01, (gx, gy))], colors=[(30, 170, 60, 255)],
-                radii=[0.01],
-            ), static=True)
+            rec.log(
+                "world/scene/goal/region",
+                rr.LineStrips3D(
+                    [_circle(scene.goal_tolerance, 0.01, (gx, gy))],
+                    colors=[(30, 170, 60, 255)],
+                    radii=[0.01],
+                ),
+                static=True,
+            )
 
 
 def _time_columns(a: _TrialArrays) -> list[rr.TimeColumn]:
@@ -333,8 +368,9 @@ def _time_columns(a: _TrialArrays) -> list[rr.TimeColumn]:
     ]
 
 
-def _log_trial(rec: rr.RecordingStream, a: _TrialArrays, scene: Scene, label: str,
-               group: str | None) -> TrialRecording:
+def _log_trial(
+    rec: rr.RecordingStream, a: _TrialArrays, scene: Scene, label: str, group: str | None
+) -> TrialRecording:
     prefix = f"{group}/{label}" if group else label
     world, metrics = f"world/{prefix}", f"metrics/{prefix}"
     robot_color, human_color = _GROUP_COLORS.get(group, _GROUP_COLORS[None])
@@ -342,49 +378,107 @@ def _log_trial(rec: rr.RecordingStream, a: _TrialArrays, scene: Scene, label: st
     T = a.t.shape[0]
 
     # Robot: per-step pose, static shapes in its frame.
-    rec.send_columns(f"{world}/robot", indexes=idx,
-                     columns=rr.Transform3D.columns(translation=a.center, quaternion=a.quat))
+    rec.send_columns(
+        f"{world}/robot",
+        indexes=idx,
+        columns=rr.Transform3D.columns(translation=a.center, quaternion=a.quat),
+    )
     r = scene.robot_radius
-    rec.log(f"{world}/robot/footprint", rr.Cylinders3D(
-        lengths=[_ROBOT_HEIGHT], radii=[r], centers=[[0.0, 0.0, _ROBOT_HEIGHT / 2]],
-        colors=[robot_color], labels=[label],
-    ), static=True)
-    rec.log(f"{world}/robot/heading", rr.Arrows3D(
-        origins=[[0.0, 0.0, _ROBOT_HEIGHT + 0.01]], vectors=[[1.5 * r, 0.0, 0.0]],
-        colors=[(20, 20, 20, 255)], radii=[0.015],
-    ), static=True)
+    rec.log(
+        f"{world}/robot/footprint",
+        rr.Cylinders3D(
+            lengths=[_ROBOT_HEIGHT],
+            radii=[r],
+            centers=[[0.0, 0.0, _ROBOT_HEIGHT / 2]],
+            colors=[robot_color],
+            labels=[label],
+        ),
+        static=True,
+    )
+    rec.log(
+        f"{world}/robot/heading",
+        rr.Arrows3D(
+            origins=[[0.0, 0.0, _ROBOT_HEIGHT + 0.01]],
+            vectors=[[1.5 * r, 0.0, 0.0]],
+            colors=[(20, 20, 20, 255)],
+            radii=[0.015],
+        ),
+        static=True,
+    )
     # Human: per-step position, static body in its frame.
-    rec.send_columns(f"{world}/human", indexes=idx,
-                     columns=rr.Transform3D.columns(translation=a.human))
+    rec.send_columns(
+        f"{world}/human", indexes=idx, columns=rr.Transform3D.columns(translation=a.human)
+    )
     if scene.human_radius is not None:
-        rec.log(f"{world}/human/body", rr.Cylinders3D(
-            lengths=[_HUMAN_HEIGHT], radii=[scene.human_radius],
-            centers=[[0.0, 0.0, _HUMAN_HEIGHT / 2]], colors=[human_color],
-        ), static=True)
+        rec.log(
+            f"{world}/human/body",
+            rr.Cylinders3D(
+                lengths=[_HUMAN_HEIGHT],
+                radii=[scene.human_radius],
+                centers=[[0.0, 0.0, _HUMAN_HEIGHT / 2]],
+                colors=[human_color],
+            ),
+            static=True,
+        )
     if scene.safe_distance is not None:
-        rec.log(f"{world}/human/safety", rr.LineStrips3D(
-            [_circle(scene.safe_distance, 0.02)], colors=[human_color], radii=[0.008],
-            labels=[f"R = {scene.safe_distance:g} m"],
-        ), static=True)
+        rec.log(
+            f"{world}/human/safety",
+            rr.LineStrips3D(
+                [_circle(scene.safe_distance, 0.02)],
+                colors=[human_color],
+                radii=[0.008],
+                labels=[f"R = {scene.safe_distance:g} m"],
+            ),
+            static=True,
+        )
     if scene.human_radius is not None:
         contact = scene.robot_radius + scene.human_radius
-        rec.log(f"{world}/human/contact", rr.LineStrips3D(
-            [_circle(contact, 0.02)], colors=[(200, 30, 30, 255)], radii=[0.006],
-        ), static=True)
+        rec.log(
+            f"{world}/human/contact",
+            rr.LineStrips3D(
+                [_circle(contact, 0.02)],
+                colors=[(200, 30, 30, 255)],
+                radii=[0.006],
+            ),
+            static=True,
+        )
     # What the controller believes about the human.
-    rec.send_columns(f"{world}/human_est", indexes=idx, columns=rr.Points3D.columns(
-        positions=a.human_est + np.array([0.0, 0.0, 0.03])))
-    rec.log(f"{world}/human_est", rr.Points3D.from_fields(
-        radii=[0.03], colors=[(90, 90, 90, 255)]), static=True)
-    rec.send_columns(f"{world}/human_est/velocity", indexes=idx, columns=rr.Arrows3D.columns(
-        origins=a.human_est + np.array([0.0, 0.0, 0.03]), vectors=a.human_vel))
+    rec.send_columns(
+        f"{world}/human_est",
+        indexes=idx,
+        columns=rr.Points3D.columns(positions=a.human_est + np.array([0.0, 0.0, 0.03])),
+    )
+    rec.log(
+        f"{world}/human_est",
+        rr.Points3D.from_fields(radii=[0.03], colors=[(90, 90, 90, 255)]),
+        static=True,
+    )
+    rec.send_columns(
+        f"{world}/human_est/velocity",
+        indexes=idx,
+        columns=rr.Arrows3D.columns(
+            origins=a.human_est + np.array([0.0, 0.0, 0.03]), vectors=a.human_vel
+        ),
+    )
     # Whole paths as line strips.
-    rec.log(f"{world}/path/robot", rr.LineStrips3D(
-        [a.center + np.array([0.0, 0.0, 0.01])], colors=[robot_color], radii=[0.01],
-    ), static=True)
-    rec.log(f"{world}/path/human", rr.LineStrips3D(
-        [a.human + np.array([0.0, 0.0, 0.01])], colors=[human_color], radii=[0.01],
-    ), static=True)
+    rec.log(
+        f"{world}/path/robot",
+        rr.LineStrips3D(
+            [a.center + np.array([0.0, 0.0, 0.01])],
+            colors=[robot_color],
+            radii=[0.01],
+        ),
+        static=True,
+    )
+    rec.log(
+        f"{world}/path/human",
+        rr.LineStrips3D(
+            [a.human + np.array([0.0, 0.0, 0.01])],
+            colors=[human_color],
+            radii=[0.01],
+        ),
+        static=True,
+    )
 
     # Per-step scalars.
     for j, name in enumerate(a.h_names):
@@ -396,17 +490,29 @@ def _log_trial(rec: rr.RecordingStream, a: _TrialArrays, scene: Scene, label: st
         ent = f"{metrics}/u/{name}"
         both = np.stack([a.u[:, j], a.u_nom[:, j]], axis=-1)  # (T, 2): [u, u_nom]
         rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=both))
-        rec.log(ent, rr.SeriesLines(names=[f"{label} u_{name}", f"{label} u_nom_{name}"],
-                                    colors=[color, (150, 150, 150, 255)]), static=True)
-    for name, values, color in (("qp/status", a.status, robot_color),
-                                ("qp/slack", a.slack, dark),
-                                ("distance", a.distance, robot_color)):
+        rec.log(
+            ent,
+            rr.SeriesLines(
+                names=[f"{label} u_{name}", f"{label} u_nom_{name}"],
+                colors=[color, (150, 150, 150, 255)],
+            ),
+            static=True,
+        )
+    for name, values, color in (
+        ("qp/status", a.status, robot_color),
+        ("qp/slack", a.slack, dark),
+        ("distance", a.distance, robot_color),
+    ):
         ent = f"{metrics}/{name}"
         rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=values))
-        rec.log(ent, rr.SeriesLines(names=[f"{label} {name.split('/')[-1]}"], colors=[color]),
-                static=True)
-    return TrialRecording(label=label, trial_index=a.trial_index, world=world, metrics=metrics,
-                          steps=T)
+        rec.log(
+            ent,
+            rr.SeriesLines(names=[f"{label} {name.split('/')[-1]}"], colors=[color]),
+            static=True,
+        )
+    return TrialRecording(
+        label=label, trial_index=a.trial_index, world=world, metrics=metrics, steps=T
+    )
 
 
 def make_blueprint(trials: Sequence[str], *, monte_carlo: bool = False) -> rrb.Blueprint:
@@ -433,10 +539,10 @@ def make_blueprint(trials: Sequence[str], *, monte_carlo: bool = False) -> rrb.B
     batch = rrb.Horizontal(
         rrb.TextDocumentView(name="Summary", origin="/batch/summary"),
         rrb.TimeSeriesView(name="Per-trial metrics (timeline: trial)", origin="/batch/trials"),
-        column_shares=[1, 2], name="Batch",
+        column_shares=[1, 2],
+        name="Batch",
     )
-    return rrb.Blueprint(rrb.Tabs(main, batch, active_tab=0),
-                         rrb.TimePanel(timeline="sim_time"))
+    return rrb.Blueprint(rrb.Tabs(main, batch, active_tab=0), rrb.TimePanel(timeline="sim_time"))
 
 
 def record_trial(
@@ -488,8 +594,14 @@ def record_trial(
 # Monte Carlo
 # ----------------------------------------------------------------------------------------------
 
-_METRICS = ("collision", "goal_reached", "min_distance", "corridor_violation",
-            "qp_infeasible_steps", "time_to_goal")
+_METRICS = (
+    "collision",
+    "goal_reached",
+    "min_distance",
+    "corridor_violation",
+    "qp_infeasible_steps",
+    "time_to_goal",
+)
 
 
 def _batch_metrics(result: Any) -> dict[str, np.ndarray]:
@@ -524,28 +636,28 @@ def _batch_metrics(result: Any) -> dict[str, np.ndarray]:
 
 
 def _batch_stats(m: dict[str, np.ndarray], result: Any) -> dict[str, float]:
-    """Summary statistics of the per-trial metrics (NaN-free where the metric is)."""
+    """Summary statistics of the per-trial metrics (NaN-free where the metric is): ``trials``,
+    then every number the run summary derives from the metrics present
+    (:func:`cbfkit_mj.hsr.metrics.summary_stats` of the metric table: counts such as
+    ``collisions``, ``safe_set_violations``, ``speed_limit_violations``,
+    ``collisions_robot_moving``, rates, ``<rate>_ci95`` as ``<key>_lo`` / ``<key>_hi``, extrema
+    [m], step counts; those without a value, e.g. the mean time to goal of a batch that never
+    reached it, are left out), ``min_distance_p05`` [m], the lowest STL robustness and the
+    violation count of every ``robustness_<requirement>`` column, and ``wall_s`` /
+    ``env_steps_per_s`` where the result has them."""
+    from cbfkit_mj.hsr.metrics import METRIC_NAMES, host_totals, summary_stats
+
     B = m["min_distance"].shape[0]
     s: dict[str, float] = {"trials": float(B)}
-    if "collision" in m:
-        s["collisions"] = float(np.sum(m["collision"] > 0))
-        s["collision_rate"] = s["collisions"] / B
-    if "goal_reached" in m:
-        s["goal_reached_rate"] = float(np.mean(m["goal_reached"] > 0))
-    md = m["min_distance"]
-    s["min_distance_min"] = float(np.min(md))
-    s["min_distance_mean"] = float(np.mean(md))
-    s["min_distance_p05"] = float(np.percentile(md, 5))
-    if "corridor_violation" in m:
-        s["corridor_violations"] = float(np.sum(m["corridor_violation"] > 0))
-    if "qp_infeasible_steps" in m:
-        q = m["qp_infeasible_steps"]
-        s["qp_infeasible_steps"] = float(np.sum(q))
-        s["trials_with_infeasible_qp"] = float(np.sum(q > 0))
-    if "time_to_goal" in m:
-        ttg = m["time_to_goal"][np.isfinite(m["time_to_goal"])]
-        if ttg.size:
-            s["time_to_goal_mean"] = float(np.mean(ttg))
+    t = getattr(getattr(result, "trajectories", None), "t", None)
+    steps = int(np.shape(t)[0]) if t is not None and np.ndim(t) == 1 else None
+    table = {k: v for k, v in m.items() if k in METRIC_NAMES}
+    for key, value in summary_stats(host_totals(table), steps).items():
+        if isinstance(value, list):
+            s[f"{key}_lo"], s[f"{key}_hi"] = (float(v) for v in value)
+        elif value is not None:
+            s[key] = float(value)
+    s["min_distance_p05"] = float(np.percentile(m["min_distance"], 5))
     for name, values in m.items():  # STL robustness columns: lowest value, violations
         if name.startswith("robustness_"):
             s[f"{name}_min"] = float(np.min(values))
@@ -557,27 +669,46 @@ def _batch_stats(m: dict[str, np.ndarray], result: Any) -> dict[str, float]:
     return s
 
 
-def _summary_markdown(stats: dict[str, float], result: Any, worst: Sequence[TrialRecording],
-                      sample: Sequence[TrialRecording], global_worst: int) -> str:
-    lines = ["# Monte Carlo summary", "",
-             f"backend `{getattr(result, 'backend', '?')}`, seed `{getattr(result, 'seed', '?')}`",
-             "", "| statistic | value |", "|---|---|"]
+def _summary_markdown(
+    stats: dict[str, float],
+    result: Any,
+    worst: Sequence[TrialRecording],
+    sample: Sequence[TrialRecording],
+    global_worst: int,
+) -> str:
+    lines = [
+        "# Monte Carlo summary",
+        "",
+        f"backend `{getattr(result, 'backend', '?')}`, seed `{getattr(result, 'seed', '?')}`",
+        "",
+        "| statistic | value |",
+        "|---|---|",
+    ]
     lines += [f"| {k} | {v:.6g} |" for k, v in stats.items()]
-    lines += ["", "Worst trials (smallest minimum distance): "
-              + (", ".join(f"{w.trial_index}" for w in worst) or "none"),
-              "", "Random sample: " + (", ".join(f"{w.trial_index}" for w in sample) or "none")]
+    lines += [
+        "",
+        "Worst trials (smallest minimum distance): "
+        + (", ".join(f"{w.trial_index}" for w in worst) or "none"),
+        "",
+        "Random sample: " + (", ".join(f"{w.trial_index}" for w in sample) or "none"),
+    ]
     if worst and worst[0].trial_index != global_worst:
-        lines += ["", f"Note: the batch's worst trial ({global_worst}) has no kept trajectory; "
-                  "the worst trials shown are the worst of the kept ones."]
+        lines += [
+            "",
+            f"Note: the batch's worst trial ({global_worst}) has no kept trajectory; "
+            "the worst trials shown are the worst of the kept ones.",
+        ]
     return "\n".join(lines) + "\n"
 
 
-def _pick(kept_index: np.ndarray, min_distance: np.ndarray, worst_k: int, sample: int,
-          key: Any) -> tuple[np.ndarray, np.ndarray]:
+def _pick(
+    kept_index: np.ndarray, min_distance: np.ndarray, worst_k: int, sample: int, key: Any
+) -> tuple[np.ndarray, np.ndarray]:
     """Rows (of the kept axis) of the ``worst_k`` smallest ``min_distance`` trials, then
     ``sample`` rows drawn uniformly without replacement from the rest with ``key``."""
-    md = min_distance[kept_index]
-    order = np.lexsort((kept_index, md))  # by min distance, ties by trial index
+    from cbfkit_mj.hsr.metrics import worst_first
+
+    order = worst_first(min_distance[kept_index], kept_index)  # ties by trial index
     worst = order[: min(worst_k, order.size)]
     rest = np.setdiff1d(np.arange(kept_index.size), worst)
     n = min(sample, rest.size)
@@ -593,9 +724,10 @@ def _draw_without_replacement() -> Any:
     once per ``(n_from, n)`` (an eager ``jax.random.choice`` re-dispatches every call)."""
     import jax
 
-    return jax.jit(lambda key, n_from, n: jax.random.choice(key, n_from, shape=(n,),
-                                                             replace=False),
-                   static_argnums=(1, 2))
+    return jax.jit(
+        lambda key, n_from, n: jax.random.choice(key, n_from, shape=(n,), replace=False),
+        static_argnums=(1, 2),
+    )
 
 
 def record_monte_carlo(
@@ -644,11 +776,15 @@ def record_monte_carlo(
     stats = _batch_stats(metrics, result)
 
     # Validate every trial before the file is created.
-    chosen = [(group, f"trial_{kept[r]:04d}", _trial_arrays(traj, int(r), sc.center_offset))
-              for group, rows in (("worst", worst_rows), ("sample", sample_rows)) for r in rows]
+    chosen = [
+        (group, f"trial_{kept[r]:04d}", _trial_arrays(traj, int(r), sc.center_offset))
+        for group, rows in (("worst", worst_rows), ("sample", sample_rows))
+        for r in rows
+    ]
     prefixes = [f"{group}/{label}" for group, label, _ in chosen]
-    rec, path = _open(path, make_blueprint(prefixes, monte_carlo=True), application_id,
-                      recording_id)
+    rec, path = _open(
+        path, make_blueprint(prefixes, monte_carlo=True), application_id, recording_id
+    )
     try:
         _log_scene(rec, sc)
         logged = [(g, _log_trial(rec, arrays, sc, label, g)) for g, label, arrays in chosen]
@@ -658,14 +794,25 @@ def record_monte_carlo(
             rec.log(f"batch/stats/{name}", rr.Scalars(value), static=True)
         trial_axis = [rr.TimeColumn("trial", sequence=np.arange(B, dtype=np.int64))]
         for name, values in metrics.items():
-            rec.send_columns(f"batch/trials/{name}", indexes=trial_axis,
-                             columns=rr.Scalars.columns(scalars=values))
-            rec.log(f"batch/trials/{name}", rr.SeriesPoints(names=[name], marker_sizes=[2.0]),
-                    static=True)
+            rec.send_columns(
+                f"batch/trials/{name}",
+                indexes=trial_axis,
+                columns=rr.Scalars.columns(scalars=values),
+            )
+            rec.log(
+                f"batch/trials/{name}",
+                rr.SeriesPoints(names=[name], marker_sizes=[2.0]),
+                static=True,
+            )
         global_worst = int(np.argmin(metrics["min_distance"]))
-        rec.log("batch/summary", rr.TextDocument(
-            _summary_markdown(stats, result, worst, sampled, global_worst),
-            media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.log(
+            "batch/summary",
+            rr.TextDocument(
+                _summary_markdown(stats, result, worst, sampled, global_worst),
+                media_type=rr.MediaType.MARKDOWN,
+            ),
+            static=True,
+        )
     finally:
         rec.disconnect()
     return MonteCarloRecording(path=path, worst=worst, sample=sampled, stats=stats)

@@ -27,8 +27,8 @@ Two layers over the fused closed loop of :mod:`cbfkit_mj.hsr.closed_loop` (``"un
   does). Their full trajectories are computed at the end by running those trials again with
   recording on (same keys, so the same trials, to float32 rounding: the re-run is another batch
   size). Host memory is then one chunk's metrics plus the kept trajectories, whatever the number
-  of trials; ``keep_metrics=True`` (the default) also keeps the per-trial metrics (~34 bytes a
-  trial, 34 MB for 1M trials).
+  of trials; ``keep_metrics=True`` (the default) also keeps the per-trial metrics (~60 bytes a
+  trial, 60 MB for 1M trials).
 
 The ``"mujoco"`` plant (MuJoCo C on the host's threads) streams the same way, without sharding.
 
@@ -40,7 +40,6 @@ the chunk sizes differ).
 from __future__ import annotations
 
 import functools
-import math
 import os
 import threading
 import time
@@ -56,8 +55,10 @@ from jax.sharding import PartitionSpec as P
 
 from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import closed_loop as cl
+from cbfkit_mj.hsr import metrics as M
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
-from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, MonteCarloResult, Trajectories
+from cbfkit_mj.hsr.metrics import METRIC_NAMES, select_kept, total_kind
+from cbfkit_mj.hsr.montecarlo import MonteCarloResult, Trajectories
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
@@ -68,33 +69,28 @@ BACKENDS = cl.BACKENDS
 _INT32_MAX = 2**31 - 1
 
 # Totals of a run (reduced on the devices chunk by chunk; see `total_kind`): "trials"; for every
-# per-trial metric `m` of TrialMetrics, by its dtype: bool -> "m.count"; int -> "m.sum",
-# "m.max"; float -> "m.min" (of all), "m.max", "m.sum" and "m.finite" (max, sum and count of
-# its finite values: time_to_goal is inf where the goal was never reached); and the
-# cross-metric counts below.
-SPECIAL_TOTALS = ("qp_infeasible_trials", "collisions_in_infeasible_trials",
-                  "qp_infeasible_min_distance")
+# per-trial metric `m` of the table cbfkit_mj.hsr.metrics.METRICS, by its kind: bool ->
+# "m.count"; int -> "m.sum", "m.max"; float -> "m.min" (of all), "m.max", "m.sum" and
+# "m.finite" (max, sum and count of its finite values: time_to_goal is inf where the goal was
+# never reached); and the cross-metric totals of cbfkit_mj.hsr.metrics.DERIVED.
+SPECIAL_TOTALS = tuple(d.name for d in M.DERIVED)
 
-
-# summary keys computed from the totals alone (keep_metrics=False), equal to summarize's
+# summary keys computed from the totals alone (keep_metrics=False), equal to summarize's: all of
+# them but the STL robustness statistics (they need the trajectories) and the timings
 TOTALS_SUMMARY_KEYS = (
-    "scenario", "backend", "controller", "seed", "trials", "first_trial", "steps_per_trial", "dt",
-    "collisions", "collision_rate", "contacts", "goal_reached", "goal_reached_rate",
-    "time_to_goal_mean", "time_to_goal_max", "min_distance", "min_distance_mean",
-    "collision_distance", "safe_distance", "corridor_violations", "corridor_penetration_max",
-    "qp_infeasible_steps", "qp_infeasible_trials", "qp_infeasible_steps_max",
-    "qp_infeasible_fraction", "qp_inaccurate_steps", "collisions_in_infeasible_trials",
-    "qp_infeasible_min_distance", "max_speed",
+    "scenario",
+    "backend",
+    "controller",
+    "seed",
+    "trials",
+    "first_trial",
+    "steps_per_trial",
+    "dt",
+    "collision_distance",
+    "safe_distance",
+    *M.SUMMARY_KEYS,
+    "qp_infeasible_explanation",
 )
-
-
-def total_kind(name: str) -> str:
-    """How a total merges over chunks and devices: ``"sum"``, ``"min"`` or ``"max"``."""
-    if name.endswith(".min") or name == "qp_infeasible_min_distance":
-        return "min"
-    if name.endswith(".max"):
-        return "max"
-    return "sum"
 
 
 # --- devices and meshes ------------------------------------------------------------------------
@@ -151,39 +147,17 @@ class ShardedPrograms(NamedTuple):
 
 
 def _local_totals(m: cl.TrialMetrics, index: Array, end: Array) -> dict[str, Array]:
-    """Totals (each ``(1,)``) of one device's trials with ``index < end``."""
-    valid = index < end
-
-    def count(b: Array) -> Array:
-        return jnp.sum((b & valid).astype(jnp.int32), keepdims=True)
-
-    out = {"trials": count(jnp.ones_like(valid))}
-    for name, x in m._asdict().items():
-        if x.dtype == jnp.bool_:
-            out[f"{name}.count"] = count(x)
-        elif jnp.issubdtype(x.dtype, jnp.integer):
-            out[f"{name}.sum"] = jnp.sum(jnp.where(valid, x, 0), keepdims=True)
-            out[f"{name}.max"] = jnp.max(jnp.where(valid, x, jnp.iinfo(x.dtype).min),
-                                         keepdims=True)
-        else:
-            fin = valid & jnp.isfinite(x)
-            out[f"{name}.min"] = jnp.min(jnp.where(valid, x, jnp.inf), keepdims=True)
-            out[f"{name}.max"] = jnp.max(jnp.where(fin, x, -jnp.inf), keepdims=True)
-            out[f"{name}.sum"] = jnp.sum(jnp.where(fin, x, 0.0), keepdims=True)
-            out[f"{name}.finite"] = count(fin)
-    infeasible = m.qp_infeasible_steps > 0
-    out["qp_infeasible_trials"] = count(infeasible)
-    out["collisions_in_infeasible_trials"] = count(m.collision & infeasible)
-    out["qp_infeasible_min_distance"] = jnp.min(
-        jnp.where(valid & infeasible, m.min_distance, jnp.inf), keepdims=True)
-    return out
+    """Totals (each ``(1,)``, :func:`cbfkit_mj.hsr.metrics.trial_totals`) of one device's
+    trials with ``index < end``."""
+    return M.trial_totals(m._asdict(), index < end, jnp, keepdims=True)
 
 
 _PROGRAMS_LOCK = threading.Lock()
 
 
-def sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
-                     mesh: Mesh) -> ShardedPrograms:
+def sharded_programs(
+    scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int, mesh: Mesh
+) -> ShardedPrograms:
     """The :class:`ShardedPrograms` of ``scenario`` on a fused ``backend`` over ``mesh``
     (cached; thread-safe, so programs compiled ahead of time in several threads, e.g. by
     :func:`program_bytes`, are the ones later calls find). See :func:`_sharded_programs`."""
@@ -192,8 +166,9 @@ def sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, 
 
 
 @functools.lru_cache(maxsize=32)
-def _sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
-                      mesh: Mesh) -> ShardedPrograms:
+def _sharded_programs(
+    scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int, mesh: Mesh
+) -> ShardedPrograms:
     """The :class:`ShardedPrograms` of ``scenario`` on a fused ``backend`` (cached).
 
     The per-trial programs of :mod:`cbfkit_mj.hsr.closed_loop` (its vmapped ``start`` and
@@ -213,8 +188,7 @@ def _sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool,
         return jax.vmap(lambda i: jax.random.fold_in(base, i))(index)
 
     def per_device(f: Callable, in_specs: Any, out_specs: Any = batch) -> Callable:
-        return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
-                             check_vma=False)
+        return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
 
     # explicit shardings: a program compiled ahead of time from shape structs (program_bytes)
     # is then the very one the calls find
@@ -222,10 +196,17 @@ def _sharded_programs(scenario: Scenario, backend: str, kind: str, record: bool,
     return ShardedPrograms(
         keys=jax.jit(per_device(keys, (rep, batch)), in_shardings=(sr, sb), out_shardings=sb),
         start=jax.jit(per_device(start_v, batch), in_shardings=sb, out_shardings=sb),
-        segment=jax.jit(per_device(segment_v, (batch, batch, rep)), in_shardings=(sb, sb, sr),
-                        out_shardings=sb, donate_argnums=(1,)),
-        totals=jax.jit(per_device(_local_totals, (batch, batch, rep)),
-                       in_shardings=(sb, sb, sr), out_shardings=sb),
+        segment=jax.jit(
+            per_device(segment_v, (batch, batch, rep)),
+            in_shardings=(sb, sb, sr),
+            out_shardings=sb,
+            donate_argnums=(1,),
+        ),
+        totals=jax.jit(
+            per_device(_local_totals, (batch, batch, rep)),
+            in_shardings=(sb, sb, sr),
+            out_shardings=sb,
+        ),
         mesh=mesh,
         seg_len=int(seg_len),
     )
@@ -235,13 +216,15 @@ def _seg_len(scenario: Scenario, segment_steps: int | None) -> int:
     n_steps = scenario.simulation.num_steps
     seg = cl.segment_length(n_steps) if segment_steps is None else int(segment_steps)
     if seg < 1 or n_steps % seg:
-        raise ValueError(f"segment_steps must divide the {n_steps} steps of a trial, "
-                         f"got {segment_steps!r}")
+        raise ValueError(
+            f"segment_steps must divide the {n_steps} steps of a trial, got {segment_steps!r}"
+        )
     return seg
 
 
-def _run_programs(progs: ShardedPrograms, keys: Array, n_steps: int, record: bool
-                  ) -> tuple[cl.TrialMetrics, list[Any]]:
+def _run_programs(
+    progs: ShardedPrograms, keys: Array, n_steps: int, record: bool
+) -> tuple[cl.TrialMetrics, list[Any]]:
     """Run every segment on sharded ``keys``; returns device metrics and host records."""
     inits, carry = progs.start(keys)
     recs = []
@@ -252,9 +235,15 @@ def _run_programs(progs: ShardedPrograms, keys: Array, n_steps: int, record: boo
     return carry[1][2], recs
 
 
-def simulate_sharded(scenario: Scenario, keys: Array, backend: str = "unicycle",
-                     kind: str = "cbf", record: bool = True, mesh: Mesh | None = None,
-                     segment_steps: int | None = None) -> cl.Rollout:
+def simulate_sharded(
+    scenario: Scenario,
+    keys: Array,
+    backend: str = "unicycle",
+    kind: str = "cbf",
+    record: bool = True,
+    mesh: Mesh | None = None,
+    segment_steps: int | None = None,
+) -> cl.Rollout:
     """:func:`cbfkit_mj.hsr.closed_loop.simulate` with the batch sharded over ``mesh``.
 
     Args:
@@ -272,8 +261,9 @@ def simulate_sharded(scenario: Scenario, keys: Array, backend: str = "unicycle",
     mesh = local_mesh() if mesh is None else mesh
     keys = jnp.asarray(keys) if not isinstance(keys, jax.Array) else keys
     if keys.ndim != 1 or keys.shape[0] < 1:
-        raise ValueError(f"keys must be a (B,) array of trial keys with B >= 1, got shape "
-                         f"{tuple(keys.shape)}")
+        raise ValueError(
+            f"keys must be a (B,) array of trial keys with B >= 1, got shape {tuple(keys.shape)}"
+        )
     b = int(keys.shape[0])
     b_pad = padded_size(b, mesh.size)
     if b_pad > b:
@@ -327,8 +317,15 @@ def _host_available_bytes() -> int:
     return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
 
 
-def program_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
-                  mesh: Mesh, per_device: int) -> int:
+def program_bytes(
+    scenario: Scenario,
+    backend: str,
+    kind: str,
+    record: bool,
+    seg_len: int,
+    mesh: Mesh,
+    per_device: int,
+) -> int:
     """Bytes one device needs to run a segment of ``per_device`` trials (the chunk
     ``per_device * mesh.size``), from XLA's memory analysis of the compiled sharded segment
     program: arguments (the trials' initial conditions and carry) + outputs + temporaries -
@@ -336,22 +333,33 @@ def program_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg
     yet: the same program a run at that chunk size uses, so the run does not compile again."""
     progs = sharded_programs(scenario, backend, kind, record, seg_len, mesh)
     b = int(per_device) * mesh.size
-    key_shape = jax.ShapeDtypeStruct((b,), jax.random.key(0).dtype,
-                                     sharding=batch_sharding(mesh))
+    key_shape = jax.ShapeDtypeStruct((b,), jax.random.key(0).dtype, sharding=batch_sharding(mesh))
     inits, carry = jax.eval_shape(progs.start, key_shape)
     k0 = jax.ShapeDtypeStruct((), jnp.int32)
     mem = progs.segment.lower(inits, carry, k0).compile().memory_analysis()
     if mem is None:  # a backend without memory analysis: count the live state only, x4
-        live = sum(int(np.prod(x.shape)) * x.dtype.itemsize
-                   for x in jax.tree.leaves((inits, carry)))
+        live = sum(
+            int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves((inits, carry))
+        )
         return int(4 * live // mesh.size)
-    return int(mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-               - mem.alias_size_in_bytes)
+    return int(
+        mem.argument_size_in_bytes
+        + mem.output_size_in_bytes
+        + mem.temp_size_in_bytes
+        - mem.alias_size_in_bytes
+    )
 
 
 @functools.lru_cache(maxsize=32)
-def trial_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int,
-                mesh: Mesh, probe_per_device: int = 1024) -> int:
+def trial_bytes(
+    scenario: Scenario,
+    backend: str,
+    kind: str,
+    record: bool,
+    seg_len: int,
+    mesh: Mesh,
+    probe_per_device: int = 1024,
+) -> int:
     """Device bytes one trial needs while a chunk runs, on its device: :func:`program_bytes` of
     a probe chunk of ``probe_per_device`` trials a device, divided by ``probe_per_device`` and
     rounded up (the probe's fixed overheads are charged to its trials, so for chunks of at least
@@ -361,11 +369,17 @@ def trial_bytes(scenario: Scenario, backend: str, kind: str, record: bool, seg_l
     return max(1, -(-used // p))
 
 
-def chunk_size_for_budget(scenario: Scenario, backend: str = "unicycle", kind: str = "cbf",
-                          memory_budget: int | None = None, mesh: Mesh | None = None,
-                          record: bool = False, segment_steps: int | None = None,
-                          max_chunk: int | None = None, probe_per_device: int | None = None
-                          ) -> int:
+def chunk_size_for_budget(
+    scenario: Scenario,
+    backend: str = "unicycle",
+    kind: str = "cbf",
+    memory_budget: int | None = None,
+    mesh: Mesh | None = None,
+    record: bool = False,
+    segment_steps: int | None = None,
+    max_chunk: int | None = None,
+    probe_per_device: int | None = None,
+) -> int:
     """Trials per chunk so that every device stays within ``memory_budget`` bytes (default
     :func:`default_memory_budget`): ``mesh.size * (budget // trial_bytes)``, at least one trial
     a device, at most ``max_chunk`` (rounded up to a multiple of the device count) and at most
@@ -379,16 +393,26 @@ def chunk_size_for_budget(scenario: Scenario, backend: str = "unicycle", kind: s
     """
     one_of("backend", backend, FUSED_BACKENDS)
     mesh = local_mesh() if mesh is None else mesh
-    budget = default_memory_budget(mesh) if memory_budget is None else positive_int(
-        "memory_budget", memory_budget)
+    budget = (
+        default_memory_budget(mesh)
+        if memory_budget is None
+        else positive_int("memory_budget", memory_budget)
+    )
     seg = _seg_len(scenario, segment_steps)
     d = mesh.size
     if max_chunk is not None:
         positive_int("max_chunk", max_chunk)
     if probe_per_device is None:
         probe_per_device = 1024 if max_chunk is None else min(1024, -(-int(max_chunk) // d))
-    per_trial = trial_bytes(scenario, backend, kind, bool(record), seg, mesh,
-                            positive_int("probe_per_device", probe_per_device))
+    per_trial = trial_bytes(
+        scenario,
+        backend,
+        kind,
+        bool(record),
+        seg,
+        mesh,
+        positive_int("probe_per_device", probe_per_device),
+    )
     chunk = d * max(1, budget // per_trial)
     chunk = min(chunk, _max_chunk(scenario, d))
     if max_chunk is not None:
@@ -451,17 +475,28 @@ class StreamingResult:
         """The same run as a :class:`~cbfkit_mj.hsr.montecarlo.MonteCarloResult` (needs
         ``keep_metrics=True``), e.g. for :func:`cbfkit_mj.hsr.figures.write_figures`."""
         if self.metrics is None:
-            raise ValueError("to_monte_carlo needs the per-trial metrics: run with "
-                             "keep_metrics=True")
+            raise ValueError(
+                "to_monte_carlo needs the per-trial metrics: run with keep_metrics=True"
+            )
         m = self.metrics
         return MonteCarloResult(
-            collision=m["collision"], goal_reached=m["goal_reached"],
-            min_distance=m["min_distance"], corridor_violation=m["corridor_violation"],
-            qp_infeasible_steps=m["qp_infeasible_steps"], time_to_goal=m["time_to_goal"],
-            metrics=m, trajectories=self.trajectories, scenario=self.scenario,
-            backend=self.backend, controller=self.controller, seed=self.seed,
-            wall_s=self.wall_s, env_steps_per_s=self.env_steps_per_s,
-            chunk_wall_s=list(self.chunk_wall_s), first_trial=self.first_trial)
+            collision=m["collision"],
+            goal_reached=m["goal_reached"],
+            min_distance=m["min_distance"],
+            corridor_violation=m["corridor_violation"],
+            qp_infeasible_steps=m["qp_infeasible_steps"],
+            time_to_goal=m["time_to_goal"],
+            metrics=m,
+            trajectories=self.trajectories,
+            scenario=self.scenario,
+            backend=self.backend,
+            controller=self.controller,
+            seed=self.seed,
+            wall_s=self.wall_s,
+            env_steps_per_s=self.env_steps_per_s,
+            chunk_wall_s=list(self.chunk_wall_s),
+            first_trial=self.first_trial,
+        )
 
 
 def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
@@ -470,13 +505,13 @@ def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
     ``peak_device_bytes``).
 
     With the per-trial metrics kept it *is* ``summarize`` of :meth:`StreamingResult.
-    to_monte_carlo` (timings replaced by the streaming run's). Without them it is computed from
-    the on-device totals: the counts, rates and extrema of ``summarize`` listed in
-    :data:`TOTALS_SUMMARY_KEYS`, and for every per-trial integer metric its sum under its own
-    name, for every float metric its minimum as ``<name>_min``; the statistics ``summarize``
-    derives otherwise (and its ``qp_infeasible_explanation``) need the per-trial metrics.
+    to_monte_carlo` (timings replaced by the streaming run's). Without them it is
+    :func:`~cbfkit_mj.hsr.montecarlo.summary_from_totals` of the on-device totals (the keys of
+    :data:`TOTALS_SUMMARY_KEYS`: every key of ``summarize`` but the STL robustness statistics,
+    which need the trajectories), with the same values: both derive from the metric table
+    :data:`cbfkit_mj.hsr.metrics.METRICS`.
     """
-    from cbfkit_mj.hsr.montecarlo import summarize
+    from cbfkit_mj.hsr.montecarlo import summarize, summary_from_totals
 
     streaming = {
         "wall_s": float(result.wall_s),
@@ -490,78 +525,21 @@ def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
     steady = result.chunk_wall_s[1:]
     if steady:
         streaming["steady_env_steps_per_s"] = float(
-            result.chunk_size * result.num_steps * len(steady) / sum(steady))
+            result.chunk_size * result.num_steps * len(steady) / sum(steady)
+        )
     if result.metrics is not None:
         out = summarize(result.to_monte_carlo())
         out.pop("steady_env_steps_per_s", None)
-        out.update(streaming)
-        return out
-    t = result.totals
-    n = int(t["trials"])
-    reached = int(t["goal_reached.count"])
-    inf_trials = int(t["qp_infeasible_trials"])
-    steps = t["qp_infeasible_steps.sum"]
-    out: dict[str, Any] = {
-        "scenario": result.scenario.name,
-        "backend": result.backend,
-        "controller": result.controller,
-        "seed": int(result.seed),
-        "trials": n,
-        "first_trial": int(result.first_trial),
-        "steps_per_trial": result.num_steps,
-        "dt": result.scenario.simulation.dt,
-        "collisions": int(t["collision.count"]),
-        "collision_rate": t["collision.count"] / n,
-        "contacts": int(t["contact.count"]),
-        "goal_reached": reached,
-        "goal_reached_rate": reached / n,
-        "time_to_goal_mean": t["time_to_goal.sum"] / reached if reached else None,
-        "time_to_goal_max": float(t["time_to_goal.max"]) if reached else None,
-        "min_distance": float(t["min_distance.min"]),
-        "min_distance_mean": t["min_distance.sum"] / n,
-        "collision_distance": result.scenario.collision_distance,
-        "safe_distance": result.scenario.safe_distance,
-        "corridor_violations": int(t["corridor_violation.count"]),
-        "corridor_penetration_max": float(t["corridor_penetration.max"]),
-        "qp_infeasible_steps": int(steps),
-        "qp_infeasible_trials": inf_trials,
-        "qp_infeasible_steps_max": int(t["qp_infeasible_steps.max"]),
-        "qp_infeasible_fraction": steps / (n * result.num_steps),
-        "collisions_in_infeasible_trials": int(t["collisions_in_infeasible_trials"]),
-        "qp_infeasible_min_distance": float(t["qp_infeasible_min_distance"])
-        if inf_trials else None,
-        "max_speed": float(t["max_speed.max"]),
-    }
-    for k, v in t.items():
-        name, _, kind = k.partition(".")
-        if kind == "sum" and isinstance(v, int):
-            out.setdefault(name, v)
-        elif kind == "min":
-            out.setdefault(f"{name}_min", float(v) if math.isfinite(v) else None)
+    else:
+        out = summary_from_totals(
+            result.totals,
+            result.scenario,
+            result.backend,
+            result.controller,
+            result.seed,
+            result.first_trial,
+        )
     out.update(streaming)
-    return out
-
-
-def _host_totals(m: dict[str, np.ndarray]) -> dict[str, Any]:
-    """The totals of per-trial NumPy metrics (the ``mujoco`` path), as the devices make them."""
-    out: dict[str, Any] = {"trials": int(m["min_distance"].shape[0])}
-    for name, x in m.items():
-        if x.dtype == np.bool_:
-            out[f"{name}.count"] = int(x.sum())
-        elif np.issubdtype(x.dtype, np.integer):
-            out[f"{name}.sum"] = int(x.sum(dtype=np.int64))
-            out[f"{name}.max"] = int(x.max())
-        else:
-            fin = np.isfinite(x)
-            out[f"{name}.min"] = float(x.min())
-            out[f"{name}.max"] = float(x[fin].max()) if fin.any() else -math.inf
-            out[f"{name}.sum"] = float(np.sum(x[fin], dtype=np.float64))
-            out[f"{name}.finite"] = int(fin.sum())
-    infeasible = m["qp_infeasible_steps"] > 0
-    out["qp_infeasible_trials"] = int(infeasible.sum())
-    out["collisions_in_infeasible_trials"] = int((m["collision"] & infeasible).sum())
-    out["qp_infeasible_min_distance"] = (float(m["min_distance"][infeasible].min())
-                                         if infeasible.any() else math.inf)
     return out
 
 
@@ -587,17 +565,6 @@ def _device_totals(tot: dict[str, Array]) -> dict[str, Any]:
     return out
 
 
-def select_kept(min_distance: np.ndarray, index: np.ndarray, keep_worst: int, keep_sample: int,
-                first: int = 0) -> np.ndarray:
-    """Positions (into ``index``) of the trials to keep: the ``keep_worst`` smallest minimum
-    distances (ties by trial index) and trials ``first .. first + keep_sample - 1``, in trial
-    order (the rule of :func:`~cbfkit_mj.hsr.montecarlo.run_monte_carlo`)."""
-    order = np.lexsort((index, min_distance))
-    pick = set(order[:keep_worst].tolist())
-    pick |= set(np.nonzero(index < first + keep_sample)[0].tolist())
-    return np.asarray(sorted(pick, key=lambda i: index[i]), dtype=np.int64)
-
-
 def _peak_device_bytes(mesh: Mesh | None) -> int | None:
     devs = list(mesh.devices.flat) if mesh is not None else []
     peaks = []
@@ -613,7 +580,7 @@ def run_streaming(
     trials: int,
     seed: int = 0,
     backend: str = "unicycle",
-    controller: str = "cbf",
+    controller: str | None = "cbf",
     chunk_size: int | None = None,
     memory_budget: int | None = None,
     keep_worst: int | None = None,
@@ -634,14 +601,14 @@ def run_streaming(
         seed: integer seed; trial ``i`` uses ``trial_keys(seed, ...)[i]``.
         backend: ``"unicycle"`` / ``"mjx"`` (sharded over ``mesh``) or ``"mujoco"`` (MuJoCo C
             threads, ``nthread``; no sharding).
-        controller: ``"cbf"`` or ``"nominal"``.
+        controller: one of ``CONTROLLER_KINDS``; ``None``: the scenario's ``controller.kind``.
         chunk_size: trials per chunk (rounded up to a multiple of the device count); default
             from ``memory_budget`` (:func:`chunk_size_for_budget`; the mujoco backend uses the
             scenario's ``montecarlo.chunk_size``).
         memory_budget: bytes a chunk may use on each device (default
             :func:`default_memory_budget`).
         keep_worst, keep_sample: trajectories kept (default the scenario's ``montecarlo``).
-        keep_metrics: also return the per-trial metrics (host memory ~34 bytes a trial).
+        keep_metrics: also return the per-trial metrics (host memory ~60 bytes a trial).
         mesh: devices (default :func:`local_mesh`, all of them).
         segment_steps: steps per compiled segment (default ``closed_loop.segment_length``).
         first_trial: number of the first trial.
@@ -653,21 +620,29 @@ def run_streaming(
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         raise ValueError(f"seed must be an integer, got {seed!r}")
     one_of("backend", backend, BACKENDS)
+    if controller is None and isinstance(scenario, Scenario):
+        controller = scenario.controller.kind
     one_of("controller", controller, CONTROLLER_KINDS)
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
-    if isinstance(first_trial, bool) or not isinstance(first_trial, int | np.integer) \
-            or first_trial < 0:
+    if (
+        isinstance(first_trial, bool)
+        or not isinstance(first_trial, int | np.integer)
+        or first_trial < 0
+    ):
         raise ValueError(f"first_trial must be an integer >= 0, got {first_trial!r}")
     if first_trial + trials >= 2**32:
-        raise ValueError(f"trials must keep trial numbers below 2**32 - 1, got first_trial "
-                         f"{first_trial} + trials {trials}")
+        raise ValueError(
+            f"trials must keep trial numbers below 2**32 - 1, got first_trial "
+            f"{first_trial} + trials {trials}"
+        )
     mc = scenario.montecarlo
     worst_k = int(mc.keep_worst if keep_worst is None else keep_worst)
     sample_k = int(mc.keep_sample if keep_sample is None else keep_sample)
     if worst_k < 0 or sample_k < 0:
-        raise ValueError(f"keep_worst and keep_sample must be >= 0, got {keep_worst!r}, "
-                         f"{keep_sample!r}")
+        raise ValueError(
+            f"keep_worst and keep_sample must be >= 0, got {keep_worst!r}, {keep_sample!r}"
+        )
     if chunk_size is not None:
         positive_int("chunk_size", chunk_size)
     if memory_budget is not None:
@@ -680,16 +655,25 @@ def run_streaming(
         mesh = local_mesh() if mesh is None else mesh
         seg = _seg_len(scenario, segment_steps)
         if chunk_size is None:
-            chunk = chunk_size_for_budget(scenario, backend, controller, memory_budget, mesh,
-                                          segment_steps=seg, max_chunk=trials)
+            chunk = chunk_size_for_budget(
+                scenario,
+                backend,
+                controller,
+                memory_budget,
+                mesh,
+                segment_steps=seg,
+                max_chunk=trials,
+            )
         else:
             chunk = min(padded_size(int(chunk_size), mesh.size), _max_chunk(scenario, mesh.size))
         chunk = min(chunk, padded_size(trials, mesh.size))
         n_dev = mesh.size
     else:
         if mesh is not None or segment_steps is not None:
-            raise ValueError("mesh and segment_steps apply to the unicycle and mjx backends "
-                             f"only, got backend {backend!r}")
+            raise ValueError(
+                "mesh and segment_steps apply to the unicycle and mjx backends "
+                f"only, got backend {backend!r}"
+            )
         chunk = min(int(chunk_size if chunk_size is not None else mc.chunk_size), trials)
         n_dev = 1
     base_key = jax.random.key(int(seed))
@@ -708,8 +692,9 @@ def run_streaming(
         if fused:
             progs = sharded_programs(scenario, backend, controller, False, seg, mesh)
             # trial numbers (the padding past `end` is computed and masked out)
-            idx = jax.device_put(np.minimum(index, 2**32 - 1).astype(np.uint32),
-                                 batch_sharding(mesh))
+            idx = jax.device_put(
+                np.minimum(index, 2**32 - 1).astype(np.uint32), batch_sharding(mesh)
+            )
             metrics, _ = _run_programs(progs, progs.keys(base_key, idx), n_steps, False)
             tot = _device_totals(progs.totals(metrics, idx, jnp.asarray(end, jnp.uint32)))
             host = {}
@@ -721,10 +706,9 @@ def run_streaming(
             keys = cl.trial_keys(int(seed), n_real, first=lo)
             if n_real < chunk:
                 keys = jnp.concatenate([keys, jnp.repeat(keys[:1], chunk - n_real, axis=0)])
-            roll = cl.simulate(scenario, keys, "mujoco", controller, record=False,
-                               nthread=nthread)
+            roll = cl.simulate(scenario, keys, "mujoco", controller, record=False, nthread=nthread)
             host = {k: np.asarray(getattr(roll.metrics, k))[:n_real] for k in METRIC_NAMES}
-            tot = _host_totals(host)
+            tot = M.host_totals(host)
         totals = _merge_totals(totals, tot)
         if keep_metrics:
             for k in METRIC_NAMES:
@@ -741,8 +725,16 @@ def run_streaming(
     sim_wall = time.perf_counter() - t_start
 
     t0 = time.perf_counter()
-    traj = _kept_trajectories(scenario, backend, controller, int(seed), kept_idx, mesh,
-                              segment_steps if fused else None, nthread)
+    traj = _kept_trajectories(
+        scenario,
+        backend,
+        controller,
+        int(seed),
+        kept_idx,
+        mesh,
+        segment_steps if fused else None,
+        nthread,
+    )
     traj_wall = time.perf_counter() - t0
     wall = time.perf_counter() - t_start
     assert totals is not None
@@ -750,17 +742,35 @@ def run_streaming(
     if keep_metrics:
         metrics_out = {k: np.concatenate(parts[k]) for k in METRIC_NAMES}
     return StreamingResult(
-        scenario=scenario, backend=backend, controller=controller, seed=int(seed),
-        trials=trials, first_trial=first, totals=totals, metrics=metrics_out,
-        trajectories=traj, chunk_size=int(chunk), n_devices=n_dev, wall_s=wall,
-        env_steps_per_s=trials * n_steps / sim_wall, chunk_wall_s=walls,
-        trajectory_wall_s=traj_wall, peak_device_bytes=_peak_device_bytes(mesh if fused
-                                                                           else None))
+        scenario=scenario,
+        backend=backend,
+        controller=controller,
+        seed=int(seed),
+        trials=trials,
+        first_trial=first,
+        totals=totals,
+        metrics=metrics_out,
+        trajectories=traj,
+        chunk_size=int(chunk),
+        n_devices=n_dev,
+        wall_s=wall,
+        env_steps_per_s=trials * n_steps / sim_wall,
+        chunk_wall_s=walls,
+        trajectory_wall_s=traj_wall,
+        peak_device_bytes=_peak_device_bytes(mesh if fused else None),
+    )
 
 
-def _kept_trajectories(scenario: Scenario, backend: str, controller: str, seed: int,
-                       index: np.ndarray, mesh: Mesh | None, segment_steps: int | None,
-                       nthread: int | None) -> Trajectories:
+def _kept_trajectories(
+    scenario: Scenario,
+    backend: str,
+    controller: str,
+    seed: int,
+    index: np.ndarray,
+    mesh: Mesh | None,
+    segment_steps: int | None,
+    nthread: int | None,
+) -> Trajectories:
     """Run the kept trials again with recording on and package them as ``Trajectories``."""
     n_steps = scenario.simulation.num_steps
     t = np.arange(n_steps) * scenario.simulation.dt
@@ -769,28 +779,49 @@ def _kept_trajectories(scenario: Scenario, backend: str, controller: str, seed: 
     base = jax.random.key(int(seed))
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(index, jnp.uint32))
     if backend in FUSED_BACKENDS:
-        roll = simulate_sharded(scenario, keys, backend, controller, record=True, mesh=mesh,
-                                segment_steps=segment_steps)
+        roll = simulate_sharded(
+            scenario, keys, backend, controller, record=True, mesh=mesh, segment_steps=segment_steps
+        )
     else:
         roll = cl.simulate(scenario, keys, backend, controller, record=True, nthread=nthread)
     r = roll.record
     return Trajectories(
-        t=t, robot=r.robot, human=r.human, human_est=r.human_est, measurement=r.measurement,
-        u=r.u, u_nom=r.u_nom, h=r.h, h_names=list(BARRIER_NAMES), status=r.status,
-        slack=r.slack, distance=r.distance, contact=r.contact,
-        trial_index=np.asarray(index, np.int64))
+        t=t,
+        robot=r.robot,
+        human=r.human,
+        human_est=r.human_est,
+        measurement=r.measurement,
+        u=r.u,
+        u_nom=r.u_nom,
+        h=r.h,
+        h_names=list(BARRIER_NAMES),
+        status=r.status,
+        slack=r.slack,
+        distance=r.distance,
+        contact=r.contact,
+        trial_index=np.asarray(index, np.int64),
+    )
 
 
 def _empty_trajectories(scenario: Scenario, t: np.ndarray) -> Trajectories:
     n = t.shape[0]
     f = np.zeros((0, n), np.float32)
     return Trajectories(
-        t=t, robot=np.zeros((0, n, 4), np.float32), human=np.zeros((0, n, 2), np.float32),
-        human_est=np.zeros((0, n, 4), np.float32), measurement=np.zeros((0, n, 2), np.float32),
-        u=np.zeros((0, n, 2), np.float32), u_nom=np.zeros((0, n, 2), np.float32),
-        h=np.zeros((0, n, len(BARRIER_NAMES)), np.float32), h_names=list(BARRIER_NAMES),
-        status=np.zeros((0, n), np.int32), slack=f, distance=f.copy(),
-        contact=np.zeros((0, n), bool), trial_index=np.zeros(0, np.int64))
+        t=t,
+        robot=np.zeros((0, n, 4), np.float32),
+        human=np.zeros((0, n, 2), np.float32),
+        human_est=np.zeros((0, n, 4), np.float32),
+        measurement=np.zeros((0, n, 2), np.float32),
+        u=np.zeros((0, n, 2), np.float32),
+        u_nom=np.zeros((0, n, 2), np.float32),
+        h=np.zeros((0, n, len(BARRIER_NAMES)), np.float32),
+        h_names=list(BARRIER_NAMES),
+        status=np.zeros((0, n), np.int32),
+        slack=f,
+        distance=f.copy(),
+        contact=np.zeros((0, n), bool),
+        trial_index=np.zeros(0, np.int64),
+    )
 
 
 def host_peak_rss_bytes() -> int:

@@ -24,6 +24,8 @@ position = [0.6, 0.0]
 [human]
 crossing_time = [1.0, 2.0]
 speed = [0.3, 0.4]
+[controller]
+kind = "nominal"
 [montecarlo]
 chunk_size = 4
 keep_worst = 2
@@ -74,11 +76,29 @@ def test_montecarlo_writes_summary_table_and_figures(tiny: Path, tmp_path: Path,
         assert key in summary
     assert summary["trials"] == 6 and summary["seed"] == 3 and summary["backend"] == "unicycle"
     assert summary["controller"] == "nominal" and summary["qp_infeasible_steps"] == 0
+    assert "no QP" in summary["qp_infeasible_explanation"]
     with open(out / "trials.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 6 and rows[0]["trial"] == "0"
     assert sum(int(r["collision"]) for r in rows) == summary["collisions"]
     assert min(float(r["min_distance"]) for r in rows) == pytest.approx(summary["min_distance"])
+    # the safe-set metrics: per trial in trials.csv, counted and bounded in summary.json
+    below = [float(r["min_distance"]) < summary["safe_distance"] for r in rows]
+    assert [bool(int(r["safe_set_violation"])) for r in rows] == below
+    assert summary["safe_set_violations"] == sum(below)
+    assert summary["safe_set_violation_rate"] == pytest.approx(sum(below) / 6)
+    lo, hi = summary["safe_set_violation_rate_ci95"]
+    assert 0.0 <= lo <= summary["safe_set_violation_rate"] <= hi <= 1.0
+    depth = max(float(r["safe_set_violation_depth"]) for r in rows)
+    assert summary["safe_set_violation_depth_max"] == pytest.approx(depth)
+    assert depth == pytest.approx(max(0.0, summary["safe_distance"] - summary["min_distance"]),
+                                  abs=1e-6)
+    for key, col in (("speed_limit_violations", "speed_limit_violation"),
+                     ("collisions_robot_moving", "collision_robot_moving"),
+                     ("fallback_brake_steps", "fallback_brake_steps"),
+                     ("guard_steps", "guard_steps")):
+        assert summary[key] == sum(int(r[col]) for r in rows), key
+    assert summary["fallback_brake_steps"] == 0 and summary["guard_steps"] == 0  # no QP
     for png in ("paths.png", "distance.png", "min_distance_hist.png", "controls.png",
                 "paths_grid.png"):
         data = (out / png).read_bytes()
@@ -88,7 +108,9 @@ def test_montecarlo_writes_summary_table_and_figures(tiny: Path, tmp_path: Path,
     printed = capsys.readouterr().out
     lines = printed.splitlines()
     for label in ("collision rate", "goal reached rate", "trials with an infeasible QP",
-                  "env steps / s"):
+                  "env steps / s", "safe-set violations (d < R)",
+                  "safe-set violation rate [95 % CI]", "max safe-set violation depth [m]",
+                  "speed-limit violations", "collisions, robot moving"):
         assert any(label in line for line in lines), label  # each row on one line
     assert any(str(out / "summary.json") in line for line in lines)  # paths never wrapped
     assert "\x1b[" not in printed  # no colour codes in a pipe
@@ -113,7 +135,7 @@ def test_run_is_one_trial_of_the_same_sequence(tiny: Path, tmp_path: Path):
                  "--quiet"]) == 0
     run = tmp_path / "run"
     assert main(["run", str(tiny), "--seed", "1", "--trial", "2", "--backend", "unicycle",
-                 "--out", str(run), "--quiet"]) == 0
+                 "--controller", "cbf", "--out", str(run), "--quiet"]) == 0
     one = json.loads((run / "summary.json").read_text())
     assert one["trials"] == 1 and one["controller"] == "cbf"
     with open(mc / "trials.csv") as f:
@@ -129,11 +151,60 @@ def test_run_is_one_trial_of_the_same_sequence(tiny: Path, tmp_path: Path):
 def test_rerun_recording_is_written(tiny: Path, tmp_path: Path):
     pytest.importorskip("rerun")
     rrd = tmp_path / "rec" / "mc.rrd"
-    # (6 trials: the program of the summary test, compiled once)
+    # (6 trials: the program of the summary test, compiled once; no --controller: the
+    # scenario's kind, nominal)
     assert main(["montecarlo", str(tiny), "--trials", "6", "--seed", "3", "--backend",
-                 "unicycle", "--controller", "nominal", "--out", str(tmp_path / "o"), "--rerun",
-                 str(rrd), "--quiet"]) == 0
+                 "unicycle", "--out", str(tmp_path / "o"), "--rerun", str(rrd), "--quiet"]) == 0
     assert rrd.is_file() and rrd.stat().st_size > 1000
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["controller"] == "nominal"
+
+
+def test_controller_defaults_to_the_scenario_kind(tiny: Path):
+    from cbfkit_mj.hsr.cli import controller_kind
+    from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, load_scenario
+
+    parser = build_parser()
+    scenario = load_scenario(tiny)
+    assert controller_kind(parser.parse_args(["run", str(tiny)]), scenario) == "nominal"
+    for kind in CONTROLLER_KINDS:
+        args = parser.parse_args(["montecarlo", str(tiny), "--controller", kind])
+        assert controller_kind(args, scenario) == kind
+    shipped = parser.parse_args(["montecarlo"])  # the shipped scenario's kind
+    assert controller_kind(shipped, load_scenario(shipped.scenario)) == "robust_cbf"
+
+
+def test_summary_title_breaks_between_phrases_only(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    import cbfkit_mj.hsr.cli as hsr_cli
+
+    summary = {"scenario": "hsr_corridor", "controller": "robust_cbf", "backend": "unicycle",
+               "seed": 12345, "trials": 4096, "collisions": 1, "collisions_robot_moving": 0,
+               "collision_rate": 1 / 4096, "goal_reached_rate": 1.0, "time_to_goal_mean": 20.5,
+               "min_distance": 0.5, "collision_distance": 0.465, "safe_distance": 0.565,
+               "safe_set_violations": 7, "safe_set_violation_rate": 7 / 4096,
+               "safe_set_violation_rate_ci95": [0.00083, 0.0035],
+               "safe_set_violation_depth_max": 0.065, "speed_limit_violations": 0,
+               "corridor_violations": 0, "qp_infeasible_steps": 0, "qp_infeasible_trials": 0,
+               "env_steps_per_s": 1.0e4, "wall_s": 3.0}
+    phrases = ["hsr_corridor: robust_cbf controller", "unicycle backend", "seed 12345"]
+    for width in (80, 44):
+        buf = io.StringIO()
+        monkeypatch.setattr(hsr_cli, "_console",
+                            lambda w=width, b=buf: Console(file=b, width=w, color_system=None))
+        hsr_cli._print_summary(summary, Path("out"), [], None)
+        lines = buf.getvalue().splitlines()
+        assert max(len(line) for line in lines if not line.startswith("wrote")) <= width
+        top = next(i for i, line in enumerate(lines) if "┏" in line)  # the table's top
+        title = [line.strip().rstrip(",") for line in lines[:top]]
+        assert [p for line in title for p in line.split(", ")] == phrases, (width, title)
+        if width == 80:
+            assert len(title) == 1  # one line on an 80-column terminal
+            rate = next(line for line in lines if "safe-set violation rate" in line)
+            assert "0.001709 [0.00083, 0.0035]" in rate
 
 
 BAD = [

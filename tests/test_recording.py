@@ -442,16 +442,23 @@ def test_record_monte_carlo_worst_sample_and_stats(tmp_path: Path):
     stats = {e.removeprefix("/batch/stats/"): v["Scalars:scalars"][0]
              for e, v in rb.static.items() if e.startswith("/batch/stats/")}
     md, ttg = result.min_distance, result.time_to_goal
+    q = result.qp_infeasible_steps
+    T = traj.t.shape[0]
+    # the summary's numbers of the contract's metrics (cbfkit_mj.hsr.metrics), by hand
     expected = {
         "trials": B, "collisions": result.collision.sum(),
-        "collision_rate": result.collision.mean(), "goal_reached_rate": result.goal_reached.mean(),
-        "min_distance_min": md.min(), "min_distance_mean": md.mean(),
-        "min_distance_p05": np.percentile(md, 5),
+        "collision_rate": result.collision.mean(), "goal_reached": result.goal_reached.sum(),
+        "goal_reached_rate": result.goal_reached.mean(),
+        "time_to_goal_mean": ttg[np.isfinite(ttg)].mean(),
+        "time_to_goal_max": ttg[np.isfinite(ttg)].max(),
+        "min_distance": md.min(), "min_distance_mean": md.mean(),
         "corridor_violations": result.corridor_violation.sum(),
-        "qp_infeasible_steps": result.qp_infeasible_steps.sum(),
-        "trials_with_infeasible_qp": (result.qp_infeasible_steps > 0).sum(),
-        "time_to_goal_mean": ttg[np.isfinite(ttg)].mean(), "wall_s": 1.5,
-        "env_steps_per_s": 2.0e4,
+        "qp_infeasible_steps": q.sum(), "qp_infeasible_steps_max": q.max(),
+        "qp_infeasible_fraction": q.sum() / (B * T),
+        "qp_infeasible_trials": (q > 0).sum(),
+        "collisions_in_infeasible_trials": (result.collision & (q > 0)).sum(),
+        "qp_infeasible_min_distance": md[q > 0].min(),
+        "min_distance_p05": np.percentile(md, 5), "wall_s": 1.5, "env_steps_per_s": 2.0e4,
     }
     assert stats.keys() == expected.keys()
     for name, value in expected.items():
@@ -504,7 +511,7 @@ def test_monte_carlo_sample_is_a_function_of_the_key(tmp_path: Path):
 
 
 def test_monte_carlo_real_small_run(tmp_path: Path):
-    from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
     from cbfkit_mj.hsr.scenario import Scenario, replace
 
     scenario = replace(Scenario(), simulation={"duration": 2.0})
@@ -528,6 +535,19 @@ def test_monte_carlo_real_small_run(tmp_path: Path):
         check_trial_values(rb, traj, k, tr.world, tr.metrics)
     assert out.stats["trials"] == 8
     assert out.stats["collision_rate"] == pytest.approx(float(np.mean(result.collision)))
+    # the new counts of the metric table, as in summary.json
+    m = result.metrics
+    for stat, metric in (("safe_set_violations", "safe_set_violation"),
+                         ("speed_limit_violations", "speed_limit_violation"),
+                         ("collisions_robot_moving", "collision_robot_moving"),
+                         ("fallback_brake_steps", "fallback_brake_steps"),
+                         ("guard_steps", "guard_steps")):
+        assert out.stats[stat] == int(np.sum(m[metric])), stat
+    assert out.stats["safe_set_violation_depth_max"] == pytest.approx(
+        float(np.max(m["safe_set_violation_depth"])))
+    lo, hi = summarize(result)["safe_set_violation_rate_ci95"]
+    assert (out.stats["safe_set_violation_rate_ci95_lo"],
+            out.stats["safe_set_violation_rate_ci95_hi"]) == pytest.approx((lo, hi))
     # The scene comes from the run's scenario.
     walls = rb.static["/world/scene/walls"]
     assert walls["Boxes3D:labels"] == ["y_min", "y_max", "x_min", "x_max"]

@@ -152,6 +152,7 @@ def test_device_totals_match_per_trial_metrics(run4):
     arrays, info = run4
     m = _metrics(arrays, "s1")
     inf = m["qp_infeasible_steps"] > 0
+    r = replace(load_scenario(DEFAULT_SCENARIO), **SCENARIO_CHANGES).safe_distance
     for tag in ("s1_totals", "s4_totals"):
         t = info[tag]
         assert t["trials"] == TRIALS
@@ -172,6 +173,8 @@ def test_device_totals_match_per_trial_metrics(run4):
         assert t["collisions_in_infeasible_trials"] == int((m["collision"] & inf).sum())
         assert t["qp_infeasible_min_distance"] == pytest.approx(
             float(m["min_distance"][inf].min()), abs=1e-6)
+        assert t["qp_infeasible_early_trials"] == int((m["qp_infeasible_first_t"] < 1.0).sum())
+        assert t["safe_set_violation.count"] == int((m["min_distance"] < r).sum())
 
 
 def test_streaming_summary_equals_monte_carlo_summary(run4):
@@ -247,6 +250,22 @@ def test_select_kept_against_brute_force():
         want = set(order[:k]) | {i for i in range(n) if index[i] < 5 + sample}
         assert set(pick.tolist()) == want
         assert list(index[pick]) == sorted(index[pick])
+
+
+def test_totals_come_from_the_metric_table():
+    from cbfkit_mj.hsr import metrics as M
+
+    assert scale.SPECIAL_TOTALS == tuple(d.name for d in M.DERIVED)
+    assert [scale.total_kind(n) for n in scale.SPECIAL_TOTALS] == [
+        "min" if d.reduce == "min" else "sum" for d in M.DERIVED]
+    assert [scale.total_kind(n) for n in ("guard_steps.sum", "guard_steps.max",
+                                          "min_distance.min", "collision.count")] == [
+        "sum", "max", "min", "sum"]
+    for key in ("safe_set_violations", "safe_set_violation_rate_ci95",
+                "safe_set_violation_depth_max", "speed_limit_violations",
+                "collisions_robot_moving", "fallback_brake_steps", "guard_steps"):
+        assert key in scale.TOTALS_SUMMARY_KEYS
+    assert scale.select_kept is M.select_kept
 
 
 def test_padded_size_and_bad_inputs():

@@ -3,10 +3,12 @@
 ::
 
     cbfkit-mj montecarlo [SCENARIO] --trials N --seed S --backend {mujoco,mjx,unicycle}
-                         --controller {cbf,nominal} --out DIR [--rerun FILE.rrd]
+                         [--controller {cbf,robust_cbf,risk_cbf,nominal}] --out DIR
+                         [--rerun FILE.rrd]
     cbfkit-mj run [SCENARIO] [--seed S] [--trial I] ... (one trial, the same outputs)
 
-``SCENARIO`` defaults to the shipped ``scenarios/hsr_corridor.toml``. Outputs in ``DIR``:
+``SCENARIO`` defaults to the shipped ``scenarios/hsr_corridor.toml``, ``--controller`` to its
+``controller.kind``. Outputs in ``DIR``:
 ``summary.json``, ``trials.csv`` (per-trial metrics), ``scenario.json`` (the validated
 scenario), the PNG figures of :mod:`cbfkit_mj.hsr.figures`, and with ``--rerun`` a Rerun
 recording. A bad scenario or argument is a one-line error with exit code 2.
@@ -25,43 +27,64 @@ from cbfkit_mj._paths import DEFAULT_SCENARIO
 from cbfkit_mj.cli import UsageError
 
 BACKEND_CHOICES = ("mujoco", "mjx", "unicycle")
-CONTROLLER_CHOICES = ("cbf", "nominal")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from exc
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return v
+def _int_at_least(minimum: int) -> Any:
+    """An argparse type: an integer ``>= minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer >= {minimum}, got {text!r}"
+            ) from exc
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
+        return v
+
+    return parse
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from exc
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return v
+_positive_int = _int_at_least(1)
+_nonneg_int = _int_at_least(0)
 
 
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
-    p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO), metavar="SCENARIO",
-                   help="scenario TOML (default: %(default)s)")
+    from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS
+
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=str(DEFAULT_SCENARIO),
+        metavar="SCENARIO",
+        help="scenario TOML (default: %(default)s)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    p.add_argument("--backend", choices=BACKEND_CHOICES, default="mujoco",
-                   help="physics: MuJoCo C, MJX or the pure-JAX unicycle (default: %(default)s)")
-    p.add_argument("--controller", choices=CONTROLLER_CHOICES, default="cbf",
-                   help="the CBF-QP or the nominal LQR alone (default: %(default)s)")
-    p.add_argument("--out", default=default_out, metavar="DIR",
-                   help="output directory (default: %(default)s)")
-    p.add_argument("--rerun", default=None, metavar="FILE.rrd",
-                   help="also write a Rerun recording of the kept trials")
-    p.add_argument("--nthread", type=_positive_int, default=None,
-                   help="MuJoCo C threads (default: all CPUs)")
+    p.add_argument(
+        "--backend",
+        choices=BACKEND_CHOICES,
+        default="mujoco",
+        help="physics: MuJoCo C, MJX or the pure-JAX unicycle (default: %(default)s)",
+    )
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLER_KINDS,
+        default=None,
+        help="a CBF-QP kind or the nominal LQR alone (default: the scenario's controller.kind)",
+    )
+    p.add_argument(
+        "--out", default=default_out, metavar="DIR", help="output directory (default: %(default)s)"
+    )
+    p.add_argument(
+        "--rerun",
+        default=None,
+        metavar="FILE.rrd",
+        help="also write a Rerun recording of the kept trials",
+    )
+    p.add_argument(
+        "--nthread", type=_positive_int, default=None, help="MuJoCo C threads (default: all CPUs)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -69,27 +92,48 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
 def register(subparsers: Any) -> None:
     """Add the ``run`` and ``montecarlo`` subcommands to ``cbfkit-mj``."""
     mc = subparsers.add_parser(
-        "montecarlo", help="Monte Carlo trials of an HSR scenario",
-        description="Run N closed-loop trials of an HSR scenario (CBF-QP or nominal LQR), "
-                    "write summary.json, trials.csv and figures.")
+        "montecarlo",
+        help="Monte Carlo trials of an HSR scenario",
+        description="Run N closed-loop trials of an HSR scenario (a CBF-QP or the nominal "
+        "LQR), write summary.json, trials.csv and figures.",
+    )
     _common(mc, "out/montecarlo")
-    mc.add_argument("--trials", type=_positive_int, default=1024,
-                    help="number of trials (default: %(default)s)")
-    mc.add_argument("--chunk-size", type=_positive_int, default=None,
-                    help="trials per compiled batch (default: the scenario's)")
-    mc.add_argument("--keep-worst", type=_nonneg_int, default=None,
-                    help="full trajectories kept for the worst trials (default: the scenario's)")
-    mc.add_argument("--keep-sample", type=_nonneg_int, default=None,
-                    help="full trajectories kept for the first trials (default: the scenario's)")
+    mc.add_argument(
+        "--trials", type=_positive_int, default=1024, help="number of trials (default: %(default)s)"
+    )
+    mc.add_argument(
+        "--chunk-size",
+        type=_positive_int,
+        default=None,
+        help="trials per compiled batch (default: the scenario's)",
+    )
+    mc.add_argument(
+        "--keep-worst",
+        type=_nonneg_int,
+        default=None,
+        help="full trajectories kept for the worst trials (default: the scenario's)",
+    )
+    mc.add_argument(
+        "--keep-sample",
+        type=_nonneg_int,
+        default=None,
+        help="full trajectories kept for the first trials (default: the scenario's)",
+    )
     mc.set_defaults(func=_montecarlo)
 
     run = subparsers.add_parser(
-        "run", help="one trial of an HSR scenario",
+        "run",
+        help="one trial of an HSR scenario",
         description="Run one closed-loop trial of an HSR scenario and write the same outputs as "
-                    "montecarlo.")
+        "montecarlo.",
+    )
     _common(run, "out/run")
-    run.add_argument("--trial", type=_nonneg_int, default=0,
-                     help="which trial of the seed's sequence to run (default: %(default)s)")
+    run.add_argument(
+        "--trial",
+        type=_nonneg_int,
+        default=0,
+        help="which trial of the seed's sequence to run (default: %(default)s)",
+    )
     run.set_defaults(func=_run)
 
 
@@ -147,9 +191,15 @@ def _progress(total: int, enabled: bool):
             from rich.console import Console
 
             self.progress = Progress(
-                TextColumn("[bold]simulating"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("env steps"), TimeElapsedColumn(), TimeRemainingColumn(),
-                console=Console(stderr=True), transient=False)
+                TextColumn("[bold]simulating"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("env steps"),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=Console(stderr=True),
+                transient=False,
+            )
             self.task = None
 
         def __enter__(self):
@@ -163,9 +213,19 @@ def _progress(total: int, enabled: bool):
     return _Bar()
 
 
-def _execute(args: argparse.Namespace, trials: int, first_trial: int = 0,
-             chunk: int | None = None, keep_worst: int | None = None,
-             keep_sample: int | None = None) -> int:
+def controller_kind(args: argparse.Namespace, scenario: Any) -> str:
+    """The controller kind to run: ``--controller``, else the scenario's ``controller.kind``."""
+    return scenario.controller.kind if args.controller is None else args.controller
+
+
+def _execute(
+    args: argparse.Namespace,
+    trials: int,
+    first_trial: int = 0,
+    chunk: int | None = None,
+    keep_worst: int | None = None,
+    keep_sample: int | None = None,
+) -> int:
     scenario = _load(args.scenario)
     out = _out_dir(args.out)
     rerun = _check_rerun(args.rerun)
@@ -176,10 +236,18 @@ def _execute(args: argparse.Namespace, trials: int, first_trial: int = 0,
     try:
         with _progress(trials * scenario.simulation.num_steps, show) as advance:
             result = run_monte_carlo(
-                scenario, trials, seed=args.seed, backend=args.backend,
-                controller=args.controller, chunk_size=chunk, keep_worst=keep_worst,
-                keep_sample=keep_sample, progress=advance, nthread=args.nthread,
-                first_trial=first_trial)
+                scenario,
+                trials,
+                seed=args.seed,
+                backend=args.backend,
+                controller=controller_kind(args, scenario),
+                chunk_size=chunk,
+                keep_worst=keep_worst,
+                keep_sample=keep_sample,
+                progress=advance,
+                nthread=args.nthread,
+                first_trial=first_trial,
+            )
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
     summary = summarize(result)
@@ -202,43 +270,92 @@ def _execute(args: argparse.Namespace, trials: int, first_trial: int = 0,
     return 0
 
 
-def _print_summary(summary: dict[str, Any], out: Path, figures: list[Path],
-                   rerun: Path | None) -> None:
-    from rich.markup import escape
-    from rich.table import Table
+def _title_lines(phrases: list[str], width: int) -> list[str]:
+    """``phrases`` joined by ``", "`` into lines of at most ``width`` characters, broken only
+    between phrases (a phrase longer than ``width`` gets a line of its own)."""
+    lines: list[str] = []
+    for phrase in phrases:
+        if lines and len(lines[-1]) + 2 + len(phrase) <= width:
+            lines[-1] += ", " + phrase
+        else:
+            if lines:
+                lines[-1] += ","
+            lines.append(phrase)
+    return lines
 
-    table = Table(title=f"{summary['scenario']}: {summary['controller']} controller, "
-                        f"{summary['backend']} backend, seed {summary['seed']}")
-    table.add_column("metric", no_wrap=True)
-    table.add_column("value", justify="right", no_wrap=True)
+
+def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, Any]]:
+    """``(label, value)`` rows of the terminal summary (``None``: no value)."""
 
     def fmt(v: Any) -> str:
         if isinstance(v, float):
             return f"{v:.4g}"
         return str(v)
 
+    def rate_ci(rate: str, ci: str) -> str | None:
+        if summary.get(rate) is None:
+            return None
+        lo, hi = summary[ci]
+        return f"{fmt(float(summary[rate]))} [{fmt(float(lo))}, {fmt(float(hi))}]"
+
     rows = [
         ("trials", summary["trials"]),
         ("collisions", summary["collisions"]),
+        ("collisions, robot moving", summary.get("collisions_robot_moving")),
         ("collision rate", summary["collision_rate"]),
         ("goal reached rate", summary["goal_reached_rate"]),
         ("mean time to goal [s]", summary["time_to_goal_mean"]),
         ("min distance [m]", summary["min_distance"]),
         ("collision distance [m]", summary["collision_distance"]),
+        ("safe distance R [m]", summary["safe_distance"]),
+        ("safe-set violations (d < R)", summary.get("safe_set_violations")),
+        (
+            "safe-set violation rate [95 % CI]",
+            rate_ci("safe_set_violation_rate", "safe_set_violation_rate_ci95"),
+        ),
+        ("max safe-set violation depth [m]", summary.get("safe_set_violation_depth_max")),
+        ("speed-limit violations", summary.get("speed_limit_violations")),
         ("corridor violations", summary["corridor_violations"]),
         ("QP infeasible steps", summary["qp_infeasible_steps"]),
         ("trials with an infeasible QP", summary["qp_infeasible_trials"]),
         ("env steps / s", summary["env_steps_per_s"]),
         ("wall time [s]", summary["wall_s"]),
     ]
-    for name, v in rows:
-        table.add_row(escape(name), "-" if v is None else fmt(v))
+    return [(name, None if v is None else fmt(v)) for name, v in rows]
+
+
+def _print_summary(
+    summary: dict[str, Any], out: Path, figures: list[Path], rerun: Path | None
+) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
     console = _console()
+    phrases = [
+        f"{summary['scenario']}: {summary['controller']} controller",
+        f"{summary['backend']} backend",
+        f"seed {summary['seed']}",
+    ]
+    # rich wraps a title to the table's width: break it between phrases only, and make the
+    # table at least as wide as its longest line
+    lines = _title_lines(phrases, max(20, console.width - 4))
+    table = Table(
+        title=escape("\n".join(lines)), min_width=min(console.width, max(len(x) for x in lines) + 4)
+    )
+    table.add_column("metric", no_wrap=True)
+    table.add_column("value", justify="right", no_wrap=True)
+    for name, v in _summary_rows(summary):
+        table.add_row(escape(name), "-" if v is None else escape(v))
     console.print(table)
     # file names are never wrapped (a wrapped path cannot be copied or grepped)
-    console.print(escape(f"wrote {out / 'summary.json'}, {out / 'trials.csv'}, "
-                         f"{len(figures)} figures" + (f", {rerun}" if rerun else "")),
-                  soft_wrap=True, highlight=False)
+    console.print(
+        escape(
+            f"wrote {out / 'summary.json'}, {out / 'trials.csv'}, "
+            f"{len(figures)} figures" + (f", {rerun}" if rerun else "")
+        ),
+        soft_wrap=True,
+        highlight=False,
+    )
 
 
 #: width of the summary when stdout is not a terminal (a pipe, a file, a test's capture)
@@ -256,8 +373,13 @@ def _console() -> Any:
 
 
 def _montecarlo(args: argparse.Namespace) -> int:
-    return _execute(args, args.trials, chunk=args.chunk_size, keep_worst=args.keep_worst,
-                    keep_sample=args.keep_sample)
+    return _execute(
+        args,
+        args.trials,
+        chunk=args.chunk_size,
+        keep_worst=args.keep_worst,
+        keep_sample=args.keep_sample,
+    )
 
 
 def _run(args: argparse.Namespace) -> int:

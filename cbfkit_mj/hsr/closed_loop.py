@@ -36,7 +36,7 @@ with that control.
 
 Every trial is a pure function of its key (``trial_keys(seed, n)[i]``): a trial gives the same
 result in any batch and any chunk (the MJX backend up to ~1e-5 float32 differences between batch
-sizes, see NOTES).
+sizes: XLA may reorder float32 reductions with the batch size).
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.controller import (
     BARRIER_NAMES,
     CONTROLLER_KINDS,
+    KalmanSchedule,
     human_sensor,
     kalman_schedule,
     make_controller,
@@ -63,6 +64,9 @@ from cbfkit_mj.hsr.controller import (
     unicycle_step,
 )
 from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
+from cbfkit_mj.hsr.metrics import TrialMetrics
+from cbfkit_mj.hsr.metrics import metrics0 as _metrics0
+from cbfkit_mj.hsr.metrics import update_metrics as _update_metrics
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
@@ -84,39 +88,6 @@ class TrialInit(NamedTuple):
     robot0: Array
     path: HumanPath
     sensor_key: Array
-
-
-class TrialMetrics(NamedTuple):
-    """Per-trial results (each ``()`` per trial, ``(B,)`` batched), reduced over the trial.
-
-    ``collision``: base and human touched (engine contact, or centre distance below the sum of
-    radii) at some step; ``contact``: the engine's contact alone; ``goal_reached``: the base centre
-    came within the goal tolerance; ``time_to_goal`` [s] (``inf`` if never); ``min_distance`` [m]
-    smallest centre distance; ``corridor_violation``: the base left the corridor;
-    ``corridor_penetration`` [m] how far at worst (0 if never); ``qp_infeasible_steps`` /
-    ``qp_inaccurate_steps``: QP status counts; ``max_speed`` [m/s] largest ``|v|``;
-    and, to explain the infeasible QP steps: ``qp_infeasible_ff_steps`` those at which
-    ``h_ff < 0`` (the future-focused CBF predicts contact within its horizon),
-    ``qp_infeasible_wall_steps`` / ``qp_infeasible_speed_steps`` those at which the applied
-    (fallback) input breaks a corridor condition (``h_r1..h_r4``) / the speed-limit condition
-    by more than :data:`VIOLATION_TOL` (the rows that stood in the way of ``h_ff``), and
-    ``qp_infeasible_first_t`` [s] the time of the first one (``inf`` if none).
-    """
-
-    collision: Array
-    contact: Array
-    goal_reached: Array
-    time_to_goal: Array
-    min_distance: Array
-    corridor_violation: Array
-    corridor_penetration: Array
-    qp_infeasible_steps: Array
-    qp_inaccurate_steps: Array
-    max_speed: Array
-    qp_infeasible_ff_steps: Array
-    qp_infeasible_wall_steps: Array
-    qp_infeasible_speed_steps: Array
-    qp_infeasible_first_t: Array
 
 
 class StepRecord(NamedTuple):
@@ -169,53 +140,6 @@ def trial_init(key: Array, scenario: Scenario) -> TrialInit:
     return TrialInit(robot0, path, k_sensor)
 
 
-def _metrics0(dtype: Any) -> TrialMetrics:
-    f = jnp.zeros((), bool)
-    z = jnp.zeros((), jnp.int32)
-    inf = jnp.asarray(jnp.inf, dtype)
-    return TrialMetrics(f, f, f, inf, inf, f, jnp.zeros((), dtype), z, z, jnp.zeros((), dtype),
-                        z, z, z, inf)
-
-
-def _update_metrics(m: TrialMetrics, scenario: Scenario, t: Array, robot: Array, human: Array,
-                    contact: Array, data: dict[str, Array]) -> tuple[TrialMetrics, Array]:
-    """Fold one step into the metrics; ``h (nb,)`` barrier values and ``violation (nb,)`` their
-    conditions' shortfall at the applied input (order of ``BARRIER_NAMES``); -> (metrics,
-    centre distance)."""
-    status, h, violation = data["status"], data["h"], data["violation"]
-    th = robot[3]
-    centre = robot[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
-    dist = jnp.linalg.norm(centre - human)
-    touch = contact | (dist < scenario.collision_distance)
-    goal = jnp.linalg.norm(centre - jnp.asarray(scenario.goal.position)) <= scenario.goal.tolerance
-    c = scenario.corridor
-    rad = C.BASE_RADIUS
-    pen = jnp.max(jnp.stack([c.xmin - (centre[0] - rad), (centre[0] + rad) - c.xmax,
-                             c.ymin - (centre[1] - rad), (centre[1] + rad) - c.ymax]))
-    infeasible = status == INFEASIBLE
-    new = TrialMetrics(
-        collision=m.collision | touch,
-        contact=m.contact | contact,
-        goal_reached=m.goal_reached | goal,
-        time_to_goal=jnp.where(goal & ~m.goal_reached, t, m.time_to_goal),
-        min_distance=jnp.minimum(m.min_distance, dist),
-        corridor_violation=m.corridor_violation | (pen > 0),
-        corridor_penetration=jnp.maximum(m.corridor_penetration, jnp.maximum(pen, 0.0)),
-        qp_infeasible_steps=m.qp_infeasible_steps + infeasible.astype(jnp.int32),
-        qp_inaccurate_steps=m.qp_inaccurate_steps + (status == INACCURATE).astype(jnp.int32),
-        max_speed=jnp.maximum(m.max_speed, jnp.abs(robot[2])),
-        qp_infeasible_ff_steps=m.qp_infeasible_ff_steps
-        + (infeasible & (h[0] < 0)).astype(jnp.int32),
-        qp_infeasible_wall_steps=m.qp_infeasible_wall_steps
-        + (infeasible & jnp.any(violation[1:5] > VIOLATION_TOL)).astype(jnp.int32),
-        qp_infeasible_speed_steps=m.qp_infeasible_speed_steps
-        + (infeasible & (violation[5] > VIOLATION_TOL)).astype(jnp.int32),
-        qp_infeasible_first_t=jnp.where(infeasible & ~jnp.isfinite(m.qp_infeasible_first_t), t,
-                                        m.qp_infeasible_first_t),
-    )
-    return new, dist
-
-
 class _Loop(NamedTuple):
     """The per-trial pieces of the loop (unbatched pure functions)."""
 
@@ -225,47 +149,109 @@ class _Loop(NamedTuple):
     dt: float
 
 
-def _make_loop(scenario: Scenario, kind: str) -> _Loop:
+def _make_loop(scenario: Scenario, kind: str,
+               noise_levels: tuple[float, ...] | None = None) -> _Loop:
     """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
 
     The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
     and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.controller.speed_command`,
-    :func:`~cbfkit_mj.hsr.controller.turn_command`) and the metrics (``carry[2]``). The Kalman filter runs on gains precomputed for the scenario's period
+    :func:`~cbfkit_mj.hsr.controller.turn_command`) and the metrics (``carry[2]``). The Kalman
+    filter runs on gains precomputed for the scenario's period
     (:func:`~cbfkit_mj.hsr.controller.kalman_schedule`): the covariance does not depend on the
     measurements, so it is not carried.
+
+    With ``noise_levels`` (increasing stds [m]) the sensor noise std is a traced per-trial
+    value instead of ``scenario.sensor.position_noise``: ``ctrl_init(init, noise_std ())``
+    takes it, and the carry gains a fourth element (the std and its place among the levels).
+    The sensor uses the std itself; the Kalman gains and covariances are those of
+    :func:`~cbfkit_mj.hsr.controller.kalman_schedule` at every level (computed on the host, as
+    the untraced loop computes them), interpolated linearly between neighbouring levels in the
+    form ``(1 - w) a + w b``. At a level (``noise_std`` equal to ``float32(level)``) the weight
+    is exactly 0 or 1, so every step is the untraced loop's for ``sensor.position_noise =
+    level``, bit for bit; between levels the filter is an interpolation of two Kalman filters.
     """
     dt = scenario.simulation.dt
     controller = make_controller(scenario, kind)
-    sensor = human_sensor(scenario.sensor.position_noise)
-    schedule = kalman_schedule(dt, scenario.sensor.position_noise,
-                               scenario.estimator.accel_noise,
-                               scenario.estimator.initial_velocity_std,
-                               scenario.simulation.num_steps)
-    truth = scenario.estimator.kind == "ground_truth"
+    est = scenario.estimator
+    n_steps = scenario.simulation.num_steps
+    truth = est.kind == "ground_truth"
     v_max = scenario.robot.v_max
     yaw_accel = scenario.robot.yaw_accel_max
+    traced = noise_levels is not None
+    if traced:
+        levels = np.asarray([float(v) for v in noise_levels], np.float64)
+        if levels.ndim != 1 or levels.size < 1 or not np.all(np.isfinite(levels)) \
+                or np.any(levels < 0) or np.any(np.diff(levels) <= 0):
+            raise ValueError("noise_levels must be a non-empty increasing sequence of stds "
+                             f">= 0 [m], got {noise_levels!r}")
+        tables = [kalman_schedule(dt, float(v), est.accel_noise, est.initial_velocity_std,
+                                  n_steps) for v in levels]
+        if levels.size == 1:  # one level: a degenerate interval [level, level]
+            levels, tables = np.repeat(levels, 2), tables * 2
+        gain_table = np.stack([s.gains for s in tables])  # (L, N, 2)
+        cov_table = np.stack([s.cov for s in tables])  # (L, N + 1, 3)
+        schedule = None
+    else:
+        sensor = human_sensor(scenario.sensor.position_noise)
+        schedule = kalman_schedule(dt, scenario.sensor.position_noise, est.accel_noise,
+                                   est.initial_velocity_std, n_steps)
 
-    def ctrl_init(init: TrialInit) -> Any:
+    def noise_place(std: Array, dtype: Any) -> tuple[Array, Array, Array]:
+        """``(std, i, w)``: the std as ``dtype``, and ``levels[i] <= std <= levels[i + 1]`` with
+        the weight ``w`` of ``levels[i + 1]`` (clipped to [0, 1] outside the levels)."""
+        std = jnp.asarray(std, dtype)
+        lv = jnp.asarray(levels, dtype)
+        i = jnp.clip(jnp.searchsorted(lv, std, side="right") - 1, 0, lv.shape[0] - 2)
+        width = lv[i + 1] - lv[i]
+        w = jnp.where(width > 0, (std - lv[i]) / jnp.where(width > 0, width, 1), 0)
+        return std, i.astype(jnp.int32), jnp.clip(w, 0, 1).astype(dtype)
+
+    def step_schedule(noise: tuple[Array, Array, Array], k: Array, dtype: Any) -> Any:
+        """The schedule of update ``k`` alone (one row, so the shared helpers index row 0)."""
+        _, i, w = noise
+
+        def row(table: np.ndarray, j: Array) -> Array:
+            t = jnp.asarray(table, dtype)
+            j = jnp.clip(j, 0, t.shape[1] - 1)
+            return (1 - w) * t[i, j] + w * t[i + 1, j]
+
+        return KalmanSchedule(row(gain_table, k - 1)[None], row(cov_table, k)[None], dt)
+
+    def ctrl_init(init: TrialInit, noise_std: Array | None = None) -> Any:
         dtype = init.robot0.dtype
         refs = jnp.stack([init.robot0[2], jnp.zeros((), dtype)])
-        return (jnp.zeros(4, dtype), refs, _metrics0(dtype))
+        carry = (jnp.zeros(4, dtype), refs, _metrics0(dtype))
+        if not traced:
+            if noise_std is not None:
+                raise ValueError("noise_std needs a loop made with noise_levels")
+            return carry
+        if noise_std is None:
+            raise ValueError("a loop made with noise_levels needs ctrl_init(init, noise_std)")
+        return (*carry, noise_place(noise_std, dtype))
 
     def ctrl_step(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
                   ) -> tuple[Any, Array, Array, Array, StepRecord]:
         """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
-        z, refs, metrics = carry
+        z, refs, metrics = carry[:3]
         dtype = robot.dtype
         t = k.astype(dtype) * dt
         xh = human_position(init.path, t).astype(dtype)
-        y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
+        key = jax.random.fold_in(init.sensor_key, k)
+        if traced:
+            noise = carry[3]
+            y = xh[:2] + noise[0] * jax.random.normal(key, (2,), dtype=dtype)
+            sched = step_schedule(noise, k, dtype)
+        else:
+            y = sensor(t, xh, None, key)
+            sched = schedule
         if truth:
             z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
             cov = jnp.zeros((4, 4), dtype)
         else:
             # first measurement: z = [y, 0] (the prior of constant_velocity_kalman)
             z_new = jnp.where(k == 0, jnp.concatenate([y, jnp.zeros(2, dtype)]),
-                              scheduled_kalman_update(schedule, k, y, z))
-            cov = scheduled_covariance(schedule, k, dtype)
+                              scheduled_kalman_update(sched, k, y, z))
+            cov = scheduled_covariance(sched, k, dtype)
         x8 = jnp.concatenate([robot, z_new])
         u, data = controller(t, x8, cov)
         v_cmd = speed_command(refs[0], robot[2], u[0], dt, v_max, toward=data["toward"])
@@ -274,7 +260,8 @@ def _make_loop(scenario: Scenario, kind: str) -> _Loop:
         h_next = human_position(init.path, t + dt).astype(dtype)
         rec = StepRecord(robot, xh, z_new, y, u, data["u_nom"], data["h"], data["status"],
                          data["slack"], dist, contact)
-        return (z_new, jnp.stack([v_cmd, w_cmd]), metrics), v_cmd, w_cmd, h_next, rec
+        return ((z_new, jnp.stack([v_cmd, w_cmd]), metrics, *carry[3:]), v_cmd, w_cmd, h_next,
+                rec)
 
     return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 

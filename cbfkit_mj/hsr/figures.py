@@ -5,9 +5,11 @@
   default) in the corridor, with their footprint circles every 0.25 s, fading from light (start)
   to dark (end), the goal and the walls.
 - ``paths_grid.png``: the same, small, for up to 6 kept trials.
-- ``distance.png``: centre distance over time for every kept trial, with the collision distance
-  (sum of radii) and the CBF's safe distance ``R``.
-- ``min_distance_hist.png``: histogram of each trial's minimum distance.
+- ``distance.png``: centre distance over time for every kept trial, with the contact distance
+  (sum of radii) and the CBF's safe distance ``R`` as labelled lines: the whole range, and
+  zoomed on the band around ``R`` (:func:`zoom_band`) so that dips below ``R`` show.
+- ``min_distance_hist.png``: histogram of each trial's minimum distance, whole and zoomed on the
+  same band, with the count of trials below ``R`` and its 95 % Wilson interval.
 - ``controls.png``: ``a`` and ``omega`` of the CBF-QP against the nominal, and the barrier values,
   for the same trial as ``paths.png``.
 
@@ -24,11 +26,16 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
+from matplotlib.ticker import MaxNLocator
 
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.metrics import wilson_interval
 from cbfkit_mj.hsr.montecarlo import MonteCarloResult
 
 FOOTPRINT_PERIOD = 0.25  # s between footprint circles (the paper's figure)
+#: the zoomed distance panels show ``R - ZOOM_BELOW`` to ``R + ZOOM_ABOVE`` [m]
+ZOOM_BELOW = 0.15
+ZOOM_ABOVE = 0.3
 
 
 def _centre(robot: np.ndarray) -> np.ndarray:
@@ -51,20 +58,27 @@ def _draw_paths(ax, result: MonteCarloResult, k: int, legend: bool = True) -> No
     tr = result.trajectories
     sc = result.scenario
     c = sc.corridor
-    ax.add_patch(Rectangle((c.xmin, c.ymin), c.xmax - c.xmin, c.ymax - c.ymin, fill=False,
-                           lw=1.5, ec="0.3"))
+    ax.add_patch(
+        Rectangle((c.xmin, c.ymin), c.xmax - c.xmin, c.ymax - c.ymin, fill=False, lw=1.5, ec="0.3")
+    )
     centre = _centre(tr.robot[k])
     human = tr.human[k]
     dt = sc.simulation.dt
     every = max(1, int(round(FOOTPRINT_PERIOD / dt)))
     idx = np.arange(0, centre.shape[0], every)
     shade = np.linspace(0.15, 0.9, idx.size)
-    robots = PatchCollection([Circle(tuple(centre[i]), C.BASE_RADIUS) for i in idx],
-                             facecolor="none", edgecolor=[(0.1, 0.3, 0.9, a) for a in shade],
-                             lw=0.6)
-    humans = PatchCollection([Circle(tuple(human[i]), sc.human.radius) for i in idx],
-                             facecolor="none", edgecolor=[(0.9, 0.4, 0.1, a) for a in shade],
-                             lw=0.6)
+    robots = PatchCollection(
+        [Circle(tuple(centre[i]), C.BASE_RADIUS) for i in idx],
+        facecolor="none",
+        edgecolor=[(0.1, 0.3, 0.9, a) for a in shade],
+        lw=0.6,
+    )
+    humans = PatchCollection(
+        [Circle(tuple(human[i]), sc.human.radius) for i in idx],
+        facecolor="none",
+        edgecolor=[(0.9, 0.4, 0.1, a) for a in shade],
+        lw=0.6,
+    )
     ax.add_collection(robots)
     ax.add_collection(humans)
     ax.plot(centre[:, 0], centre[:, 1], color=(0.1, 0.3, 0.9), lw=1.2, label="HSR (base centre)")
@@ -94,8 +108,11 @@ def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Pa
     fig = Figure(figsize=(width, height))
     ax = fig.add_subplot()
     _draw_paths(ax, result, k)
-    fig.suptitle(f"{sc.name}: {result.controller} controller, {result.backend} backend "
-                 f"(circles every {FOOTPRINT_PERIOD} s)", fontsize=10)
+    fig.suptitle(
+        f"{sc.name}: {result.controller} controller, {result.backend} backend "
+        f"(circles every {FOOTPRINT_PERIOD} s)",
+        fontsize=10,
+    )
     fig.tight_layout()
     return _save(fig, path)
 
@@ -114,48 +131,150 @@ def plot_paths_grid(result: MonteCarloResult, path: Path, max_trials: int = 6) -
     return _save(fig, path)
 
 
+def zoom_band(scenario) -> tuple[float, float]:
+    """The distance band [m] the zoomed panels show: ``R - ZOOM_BELOW`` to ``R + ZOOM_ABOVE``
+    (``R`` the safe distance; the contact distance lies inside it)."""
+    r = scenario.safe_distance
+    lo = min(r - ZOOM_BELOW, scenario.collision_distance - 0.05)
+    return lo, r + ZOOM_ABOVE
+
+
+def _distance_lines(ax, scenario, vertical: bool = False, text: bool = True) -> None:
+    """The safe distance ``R`` and the contact distance as labelled lines (horizontal, or
+    vertical for a histogram's x axis)."""
+    for value, name, style in (
+        (scenario.safe_distance, "safe distance R", dict(color="orange", ls="--")),
+        (scenario.collision_distance, "contact", dict(color="red", ls="-")),
+    ):
+        label = f"{name} = {value:.3f} m"
+        line = ax.axvline if vertical else ax.axhline
+        line(value, lw=1.2, label=label, **style)
+        if not text:
+            continue
+        if vertical:
+            ax.annotate(
+                label,
+                (value, 0.98),
+                xycoords=ax.get_xaxis_transform(),
+                xytext=(-3, 0),
+                textcoords="offset points",
+                rotation=90,
+                va="top",
+                ha="right",
+                fontsize=7,
+                color=style["color"],
+            )
+        else:
+            ax.annotate(
+                label,
+                (0.995, value),
+                xycoords=ax.get_yaxis_transform(),
+                xytext=(0, 3),
+                textcoords="offset points",
+                va="bottom",
+                ha="right",
+                fontsize=7,
+                color=style["color"],
+            )
+
+
+def _below_r(result: MonteCarloResult) -> np.ndarray:
+    """``(B,)`` bool: the trials whose true centre distance went below ``R``."""
+    m = result.metrics
+    if "safe_set_violation" in m:
+        return np.asarray(m["safe_set_violation"], bool)
+    return result.min_distance < result.scenario.safe_distance
+
+
 def plot_distance(result: MonteCarloResult, path: Path) -> Path:
-    """``distance.png``: centre distance over time of the kept trials."""
+    """``distance.png``: centre distance over time of the kept trials, the whole range above
+    and, below, zoomed on the band around ``R`` (:func:`zoom_band`) with the region below
+    ``R`` shaded and the steps below it marked."""
     tr = result.trajectories
     sc = result.scenario
-    fig = Figure(figsize=(8, 4))
-    ax = fig.add_subplot()
+    r = sc.safe_distance
+    fig = Figure(figsize=(8, 6.5))
+    full, zoom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
     worst = worst_kept(result)
-    for k in range(len(tr)):
-        bold = k == worst
-        ax.plot(tr.t, tr.distance[k], lw=1.6 if bold else 0.7, alpha=1.0 if bold else 0.5,
+    for ax in (full, zoom):
+        for k in range(len(tr)):
+            bold = k == worst
+            ax.plot(
+                tr.t,
+                tr.distance[k],
+                lw=1.6 if bold else 0.7,
+                alpha=1.0 if bold else 0.5,
                 color="C0" if bold else "0.5",
-                label=f"trial {int(tr.trial_index[k])} (worst)" if bold else None)
-    ax.axhline(sc.collision_distance, color="red", ls="-", lw=1,
-               label=f"collision ({sc.collision_distance:.3f} m)")
-    ax.axhline(sc.safe_distance, color="orange", ls="--", lw=1,
-               label=f"safe distance R ({sc.safe_distance:.3f} m)")
-    ax.set_ylim(0, max(3.0, sc.safe_distance * 2))
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("distance HSR-human [m]")
-    ax.set_title(f"{result.controller} controller: distance between HSR and human "
-                 f"({len(tr)} kept trials)", fontsize=10)
-    ax.legend(fontsize=8, loc="upper right")
+                label=f"trial {int(tr.trial_index[k])} (worst kept)" if bold else None,
+            )
+    _distance_lines(full, sc, text=False)
+    full.set_ylim(0, max(3.0, r * 2))
+    full.set_ylabel("distance [m]")
+    full.legend(fontsize=7, loc="upper right")
+    lo, hi = zoom_band(sc)
+    zoom.axhspan(lo, r, color="red", alpha=0.07, lw=0)
+    below = tr.distance < r
+    if below.any():
+        zoom.plot(
+            np.broadcast_to(tr.t, tr.distance.shape)[below],
+            tr.distance[below],
+            ".",
+            color="red",
+            ms=2,
+            label="below R",
+        )
+    _distance_lines(zoom, sc)
+    zoom.set_ylim(lo, hi)
+    zoom.set_xlabel("t [s]")
+    zoom.set_ylabel("distance [m] (band around R)")
+    zoom.legend(fontsize=7, loc="upper left")
+    n_below = int(below.any(axis=1).sum())
+    full.set_title(
+        f"{result.controller} controller: distance between HSR and human "
+        f"({len(tr)} kept trials, {n_below} below R)",
+        fontsize=10,
+    )
     fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_min_distance_hist(result: MonteCarloResult, path: Path) -> Path:
-    """``min_distance_hist.png``: histogram of the per-trial minimum distance."""
+    """``min_distance_hist.png``: histogram of the per-trial minimum distance, the whole range
+    (left) and the band around ``R`` (right, :func:`zoom_band`, 5 mm bins; the trials outside
+    the band are counted in its title)."""
     sc = result.scenario
-    md = result.min_distance
-    fig = Figure(figsize=(7, 4))
-    ax = fig.add_subplot()
+    md = np.asarray(result.min_distance, np.float64)
+    fig = Figure(figsize=(11, 4))
+    full, zoom = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.3]})
     bins = max(10, min(60, int(np.sqrt(md.size)) * 2))
-    ax.hist(md, bins=bins, color="C0", alpha=0.8)
-    ax.axvline(sc.collision_distance, color="red", lw=1.2, label="collision")
-    ax.axvline(sc.safe_distance, color="orange", ls="--", lw=1.2, label="safe distance R")
+    full.hist(md, bins=bins, color="C0", alpha=0.8)
+    _distance_lines(full, sc, vertical=True, text=False)
+    full.set_xlabel("minimum centre distance [m]")
+    full.set_ylabel("trials")
+    full.yaxis.set_major_locator(MaxNLocator(integer=True))
+    full.legend(fontsize=7)
+    lo, hi = zoom_band(sc)
+    r = sc.safe_distance
+    edges = np.arange(lo, hi + 0.0025, 0.005)
+    inside = (md >= lo) & (md <= hi)
+    zoom.axvspan(lo, r, color="red", alpha=0.07, lw=0)
+    zoom.hist(md[inside], bins=edges, color="C0", alpha=0.8)
+    _distance_lines(zoom, sc, vertical=True)
+    zoom.set_xlim(lo, hi)
+    zoom.yaxis.set_major_locator(MaxNLocator(integer=True))
+    zoom.set_xlabel("minimum centre distance [m] (band around R)")
+    zoom.set_title(
+        f"{int((md < lo).sum())} trials below, {int((md > hi).sum())} above the band", fontsize=8
+    )
     n_col = int(result.collision.sum())
-    ax.set_title(f"minimum distance over {md.size} trials ({result.controller}): "
-                 f"{n_col} collisions", fontsize=10)
-    ax.set_xlabel("minimum centre distance [m]")
-    ax.set_ylabel("trials")
-    ax.legend(fontsize=8)
+    n_below = int(_below_r(result).sum())
+    rlo, rhi = wilson_interval(n_below, md.size)
+    fig.suptitle(
+        f"minimum distance over {md.size} trials ({result.controller}): "
+        f"{n_col} collisions, {n_below} below R "
+        f"(rate {n_below / md.size:.3g}, 95 % CI [{rlo:.3g}, {rhi:.3g}])",
+        fontsize=10,
+    )
     fig.tight_layout()
     return _save(fig, path)
 
@@ -174,8 +293,14 @@ def plot_controls(result: MonteCarloResult, path: Path, k: int | None = None) ->
     infeasible = tr.status[k] == 1
     if infeasible.any():  # marked at the input applied there (the QP's fallback)
         for j, ax in enumerate(axes[:2]):
-            ax.plot(tr.t[infeasible], tr.u[k, infeasible, j], "x", color="red", ms=4,
-                    label="QP infeasible")
+            ax.plot(
+                tr.t[infeasible],
+                tr.u[k, infeasible, j],
+                "x",
+                color="red",
+                ms=4,
+                label="QP infeasible",
+            )
     axes[0].legend(fontsize=7, loc="upper right")
     for j, name in enumerate(tr.h_names):
         axes[2].plot(tr.t, tr.h[k, :, j], lw=0.8, label=name)
@@ -193,9 +318,12 @@ def write_figures(result: MonteCarloResult, out_dir: str | Path) -> list[Path]:
     """Write every figure of the module docstring into ``out_dir``; returns their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_paths(result, out / "paths.png"), plot_distance(result, out / "distance.png"),
-             plot_min_distance_hist(result, out / "min_distance_hist.png"),
-             plot_controls(result, out / "controls.png")]
+    paths = [
+        plot_paths(result, out / "paths.png"),
+        plot_distance(result, out / "distance.png"),
+        plot_min_distance_hist(result, out / "min_distance_hist.png"),
+        plot_controls(result, out / "controls.png"),
+    ]
     if len(result.trajectories) > 1:
         paths.append(plot_paths_grid(result, out / "paths_grid.png"))
     return paths
@@ -203,6 +331,8 @@ def write_figures(result: MonteCarloResult, out_dir: str | Path) -> list[Path]:
 
 __all__ = [
     "FOOTPRINT_PERIOD",
+    "ZOOM_ABOVE",
+    "ZOOM_BELOW",
     "plot_controls",
     "plot_distance",
     "plot_min_distance_hist",
@@ -210,4 +340,5 @@ __all__ = [
     "plot_paths_grid",
     "worst_kept",
     "write_figures",
+    "zoom_band",
 ]

@@ -21,6 +21,7 @@ import numpy as np
 
 from cbfkit_mj.hsr.closed_loop import BACKENDS, StepRecord, simulate, trial_keys
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
+from cbfkit_mj.hsr.metrics import EARLY_S, METRIC_NAMES, host_totals, select_kept, summary_stats
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.requirements import (
     METRIC_PREFIX,
@@ -29,16 +30,6 @@ from cbfkit_mj.requirements import (
     robustness_summary,
 )
 
-#: infeasible steps before this time [s] come while the Kalman filter's velocity estimate still
-#: settles from its prior (its gains settle to 5 % of their steady state in ~0.5 s at 100 Hz)
-EARLY_S = 1.0
-
-METRIC_NAMES = (
-    "collision", "contact", "goal_reached", "time_to_goal", "min_distance", "corridor_violation",
-    "corridor_penetration", "qp_infeasible_steps", "qp_inaccurate_steps", "max_speed",
-    "qp_infeasible_ff_steps", "qp_infeasible_wall_steps", "qp_infeasible_speed_steps",
-    "qp_infeasible_first_t",
-)
 #: per-trial STL robustness [m] of every requirement (cbfkit_mj.requirements), computed batched
 #: on each chunk's trajectories; columns of ``MonteCarloResult.metrics`` next to METRIC_NAMES
 ROBUSTNESS_NAMES = tuple(f"{METRIC_PREFIX}{name}" for name in REQUIREMENTS)
@@ -81,10 +72,11 @@ class MonteCarloResult:
     ``collision`` bool, ``goal_reached`` bool, ``min_distance`` [m], ``corridor_violation`` bool,
     ``qp_infeasible_steps`` int, ``time_to_goal`` [s] (``inf`` if never); ``metrics`` holds these
     and the rest of :data:`METRIC_NAMES`. ``trajectories`` the kept trials; ``scenario``,
-    ``backend``, ``controller`` (``"cbf"`` / ``"nominal"``), ``seed``; ``wall_s`` [s] of the whole
-    simulation (compilation included), ``env_steps_per_s`` = trials x control steps / ``wall_s``
-    and ``chunk_wall_s`` the wall time of every chunk (the first one includes compilation);
-    metric ``i`` belongs to trial ``first_trial + i`` of the seed's sequence.
+    ``backend``, ``controller`` (the kind run, one of ``CONTROLLER_KINDS``), ``seed``;
+    ``wall_s`` [s] of the whole simulation (compilation included), ``env_steps_per_s`` =
+    trials x control steps / ``wall_s`` and ``chunk_wall_s`` the wall time of every chunk (the
+    first one includes compilation); metric ``i`` belongs to trial ``first_trial + i`` of the
+    seed's sequence.
     """
 
     collision: np.ndarray
@@ -117,84 +109,127 @@ class MonteCarloResult:
         return summarize(self)
 
 
+def summary_head(
+    scenario: Scenario, backend: str, controller: str, seed: int, trials: int, first_trial: int
+) -> dict[str, Any]:
+    """The leading fields of a summary: what was run (``scenario`` name, ``backend``,
+    ``controller`` kind, ``seed``, ``trials``, ``first_trial``, ``steps_per_trial``, ``dt`` [s])
+    and the distances it is measured against (``collision_distance``, ``safe_distance`` R
+    [m])."""
+    return {
+        "scenario": scenario.name,
+        "backend": backend,
+        "controller": controller,
+        "seed": int(seed),
+        "trials": int(trials),
+        "first_trial": int(first_trial),
+        "steps_per_trial": scenario.simulation.num_steps,
+        "dt": scenario.simulation.dt,
+        "collision_distance": scenario.collision_distance,
+        "safe_distance": scenario.safe_distance,
+    }
+
+
+def summary_from_totals(
+    totals: dict[str, Any],
+    scenario: Scenario,
+    backend: str,
+    controller: str,
+    seed: int,
+    first_trial: int,
+) -> dict[str, Any]:
+    """A summary without timings from a run's totals (:func:`cbfkit_mj.hsr.metrics.host_totals`
+    or the streamed device totals): :func:`summary_head`, the numbers of
+    :func:`cbfkit_mj.hsr.metrics.summary_stats` and ``qp_infeasible_explanation``."""
+    out = summary_head(scenario, backend, controller, seed, int(totals["trials"]), first_trial)
+    out.update(summary_stats(totals, scenario.simulation.num_steps))
+    out["qp_infeasible_explanation"] = explain_infeasible(out, scenario)
+    return out
+
+
 def summarize(result: MonteCarloResult) -> dict[str, Any]:
     """Aggregate a result into plain numbers: counts, rates, worst cases and throughput.
 
-    Every field except the timings (``wall_s``, ``env_steps_per_s``, ``chunk_wall_s``,
-    ``steady_env_steps_per_s``) depends only on the scenario, backend, controller, seed and the
-    number of trials.
+    The metric keys are those of :data:`cbfkit_mj.hsr.metrics.SUMMARY_KEYS` (from the table
+    :data:`cbfkit_mj.hsr.metrics.METRICS`: e.g. ``collisions``, ``safe_set_violations``,
+    ``safe_set_violation_rate`` and its 95 % Wilson interval ``safe_set_violation_rate_ci95``
+    ``[lo, hi]``, ``safe_set_violation_depth_max`` [m], ``speed_limit_violations``,
+    ``collisions_robot_moving``, ``fallback_brake_steps``, ``guard_steps``), after
+    :func:`summary_head`; then the STL robustness statistics, ``qp_infeasible_explanation`` and
+    the timings. Every field except the timings (``wall_s``, ``env_steps_per_s``,
+    ``chunk_wall_s``, ``steady_env_steps_per_s``) depends only on the scenario, backend,
+    controller, seed and the number of trials.
     """
     m = result.metrics
-    n = result.trials
-    reached = m["goal_reached"]
-    ttg = m["time_to_goal"][reached]
-    infeasible = m["qp_infeasible_steps"]
-    dt = result.scenario.simulation.dt
+    out = summary_from_totals(
+        host_totals(m),
+        result.scenario,
+        result.backend,
+        result.controller,
+        result.seed,
+        result.first_trial,
+    )
+    explanation = out.pop("qp_infeasible_explanation")
+    out.update(robustness_summary(m))
+    out["wall_s"] = float(result.wall_s)
+    out["env_steps_per_s"] = float(result.env_steps_per_s)
+    out["chunk_wall_s"] = [float(w) for w in result.chunk_wall_s]
+    out["qp_infeasible_explanation"] = explanation
     steady = result.chunk_wall_s[1:]
-    out: dict[str, Any] = {
-        "scenario": result.scenario.name,
-        "backend": result.backend,
-        "controller": result.controller,
-        "seed": int(result.seed),
-        "trials": n,
-        "first_trial": int(result.first_trial),
-        "steps_per_trial": result.num_steps,
-        "dt": dt,
-        "collisions": int(m["collision"].sum()),
-        "collision_rate": float(m["collision"].mean()),
-        "contacts": int(m["contact"].sum()),
-        "goal_reached": int(reached.sum()),
-        "goal_reached_rate": float(reached.mean()),
-        "time_to_goal_mean": float(ttg.mean()) if ttg.size else None,
-        "time_to_goal_max": float(ttg.max()) if ttg.size else None,
-        "min_distance": float(m["min_distance"].min()),
-        "min_distance_mean": float(m["min_distance"].mean()),
-        "collision_distance": result.scenario.collision_distance,
-        "safe_distance": result.scenario.safe_distance,
-        "corridor_violations": int(m["corridor_violation"].sum()),
-        "corridor_penetration_max": float(m["corridor_penetration"].max()),
-        "qp_infeasible_steps": int(infeasible.sum()),
-        "qp_infeasible_trials": int((infeasible > 0).sum()),
-        "qp_infeasible_steps_max": int(infeasible.max()),
-        "qp_infeasible_fraction": float(infeasible.sum() / (n * result.num_steps)),
-        "qp_inaccurate_steps": int(m["qp_inaccurate_steps"].sum()),
-        "collisions_in_infeasible_trials": int((m["collision"] & (infeasible > 0)).sum()),
-        "qp_infeasible_ff_steps": int(m["qp_infeasible_ff_steps"].sum()),
-        "qp_infeasible_wall_steps": int(m["qp_infeasible_wall_steps"].sum()),
-        "qp_infeasible_speed_steps": int(m["qp_infeasible_speed_steps"].sum()),
-        "qp_infeasible_min_distance": float(m["min_distance"][infeasible > 0].min())
-        if (infeasible > 0).any() else None,
-        "qp_infeasible_first_t_min": float(m["qp_infeasible_first_t"].min())
-        if (infeasible > 0).any() else None,
-        "qp_infeasible_early_trials": int((m["qp_infeasible_first_t"] < EARLY_S).sum()),
-        "max_speed": float(m["max_speed"].max()),
-        **robustness_summary(m),
-        "wall_s": float(result.wall_s),
-        "env_steps_per_s": float(result.env_steps_per_s),
-        "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
-    }
-    out["qp_infeasible_explanation"] = explain_infeasible(out, result.scenario)
     if steady:
         chunk = result.scenario.montecarlo.chunk_size
         out["steady_env_steps_per_s"] = float(chunk * result.num_steps * len(steady) / sum(steady))
     return out
 
 
+#: what each QP controller kind solves, for :func:`explain_infeasible`
+_QP_NAMES = {
+    "cbf": "CBF-QP",
+    "robust_cbf": "robust CBF-QP (h_ff on a tube of {sigma:g} standard deviations of the estimate)",
+    "risk_cbf": "risk-bounded CBF-QP (h_ff on a tube of risk level p = {risk:g})",
+}
+
+
 def explain_infeasible(summary: dict[str, Any], scenario: Scenario) -> str:
-    """One paragraph on the infeasible CBF-QP steps of a run, from the counts of a summary
+    """One paragraph on the infeasible QP steps of a run, from the counts of a summary
     (``controller``, ``trials``, ``steps_per_trial``, ``qp_infeasible_steps``,
     ``qp_infeasible_trials``, ``qp_infeasible_ff_steps``, ``qp_infeasible_wall_steps``,
     ``qp_infeasible_speed_steps``, ``qp_infeasible_early_trials``,
     ``collisions_in_infeasible_trials``, ``qp_infeasible_min_distance``,
-    ``qp_infeasible_first_t_min``): how many, why, what the controller did and how those
-    trials ended."""
-    if summary["controller"] != "cbf":
+    ``qp_infeasible_first_t_min``; ``fallback_brake_steps``, ``guard_steps`` and
+    ``safe_set_violations`` where present): how many, why, what the controller did and how
+    those trials ended. ``controller`` is any of :data:`CONTROLLER_KINDS`; ``nominal`` has no
+    QP."""
+    kind = summary["controller"]
+    if kind == "nominal":
         return "no QP: the nominal controller alone (saturated LQR) was run"
+    if kind not in _QP_NAMES:
+        raise ValueError(f"controller must be one of {CONTROLLER_KINDS}, got {kind!r}")
+    k = scenario.controller
+    qp = _QP_NAMES[kind].format(sigma=k.sigma_bound, risk=k.risk)
     steps, trials = summary["qp_infeasible_steps"], summary["qp_infeasible_trials"]
     total = summary["trials"] * summary["steps_per_trial"]
+    guard = summary.get("guard_steps")
+    guard_text = (
+        ""
+        if guard is None
+        else f" At {guard} steps a person seen inside the safe distance limited the input "
+        "so that the base did not approach."
+    )
+    unsafe = summary.get("safe_set_violations")
+    unsafe_text = (
+        ""
+        if unsafe is None
+        else f" {unsafe} of the {summary['trials']} trials came closer than R = "
+        f"{scenario.safe_distance:.3f} m (true state)."
+    )
     if steps == 0:
-        return f"the CBF-QP was feasible at every one of the {total} control steps"
-    r, k, h = scenario.robot, scenario.controller, scenario.human
+        return (
+            f"the {qp} was feasible at every one of the {total} control steps."
+            + guard_text
+            + unsafe_text
+        )
+    r, h = scenario.robot, scenario.human
     lo, hi = h.speed
     speed = f"{lo:g}-{hi:g} m/s (the robot's top speed is {r.v_max:g} m/s)"
     human = {
@@ -205,32 +240,23 @@ def explain_infeasible(summary: dict[str, Any], scenario: Scenario) -> str:
     }[h.model]
     return (
         f"{steps} of {total} control steps ({trials} of {summary['trials']} trials) had an "
-        f"infeasible CBF-QP: no input with |a| <= {r.a_max:g} m/s^2, |omega| <= "
+        f"infeasible {qp}: no input with |a| <= {r.a_max:g} m/s^2, |omega| <= "
         f"{r.omega_max:g} rad/s met every barrier condition. {human}; at "
         f"{summary['qp_infeasible_ff_steps']} of these steps h_ff < 0 (contact "
-        f"predicted within T = {k.horizon:g} s at the estimated human velocity). The input "
-        "applied there (the QP's fallback: within the box, the least largest violation of the "
-        f"conditions) broke a corridor condition (h_r1..h_r4) at "
+        f"predicted within T = {k.horizon:g} s at the estimated human velocity). There the "
+        "base braked toward a stop (passive safety: a = clip(-v / dt, -a_max, a_max), the "
+        "turn rate of the QP's fallback kept) rather than apply an input that breaks the "
+        "conditions least; the braking input broke a corridor condition (h_r1..h_r4) at "
         f"{summary['qp_infeasible_wall_steps']} steps and the speed limit at "
-        f"{summary['qp_infeasible_speed_steps']}: the escape h_ff asks for was blocked by the "
-        "corridor walls or the top speed (where neither was broken, by the input limits alone). "
+        f"{summary['qp_infeasible_speed_steps']}. "
         f"In {summary['qp_infeasible_early_trials']} of the {trials} trials the first "
         f"came within {EARLY_S:g} s of the start, while the Kalman filter's velocity estimate "
         "was still settling from its prior (and can overstate the human's speed). "
         f"{summary['collisions_in_infeasible_trials']} of these {trials} trials collided; their "
         f"smallest centre distance was {summary['qp_infeasible_min_distance']:.3f} m (contact "
         f"at {scenario.collision_distance:.3f} m); the first infeasible step came at t = "
-        f"{summary['qp_infeasible_first_t_min']:.2f} s.")
-
-
-def _select_kept(min_distance: np.ndarray, index: np.ndarray, keep_worst: int,
-                 keep_sample: int, first: int = 0) -> np.ndarray:
-    """Positions (into ``index``) of the trials to keep: the ``keep_worst`` smallest minimum
-    distances (ties by trial index) and the trials ``first .. first + keep_sample - 1``."""
-    order = np.lexsort((index, min_distance))
-    worst = set(order[:keep_worst].tolist())
-    sample = set(np.nonzero(index < first + keep_sample)[0].tolist())
-    return np.asarray(sorted(worst | sample, key=lambda i: index[i]), dtype=np.int64)
+        f"{summary['qp_infeasible_first_t_min']:.2f} s." + guard_text + unsafe_text
+    )
 
 
 def run_monte_carlo(
@@ -238,7 +264,7 @@ def run_monte_carlo(
     trials: int,
     seed: int = 0,
     backend: str = "mujoco",
-    controller: str = "cbf",
+    controller: str | None = "cbf",
     chunk_size: int | None = None,
     keep_worst: int | None = None,
     keep_sample: int | None = None,
@@ -253,7 +279,9 @@ def run_monte_carlo(
         trials: number of trials (>= 1).
         seed: integer seed; trial ``i`` uses ``trial_keys(seed, trials)[i]``.
         backend: ``"mujoco"``, ``"mjx"`` or ``"unicycle"``.
-        controller: ``"cbf"`` (the CBF-QP) or ``"nominal"`` (LQR alone).
+        controller: one of :data:`~cbfkit_mj.hsr.scenario.CONTROLLER_KINDS` (the CBF-QP
+            kinds, or ``"nominal"``: the LQR alone); ``None``: the scenario's
+            ``controller.kind``.
         chunk_size, keep_worst, keep_sample: override ``scenario.montecarlo``.
         progress: host callback ``progress(env_steps)`` with the number of env steps just done.
         nthread: MuJoCo C threads.
@@ -267,6 +295,8 @@ def run_monte_carlo(
         raise ValueError(f"seed must be an integer, got {seed!r}")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if controller is None:
+        controller = scenario.controller.kind
     if controller not in CONTROLLER_KINDS:
         raise ValueError(f"controller must be one of {CONTROLLER_KINDS}, got {controller!r}")
     mc = scenario.montecarlo
@@ -276,8 +306,9 @@ def run_monte_carlo(
     worst_k = int(mc.keep_worst if keep_worst is None else keep_worst)
     sample_k = int(mc.keep_sample if keep_sample is None else keep_sample)
     if worst_k < 0 or sample_k < 0:
-        raise ValueError(f"keep_worst and keep_sample must be >= 0, got {keep_worst!r}, "
-                         f"{keep_sample!r}")
+        raise ValueError(
+            f"keep_worst and keep_sample must be >= 0, got {keep_worst!r}, {keep_sample!r}"
+        )
     chunk = min(chunk, int(trials))
     if isinstance(first_trial, bool) or not isinstance(first_trial, int) or first_trial < 0:
         raise ValueError(f"first_trial must be an integer >= 0, got {first_trial!r}")
@@ -305,24 +336,37 @@ def run_monte_carlo(
         n_real = hi - lo
         if n_real < chunk:  # pad the last chunk to the compiled size (padding is dropped)
             batch_keys = jax.numpy.concatenate(
-                [batch_keys, jax.numpy.repeat(keys[:1], chunk - n_real, axis=0)])
+                [batch_keys, jax.numpy.repeat(keys[:1], chunk - n_real, axis=0)]
+            )
         current["trials"] = n_real
         t0 = time.perf_counter()
-        roll = simulate(scenario, batch_keys, backend, controller, record=True,
-                        nthread=nthread, progress=step_cb if progress is not None else None)
+        roll = simulate(
+            scenario,
+            batch_keys,
+            backend,
+            controller,
+            record=True,
+            nthread=nthread,
+            progress=step_cb if progress is not None else None,
+        )
         chunk_walls.append(time.perf_counter() - t0)
-        metrics = {name: np.asarray(getattr(roll.metrics, name))[:n_real]
-                   for name in METRIC_NAMES}
+        metrics = {name: np.asarray(getattr(roll.metrics, name))[:n_real] for name in METRIC_NAMES}
         # the STL robustness of every trial of the chunk: one batched JAX call
-        metrics.update({k: np.asarray(v)[:n_real] for k, v in robustness_metrics(
-            scenario, roll.record.robot, roll.record.human).items()})
+        metrics.update(
+            {
+                k: np.asarray(v)[:n_real]
+                for k, v in robustness_metrics(
+                    scenario, roll.record.robot, roll.record.human
+                ).items()
+            }
+        )
         metric_parts.append(metrics)
         rec = jax.tree.map(lambda a, n=n_real: np.asarray(a)[:n], roll.record)
         index = np.arange(lo, hi) + first_trial
         # merge this chunk's trials with those kept so far, keep worst-k + sample
         cand_md = np.concatenate([kept_md, metrics["min_distance"]])
         cand_idx = np.concatenate([kept_idx, index])
-        pick = _select_kept(cand_md, cand_idx, worst_k, sample_k, first_trial)
+        pick = select_kept(cand_md, cand_idx, worst_k, sample_k, first_trial)
         if kept_rec is None:
             merged = rec
         else:
@@ -331,15 +375,26 @@ def run_monte_carlo(
         kept_md, kept_idx = cand_md[pick], cand_idx[pick]
     wall = time.perf_counter() - t_start
 
-    all_metrics = {name: np.concatenate([p[name] for p in metric_parts])
-                   for name in (*METRIC_NAMES, *ROBUSTNESS_NAMES)}
+    all_metrics = {
+        name: np.concatenate([p[name] for p in metric_parts])
+        for name in (*METRIC_NAMES, *ROBUSTNESS_NAMES)
+    }
     assert kept_rec is not None
     traj = Trajectories(
         t=np.arange(n_steps) * scenario.simulation.dt,
-        robot=kept_rec.robot, human=kept_rec.human, human_est=kept_rec.human_est,
-        measurement=kept_rec.measurement, u=kept_rec.u, u_nom=kept_rec.u_nom, h=kept_rec.h,
-        h_names=list(BARRIER_NAMES), status=kept_rec.status, slack=kept_rec.slack,
-        distance=kept_rec.distance, contact=kept_rec.contact, trial_index=kept_idx,
+        robot=kept_rec.robot,
+        human=kept_rec.human,
+        human_est=kept_rec.human_est,
+        measurement=kept_rec.measurement,
+        u=kept_rec.u,
+        u_nom=kept_rec.u_nom,
+        h=kept_rec.h,
+        h_names=list(BARRIER_NAMES),
+        status=kept_rec.status,
+        slack=kept_rec.slack,
+        distance=kept_rec.distance,
+        contact=kept_rec.contact,
+        trial_index=kept_idx,
     )
     return MonteCarloResult(
         collision=all_metrics["collision"],
@@ -390,4 +445,6 @@ __all__ = [
     "metrics_table",
     "run_monte_carlo",
     "summarize",
+    "summary_from_totals",
+    "summary_head",
 ]

@@ -1,0 +1,242 @@
+"""The per-trial metric table (cbfkit_mj.hsr.metrics): per-step values on hand-built
+trajectories, the summary's Wilson interval, and summarize == the streaming summary."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr import metrics as M
+from cbfkit_mj.hsr.controller import BARRIER_NAMES, FALLBACK_BRAKE, FALLBACK_GUARD
+from cbfkit_mj.hsr.scenario import Scenario, replace
+
+S = Scenario()
+R = S.safe_distance
+V_MAX = S.robot.v_max
+NB = len(BARRIER_NAMES)
+Z95 = 1.959963984540054
+
+
+@jax.jit
+def _fold(robot, human, contact, status, fallback):
+    """Fold a ``(T, ...)`` trajectory of true states through the per-step update."""
+    dtype = robot.dtype
+
+    def body(m, xs):
+        k, r, h, c, st, fb = xs
+        data = {
+            "status": st,
+            "h": jnp.ones(NB, dtype),
+            "violation": jnp.zeros(NB, dtype),
+            "fallback": fb,
+            "tube": jnp.zeros(2, dtype),
+        }
+        m, dist = M.update_metrics(m, S, k.astype(dtype) * S.simulation.dt, r, h, c, data)
+        return m, dist
+
+    steps = jnp.arange(robot.shape[0])
+    return jax.lax.scan(body, M.metrics0(dtype), (steps, robot, human, contact, status, fallback))
+
+
+def trial(distances=(2.0,), speeds=None, contact=None, status=None, fallback=None):
+    """A trial whose true centre distance and speed are the given ones at each step: the base
+    centre sits at the origin (axle midpoint at ``-BASE_OFFSET``, heading 0; both float32
+    exact, so the distance is the human's x exactly), the human on the x axis."""
+    d = np.asarray(distances, np.float32)
+    T = d.shape[0]
+    v = np.zeros(T, np.float32) if speeds is None else np.asarray(speeds, np.float32)
+    robot = np.zeros((T, 4), np.float32)
+    robot[:, 0] = -np.float32(C.BASE_OFFSET)
+    robot[:, 2] = v
+    human = np.stack([d, np.zeros(T, np.float32)], axis=-1)
+    contact = np.zeros(T, bool) if contact is None else np.asarray(contact, bool)
+    status = np.zeros(T, np.int32) if status is None else np.asarray(status, np.int32)
+    fallback = np.zeros(T, np.int32) if fallback is None else np.asarray(fallback, np.int32)
+    m, dist = _fold(
+        jnp.asarray(robot),
+        jnp.asarray(human),
+        jnp.asarray(contact),
+        jnp.asarray(status),
+        jnp.asarray(fallback),
+    )
+    np.testing.assert_array_equal(np.asarray(dist), d)  # the distances asked for, exactly
+    return jax.tree.map(np.asarray, m)
+
+
+def test_safe_set_violation_counts_strict_dips_below_r():
+    dip = trial([2.0, 1.0, R - 0.001, 0.8, 1.5])
+    assert bool(dip.safe_set_violation)
+    assert float(dip.safe_set_violation_depth) == pytest.approx(0.001, abs=2e-7)
+    assert float(dip.min_distance) == pytest.approx(R - 0.001, abs=1e-7)
+    assert not bool(dip.collision)  # 0.564 m is no contact (0.465 m)
+    deeper = trial([R - 0.001, R - 0.25, R - 0.01])
+    assert float(deeper.safe_set_violation_depth) == pytest.approx(0.25, abs=1e-6)
+    for touch in (R, R + 1e-6):  # touching R is not a violation
+        m = trial([2.0, touch, touch, 1.0])
+        assert not bool(m.safe_set_violation), touch
+        assert float(m.safe_set_violation_depth) == 0.0, touch
+
+
+def test_speed_limit_violation_is_above_one_percent_over_v_max():
+    for factor, over in ((1.0, False), (1.009, False), (1.02, True), (-1.02, True)):
+        m = trial([2.0] * 3, speeds=[0.0, factor * V_MAX, 0.5 * V_MAX])
+        assert bool(m.speed_limit_violation) is over, factor
+        assert float(m.max_speed) == pytest.approx(abs(factor) * V_MAX, rel=1e-6)
+
+
+def test_collision_robot_moving_needs_the_robot_to_move():
+    near = S.collision_distance - 0.1
+    for v, moving in ((0.01, False), (-0.01, False), (0.1, True), (-0.1, True)):
+        m = trial([2.0, near, 2.0], speeds=[0.2, v, 0.2])
+        assert bool(m.collision), v
+        assert bool(m.collision_robot_moving) is moving, v
+    # the engine's contact flag is a collision too, at any distance
+    m = trial([2.0, 2.0], speeds=[0.1, 0.1], contact=[False, True])
+    assert bool(m.collision) and bool(m.contact) and bool(m.collision_robot_moving)
+    # moving, but no touch: no collision
+    m = trial([2.0, S.collision_distance + 1e-3], speeds=[0.2, 0.2])
+    assert not bool(m.collision) and not bool(m.collision_robot_moving)
+
+
+def test_fallback_counters_and_qp_counts_are_exact():
+    fb = [
+        0,
+        FALLBACK_BRAKE,
+        FALLBACK_BRAKE,
+        FALLBACK_GUARD,
+        0,
+        FALLBACK_GUARD,
+        FALLBACK_GUARD,
+        FALLBACK_BRAKE,
+        0,
+    ]
+    status = [0, 1, 1, 0, 2, 0, 0, 1, 0]
+    m = trial([2.0] * len(fb), fallback=fb, status=status)
+    assert int(m.fallback_brake_steps) == 3 and int(m.guard_steps) == 3
+    assert int(m.qp_infeasible_steps) == 3 and int(m.qp_inaccurate_steps) == 1
+    assert float(m.qp_infeasible_first_t) == pytest.approx(1 * S.simulation.dt)
+    none = trial([2.0] * 4)
+    assert int(none.fallback_brake_steps) == 0 and int(none.guard_steps) == 0
+    assert math.isinf(float(none.qp_infeasible_first_t))
+
+
+def test_table_builds_the_carry():
+    assert M.TrialMetrics._fields == M.METRIC_NAMES
+    m0 = M.metrics0(jnp.float32)
+    for spec in M.METRICS:
+        x = getattr(m0, spec.name)
+        assert {"bool": jnp.bool_, "int": jnp.int32, "float": jnp.float32}[spec.kind] == x.dtype
+    from cbfkit_mj.hsr import closed_loop as cl
+    from cbfkit_mj.hsr import montecarlo as mc
+
+    assert cl.TrialMetrics is M.TrialMetrics and mc.METRIC_NAMES == M.METRIC_NAMES
+    assert cl._update_metrics is M.update_metrics and cl._metrics0 is M.metrics0
+
+
+# --- the summary -------------------------------------------------------------------------------
+
+
+def _wilson_closed_form(k: int, n: int) -> tuple[float, float]:
+    """The Wilson score interval in the form (2 n p + z^2 -+ z sqrt(z^2 + 4 n p (1 - p)))
+    / (2 (n + z^2))."""
+    p, z2 = k / n, Z95 * Z95
+    root = Z95 * math.sqrt(z2 + 4 * n * p * (1 - p))
+    return ((2 * n * p + z2 - root) / (2 * (n + z2)), (2 * n * p + z2 + root) / (2 * (n + z2)))
+
+
+@pytest.mark.parametrize("k, n", [(0, 4096), (5, 100), (100, 100)])
+def test_summary_rate_interval_is_the_wilson_interval(k, n):
+    flags = np.zeros(n, bool)
+    flags[:k] = True
+    depth = np.where(flags, 0.002, 0.0)
+    s = M.summary_stats(
+        M.host_totals({"safe_set_violation": flags, "safe_set_violation_depth": depth})
+    )
+    assert s["safe_set_violations"] == k
+    assert s["safe_set_violation_rate"] == k / n
+    lo, hi = s["safe_set_violation_rate_ci95"]
+    want = _wilson_closed_form(k, n)
+    assert (lo, hi) == pytest.approx(want, abs=1e-12)
+    if k == 0:
+        assert lo == 0.0 and hi == pytest.approx(Z95**2 / (n + Z95**2), rel=1e-12)
+    assert s["safe_set_violation_depth_max"] == (0.002 if k else 0.0)
+
+
+def test_summary_of_a_partial_table_and_kept_trials():
+    md = np.array([0.7, 0.5, 0.9, 0.5])
+    steps = np.array([0, 3, 0, 1], np.int32)
+    s = M.summary_stats(
+        M.host_totals({"min_distance": md, "qp_infeasible_steps": steps}), steps_per_trial=10
+    )
+    assert s == {
+        "min_distance": 0.5,
+        "min_distance_mean": pytest.approx(0.65),
+        "qp_infeasible_steps": 4,
+        "qp_infeasible_steps_max": 3,
+        "qp_infeasible_fraction": pytest.approx(4 / 40),
+        "qp_infeasible_trials": 2,
+        "qp_infeasible_min_distance": 0.5,
+    }
+    index = np.array([12, 10, 11, 13])
+    # the two smallest minimum distances (tie by trial number) and trial 10 (the sample)
+    assert M.select_kept(md, index, 2, 1, first=10).tolist() == [1, 3]
+    assert M.select_kept(md, index, 1, 2, first=10).tolist() == [1, 2]
+
+
+def test_summarize_and_streaming_summary_agree_key_for_key():
+    """One compiled program (unicycle, CBF-QP, 8 trials of 0.6 s in which the human crosses at
+    once): the per-trial metrics through montecarlo.summarize, and the on-device totals through
+    the streaming summary, give the same summary."""
+    from cbfkit_mj import scale
+    from cbfkit_mj.hsr.montecarlo import ROBUSTNESS_NAMES, summarize
+
+    s = replace(
+        S,
+        simulation={"duration": 0.6},
+        human={"crossing_time": [1.0, 3.0], "aim_offset": [-0.5, 0.5]},
+    )
+    common = dict(
+        seed=3, backend="unicycle", controller="cbf", chunk_size=8, keep_worst=0, keep_sample=0
+    )
+    kept = scale.run_streaming(s, 8, keep_metrics=True, **common)
+    totals = scale.run_streaming(s, 8, keep_metrics=False, **common)
+    a = summarize(kept.to_monte_carlo())
+    b = totals.summary()
+    timing = {"wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s"}
+    streaming = {"chunk_size", "n_devices", "trajectory_wall_s", "peak_device_bytes"}
+    assert set(b) - timing - streaming == set(scale.TOTALS_SUMMARY_KEYS)
+    assert set(a) - timing == set(scale.TOTALS_SUMMARY_KEYS)  # no robustness: no trajectories
+    assert not set(ROBUSTNESS_NAMES) & set(kept.metrics)
+    for key in scale.TOTALS_SUMMARY_KEYS:
+        x, y = a[key], b[key]
+        assert type(y) is type(x), key
+        if isinstance(x, float | list):  # float32 sums on the device, float64 on the host
+            assert y == pytest.approx(x, rel=1e-6, abs=1e-7), key
+        else:
+            assert y == x, key
+    # the summary's values are the per-trial metrics' (and the run exercises the new ones)
+    m = kept.metrics
+    assert a["controller"] == "cbf"
+    assert a["safe_set_violations"] == int(m["safe_set_violation"].sum()) > 0
+    assert a["safe_set_violation_rate_ci95"] == pytest.approx(
+        _wilson_closed_form(a["safe_set_violations"], 8)
+    )
+    np.testing.assert_array_equal(m["safe_set_violation"], m["min_distance"] < s.safe_distance)
+    np.testing.assert_allclose(
+        m["safe_set_violation_depth"],
+        np.maximum(s.safe_distance - m["min_distance"], 0.0),
+        atol=1e-6,
+    )
+    assert a["safe_set_violation_depth_max"] == pytest.approx(
+        s.safe_distance - a["min_distance"], abs=1e-6
+    )
+    assert a["fallback_brake_steps"] == int(m["fallback_brake_steps"].sum()) > 0
+    # an infeasible QP always brakes (passive safety): one fallback step per infeasible step
+    np.testing.assert_array_equal(m["fallback_brake_steps"], m["qp_infeasible_steps"])
+    assert a["collisions_robot_moving"] <= a["collisions"]
+    assert "braked toward a stop" in a["qp_infeasible_explanation"]
