@@ -33,19 +33,37 @@ def header(sec: int = 12, nsec: int = 500_000_000, frame: str = "odom") -> NS:
     return NS(stamp=NS(sec=sec, nanosec=nsec), frame_id=frame)
 
 
-def odom_msg(x=1.0, y=2.0, yaw=0.3, v=0.1, omega=0.05, sec=12, nsec=500_000_000,
-             frame="odom", child="base_footprint_wheel") -> NS:
+def odom_msg(
+    x=1.0,
+    y=2.0,
+    yaw=0.3,
+    v=0.1,
+    omega=0.05,
+    sec=12,
+    nsec=500_000_000,
+    frame="odom",
+    child="base_footprint_wheel",
+) -> NS:
     qx, qy, qz, qw = core.quaternion_from_yaw(yaw)
-    return NS(header=header(sec, nsec, frame), child_frame_id=child,
-              pose=NS(pose=NS(position=NS(x=x, y=y, z=0.0),
-                              orientation=NS(x=qx, y=qy, z=qz, w=qw)), covariance=[0.0] * 36),
-              twist=NS(twist=NS(linear=NS(x=v, y=0.0, z=0.0), angular=NS(x=0.0, y=0.0, z=omega)),
-                       covariance=[0.0] * 36))
+    return NS(
+        header=header(sec, nsec, frame),
+        child_frame_id=child,
+        pose=NS(
+            pose=NS(position=NS(x=x, y=y, z=0.0), orientation=NS(x=qx, y=qy, z=qz, w=qw)),
+            covariance=[0.0] * 36,
+        ),
+        twist=NS(
+            twist=NS(linear=NS(x=v, y=0.0, z=0.0), angular=NS(x=0.0, y=0.0, z=omega)),
+            covariance=[0.0] * 36,
+        ),
+    )
 
 
 def pose_msg(x=3.0, y=-1.0, sec=12, nsec=0, frame="world") -> NS:
-    return NS(header=header(sec, nsec, frame),
-              pose=NS(position=NS(x=x, y=y, z=1.0), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0)))
+    return NS(
+        header=header(sec, nsec, frame),
+        pose=NS(position=NS(x=x, y=y, z=1.0), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0)),
+    )
 
 
 def twist_msg(v=0.1, omega=0.2) -> NS:
@@ -53,18 +71,28 @@ def twist_msg(v=0.1, omega=0.2) -> NS:
 
 
 def params(**kw) -> BridgeParams:
-    base = dict(v_min=-0.222, v_max=0.222, omega_max=1.0, human_position_std=0.01,
-                human_accel_noise=0.5, human_velocity_std=0.5)
+    base = dict(
+        controller="cbf",
+        v_min=-0.222,
+        v_max=0.222,
+        omega_max=1.0,
+        yaw_accel_max=4.0,
+        human_position_std=0.01,
+        human_accel_noise=0.5,
+        human_velocity_std=0.5,
+    )
     base.update(kw)
     return BridgeParams(**base)
 
 
 def test_core_imports_no_ros():
-    code = ("import sys, cbfkit_mj.ros, cbfkit_mj.ros.core, cbfkit_mj.ros.params, "
-            "cbfkit_mj.ros.cli; bad = [m for m in sys.modules if m.split('.')[0] in "
-            "('rclpy', 'cyclonedds', 'jax', 'mujoco')]; print(bad); assert not bad")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
+    code = (
+        "import sys, cbfkit_mj.ros, cbfkit_mj.ros.core, cbfkit_mj.ros.params, "
+        "cbfkit_mj.ros.messages, cbfkit_mj.ros.control, cbfkit_mj.ros.cli; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in "
+        "('rclpy', 'cyclonedds', 'jax', 'mujoco')]; print(bad); assert not bad"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
@@ -80,17 +108,20 @@ def test_read_odometry_values():
     assert read_odometry(odom_msg(frame="/odom", child="x"), "odom", "").x == 1.0
 
 
-@pytest.mark.parametrize("msg, reason", [
-    (odom_msg(frame="map"), core.WRONG_FRAME),
-    (odom_msg(child="base_link"), core.WRONG_FRAME),
-    (odom_msg(x=float("nan")), core.NONFINITE),
-    (odom_msg(v=float("inf")), core.NONFINITE),
-    (odom_msg(omega="fast"), core.MALFORMED),
-    (odom_msg(y=True), core.MALFORMED),
-    (odom_msg(nsec=2_000_000_000), core.MALFORMED),
-    (NS(header=header()), core.MALFORMED),
-    (None, core.MALFORMED),
-])
+@pytest.mark.parametrize(
+    "msg, reason",
+    [
+        (odom_msg(frame="map"), core.WRONG_FRAME),
+        (odom_msg(child="base_link"), core.WRONG_FRAME),
+        (odom_msg(x=float("nan")), core.NONFINITE),
+        (odom_msg(v=float("inf")), core.NONFINITE),
+        (odom_msg(omega="fast"), core.MALFORMED),
+        (odom_msg(y=True), core.MALFORMED),
+        (odom_msg(nsec=2_000_000_000), core.MALFORMED),
+        (NS(header=header()), core.MALFORMED),
+        (None, core.MALFORMED),
+    ],
+)
 def test_read_odometry_rejects(msg, reason):
     with pytest.raises(InputError) as err:
         read_odometry(msg, "odom", "base_footprint_wheel")
@@ -126,7 +157,8 @@ def test_yaw_quaternion_round_trip(yaw):
     assert core.wrap_angle(core.yaw_from_quaternion(*q) - yaw) == pytest.approx(0.0, abs=1e-9)
     # the norm does not matter
     assert core.yaw_from_quaternion(*(3.0 * c for c in q)) == pytest.approx(
-        core.yaw_from_quaternion(*q), abs=1e-12)
+        core.yaw_from_quaternion(*q), abs=1e-12
+    )
 
 
 @settings(max_examples=50, deadline=None)
@@ -138,8 +170,9 @@ def test_yaw_is_the_heading_of_the_projected_body_x_axis(q):
     r = Rotation.from_quat([x, y, z, w]).as_matrix()
     if math.hypot(r[0, 0], r[1, 0]) < 1e-3:
         return  # x-axis vertical: no heading
-    assert core.wrap_angle(core.yaw_from_quaternion(x, y, z, w) - math.atan2(r[1, 0], r[0, 0])
-                           ) == pytest.approx(0.0, abs=1e-9)
+    assert core.wrap_angle(
+        core.yaw_from_quaternion(x, y, z, w) - math.atan2(r[1, 0], r[0, 0])
+    ) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_stamp_round_trip():
@@ -202,6 +235,35 @@ def test_human_filter_equals_the_scenario_kalman_filter():
     assert track.count == 40
 
 
+def test_update_human_track_equals_cv_kalman_update_on_uneven_stamps():
+    """The bridge's track is cv_kalman_prior + cv_kalman_update with dt from the stamps."""
+    import jax.numpy as jnp
+
+    from cbfkit_mj.hsr.controller import cv_kalman_prior, cv_kalman_update
+
+    s, q, sv = 0.03, 0.02, 0.5
+    filt = HumanFilter(s, q, sv)
+    rng = np.random.default_rng(3)
+    stamps = 100.0 + np.cumsum(rng.choice([0.004, 0.01, 0.033, 0.2, 0.9], size=40))
+    ys = (
+        np.array([1.5, -0.5])
+        + np.outer(stamps - 100.0, [0.4, 0.1])
+        + rng.normal(scale=s, size=(40, 2))
+    )
+    track = update_human_track(None, float(stamps[0]), *ys[0], filt)
+    z, c = cv_kalman_prior(jnp.asarray(ys[0], jnp.float32), s, sv)
+    np.testing.assert_array_equal(track.z, np.asarray(z))
+    np.testing.assert_array_equal(track.cov, np.asarray(c))
+    for k in range(1, len(stamps)):
+        dt = float(stamps[k] - stamps[k - 1])
+        z, c = cv_kalman_update(z, c, jnp.asarray(ys[k], jnp.float32), dt, s, q)
+        track = update_human_track(track, float(stamps[k]), *ys[k], filt)
+        np.testing.assert_allclose(track.z, np.asarray(z), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(track.cov, np.asarray(c), rtol=1e-4, atol=1e-9)
+        assert track.stamp == stamps[k] and track.count == k + 1
+    np.testing.assert_allclose(track.z[2:], [0.4, 0.1], atol=0.1)  # it did track the walker
+
+
 def test_human_filter_tracks_a_walker_with_irregular_fixes():
     v = np.array([0.4, -0.3])
     rng = np.random.default_rng(1)
@@ -220,11 +282,43 @@ def test_human_filter_tracks_a_walker_with_irregular_fixes():
 # --- commands -------------------------------------------------------------------------------
 
 
-def test_velocity_command_closed_form():
-    assert core.velocity_command(np.array([0.5, 0.3]), 0.1, 0.05, -0.2, 0.2, 1.0) == (
-        pytest.approx(0.125), 0.3)
-    assert core.velocity_command(np.array([10.0, -5.0]), 0.1, 0.05, -0.2, 0.2, 1.0) == (0.2, -1.0)
-    assert core.velocity_command(np.array([-10.0, 0.0]), 0.1, 0.05, -0.2, 0.2, 1.0)[0] == -0.2
+def test_velocity_command_is_speed_command_and_turn_command():
+    """v_cmd integrates a from the last target (not the measured speed) within the band around
+    the measured speed; omega is slew limited; the bridge's own limits clamp both."""
+    from cbfkit_mj.hsr import constants as hc
+    from cbfkit_mj.hsr.controller import speed_command, turn_command
+
+    band = hc.SPEED_COMMAND_BAND
+    dt, lim = 0.05, (-0.2, 0.2, 1.0, 4.0)
+    vc = core.velocity_command
+    # from the target 0.12 (measured 0.1): 0.12 + 0.5 dt; omega from 0 at 4 rad/s^2
+    assert vc(np.array([0.5, 0.3]), 0.1, 0.12, 0.0, dt, *lim) == (
+        pytest.approx(0.145),
+        pytest.approx(0.2),
+    )
+    assert vc(np.array([0.5, 0.3]), 0.1, 0.12, 0.25, dt, *lim)[1] == pytest.approx(0.3)
+    assert vc(np.array([0.5, 0.0]), 0.1, 0.3, 0.0, dt, *lim)[0] == pytest.approx(0.1 + band)
+    assert vc(np.array([10.0, -5.0]), 0.19, 0.2, -0.9, dt, *lim) == (0.2, -1.0)
+    assert vc(np.array([-10.0, 0.0]), -0.19, -0.2, 0.0, dt, *lim)[0] == -0.2
+    assert vc(np.array([1.0, 0.0]), 0.1, 0.1, 0.0, dt, -0.2, 0.11, 1.0, 4.0)[0] == 0.11
+    # toward: a base at rest is never commanded toward the person, a moving one never faster
+    assert vc(np.array([0.5, 0.0]), 0.0, 0.0, 0.0, dt, *lim, toward=1.0)[0] == 0.0
+    assert vc(np.array([-0.5, 0.0]), 0.0, 0.0, 0.0, dt, *lim, toward=-1.0)[0] == 0.0
+    assert vc(np.array([0.5, 0.0]), 0.1, 0.1, 0.0, dt, *lim, toward=1.0)[0] <= 0.1 + 1e-7
+    assert vc(np.array([-0.5, 0.0]), 0.0, 0.0, 0.0, dt, *lim, toward=1.0)[0] < 0.0
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        a, om, v, vr, wr = rng.uniform([-1, -2, -0.2, -0.2, -1], [1, 2, 0.2, 0.2, 1])
+        tw = float(rng.choice([-1.0, 0.0, 1.0]))
+        got = vc(np.array([a, om]), v, vr, wr, dt, *lim, toward=tw)
+        want = (
+            speed_command(vr, v, a, dt, 0.2, toward=tw),
+            turn_command(wr, min(max(om, -1.0), 1.0), dt, 4.0),
+        )
+        assert got == (
+            pytest.approx(float(want[0]), abs=1e-7),
+            pytest.approx(float(want[1]), abs=1e-7),
+        )
     assert core.nominal_from_twist(0.2, 0.1, v=0.1, dt=0.05) == pytest.approx([2.0, 0.1])
 
 
@@ -235,8 +329,9 @@ def test_twist_fields_move_the_centre_as_the_unicycle_moves_the_axle(v, omega, t
     is (v, d omega): what the lateral term commands to an omnidirectional base."""
     d, dt = 0.11, 1e-6
     x4 = np.array([0.3, -0.4, v, th])
-    nxt = np.array([x4[0] + dt * v * math.cos(th), x4[1] + dt * v * math.sin(th), v,
-                    th + dt * omega])
+    nxt = np.array(
+        [x4[0] + dt * v * math.cos(th), x4[1] + dt * v * math.sin(th), v, th + dt * omega]
+    )
     c0, c1 = np.array(core.centre_pose(x4, d)[:2]), np.array(core.centre_pose(nxt, d)[:2])
     vel = (c1 - c0) / dt
     body = PlanarTransform(0.0, 0.0, -th).rotate(*vel)
@@ -286,8 +381,12 @@ def test_bad_messages_are_dropped_counted_and_reported_once():
     s = fed_state(p)
     good = s
     first = []
-    for msg in (odom_msg(x=float("nan")), odom_msg(x=float("nan")), odom_msg(frame="map"),
-                odom_msg(x=float("nan"))):
+    for msg in (
+        odom_msg(x=float("nan")),
+        odom_msg(x=float("nan")),
+        odom_msg(frame="map"),
+        odom_msg(x=float("nan")),
+    ):
         s, err = core.on_odometry(s, msg, 1.0, p)
         first.append(None if err is None else err.kind)
     assert first == ["odometry:nonfinite", None, "odometry:frame", None]
@@ -299,7 +398,7 @@ def test_bad_messages_are_dropped_counted_and_reported_once():
     assert err.kind == "human_pose:order"
     s, err = core.on_human_pose(s, object(), 1.0, p)
     assert err.kind == "human_pose:malformed"
-    text = core.status_text(core.stop_output(core.STALE_HUMAN, 0.61), s.drops)
+    text = core.status_text(core.stop_output(core.STALE_HUMAN, 0.61), s.drops, s.fallbacks)
     assert text.startswith("stale_human age=0.610 dropped=")
     assert "odometry:nonfinite=3" in text and "human_pose:order=1" in text
 
@@ -321,52 +420,126 @@ def test_step_with_an_injected_law():
     s = fed_state(p, now=0.0)
     calls = []
 
-    def law(t, x8, u_nom, goal):
-        calls.append((t, x8.copy(), u_nom, goal))
-        return np.array([0.4, -0.3]), {"h": np.array([1.0, 2.0]), "status": np.int32(0),
-                                       "u_nom": np.array([0.1, 0.0])}
+    def law(t, x8, cov, u_nom, goal):
+        calls.append((t, x8.copy(), cov.copy(), u_nom, goal))
+        return np.array([0.4, -0.3]), {
+            "h": np.array([1.0, 2.0]),
+            "status": np.int32(0),
+            "u_nom": np.array([0.1, 0.0]),
+        }
 
     s2, out = core.step(s, 0.1, p, law)
-    (t, x8, u_nom, goal), = calls
+    ((t, x8, cov, u_nom, goal),) = calls
     assert u_nom is None and goal is None and t == pytest.approx(0.0)
     assert x8[:4] == pytest.approx(core.robot_state(s.odom, p.world_from_odom, p.axle_offset))
     assert x8[4:6] == pytest.approx([3.0, -1.0], abs=1e-6)  # KF on two identical fixes
     assert x8[6:] == pytest.approx([0.0, 0.0], abs=1e-9)
+    np.testing.assert_array_equal(cov, s.human.cov)  # the track's covariance goes to the law
     v = x8[2]
-    assert out.status == core.OK and out.qp_status == 0
-    assert out.v_cmd == pytest.approx(min(v + 0.4 * 0.05, 0.222))
-    assert out.linear == pytest.approx((out.v_cmd, 0.11 * -0.3, 0.0))
-    assert out.angular == (0.0, 0.0, -0.3)
+    assert out.status == core.OK and out.qp_status == 0 and out.fallback == core.FALLBACK_NONE
+    # first step: from the measured speed and zero yaw rate (slew 4 rad/s^2 * 0.05 s)
+    assert out.v_cmd == pytest.approx(v + 0.4 * 0.05)
+    assert out.omega_cmd == pytest.approx(-0.2)
+    assert out.linear == pytest.approx((out.v_cmd, 0.11 * -0.2, 0.0))
+    assert out.angular == pytest.approx((0.0, 0.0, -0.2))
     assert out.h.tolist() == [1.0, 2.0] and s2.ticks == 1
+    assert (s2.v_ref, s2.omega_ref) == (out.v_cmd, out.omega_cmd)
 
-    # stale input: zero velocity and the law is not called
+    # the next step integrates from the target sent, not from the (unchanged) measured speed
+    s3, out2 = core.step(s2, 0.15, p, law)
+    assert out2.v_cmd == pytest.approx(out.v_cmd + 0.4 * 0.05)
+    assert out2.omega_cmd == pytest.approx(-0.3)
+
+    # stale input: zero velocity, the law is not called, the targets restart from the measured
+    # speed on the next good step
     calls.clear()
-    _, out = core.step(s, 10.0, p, law)
+    s4, out = core.step(s3, 10.0, p, law)
     assert calls == [] and out.status == core.STALE_ODOMETRY and out.linear == (0.0, 0.0, 0.0)
-    assert out.qp_status == core.NO_QP
+    assert out.qp_status == core.NO_QP and out.fallback == core.NO_QP
+    assert (s4.v_ref, s4.omega_ref) == (None, None)
+    s4 = s4._replace(odom_rx=10.0, human_rx=10.0)
+    _, out = core.step(s4, 10.0, p, law)
+    assert out.v_cmd == pytest.approx(v + 0.4 * 0.05) and out.omega_cmd == pytest.approx(-0.2)
 
     # a law that fails or returns NaN: zero velocity, status controller_error
     def bad(*a):
         raise RuntimeError("boom")
 
-    for law_ in (bad, lambda *a: (np.array([np.nan, 0.0]), {}), lambda *a: ("x", {})):
-        _, out = core.step(s, 0.1, p, law_)
+    seen = []
+    for law_ in (
+        bad,
+        lambda *a: (np.array([np.nan, 0.0]), {}),
+        lambda *a: ("x", {}),
+        lambda *a: (np.zeros(2), {"toward": np.nan}),
+    ):
+        s5, out = core.step(s3, 0.1, p, law_, on_error=seen.append)
         assert out.status == core.CONTROLLER_ERROR and out.v_cmd == 0.0 and out.omega_cmd == 0.0
+        assert s5.v_ref is None
+    assert [type(e) for e in seen] == [RuntimeError]
+
+
+def test_fallbacks_are_reported_and_counted():
+    p = params()
+    s = fed_state(p)
+    replies = [(1, 1, 0.0), (0, 2, 1.0), (0, 2, 1.0), (2, 0, 0.0)]
+    texts = []
+    for qp, fb, toward in replies:
+
+        def law(*a, qp=qp, fb=fb, toward=toward):
+            return np.array([-0.1, 0.0]), {
+                "status": np.int32(qp),
+                "fallback": np.int32(fb),
+                "toward": np.float32(toward),
+            }
+
+        s, out = core.step(s, 0.1, p, law)
+        assert (out.qp_status, out.fallback, out.toward) == (qp, fb, toward)
+        texts.append(core.status_text(out, s.drops, s.fallbacks))
+    assert s.fallbacks == {"brake": 1, "guard": 2}
+    assert texts == [
+        "ok qp=infeasible fallback=brake fallbacks=brake=1,guard=0",
+        "ok qp=solved fallback=guard fallbacks=brake=1,guard=1",
+        "ok qp=solved fallback=guard fallbacks=brake=1,guard=2",
+        "ok qp=inaccurate fallback=none fallbacks=brake=1,guard=2",
+    ]
+    stale = core.status_text(
+        core.stop_output(core.STALE_HUMAN, 0.5), {"odometry:order": 2}, s.fallbacks
+    )
+    assert stale == "stale_human age=0.500 fallbacks=brake=1,guard=2 dropped=odometry:order=2"
+    # the controller's codes are the core's
+    from cbfkit_mj.hsr import controller as hc
+    from cbfkit_mj.qp import INACCURATE, INFEASIBLE, SOLVED
+
+    assert (hc.FALLBACK_NONE, hc.FALLBACK_BRAKE, hc.FALLBACK_GUARD) == (
+        core.FALLBACK_NONE,
+        core.FALLBACK_BRAKE,
+        core.FALLBACK_GUARD,
+    )
+    assert (core.QP_NAMES[SOLVED], core.QP_NAMES[INFEASIBLE], core.QP_NAMES[INACCURATE]) == (
+        "solved",
+        "infeasible",
+        "inaccurate",
+    )
 
 
 def test_cmd_vel_mode_passes_the_nominal_acceleration():
     p = params(nominal="cmd_vel", rate_hz=10.0)
     s = fed_state(p)
-    s, _ = core.on_nominal(s, twist_msg(0.2, 0.1), 0.0, p)
+    s, _ = core.on_nominal(s, twist_msg(0.12, 0.1), 0.0, p)
     seen = {}
 
-    def law(t, x8, u_nom, goal):
+    def law(t, x8, cov, u_nom, goal):
         seen["u_nom"] = u_nom
         return u_nom, {}
 
+    s, out = core.step(s, 0.05, p, law)
+    assert seen["u_nom"] == pytest.approx([(0.12 - 0.1) / 0.1, 0.1])
+    assert out.v_cmd == pytest.approx(0.12) and out.omega_cmd == pytest.approx(0.1)
+    # later: the nominal acceleration is taken from the target sent (the measured speed lags)
+    s, _ = core.on_nominal(s, twist_msg(0.14, 0.1), 0.0, p)
     _, out = core.step(s, 0.05, p, law)
-    assert seen["u_nom"] == pytest.approx([(0.2 - 0.1) / 0.1, 0.1])
-    assert out.v_cmd == pytest.approx(0.2) and out.omega_cmd == pytest.approx(0.1)
+    assert seen["u_nom"] == pytest.approx([(0.14 - 0.12) / 0.1, 0.1])
+    assert out.v_cmd == pytest.approx(0.14)
 
 
 # --- params ---------------------------------------------------------------------------------
@@ -382,15 +555,20 @@ def test_params_defaults_follow_the_hsr_interfaces():
     assert p.rate_hz == 20.0 and p.dt == 0.05
     assert (p.odom_frame, p.base_frame) == ("odom", "base_footprint_wheel")
     assert p.topics.diag("status") == "cbf_safety_filter/status"
+    assert p.controller is None
     assert not p.resolved
 
 
 def test_params_files(tmp_path):
     y = tmp_path / "p.yaml"
-    y.write_text("cbf_safety_filter:\n  ros__parameters:\n    rate_hz: 30\n"
-                 "    world_to_odom: [1.0, 0.5, 0.1]\n    topics:\n      human_pose: /mocap/h\n")
+    y.write_text(
+        "cbf_safety_filter:\n  ros__parameters:\n    rate_hz: 30\n"
+        "    controller: risk_cbf\n    yaw_accel_max: 2\n"
+        "    world_to_odom: [1.0, 0.5, 0.1]\n    topics:\n      human_pose: /mocap/h\n"
+    )
     p = load_params(y)
     assert p.rate_hz == 30.0 and p.world_to_odom == (1.0, 0.5, 0.1)
+    assert p.controller == "risk_cbf" and p.yaw_accel_max == 2.0
     assert p.topics.human_pose == "/mocap/h" and p.topics.cmd_vel == Topics().cmd_vel
     t = tmp_path / "p.toml"
     t.write_text('trigger = "odometry"\nnominal = "cmd_vel"\n[topics]\ncmd_vel = "/cmd"\n')
@@ -398,16 +576,28 @@ def test_params_files(tmp_path):
     assert (p.trigger, p.nominal, p.topics.cmd_vel) == ("odometry", "cmd_vel", "/cmd")
 
 
-@pytest.mark.parametrize("data, match", [
-    ({"rate": 20}, "unknown bridge parameter.*'rate'"),
-    ({"rate_hz": -1.0}, "rate_hz must be > 0"),
-    ({"trigger": "odom"}, "trigger must be one of"),
-    ({"world_to_odom": [1.0, 2.0]}, "world_to_odom must be 3 finite numbers"),
-    ({"topics": {"cmdvel": "/a"}}, "unknown topic parameter.*'cmdvel'"),
-    ({"topics": {"cmd_vel": ""}}, "topics.cmd_vel must be a non-empty topic name"),
-    ({"v_min": 0.3, "v_max": 0.2}, "v_min must be <= v_max"),
-    ({"lateral_compensation": "yes"}, "lateral_compensation must be true or false"),
-])
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        ({"rate": 20}, "unknown bridge parameter.*'rate'"),
+        ({"rate_hz": -1.0}, "rate_hz must be > 0"),
+        ({"trigger": "odom"}, "trigger must be one of"),
+        (
+            {"controller": "robust"},
+            r"controller must be one of \('cbf', 'robust_cbf', 'risk_cbf', "
+            r"'nominal'\), got 'robust'",
+        ),
+        ({"controller": 3}, "controller must be one of .* got 3"),
+        ({"world_to_odom": [1.0, 2.0]}, "world_to_odom must be 3 finite numbers"),
+        ({"topics": {"cmdvel": "/a"}}, "unknown topic parameter.*'cmdvel'"),
+        ({"topics": {"cmd_vel": ""}}, "topics.cmd_vel must be a non-empty topic name"),
+        ({"v_min": 0.3, "v_max": 0.2}, "v_min must be <= v_max"),
+        ({"v_min": 0.05}, "v_min must be <= 0"),
+        ({"v_max": -0.05}, "v_max must be >= 0"),
+        ({"yaw_accel_max": 0.0}, "yaw_accel_max must be > 0"),
+        ({"lateral_compensation": "yes"}, "lateral_compensation must be true or false"),
+    ],
+)
 def test_params_errors_name_the_field(data, match):
     with pytest.raises(ValueError, match=match):
         params_from_mapping(data)
@@ -424,6 +614,10 @@ def test_params_file_errors(tmp_path):
     other.write_text("{}")
     with pytest.raises(ValueError, match=r"\.toml, \.yaml or \.yml"):
         load_params(other)
+    kind = tmp_path / "kind.toml"
+    kind.write_text('controller = "lqr"\n')
+    with pytest.raises(ValueError, match=r"kind\.toml.*controller must be one of .*'lqr'"):
+        load_params(kind)
 
 
 def test_resolve_from_the_scenario():
@@ -433,30 +627,139 @@ def test_resolve_from_the_scenario():
     p = resolve(BridgeParams(v_max=0.2), sc)
     assert p.resolved
     assert (p.v_min, p.v_max, p.omega_max) == (-0.2, 0.2, sc.robot.omega_max)
+    assert p.yaw_accel_max == sc.robot.yaw_accel_max
+    assert p.controller == sc.controller.kind
     assert p.human_position_std == sc.sensor.position_noise
     assert p.human_accel_noise == sc.estimator.accel_noise
+    assert resolve(BridgeParams(controller="cbf"), sc).controller == "cbf"
+
+
+def test_controller_kinds_and_the_command_line_override():
+    from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS
+    from cbfkit_mj.ros import cli
+    from cbfkit_mj.ros.params import CONTROLLERS
+
+    assert CONTROLLERS == cli.CONTROLLERS == CONTROLLER_KINDS
+    p, sc = cli.load_inputs()
+    assert p.controller == sc.controller.kind == "robust_cbf"  # the shipped scenario's
+    assert p.dt == 0.05 and sc.simulation.dt == 0.01
+    p, _ = cli.load_inputs(None, None, "risk_cbf")
+    assert p.controller == "risk_cbf"
+    with pytest.raises(ValueError, match="controller must be one of"):
+        cli.load_inputs(None, None, "fast")
 
 
 # --- the real controller --------------------------------------------------------------------
 
 
-def test_safety_filter_cmd_vel_mode_equals_the_goal_controller_for_its_nominal():
-    """The lifted cmd_vel filter (barriers on [x8, u_nom]) with u_nom = the LQR's gives exactly
-    the scenario controller's answer; a goal outside the corridor is rejected."""
-    from cbfkit_mj.hsr.scenario import Scenario
+@pytest.fixture(scope="module")
+def shipped():
+    from cbfkit_mj.ros.cli import load_inputs
 
-    sc = Scenario()
-    goal_law = core.make_safety_filter(sc, "goal")
-    cmd_law = core.make_safety_filter(sc, "cmd_vel")
-    assert goal_law.h_names[0] == "h_ff" and len(goal_law.h_names) == 6
-    for x8 in ([1.0, 0.0, 0.15, 0.1, 2.4, 0.25, 0.0, 0.0],
-               [2.0, 0.3, 0.2, -0.2, 2.9, 0.0, -0.3, 0.1]):
-        x8 = np.array(x8)
-        u, data = goal_law.law(0.0, x8, None, None)
-        u2, data2 = cmd_law.law(0.0, x8, data["u_nom"], None)
-        np.testing.assert_allclose(u2, u, atol=1e-6)
-        np.testing.assert_allclose(data2["h"], data["h"], atol=1e-6)
-        assert int(data2["status"]) == int(data["status"])
+    return load_inputs()[1]
+
+
+def test_safety_filter_cmd_vel_mode_equals_the_goal_controller_for_its_nominal(shipped):
+    """The cmd_vel filter (external_nominal) fed the LQR's nominal gives exactly the goal
+    controller's answer, for the scenario's kind and for cbf; one compile serves every call; a
+    goal outside the corridor is rejected."""
+    from cbfkit_mj.hsr.controller import make_controller
+
+    cov = np.diag([0.03**2, 0.03**2, 0.1, 0.1])
+    for kind in (None, "cbf"):
+        goal_law = core.make_safety_filter(shipped, "goal", kind, dt=0.05)
+        cmd_law = core.make_safety_filter(shipped, "cmd_vel", kind, dt=0.05)
+        assert goal_law.kind == cmd_law.kind == (kind or shipped.controller.kind)
+        assert goal_law.h_names[0] == "h_ff" and len(goal_law.h_names) == 6
+        ref = make_controller(shipped, kind, dt=0.05)
+        for x8 in (
+            [1.0, 0.0, 0.15, 0.1, 2.4, 0.25, 0.0, 0.0],
+            [2.0, 0.3, 0.2, -0.2, 2.9, 0.0, -0.3, 0.1],
+            [2.0, 0.3, 0.0, 0.0, 2.5, 0.3, 0.0, 0.0],
+        ):
+            x8 = np.array(x8)
+            u, data = goal_law.law(0.0, x8, cov, None, None)
+            u_ref, data_ref = ref(np.float32(0.0), x8.astype(np.float32), cov.astype(np.float32))
+            np.testing.assert_allclose(u, np.asarray(u_ref), atol=1e-6)
+            assert int(data["fallback"]) == int(data_ref["fallback"])
+            u2, data2 = cmd_law.law(0.0, x8, cov, data["u_nom"], None)
+            np.testing.assert_allclose(u2, u, atol=1e-6)
+            np.testing.assert_allclose(data2["h"], data["h"], atol=1e-6)
+            assert int(data2["status"]) == int(data["status"])
+            assert int(data2["fallback"]) == int(data["fallback"])
+            assert set(data) >= {"u_nom", "h", "status", "tube", "toward", "fallback"}
+        assert goal_law.traces() == cmd_law.traces() == 1  # no recompiles per message
     with pytest.raises(ValueError):
         goal_law.check_goal(np.array([100.0, 0.0]))
     goal_law.check_goal(np.array([4.0, 0.5]))
+    with pytest.raises(ValueError, match="controller must be one of"):
+        core.make_safety_filter(shipped, "goal", "lqr")
+    with pytest.raises(ValueError, match="needs a nominal"):
+        cmd_law.law(0.0, np.zeros(8), cov, None, None)
+
+
+GUARD_KINDS = ("cbf", "robust_cbf", "risk_cbf")
+
+
+@pytest.mark.parametrize("nominal", ["goal", "cmd_vel"])
+@pytest.mark.parametrize("kind", GUARD_KINDS)
+def test_a_person_inside_the_safe_distance_is_never_approached(shipped, kind, nominal):
+    """Many random poses with a static person inside the safe distance R (centre distance): a
+    base at rest is never commanded toward the person (ahead: v_cmd <= 0, behind: v_cmd >= 0),
+    a moving one never faster toward them, whatever the nominal asks (cmd_vel: full speed at
+    the person) and whatever the last speed target was, over a few consecutive steps."""
+    sc = shipped
+    p = resolve(BridgeParams(nominal=nominal, controller=kind, rate_hz=100.0), sc)
+    safety = core.make_safety_filter(sc, nominal, kind, dt=p.dt)
+    filt = HumanFilter(p.human_position_std, p.human_accel_noise, p.human_velocity_std)
+    R, d = sc.safe_distance, p.axle_offset
+    assert R == pytest.approx(0.565)
+    rng = np.random.default_rng(GUARD_KINDS.index(kind))
+    seen = {core.FALLBACK_NONE: 0, core.FALLBACK_BRAKE: 0, core.FALLBACK_GUARD: 0}
+    for i in range(48):
+        th = rng.uniform(-math.pi, math.pi)
+        centre = rng.uniform([0.0, -0.6], [5.0, 0.6])
+        ahead = i % 2 == 0
+        bearing = rng.uniform(-1.3, 1.3) + (0.0 if ahead else math.pi)
+        dist = rng.uniform(0.05, R - 0.02)
+        human = centre + dist * np.array([math.cos(th + bearing), math.sin(th + bearing)])
+        v = 0.0 if i % 4 < 2 else rng.uniform(-p.v_max, p.v_max)
+        odom = core.OdomSample(0.0, centre[0], centre[1], th, v, 0.0)
+        track = None
+        for k in range(int(rng.integers(1, 30))):
+            track = update_human_track(track, 0.01 * k, *human, filt)
+        v_nom = p.v_max if ahead else -p.v_max
+        # the last targets sent: none (first step) or anything (a base held back, or pushed)
+        refs = (
+            (None, None) if i % 3 == 0 else (rng.uniform(-p.v_max, p.v_max), rng.uniform(-1.0, 1.0))
+        )
+        s = BridgeState(
+            odom=odom,
+            odom_rx=0.0,
+            first_stamp=0.0,
+            human=track,
+            human_rx=0.0,
+            nominal=(v_nom, rng.uniform(-1, 1)),
+            nominal_rx=0.0,
+            v_ref=refs[0],
+            omega_ref=refs[1],
+        )
+        for _ in range(3):
+            s, out = core.step(s, 0.0, p, safety.law)
+            assert out.status == core.OK, out
+            assert out.toward == (1.0 if ahead else -1.0)
+            seen[out.fallback] += 1
+            if ahead:
+                assert out.linear[0] <= max(v, 0.0) + 1e-6, (i, v, out)
+                if v == 0.0:
+                    assert out.linear[0] <= 0.0, (i, out)
+            else:
+                assert out.linear[0] >= min(v, 0.0) - 1e-6, (i, v, out)
+                if v == 0.0:
+                    assert out.linear[0] >= 0.0, (i, out)
+        x4 = core.robot_state(odom, p.world_from_odom, d)
+        assert np.linalg.norm(core.centre_pose(x4, d)[:2] - human) < R
+    assert (
+        seen[core.FALLBACK_NONE] + seen[core.FALLBACK_BRAKE] + seen[core.FALLBACK_GUARD] == 3 * 48
+    )
+    assert safety.traces() == 1

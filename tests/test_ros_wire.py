@@ -102,20 +102,32 @@ time_ = st.builds(dds.Time, st.integers(-(2**31), 2**31 - 1), st.integers(0, 2**
 header = st.builds(dds.Header, time_, text)
 vector3 = st.builds(dds.Vector3, f64, f64, f64)
 twist = st.builds(dds.Twist, vector3, vector3)
-pose = st.builds(dds.Pose, st.builds(dds.Point, f64, f64, f64),
-                 st.builds(dds.Quaternion, f64, f64, f64, f64))
+pose = st.builds(
+    dds.Pose, st.builds(dds.Point, f64, f64, f64), st.builds(dds.Quaternion, f64, f64, f64, f64)
+)
 pose_stamped = st.builds(dds.PoseStamped, header, pose)
 cov = st.lists(f64, min_size=36, max_size=36)
-odometry = st.builds(dds.Odometry, header, text,
-                     st.builds(dds.PoseWithCovariance, pose, cov),
-                     st.builds(dds.TwistWithCovariance, twist, cov))
+odometry = st.builds(
+    dds.Odometry,
+    header,
+    text,
+    st.builds(dds.PoseWithCovariance, pose, cov),
+    st.builds(dds.TwistWithCovariance, twist, cov),
+)
 float64_array = st.builds(
     dds.Float64MultiArray,
-    st.builds(dds.MultiArrayLayout,
-              st.lists(st.builds(dds.MultiArrayDimension, text, st.integers(0, 2**32 - 1),
-                                 st.integers(0, 2**32 - 1)), max_size=3),
-              st.integers(0, 2**32 - 1)),
-    st.lists(f64, max_size=7))
+    st.builds(
+        dds.MultiArrayLayout,
+        st.lists(
+            st.builds(
+                dds.MultiArrayDimension, text, st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)
+            ),
+            max_size=3,
+        ),
+        st.integers(0, 2**32 - 1),
+    ),
+    st.lists(f64, max_size=7),
+)
 
 CASES = [
     ("geometry_msgs/msg/Twist", twist),
@@ -140,8 +152,7 @@ def test_mirror_names_and_fields_match_the_ros_definition(type_name):
     assert not getattr(cls, "__idl_keylist__", None)  # ROS 2 types have no keys
     # defaults equal the ROS defaults (rosbags serializes its default-constructed message)
     default = cls()
-    assert default.serialize() == bytes(TS.serialize_cdr(to_rosbags(type_name, default),
-                                                         type_name))
+    assert default.serialize() == bytes(TS.serialize_cdr(to_rosbags(type_name, default), type_name))
 
 
 def test_topic_names():
@@ -213,9 +224,14 @@ def sample_messages() -> list[tuple[str, object]]:
     ps.pose.position = dds.Point(2.0, 0.1, 1.0)
     tw = dds.Twist(dds.Vector3(0.15, 0.0165, 0.0), dds.Vector3(0.0, 0.0, 0.15))
     arr = dds.Float64MultiArray(
-        dds.MultiArrayLayout([dds.MultiArrayDimension("h_ff,h_r1", 2, 2)]), [0.5, -1.0])
-    return [("geometry_msgs/msg/Twist", tw), ("geometry_msgs/msg/PoseStamped", ps),
-            ("nav_msgs/msg/Odometry", odom), ("std_msgs/msg/Float64MultiArray", arr)]
+        dds.MultiArrayLayout([dds.MultiArrayDimension("h_ff,h_r1", 2, 2)]), [0.5, -1.0]
+    )
+    return [
+        ("geometry_msgs/msg/Twist", tw),
+        ("geometry_msgs/msg/PoseStamped", ps),
+        ("nav_msgs/msg/Odometry", odom),
+        ("std_msgs/msg/Float64MultiArray", arr),
+    ]
 
 
 def test_rclpy_bytes_equal_the_mirrors_outside_padding():
@@ -223,8 +239,13 @@ def test_rclpy_bytes_equal_the_mirrors_outside_padding():
         pytest.skip("rclpy is not installed (the ros extra)")
     samples = sample_messages()
     spec = json.dumps([(t, dataclasses.asdict(m)) for t, m in samples])
-    proc = subprocess.run([sys.executable, "-c", RCLPY_SCRIPT], input=spec, text=True,
-                          capture_output=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", RCLPY_SCRIPT],
+        input=spec,
+        text=True,
+        capture_output=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     rclpy_bytes = [bytes.fromhex(h) for h in json.loads(proc.stdout.strip().splitlines()[-1])]
     for (type_name, msg), theirs in zip(samples, rclpy_bytes, strict=True):
@@ -235,7 +256,7 @@ def test_rclpy_bytes_equal_the_mirrors_outside_padding():
         # Fast CDR may pad the end to 4 bytes; the encapsulation kind must match
         assert len(ours) <= len(theirs) <= len(ours) + 3
         assert theirs[:2] == ours[:2]
-        a, b = np.frombuffer(ours, np.uint8), np.frombuffer(theirs[:len(ours)], np.uint8)
+        a, b = np.frombuffer(ours, np.uint8), np.frombuffer(theirs[: len(ours)], np.uint8)
         assert np.array_equal(a[mask], b[mask]), type_name
         assert dds.MESSAGE_TYPES[type_name].deserialize(theirs) == msg
 
@@ -251,7 +272,8 @@ def test_shipped_network_configs_stay_on_loopback():
     assert [i.get("name") for i in general.findall("c:Interfaces/c:NetworkInterface", ns)] == ["lo"]
     assert general.find("c:AllowMulticast", ns).text == "false"
     assert [p.get("address") for p in cyc.findall("c:Domain/c:Discovery/c:Peers/c:Peer", ns)] == [
-        "127.0.0.1"]
+        "127.0.0.1"
+    ]
     fast = ET.parse(str(data / "fastdds_lo.xml")).getroot()
     fns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
     assert [a.text for a in fast.iter(f"{{{fns['f']}}}address")] == ["127.0.0.1"]

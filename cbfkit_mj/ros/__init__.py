@@ -1,7 +1,11 @@
 """ROS 2 bridge: the CBF safety filter as a node for the Toyota HSR (ROS 2 Jazzy).
 
-- :mod:`cbfkit_mj.ros.core`: the pure core (messages -> state, watchdog, control step, Twist);
-  no ROS import.
+- :mod:`cbfkit_mj.ros.messages`: messages -> numbers, frames, numbers -> Twist, the transport
+  interface; no ROS import.
+- :mod:`cbfkit_mj.ros.core`: the pure core (human track, state machine, watchdog, control
+  step); no ROS import.
+- :mod:`cbfkit_mj.ros.control`: the JAX side (the safety filter of a controller kind, the
+  human Kalman filter, the speed and yaw-rate commands), loaded on first use.
 - :mod:`cbfkit_mj.ros.params`: :class:`BridgeParams` from a YAML/TOML file (HSR defaults).
 - :mod:`cbfkit_mj.ros.rclpy_node`: the node shell and the rclpy transport (imports rclpy only
   when used).

@@ -12,8 +12,6 @@ uses the shipped ``cbfkit_mj/data/cyclonedds_lo.xml`` (loopback only, multicast 
 robot network, point ``CYCLONEDDS_URI`` at a configuration for that network.
 """
 
-
-
 import logging
 import os
 import sys
@@ -200,8 +198,9 @@ def dds_topic_name(ros_topic: str) -> str:
     if not isinstance(ros_topic, str) or not ros_topic.strip("/"):
         raise ValueError(f"topic must be a non-empty ROS name, got {ros_topic!r}")
     if ros_topic.startswith("~") or any(c.isspace() for c in ros_topic) or "//" in ros_topic:
-        raise ValueError(f"topic must be a plain ROS name (no '~', spaces or '//'), got "
-                         f"{ros_topic!r}")
+        raise ValueError(
+            f"topic must be a plain ROS name (no '~', spaces or '//'), got {ros_topic!r}"
+        )
     return "rt/" + ros_topic.strip("/")
 
 
@@ -253,26 +252,42 @@ class DdsTransport:
         try:
             return MESSAGE_TYPES[type_name]()
         except KeyError:
-            raise ValueError(f"type_name must be one of {sorted(MESSAGE_TYPES)}, got "
-                             f"{type_name!r}") from None
+            raise ValueError(
+                f"type_name must be one of {sorted(MESSAGE_TYPES)}, got {type_name!r}"
+            ) from None
 
-    def publisher(self, topic: str, type_name: str, *, reliable: bool,
-                  depth: int = 1) -> Callable[[Any], None]:
-        rel = (Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100))
-               if reliable else Policy.Reliability.BestEffort)
+    def publisher(
+        self, topic: str, type_name: str, *, reliable: bool, depth: int = 1
+    ) -> Callable[[Any], None]:
+        rel = (
+            Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100))
+            if reliable
+            else Policy.Reliability.BestEffort
+        )
         qos = Qos(rel, Policy.History.KeepLast(depth), Policy.Durability.Volatile)
         writer = DataWriter(self._dp, self._topic(topic, type_name), qos=qos)
         self._writers.append(writer)
         return writer.write
 
-    def subscribe(self, topic: str, type_name: str, callback: Callable[[Any], None], *,
-                  reliable: bool = False, depth: int = 5) -> None:
-        rel = (Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100))
-               if reliable else Policy.Reliability.BestEffort)
+    def subscribe(
+        self,
+        topic: str,
+        type_name: str,
+        callback: Callable[[Any], None],
+        *,
+        reliable: bool = False,
+        depth: int = 5,
+    ) -> None:
+        rel = (
+            Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100))
+            if reliable
+            else Policy.Reliability.BestEffort
+        )
         qos = Qos(rel, Policy.History.KeepLast(depth), Policy.Durability.Volatile)
         reader = DataReader(self._dp, self._topic(topic, type_name), qos=qos)
-        self._waitset.attach(ReadCondition(reader, SampleState.Any | ViewState.Any
-                                           | InstanceState.Any))
+        self._waitset.attach(
+            ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Any)
+        )
         self._readers.append((reader, callback))
 
     def spin_once(self, timeout: float) -> None:
@@ -315,8 +330,12 @@ class DdsTransport:
 
 
 def _emit(node: str, level: str, text: str) -> None:
-    lvl = {"debug": logging.DEBUG, "info": logging.INFO, "warn": logging.WARNING,
-           "error": logging.ERROR}.get(level, logging.INFO)
+    lvl = {
+        "debug": logging.DEBUG,
+        "info": logging.INFO,
+        "warn": logging.WARNING,
+        "error": logging.ERROR,
+    }.get(level, logging.INFO)
     if _log.handlers or logging.getLogger().handlers:
         _log.log(lvl, "[%s] %s", node, text)
     else:

@@ -14,6 +14,7 @@ parameter file (``node_name: {ros__parameters: {...}}``, or ``/**``) is accepted
     cbf_safety_filter:
       ros__parameters:
         rate_hz: 20.0
+        controller: robust_cbf
         world_to_odom: [1.0, 0.5, 0.0]
         topics:
           human_pose: /vrpn_mocap/human/pose
@@ -30,11 +31,14 @@ from pathlib import Path
 from typing import Any
 
 from cbfkit_mj._validate import one_of, positive
-from cbfkit_mj.ros.core import PlanarTransform
+from cbfkit_mj.ros.messages import PlanarTransform
 
 TRANSPORTS = ("auto", "rclpy", "dds")
 TRIGGERS = ("timer", "odometry")
 NOMINALS = ("goal", "cmd_vel")
+#: the controller kinds of :data:`cbfkit_mj.hsr.scenario.CONTROLLER_KINDS` (not imported here: the
+#: HSR package loads JAX)
+CONTROLLERS = ("cbf", "robust_cbf", "risk_cbf", "nominal")
 
 
 @dataclass(frozen=True)
@@ -43,9 +47,12 @@ class Topics:
 
     The diagnostics go to ``<diagnostics>/h`` (``std_msgs/Float64MultiArray``, one entry per
     barrier, names in ``layout.dim[0].label`` comma-separated), ``<diagnostics>/qp_status``
-    (``std_msgs/Int32``: 0 solved, 1 infeasible -> fallback, 2 inaccurate, -1 not run),
-    ``<diagnostics>/solve_time`` (``std_msgs/Float64`` [s]), ``<diagnostics>/status``
-    (``std_msgs/String``: ``ok`` or the watchdog reason, with drop counts) and
+    (``std_msgs/Int32``: 0 solved, 1 infeasible, 2 inaccurate, -1 not run),
+    ``<diagnostics>/fallback`` (``std_msgs/Int32``: 0 none, 1 brake (infeasible QP: braking
+    toward a stop), 2 guard (a person inside the safe distance: the input is limited so the
+    base does not approach), -1 not run), ``<diagnostics>/solve_time`` (``std_msgs/Float64``
+    [s]), ``<diagnostics>/status`` (``std_msgs/String``: ``ok`` with the QP status and the
+    fallback, or the watchdog reason; fallback and drop counts) and
     ``<diagnostics>/state`` (``std_msgs/Float64MultiArray``: ``x8``, ``u``, ``u_nom``, ``v_cmd``,
     ``omega_cmd``; see :data:`cbfkit_mj.ros.rclpy_node.STATE_LABELS`).
     """
@@ -67,9 +74,12 @@ class BridgeParams:
 
     - ``scenario``: scenario TOML of the controller (barriers, limits, goal); empty: the
       shipped default.
-    - ``rate_hz``: command rate [Hz] (also the control period ``dt = 1 / rate_hz`` of
-      ``v_cmd = clip(v + a dt)``). ``trigger``: ``timer`` (publish at ``rate_hz``) or
-      ``odometry`` (one command per odometry message, the timer still runs the watchdog).
+    - ``rate_hz``: command rate [Hz] (also the control period ``dt = 1 / rate_hz`` of the
+      command and of the controller's braking fallback). ``trigger``: ``timer`` (publish at
+      ``rate_hz``) or ``odometry`` (one command per odometry message, the timer still runs the
+      watchdog).
+    - ``controller``: the controller kind, one of :data:`CONTROLLERS` (``None``: the
+      scenario's ``controller.kind``; ``nominal`` is no safety filter at all).
     - ``nominal``: ``goal`` (internal LQR toward the scenario goal or the last goal message) or
       ``cmd_vel`` (filter the Twist on ``topics.nominal_cmd_vel``).
     - Frames: ``odom_frame`` / ``base_frame`` (odometry ``header.frame_id`` / ``child_frame_id``,
@@ -83,8 +93,9 @@ class BridgeParams:
     - Human filter (constant-velocity Kalman, ``None``: from the scenario's ``sensor`` and
       ``estimator`` tables): ``human_position_std`` [m] of a pose fix (motion capture: a few
       mm), ``human_accel_noise`` [m^2/s^3], ``human_velocity_std`` [m/s] prior.
-    - Limits (``None``: from the scenario): ``v_min, v_max`` [m/s] (``v_min = -v_max``),
-      ``omega_max`` [rad/s].
+    - Limits (``None``: from the scenario): ``v_min <= 0 <= v_max`` [m/s] (``v_min =
+      -v_max``), ``omega_max`` [rad/s], ``yaw_accel_max`` [rad/s^2] (slew of the yaw-rate
+      target).
     - ``cmd_vel_reliable``: reliable command writer (matches best-effort and reliable readers).
       Subscriptions are best-effort (they accept both kinds of writer).
     """
@@ -95,6 +106,7 @@ class BridgeParams:
     rate_hz: float = 20.0
     trigger: str = "timer"
     nominal: str = "goal"
+    controller: str | None = None
     odom_frame: str = "odom"
     base_frame: str = "base_footprint_wheel"
     world_frame: str = "world"
@@ -110,6 +122,7 @@ class BridgeParams:
     v_min: float | None = None
     v_max: float | None = None
     omega_max: float | None = None
+    yaw_accel_max: float | None = None
     cmd_vel_reliable: bool = True
     queue_depth: int = 5
 
@@ -117,27 +130,44 @@ class BridgeParams:
         positive("rate_hz", self.rate_hz)
         one_of("trigger", self.trigger, TRIGGERS)
         one_of("nominal", self.nominal, NOMINALS)
+        if self.controller is not None:
+            one_of("controller", self.controller, CONTROLLERS)
         for name in ("odom_timeout", "human_timeout", "nominal_timeout"):
             positive(name, getattr(self, name))
         for name in ("human_position_std", "human_accel_noise", "human_velocity_std"):
             if getattr(self, name) is not None:
                 positive(name, getattr(self, name))
         w = self.world_to_odom
-        if (not isinstance(w, tuple) or len(w) != 3
-                or not all(isinstance(v, int | float) and math.isfinite(v) for v in w)):
+        if (
+            not isinstance(w, tuple)
+            or len(w) != 3
+            or not all(isinstance(v, int | float) and math.isfinite(v) for v in w)
+        ):
             raise ValueError(f"world_to_odom must be 3 finite numbers [x, y, yaw], got {w!r}")
         if not (isinstance(self.axle_offset, int | float) and math.isfinite(self.axle_offset)):
             raise ValueError(f"axle_offset must be a finite number, got {self.axle_offset!r}")
-        for name in ("v_min", "v_max", "omega_max"):
+        for name in ("v_min", "v_max", "omega_max", "yaw_accel_max"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, int | float) and math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite number or unset, got {v!r}")
         if self.v_min is not None and self.v_max is not None and self.v_min > self.v_max:
             raise ValueError(f"v_min must be <= v_max, got {self.v_min!r} > {self.v_max!r}")
-        if self.omega_max is not None:
-            positive("omega_max", self.omega_max)
-        if isinstance(self.queue_depth, bool) or not isinstance(self.queue_depth, int) \
-                or self.queue_depth < 1:
+        if self.v_min is not None and self.v_min > 0:
+            raise ValueError(
+                f"v_min must be <= 0 (the base must be able to stop), got {self.v_min!r}"
+            )
+        if self.v_max is not None and self.v_max < 0:
+            raise ValueError(
+                f"v_max must be >= 0 (the base must be able to stop), got {self.v_max!r}"
+            )
+        for name in ("omega_max", "yaw_accel_max"):
+            if getattr(self, name) is not None:
+                positive(name, getattr(self, name))
+        if (
+            isinstance(self.queue_depth, bool)
+            or not isinstance(self.queue_depth, int)
+            or self.queue_depth < 1
+        ):
             raise ValueError(f"queue_depth must be an integer >= 1, got {self.queue_depth!r}")
         for name in ("scenario", "node_name", "odom_frame", "base_frame", "world_frame"):
             if not isinstance(getattr(self, name), str):
@@ -158,21 +188,32 @@ class BridgeParams:
     @property
     def resolved(self) -> bool:
         """Whether every scenario-dependent field is set (see :func:`resolve`)."""
-        return None not in (self.v_min, self.v_max, self.omega_max, self.human_position_std,
-                            self.human_accel_noise, self.human_velocity_std)
+        return None not in (
+            self.controller,
+            self.v_min,
+            self.v_max,
+            self.omega_max,
+            self.yaw_accel_max,
+            self.human_position_std,
+            self.human_accel_noise,
+            self.human_velocity_std,
+        )
 
 
 def resolve(params: BridgeParams, scenario: Any) -> BridgeParams:
     """Fill the fields left unset (``None``) from a :class:`cbfkit_mj.hsr.scenario.Scenario`:
-    ``v_max = robot.v_max``, ``v_min = -v_max``, ``omega_max = robot.omega_max``,
+    ``controller = controller.kind``, ``v_max = robot.v_max``, ``v_min = -v_max``,
+    ``omega_max = robot.omega_max``, ``yaw_accel_max = robot.yaw_accel_max``,
     ``human_position_std = sensor.position_noise``, ``human_accel_noise =
     estimator.accel_noise``, ``human_velocity_std = estimator.initial_velocity_std``."""
     r = scenario.robot
     v_max = r.v_max if params.v_max is None else params.v_max
     fill = {
+        "controller": scenario.controller.kind,
         "v_max": v_max,
         "v_min": -v_max if params.v_min is None else params.v_min,
         "omega_max": r.omega_max if params.omega_max is None else params.omega_max,
+        "yaw_accel_max": r.yaw_accel_max,
         "human_position_std": scenario.sensor.position_noise,
         "human_accel_noise": scenario.estimator.accel_noise,
         "human_velocity_std": scenario.estimator.initial_velocity_std,
@@ -205,9 +246,20 @@ def params_from_mapping(data: Mapping[str, Any]) -> BridgeParams:
         kwargs["topics"] = Topics(**topics)
     if "world_to_odom" in kwargs and isinstance(kwargs["world_to_odom"], list):
         kwargs["world_to_odom"] = tuple(kwargs["world_to_odom"])
-    for name in ("rate_hz", "odom_timeout", "human_timeout", "nominal_timeout",
-                 "human_position_std", "human_accel_noise", "human_velocity_std",
-                 "axle_offset", "v_min", "v_max", "omega_max"):
+    for name in (
+        "rate_hz",
+        "odom_timeout",
+        "human_timeout",
+        "nominal_timeout",
+        "human_position_std",
+        "human_accel_noise",
+        "human_velocity_std",
+        "axle_offset",
+        "v_min",
+        "v_max",
+        "omega_max",
+        "yaw_accel_max",
+    ):
         v = kwargs.get(name)
         if isinstance(v, int) and not isinstance(v, bool):
             kwargs[name] = float(v)
@@ -247,8 +299,9 @@ def load_params(path: str | Path) -> BridgeParams:
             try:
                 import yaml
             except ModuleNotFoundError:  # pragma: no cover - PyYAML comes with ROS 2
-                raise ValueError("YAML params need PyYAML (pip install pyyaml); "
-                                 "or use a .toml file") from None
+                raise ValueError(
+                    "YAML params need PyYAML (pip install pyyaml); or use a .toml file"
+                ) from None
             data = yaml.safe_load(text) or {}
         else:
             raise ValueError(f"params file must end in .toml, .yaml or .yml, got {str(path)!r}")

@@ -35,8 +35,30 @@ FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
 INT32 = "std_msgs/msg/Int32"
 STRING = "std_msgs/msg/String"
 
-STATE_LABELS = ("x", "y", "v", "theta", "xh", "yh", "vxh", "vyh", "a", "omega", "a_nom",
-                "omega_nom", "v_cmd", "omega_cmd")
+DIAG_DEPTH = 10  # history of the diagnostics writers [samples]
+
+FALLBACK_LOG = {
+    core.FALLBACK_BRAKE: "infeasible QP: braking toward a stop",
+    core.FALLBACK_GUARD: "a person inside the safe distance: input limited so the base does not "
+    "approach",
+}
+
+STATE_LABELS = (
+    "x",
+    "y",
+    "v",
+    "theta",
+    "xh",
+    "yh",
+    "vxh",
+    "vyh",
+    "a",
+    "omega",
+    "a_nom",
+    "omega_nom",
+    "v_cmd",
+    "omega_cmd",
+)
 """Entries of ``<diagnostics>/state`` (NaN where the controller did not run)."""
 
 
@@ -52,8 +74,12 @@ class RclpyTransport:
 
     name = "rclpy"
 
-    def __init__(self, node_name: str = "cbfkit_mj", args: list[str] | None = None,
-                 domain_id: int | None = None):
+    def __init__(
+        self,
+        node_name: str = "cbfkit_mj",
+        args: list[str] | None = None,
+        domain_id: int | None = None,
+    ):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -82,27 +108,37 @@ class RclpyTransport:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         return QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=depth,
+            history=HistoryPolicy.KEEP_LAST,
+            depth=depth,
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.VOLATILE)
+            durability=DurabilityPolicy.VOLATILE,
+        )
 
     def message(self, type_name: str) -> Any:
         return self._type(type_name)()
 
-    def publisher(self, topic: str, type_name: str, *, reliable: bool,
-                  depth: int = 1) -> Callable[[Any], None]:
-        pub = self._node.create_publisher(self._type(type_name), topic,
-                                          self._qos(reliable, depth))
+    def publisher(
+        self, topic: str, type_name: str, *, reliable: bool, depth: int = 1
+    ) -> Callable[[Any], None]:
+        pub = self._node.create_publisher(self._type(type_name), topic, self._qos(reliable, depth))
         return pub.publish
 
-    def subscribe(self, topic: str, type_name: str, callback: Callable[[Any], None], *,
-                  reliable: bool = False, depth: int = 5) -> None:
+    def subscribe(
+        self,
+        topic: str,
+        type_name: str,
+        callback: Callable[[Any], None],
+        *,
+        reliable: bool = False,
+        depth: int = 5,
+    ) -> None:
         def counted(msg: Any) -> None:
             self._events += 1
             callback(msg)
 
-        self._node.create_subscription(self._type(type_name), topic, counted,
-                                       self._qos(reliable, depth))
+        self._node.create_subscription(
+            self._type(type_name), topic, counted, self._qos(reliable, depth)
+        )
 
     def spin_once(self, timeout: float) -> None:
         """Wait up to ``timeout`` [s] for a callback, then run every callback already ready."""
@@ -156,8 +192,10 @@ def make_transport(kind: str, node_name: str, ros_args: list[str] | None = None)
     if kind == "rclpy":
         return RclpyTransport(node_name, ros_args)
     if ros_args:
-        raise ValueError("ROS arguments (--ros-args ...) need the rclpy transport; with dds "
-                         "set the topics in the params file")
+        raise ValueError(
+            "ROS arguments (--ros-args ...) need the rclpy transport; with dds "
+            "set the topics in the params file"
+        )
     from cbfkit_mj.ros.dds import DdsTransport
 
     return DdsTransport(node_name=node_name)
@@ -189,27 +227,29 @@ class SafetyFilterNode:
         self.last: core.StepOutput | None = None
         self.last_status = ""
         self._logged_errors: set[str] = set()
+        self._logged_fallbacks: set[int] = set()
         tp, q = params.topics, params.queue_depth
         transport.subscribe(tp.odometry, ODOMETRY, self._handler(core.on_odometry), depth=q)
-        transport.subscribe(tp.human_pose, POSE_STAMPED, self._handler(core.on_human_pose),
-                            depth=q)
+        transport.subscribe(tp.human_pose, POSE_STAMPED, self._handler(core.on_human_pose), depth=q)
         if params.nominal == "cmd_vel":
-            transport.subscribe(tp.nominal_cmd_vel, TWIST, self._handler(core.on_nominal),
-                                depth=q)
+            transport.subscribe(tp.nominal_cmd_vel, TWIST, self._handler(core.on_nominal), depth=q)
         else:
             transport.subscribe(tp.goal, POSE_STAMPED, self._goal_handler, depth=q)
         self._pub_cmd = transport.publisher(tp.cmd_vel, TWIST, reliable=params.cmd_vel_reliable)
-        self._pub_h = transport.publisher(tp.diag("h"), FLOAT64_ARRAY, reliable=True)
-        self._pub_state = transport.publisher(tp.diag("state"), FLOAT64_ARRAY, reliable=True)
-        self._pub_qp = transport.publisher(tp.diag("qp_status"), INT32, reliable=True)
-        self._pub_time = transport.publisher(tp.diag("solve_time"), FLOAT64, reliable=True)
-        self._pub_status = transport.publisher(tp.diag("status"), STRING, reliable=True,
-                                               depth=5)
+        # diagnostics: reliable, a few ticks of history so a recorder sees every step
+        diag = {"reliable": True, "depth": DIAG_DEPTH}
+        self._pub_h = transport.publisher(tp.diag("h"), FLOAT64_ARRAY, **diag)
+        self._pub_state = transport.publisher(tp.diag("state"), FLOAT64_ARRAY, **diag)
+        self._pub_qp = transport.publisher(tp.diag("qp_status"), INT32, **diag)
+        self._pub_fallback = transport.publisher(tp.diag("fallback"), INT32, **diag)
+        self._pub_time = transport.publisher(tp.diag("solve_time"), FLOAT64, **diag)
+        self._pub_status = transport.publisher(tp.diag("status"), STRING, reliable=True, depth=5)
         self._odom_arrived = False
 
     # ---- input ----------------------------------------------------------------------------
-    def _handler(self, fn: Callable[..., tuple[core.BridgeState, InputError | None]]
-                 ) -> Callable[[Any], None]:
+    def _handler(
+        self, fn: Callable[..., tuple[core.BridgeState, InputError | None]]
+    ) -> Callable[[Any], None]:
         is_odom = fn is core.on_odometry
 
         def callback(msg: Any) -> None:
@@ -222,41 +262,58 @@ class SafetyFilterNode:
         return callback
 
     def _goal_handler(self, msg: Any) -> None:
-        self.state, err = core.on_goal(self.state, msg, self.transport.now(), self.params,
-                                       check=self.safety.check_goal)
+        self.state, err = core.on_goal(
+            self.state, msg, self.transport.now(), self.params, check=self.safety.check_goal
+        )
         self._log_drop(err)
         if err is None and self.state.goal is not None:
             self.transport.log("info", f"new goal {self.state.goal} (world frame)")
 
     def _log_drop(self, err: InputError | None) -> None:
         if err is not None:  # first time of this kind: log once, later only counted
-            self.transport.log("warn", f"dropping {err.kind} messages (logged once, counted on "
-                                       f"{self.params.topics.diag('status')}): {err.detail}")
+            self.transport.log(
+                "warn",
+                f"dropping {err.kind} messages (logged once, counted on "
+                f"{self.params.topics.diag('status')}): {err.detail}",
+            )
 
     # ---- one tick ---------------------------------------------------------------------------
     def tick(self) -> core.StepOutput:
         """Compute and publish one command and its diagnostics."""
-        prep = core.prepare(self.state, self.transport.now(), self.params)
-        self.state = self.state._replace(ticks=self.state.ticks + 1)
-        solve_time = 0.0
-        if prep.status != core.OK:
-            out = core.stop_output(prep.status, prep.age)
-        else:
+        timing = {"s": 0.0}
+
+        def timed(*args: Any) -> Any:
             t0 = time.perf_counter()
             try:
-                u, data = self.safety.law(prep.t, prep.x8, prep.u_nom, prep.goal)
-                solve_time = time.perf_counter() - t0
-                out = core.finish(prep, u, data, self.params)
-            except Exception as exc:  # noqa: BLE001 - never crash: stop and report
-                solve_time = time.perf_counter() - t0
-                out = core.stop_output(core.CONTROLLER_ERROR)
-                key = f"{type(exc).__name__}: {exc}"
-                if key not in self._logged_errors:
-                    self._logged_errors.add(key)
-                    self.transport.log("error", f"controller failed (zero velocity): {key}")
-        self._publish(out, solve_time)
+                return self.safety.law(*args)
+            finally:
+                timing["s"] = time.perf_counter() - t0
+
+        self.state, out = core.step(
+            self.state,
+            self.transport.now(),
+            self.params,
+            timed,
+            on_error=self._log_controller_error,
+        )
+        self._log_fallback(out)
+        self._publish(out, timing["s"])
         self.last = out
         return out
+
+    def _log_controller_error(self, exc: Exception) -> None:
+        key = f"{type(exc).__name__}: {exc}"
+        if key not in self._logged_errors:
+            self._logged_errors.add(key)
+            self.transport.log("error", f"controller failed (zero velocity): {key}")
+
+    def _log_fallback(self, out: core.StepOutput) -> None:
+        text = FALLBACK_LOG.get(out.fallback)
+        if text is not None and out.fallback not in self._logged_fallbacks:
+            self._logged_fallbacks.add(out.fallback)
+            self.transport.log(
+                "warn", f"{text} (logged once, counted on {self.params.topics.diag('status')})"
+            )
 
     def _publish(self, out: core.StepOutput, solve_time: float) -> None:
         tr = self.transport
@@ -282,10 +339,13 @@ class SafetyFilterNode:
         qp = tr.message(INT32)
         qp.data = int(out.qp_status)
         self._pub_qp(qp)
+        fb = tr.message(INT32)
+        fb.data = int(out.fallback)
+        self._pub_fallback(fb)
         ts = tr.message(FLOAT64)
         ts.data = float(solve_time)
         self._pub_time(ts)
-        text = core.status_text(out, self.state.drops)
+        text = core.status_text(out, self.state.drops, self.state.fallbacks)
         msg = tr.message(STRING)
         msg.data = text
         self._pub_status(msg)
@@ -303,19 +363,38 @@ class SafetyFilterNode:
 
     # ---- loop -------------------------------------------------------------------------------
     def warm_up(self) -> float:
-        """Compile the control law once on a representative state; returns the seconds taken."""
+        """Compile the control law, the human filter and the command once on a representative
+        state; returns the seconds taken."""
         sc = self.safety.scenario
         cx, cy, th = sc.robot.start
         d = self.params.axle_offset
-        x8 = np.array([cx - d * np.cos(th), cy - d * np.sin(th), 0.0, th,
-                       sc.goal.position[0], sc.goal.position[1], 0.0, 0.0])
-        u_nom = np.zeros(2) if self.params.nominal == "cmd_vel" else None
+        x8 = np.array(
+            [
+                cx - d * np.cos(th),
+                cy - d * np.sin(th),
+                0.0,
+                th,
+                sc.goal.position[0],
+                sc.goal.position[1],
+                0.0,
+                0.0,
+            ]
+        )
+        p = self.params
+        filt = core.HumanFilter(p.human_position_std, p.human_accel_noise, p.human_velocity_std)
         t0 = time.perf_counter()
-        self.safety.law(0.0, x8, u_nom, None)
+        track = core.update_human_track(None, 0.0, x8[4], x8[5], filt)
+        track = core.update_human_track(track, p.dt, x8[4], x8[5], filt)
+        u_nom = np.zeros(2) if p.nominal == "cmd_vel" else None
+        self.safety.law(0.0, x8, track.cov, u_nom, None)
+        core.velocity_command(
+            np.zeros(2), 0.0, 0.0, 0.0, p.dt, p.v_min, p.v_max, p.omega_max, p.yaw_accel_max
+        )
         return time.perf_counter() - t0
 
-    def spin(self, duration: float | None = None,
-             should_stop: Callable[[], bool] | None = None) -> None:
+    def spin(
+        self, duration: float | None = None, should_stop: Callable[[], bool] | None = None
+    ) -> None:
         """Run until ``duration`` [s] elapsed, ``should_stop()`` is true, or SIGINT/SIGTERM."""
         stop = {"flag": False}
 
@@ -349,14 +428,24 @@ class SafetyFilterNode:
             self.publish_zero()
 
 
-def run_bridge(transport: Transport, params: BridgeParams, safety: SafetyFilter,
-               duration: float | None = None) -> SafetyFilterNode:
+def run_bridge(
+    transport: Transport, params: BridgeParams, safety: SafetyFilter, duration: float | None = None
+) -> SafetyFilterNode:
     """Build the node, compile the law, spin (see :meth:`SafetyFilterNode.spin`)."""
     node = SafetyFilterNode(transport, params, safety)
     secs = node.warm_up()
     tp = params.topics
-    transport.log("info", f"safety filter ready on {transport.name} (compiled in {secs:.1f} s): "
-                          f"{tp.odometry} + {tp.human_pose} -> {tp.cmd_vel} at "
-                          f"{params.rate_hz:g} Hz ({params.trigger}), nominal {params.nominal}")
+    transport.log(
+        "info",
+        f"safety filter ready on {transport.name} (compiled in {secs:.1f} s): "
+        f"{tp.odometry} + {tp.human_pose} -> {tp.cmd_vel} at "
+        f"{params.rate_hz:g} Hz ({params.trigger}), controller "
+        f"{safety.kind or params.controller}, nominal {params.nominal}",
+    )
+    if (safety.kind or params.controller) == "nominal":
+        transport.log(
+            "warn",
+            "controller 'nominal': no safety filter (the nominal input within the limits only)",
+        )
     node.spin(duration)
     return node

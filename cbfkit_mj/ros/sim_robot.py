@@ -48,8 +48,15 @@ class SimRobot:
     pose (``None``: ``scenario.sensor.position_noise``).
     """
 
-    def __init__(self, transport: Transport, params: BridgeParams, scenario: Any, seed: int = 0,
-                 trial: int = 0, human_noise: float | None = None):
+    def __init__(
+        self,
+        transport: Transport,
+        params: BridgeParams,
+        scenario: Any,
+        seed: int = 0,
+        trial: int = 0,
+        human_noise: float | None = None,
+    ):
         import jax
 
         from cbfkit_mj.hsr.closed_loop import hsr_model, trial_init, trial_keys
@@ -72,8 +79,9 @@ class SimRobot:
         self._wheels = jax.jit(unicycle_to_wheels)
         # compile / allocate everything the loop uses before the clock starts
         warm = self.backend.reset(self.robot0[None], self.path_points[:1])
-        self.backend.step(warm, np.asarray(self._wheels(np.zeros(1), np.zeros(1))),
-                          self.path_points[:1])
+        self.backend.step(
+            warm, np.asarray(self._wheels(np.zeros(1), np.zeros(1))), self.path_points[:1]
+        )
         self.odom_from_world = params.world_from_odom.inverse()
 
         tp = params.topics
@@ -103,8 +111,12 @@ class SimRobot:
 
     def human_position(self, t: float) -> np.ndarray:
         """True human position ``(2,)`` [m] at ``t`` [s] (the piecewise-linear path)."""
-        return np.array([np.interp(t, self.path_times, self.path_points[:, 0]),
-                         np.interp(t, self.path_times, self.path_points[:, 1])])
+        return np.array(
+            [
+                np.interp(t, self.path_times, self.path_points[:, 0]),
+                np.interp(t, self.path_times, self.path_points[:, 1]),
+            ]
+        )
 
     def publish(self, robot: np.ndarray, omega: float, human_xy: np.ndarray, stamp: float) -> None:
         """Publish the odometry of ``robot (4,)`` (axle midpoint, world) and the human pose."""
@@ -128,9 +140,14 @@ class SimRobot:
         self._pub_odom(odom)
 
     # ---- run --------------------------------------------------------------------------------
-    def run(self, lockstep: bool = True, duration: float | None = None,
-            cmd_timeout: float = HSR_COMMAND_TIMEOUT, startup_timeout: float = 120.0,
-            record: bool = True) -> dict[str, Any]:
+    def run(
+        self,
+        lockstep: bool = True,
+        duration: float | None = None,
+        cmd_timeout: float = HSR_COMMAND_TIMEOUT,
+        startup_timeout: float = 120.0,
+        record: bool = True,
+    ) -> dict[str, Any]:
         """Simulate ``duration`` [s] (default: the scenario's) and return the summary
         (:func:`summarize`) plus, with ``record``, the trajectory arrays."""
         from cbfkit_mj.hsr import constants as hc
@@ -138,6 +155,14 @@ class SimRobot:
         tr, dt = self.transport, self.dt
         n = self.n_steps if duration is None else max(1, int(round(duration / dt)))
         n = min(n, self.n_steps)
+        if lockstep and abs(self.params.dt - dt) > 1e-9:
+            tr.log(
+                "warn",
+                f"lockstep at simulation.dt = {dt:g} s, but the params' rate_hz = "
+                f"{self.params.rate_hz:g} gives the bridge dt = {self.params.dt:g} s "
+                f"(its commands integrate over that period): set rate_hz = "
+                f"{1.0 / dt:g}",
+            )
         h0 = self.human_position(0.0)
         state = self.backend.reset(self.robot0[None], h0[None])
         robot = np.asarray(self.backend.observe(state)[0][0], dtype=float)
@@ -148,9 +173,11 @@ class SimRobot:
         stamp0 = 0.0 if lockstep else wall0
         while not self._bridge_status.startswith(core.OK):
             if tr.now() - t_start > startup_timeout:
-                raise TimeoutError(f"no 'ok' status from the bridge on "
-                                   f"{self.params.topics.diag('status')} within "
-                                   f"{startup_timeout:.0f} s (last: {self._bridge_status!r})")
+                raise TimeoutError(
+                    f"no 'ok' status from the bridge on "
+                    f"{self.params.topics.diag('status')} within "
+                    f"{startup_timeout:.0f} s (last: {self._bridge_status!r})"
+                )
             stamp = (stamp0 + (tr.now() - t_start)) if lockstep else time.time()
             self.publish(robot, 0.0, h0 + self.noise[0], stamp)
             tr.spin_once(0.05)
@@ -193,8 +220,7 @@ class SimRobot:
             else:
                 v_cmd, w_cmd = cmd[0], cmd[1]
             v_cmd = min(max(v_cmd, -hc.MAX_SPEED), hc.MAX_SPEED)
-            wheels = np.asarray(self._wheels(np.array([v_cmd]), np.array([w_cmd])),
-                                dtype=float)
+            wheels = np.asarray(self._wheels(np.array([v_cmd]), np.array([w_cmd])), dtype=float)
             rec_t.append(t)
             rec_robot.append(robot)
             rec_human.append(xh)
@@ -203,20 +229,42 @@ class SimRobot:
             state = self.backend.step(state, wheels, self.human_position(t + dt)[None])
         loop_s = tr.now() - t_loop
         # zero command on the way out is the bridge's job; report
-        out = summarize(self.scenario, np.asarray(rec_t), np.asarray(rec_robot),
-                        np.asarray(rec_human), np.asarray(rec_contact), self.params.axle_offset)
-        out.update(steps=n, dt=dt, lockstep=bool(lockstep), cmd_timeouts=timeouts,
-                   commands_received=self._cmd_count, startup_s=startup_s, loop_s=loop_s,
-                   realtime_factor=(n * dt / loop_s) if loop_s > 0 else math.inf)
+        out = summarize(
+            self.scenario,
+            np.asarray(rec_t),
+            np.asarray(rec_robot),
+            np.asarray(rec_human),
+            np.asarray(rec_contact),
+            self.params.axle_offset,
+        )
+        out.update(
+            steps=n,
+            dt=dt,
+            lockstep=bool(lockstep),
+            cmd_timeouts=timeouts,
+            commands_received=self._cmd_count,
+            startup_s=startup_s,
+            loop_s=loop_s,
+            realtime_factor=(n * dt / loop_s) if loop_s > 0 else math.inf,
+        )
         if record:
-            out["record"] = {"t": rec_t, "robot": np.asarray(rec_robot).tolist(),
-                             "human": np.asarray(rec_human).tolist(),
-                             "cmd": np.asarray(rec_cmd).tolist()}
+            out["record"] = {
+                "t": rec_t,
+                "robot": np.asarray(rec_robot).tolist(),
+                "human": np.asarray(rec_human).tolist(),
+                "cmd": np.asarray(rec_cmd).tolist(),
+            }
         return out
 
 
-def summarize(scenario: Any, t: np.ndarray, robot: np.ndarray, human: np.ndarray,
-              contact: np.ndarray, axle_offset: float) -> dict[str, Any]:
+def summarize(
+    scenario: Any,
+    t: np.ndarray,
+    robot: np.ndarray,
+    human: np.ndarray,
+    contact: np.ndarray,
+    axle_offset: float,
+) -> dict[str, Any]:
     """Metrics of a run (the definitions of :class:`cbfkit_mj.hsr.closed_loop.TrialMetrics`):
     ``collision`` (engine contact or centre distance below the sum of radii), ``min_distance``
     [m], ``goal_reached``, ``time_to_goal`` [s] (``None`` if never), ``corridor_violation``."""
@@ -229,8 +277,17 @@ def summarize(scenario: Any, t: np.ndarray, robot: np.ndarray, human: np.ndarray
     reached = goal <= scenario.goal.tolerance
     c = scenario.corridor
     r = hc.BASE_RADIUS
-    pen = np.max(np.stack([c.xmin - (centre[:, 0] - r), centre[:, 0] + r - c.xmax,
-                           c.ymin - (centre[:, 1] - r), centre[:, 1] + r - c.ymax]), axis=0)
+    pen = np.max(
+        np.stack(
+            [
+                c.xmin - (centre[:, 0] - r),
+                centre[:, 0] + r - c.xmax,
+                c.ymin - (centre[:, 1] - r),
+                centre[:, 1] + r - c.ymax,
+            ]
+        ),
+        axis=0,
+    )
     return {
         "collision": bool(np.any(contact) or np.any(dist < scenario.collision_distance)),
         "contact": bool(np.any(contact)),
