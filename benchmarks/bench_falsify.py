@@ -4,7 +4,7 @@ Runs the real command line, ``cbfkit-mj falsify SCENARIO --requirement safety --
 --compare`` (both controllers, the same budget and search seed), for every search method and two
 scenarios:
 
-- ``default``: the shipped ``scenarios/hsr_corridor.toml`` (a careless human at 0.3-0.6 m/s,
+- ``default``: the shipped ``hsr_corridor`` (a careless human at 0.3-0.6 m/s,
   faster than the HSR's top speed of 0.222 m/s, aimed at where the nominal robot will be);
 - ``slow_human``: the same with the human slower than the robot's top speed
   (``human.speed = [0.1, 0.2]`` m/s);

@@ -1,7 +1,7 @@
 """The sharded HSR Monte Carlo on every GPU of one host (issue 10): throughput against the number
 of GPUs, scaling efficiency, and results equal to one GPU for the same seeds.
 
-Work: the HSR corridor scenario (default ``scenarios/hsr_corridor.toml``, 40 s trials, 4000
+Work: the HSR corridor scenario (default: the shipped ``hsr_corridor``, 40 s trials, 4000
 control steps) on the ``mjx`` plant with the CBF-QP, trials sharded over the first ``k`` GPUs by
 :func:`cbfkit_mj.scale.simulate_sharded` (one compiled program, the batch axis split over a
 ``jax.sharding`` mesh; no communication between GPUs).

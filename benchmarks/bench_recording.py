@@ -1,6 +1,6 @@
 """Benchmark of Rerun recordings (issue 5): the time that logging adds to a Monte Carlo run.
 
-Work: the default HSR scenario (``scenarios/hsr_corridor.toml`` defaults, 40 s trials at
+Work: the default HSR scenario (the shipped ``hsr_corridor`` defaults, 40 s trials at
 ``dt = 0.02`` s, 2000 steps), ``--trials`` trials (default 1024) on ``--backend`` (default
 ``mujoco``, the CPU path). Measured in one process:
 

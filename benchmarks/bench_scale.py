@@ -1,7 +1,7 @@
 """Monte Carlo at scale (issue 8): throughput against batch size, a bounded-memory streaming run
 (up to 1M trials), a multiprocessing baseline and sweep throughput, all on the HSR scenario.
 
-Work: the HSR corridor scenario (``scenarios/hsr_corridor.toml``) with the CBF-QP controller,
+Work: the HSR corridor scenario (the shipped ``hsr_corridor``) with the CBF-QP controller,
 its trials cut to ``--steps`` control steps (``dt = 0.01`` s) unless said otherwise. One *env
 step* is one control step of one trial (sensor, Kalman filter, CBF-QP, plant, metrics).
 

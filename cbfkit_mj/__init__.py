@@ -20,8 +20,6 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__version__ = "0.1.0"
-
 # the functional core
 _CORE = {
     "certificates": ("cbfkit_mj.certificates", None),
@@ -97,7 +95,20 @@ _LAZY = {
 }
 
 
+def _version() -> str:
+    """The installed distribution's version (defined once, in pyproject.toml)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("cbfkit-mj")
+    except PackageNotFoundError:  # a source tree on sys.path, not installed
+        return "0+unknown"
+
+
 def __getattr__(name: str) -> Any:
+    if name == "__version__":  # read on first access: importlib.metadata is not instant
+        globals()[name] = value = _version()
+        return value
     try:
         module, attr = _LAZY[name]
     except KeyError:

@@ -16,7 +16,7 @@ Then it plots the path, the states, the inputs (QP vs nominal) and the barrier v
 safe (obstacle and speed barriers ``>= 0`` at every step, up to ``--tol``) with every QP solved;
 1 otherwise; 2 for bad arguments.
 
-Run: ``python scenarios/unicycle_reach_avoid.py --out out/unicycle_reach_avoid``.
+Run: ``python examples/unicycle_reach_avoid.py --out out/unicycle_reach_avoid``.
 """
 
 from __future__ import annotations

@@ -496,9 +496,9 @@ def _depth(node: ast.AST) -> int:
 
 
 def test_paper_example_end_to_end(tmp_path: Path) -> None:
-    """scenarios/unicycle_reach_avoid.py (Listings 1-4): safe, QP solved, reaches the goal."""
+    """examples/unicycle_reach_avoid.py (Listings 1-4): safe, QP solved, reaches the goal."""
     spec = importlib.util.spec_from_file_location(
-        "unicycle_reach_avoid", Path(__file__).parents[1] / "scenarios" / "unicycle_reach_avoid.py")
+        "unicycle_reach_avoid", Path(__file__).parents[1] / "examples" / "unicycle_reach_avoid.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     out = tmp_path / "out"

@@ -29,7 +29,6 @@ from cbfkit_mj.hsr import controller as HC
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
 
-
 def _random_spd(rng: np.random.Generator, n: int, scale: float = 1.0) -> np.ndarray:
     a = rng.normal(size=(n, n)) * scale
     return a @ a.T + 1e-3 * np.eye(n)

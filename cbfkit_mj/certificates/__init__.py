@@ -1,6 +1,8 @@
 """Certificates: barrier and Lyapunov functions ``h(t, x)`` packaged with their autodiff
 derivatives and class-K conditions, a library of barriers and Lyapunov functions, relative-degree
-rectification, and the paper's future-focused and corridor CBFs of the HSR experiment."""
+rectification, the paper's future-focused and corridor CBFs of the HSR experiment, and
+estimation-aware barriers (:mod:`cbfkit_mj.certificates.uncertainty`) that hold for the true
+state when only an estimate and its covariance are known."""
 
 from cbfkit_mj.certificates.barriers import (
     circle_obstacle,
@@ -23,7 +25,12 @@ from cbfkit_mj.certificates.conditions import (
     tanh_class_k,
     zeroing_barrier,
 )
-from cbfkit_mj.certificates.future_focused import corridor_hr, future_focused
+from cbfkit_mj.certificates.future_focused import (
+    corridor_hr,
+    future_focused,
+    future_focused_tube,
+    tube_minimum,
+)
 from cbfkit_mj.certificates.lyapunov import goal_distance, quadratic_lyapunov
 from cbfkit_mj.certificates.package import (
     CertificateCollection,
@@ -37,6 +44,15 @@ from cbfkit_mj.certificates.rectify import (
     drift_derivative,
     rectify_relative_degree,
     relative_degree,
+)
+from cbfkit_mj.certificates.uncertainty import (
+    chi_radius,
+    chi_tail,
+    ellipsoid_margin,
+    error_radius,
+    gaussian_quantile,
+    measurement_robust,
+    risk_bounded,
 )
 
 __all__ = [
@@ -63,7 +79,16 @@ __all__ = [
     "speed_limit",
     "moving_obstacle",
     "future_focused",
+    "future_focused_tube",
+    "tube_minimum",
     "corridor_hr",
+    "measurement_robust",
+    "risk_bounded",
+    "ellipsoid_margin",
+    "error_radius",
+    "gaussian_quantile",
+    "chi_radius",
+    "chi_tail",
     "goal_distance",
     "quadratic_lyapunov",
     "rectify_relative_degree",

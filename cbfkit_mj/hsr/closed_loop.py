@@ -72,10 +72,6 @@ from cbfkit_mj.hsr.scenario import Scenario
 Array = jax.Array
 
 BACKENDS = ("mujoco", "mjx", "unicycle")
-INFEASIBLE = 1  # == cbfkit_mj.qp.INFEASIBLE
-INACCURATE = 2  # == cbfkit_mj.qp.INACCURATE
-#: a barrier condition counts as broken when its shortfall exceeds this (in the row's units)
-VIOLATION_TOL = 1e-4
 #: the MuJoCo loop overlaps two half batches from this batch size on (measured on 2 cores: at
 #: 64 trials one lane is 1.3x faster, at 256 two lanes are 1.4-1.9x faster, at 128 a tie)
 PIPELINE_MIN_BATCH = 256

@@ -1,6 +1,7 @@
 """HSR base figures, MJCF names and asset paths (one place for every number the lab uses).
 
-Public figures (the HSR's public URDF, BSD-3-Clause-Clear, and its published specifications): top speed 0.8 km/h = 0.222 m/s; drive wheels of radius 0.04 m at
+Public figures (the HSR's public URDF, BSD-3-Clause-Clear, and its published specifications):
+top speed 0.8 km/h = 0.222 m/s; drive wheels of radius 0.04 m at
 x = -0.11 m, y = +-0.133 m from the base centre, limited to 20.8 rad/s and 11.07 N m; base
 diameter 430 mm; mass about 37 kg. The real base is omnidirectional; the lab models it as a
 differential drive (a conservative restriction).

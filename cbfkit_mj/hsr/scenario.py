@@ -489,15 +489,31 @@ def _check_consistency(s: Scenario) -> None:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file.
+    """Read and validate a scenario TOML file, or a shipped scenario by name.
 
-    A missing or unreadable file, malformed TOML or a bad field raise :class:`ScenarioError`.
+    ``path`` is a file, else the name of a shipped scenario (``"hsr_corridor"`` or
+    ``"hsr_corridor.toml"``, see :func:`cbfkit_mj._paths.shipped_scenarios`): an existing file
+    wins over a shipped name. Neither a file nor a shipped name, an unreadable file, malformed
+    TOML or a bad field raise :class:`ScenarioError` (the first lists the shipped names).
     """
+    from cbfkit_mj._paths import shipped_scenarios
+
     p = Path(path)
+    if not p.exists() and p.parent == Path("."):
+        shipped = shipped_scenarios()
+        name = p.stem if p.suffix == ".toml" else p.name
+        if name in shipped:
+            p = shipped[name]
+        else:
+            raise ScenarioError("<file>", str(path), "is neither a scenario file nor a shipped "
+                                f"scenario (shipped: {', '.join(shipped) or 'none'})")
     try:
         text = p.read_bytes()
     except OSError as exc:
-        raise ScenarioError("<file>", str(p), f"cannot be read ({exc.strerror})") from exc
+        reason = f"cannot be read ({exc.strerror})"
+        if not p.exists():
+            reason += f"; shipped scenarios by name: {', '.join(shipped_scenarios()) or 'none'}"
+        raise ScenarioError("<file>", str(p), reason) from exc
     try:
         data = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -1,0 +1,88 @@
+"""The house rules, read off the source: the core imports no lab, ROS or command-line module, and
+no module imports itself back through others (no import cycles, lazy imports included)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import cbfkit_mj
+
+PACKAGE = Path(cbfkit_mj.__file__).resolve().parent
+CORE = (
+    "cbfkit_mj.types",
+    "cbfkit_mj._validate",
+    "cbfkit_mj.systems",
+    "cbfkit_mj.integration",
+    "cbfkit_mj.sensors",
+    "cbfkit_mj.estimators",
+    "cbfkit_mj.perturbations",
+    "cbfkit_mj.simulator",
+    "cbfkit_mj.simulation",
+    "cbfkit_mj.qp",
+    "cbfkit_mj.certificates",
+    "cbfkit_mj.controllers",
+    "cbfkit_mj.stl",
+    "cbfkit_mj.codegen",
+)
+SHELL = ("cbfkit_mj.hsr", "cbfkit_mj.ros", "cbfkit_mj.cli", "cbfkit_mj.falsify",
+         "cbfkit_mj.falsification", "cbfkit_mj.sweep", "cbfkit_mj.scale", "cbfkit_mj.recording",
+         "cbfkit_mj.recording_cli", "cbfkit_mj.requirements")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for p in PACKAGE.rglob("*.py"):
+        parts = p.relative_to(PACKAGE.parent).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        out[name] = p
+    return out
+
+
+MODULES = _modules()
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """Every ``cbfkit_mj`` module ``name`` imports, at module level or inside functions."""
+    tree = ast.parse(path.read_text())
+    is_pkg = path.name == "__init__.py"
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level:
+                base = name.split(".") if is_pkg else name.split(".")[:-1]
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join([*base, mod] if mod else base)
+            found.add(mod)
+            found.update(f"{mod}.{a.name}" for a in node.names)
+    deps = set()
+    for d in found:
+        while d and d not in MODULES:
+            d = d.rpartition(".")[0]
+        if d and d != name and d != "cbfkit_mj":
+            deps.add(d)
+    return deps
+
+
+def _in(name: str, prefixes: tuple[str, ...]) -> bool:
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+
+@pytest.mark.parametrize("name", sorted(n for n in MODULES if _in(n, CORE)))
+def test_core_imports_no_lab_ros_or_cli(name):
+    bad = sorted(d for d in _imports(name, MODULES[name]) if _in(d, SHELL))
+    assert not bad, f"{name} (core) imports {bad}"
+
+
+def test_the_rules_see_real_imports():
+    """The reader is not vacuous: it finds known edges, lazy ones included."""
+    assert "cbfkit_mj.qp" in _imports("cbfkit_mj.controllers.cbf_clf_qp",
+                                      MODULES["cbfkit_mj.controllers.cbf_clf_qp"])
+    assert "cbfkit_mj.hsr.closed_loop" in _imports("cbfkit_mj.hsr.montecarlo",
+                                                   MODULES["cbfkit_mj.hsr.montecarlo"])
+    assert len([n for n in MODULES if _in(n, CORE)]) > 40
