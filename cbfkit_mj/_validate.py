@@ -22,11 +22,12 @@ def _is_arraylike(value: Any) -> bool:
     return hasattr(value, "shape") or isinstance(value, list | tuple)
 
 
-def as_array(name: str, value: Any, shape: tuple[int | None, ...] | None = None,
+def as_array(name: str, value: Any, shape: tuple[int | str | None, ...] | None = None,
              finite: bool = True) -> np.ndarray:
     """Return ``value`` as a float NumPy array, checking its shape and finiteness.
 
-    ``shape`` may contain ``None`` for any size along that axis.
+    ``shape`` may contain ``None`` or a dimension's name (a ``str``, e.g. ``"n"``) for any size
+    along that axis; the error message shows the name (``None`` as ``"any"``).
     """
     try:
         arr = np.asarray(value, dtype=float)
@@ -34,14 +35,19 @@ def as_array(name: str, value: Any, shape: tuple[int | None, ...] | None = None,
         raise ValueError(f"{name} must be a numeric array, got {_short(value)}") from exc
     if shape is not None:
         ok = arr.ndim == len(shape) and all(
-            s is None or s == a for s, a in zip(shape, arr.shape, strict=False)
+            s is None or isinstance(s, str) or s == a
+            for s, a in zip(shape, arr.shape, strict=False)
         )
         if not ok:
-            want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-            raise ValueError(f"{name} must have shape {want}, got shape {arr.shape}")
+            raise ValueError(f"{name} must have shape {shape_text(shape)}, got shape {arr.shape}")
     if finite and not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {_short(arr)}")
     return arr
+
+
+def shape_text(shape: tuple[int | str | None, ...]) -> str:
+    """``shape`` for a message, with ``None`` as ``any``: ``(4, 4)``, ``(B, 4)``, ``(any)``."""
+    return "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
 
 
 def positive(name: str, value: Any) -> float:

@@ -675,6 +675,8 @@ def _summary_markdown(
     worst: Sequence[TrialRecording],
     sample: Sequence[TrialRecording],
     global_worst: int,
+    drawn: bool = True,
+    kept: int | None = None,
 ) -> str:
     lines = [
         "# Monte Carlo summary",
@@ -685,12 +687,17 @@ def _summary_markdown(
         "|---|---|",
     ]
     lines += [f"| {k} | {v:.6g} |" for k, v in stats.items()]
+    if kept is not None:
+        n, b = len(worst) + len(sample), int(stats.get("trials", 0))
+        lines += ["", f"Recorded {'all ' if n == kept else ''}{n} of the {kept} kept trials "
+                      f"(of {b})."]
     lines += [
         "",
         "Worst trials (smallest minimum distance): "
         + (", ".join(f"{w.trial_index}" for w in worst) or "none"),
         "",
-        "Random sample: " + (", ".join(f"{w.trial_index}" for w in sample) or "none"),
+        ("Random sample of the other kept trials: " if drawn else "The other kept trials: ")
+        + (", ".join(f"{w.trial_index}" for w in sample) or "none"),
     ]
     if worst and worst[0].trial_index != global_worst:
         lines += [
@@ -702,15 +709,18 @@ def _summary_markdown(
 
 
 def _pick(
-    kept_index: np.ndarray, min_distance: np.ndarray, worst_k: int, sample: int, key: Any
+    kept_pos: np.ndarray, min_distance: np.ndarray, worst_k: int, sample: int | None, key: Any
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Rows (of the kept axis) of the ``worst_k`` smallest ``min_distance`` trials, then
-    ``sample`` rows drawn uniformly without replacement from the rest with ``key``."""
+    """Rows (of the kept axis; ``kept_pos`` their positions in ``min_distance (B,)``) of the
+    ``worst_k`` smallest ``min_distance`` trials, then ``sample`` rows drawn uniformly without
+    replacement from the rest with ``key`` (``None``: every other row, in trial order)."""
     from cbfkit_mj.hsr.metrics import worst_first
 
-    order = worst_first(min_distance[kept_index], kept_index)  # ties by trial index
+    order = worst_first(min_distance[kept_pos], kept_pos)  # ties by trial index
     worst = order[: min(worst_k, order.size)]
-    rest = np.setdiff1d(np.arange(kept_index.size), worst)
+    rest = np.setdiff1d(np.arange(kept_pos.size), worst)
+    if sample is None:
+        return worst, rest[np.argsort(kept_pos[rest], kind="stable")]
     n = min(sample, rest.size)
     if n == 0:
         return worst, np.zeros(0, dtype=int)
@@ -730,48 +740,70 @@ def _draw_without_replacement() -> Any:
     )
 
 
+#: worst trials of a Monte Carlo recording when neither ``worst_k`` nor the scenario's
+#: ``montecarlo.keep_worst`` tells
+DEFAULT_WORST_K = 5
+
+
+def _default_worst_k(result: Any) -> int:
+    """The scenario's ``montecarlo.keep_worst`` (the trials the run keeps as its worst), else
+    :data:`DEFAULT_WORST_K`."""
+    mc = getattr(getattr(result, "scenario", None), "montecarlo", None)
+    k = getattr(mc, "keep_worst", None)
+    if isinstance(k, int | np.integer) and not isinstance(k, bool) and k >= 0:
+        return int(k)
+    return DEFAULT_WORST_K
+
+
 def record_monte_carlo(
     result: Any,
     path: str | os.PathLike,
     *,
-    worst_k: int = 5,
-    sample: int = 5,
+    worst_k: int | None = None,
+    sample: int | None = None,
     key: Any = None,
     scene: Scene | Any = None,
     application_id: str = APPLICATION_ID,
     recording_id: str | None = None,
 ) -> MonteCarloRecording:
-    """Record a Monte Carlo batch: the worst kept trials plus a random sample, and batch stats.
+    """Record a Monte Carlo batch: its kept trials (the worst, then the others), and batch stats.
 
     ``result``: a ``MonteCarloResult`` (per-trial metrics ``(B,)``, ``trajectories`` of ``K`` kept
-    trials, ``scenario``, ``backend``, ``seed``). The ``worst_k`` kept trials with the smallest
-    ``min_distance`` go under ``world/worst/trial_<i>``; ``sample`` more, drawn uniformly without
-    replacement from the other kept trials with the ``jax.random`` ``key`` (default:
-    ``jax.random.key(result.seed)``), go under ``world/sample/trial_<i>`` (same under
-    ``metrics/``). Batch statistics are static scalars ``batch/stats/<name>``; every per-trial
-    metric (the contract's, plus any numeric column of ``result.metrics``, such as the STL
-    robustness ``robustness_<requirement>``) is a series ``batch/trials/<metric>`` on the
-    ``trial`` timeline; ``batch/summary`` is
-    a markdown table. Returns what was recorded.
+    trials, ``scenario``, ``backend``, ``seed``, ``first_trial``: metric ``i`` is trial
+    ``first_trial + i``). The ``worst_k`` kept trials with the smallest ``min_distance``
+    (default: the scenario's ``montecarlo.keep_worst``, else 5) go under
+    ``world/worst/trial_<i>``. With ``sample=None`` (the default) every other kept trial goes
+    under ``world/sample/trial_<i>``, so the file holds exactly the kept trials, those the
+    figures of :mod:`cbfkit_mj.hsr.figures` show; an integer ``sample`` records only that many
+    of them instead, drawn uniformly without replacement with the ``jax.random`` ``key``
+    (default: ``jax.random.key(result.seed)``). The same layout goes under ``metrics/``.
+    Batch statistics are static scalars ``batch/stats/<name>``; every per-trial metric (the
+    contract's, plus any numeric column of ``result.metrics``, such as the STL robustness
+    ``robustness_<requirement>``) is a series ``batch/trials/<metric>`` on the ``trial``
+    timeline; ``batch/summary`` is a markdown table. Returns what was recorded.
     """
-    if isinstance(worst_k, bool) or not isinstance(worst_k, int) or worst_k < 0:
-        raise ValueError(f"worst_k must be an integer >= 0, got {worst_k!r}")
-    if isinstance(sample, bool) or not isinstance(sample, int) or sample < 0:
-        raise ValueError(f"sample must be an integer >= 0, got {sample!r}")
+    for name, value in (("worst_k", worst_k), ("sample", sample)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or value < 0):
+            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    worst_k = _default_worst_k(result) if worst_k is None else worst_k
     traj = result.trajectories
     metrics = _batch_metrics(result)
     B = metrics["min_distance"].shape[0]
+    first = int(getattr(result, "first_trial", 0) or 0)
     kept = np.asarray(traj.trial_index).reshape(-1).astype(np.int64)
-    if kept.size and (kept.min() < 0 or kept.max() >= B):
-        raise ValueError(f"trajectories.trial_index must lie in [0, {B}), got {kept}")
-    if key is None and sample > 0:
+    if kept.size and (kept.min() < first or kept.max() >= first + B):
+        raise ValueError(
+            f"trajectories.trial_index must lie in [{first}, {first + B}), got {kept}"
+        )
+    if key is None and sample is not None and sample > 0:
         import jax
 
         seed = getattr(result, "seed", None)
         if seed is None:
             raise ValueError("key must be a jax.random key when result.seed is absent, got None")
         key = jax.random.key(int(seed))
-    worst_rows, sample_rows = _pick(kept, metrics["min_distance"], worst_k, sample, key)
+    worst_rows, sample_rows = _pick(kept - first, metrics["min_distance"], worst_k, sample, key)
     sc = scene_from_scenario(scene if scene is not None else getattr(result, "scenario", None))
     stats = _batch_stats(metrics, result)
 
@@ -792,7 +824,7 @@ def record_monte_carlo(
         sampled = tuple(t for g, t in logged if g == "sample")
         for name, value in stats.items():
             rec.log(f"batch/stats/{name}", rr.Scalars(value), static=True)
-        trial_axis = [rr.TimeColumn("trial", sequence=np.arange(B, dtype=np.int64))]
+        trial_axis = [rr.TimeColumn("trial", sequence=first + np.arange(B, dtype=np.int64))]
         for name, values in metrics.items():
             rec.send_columns(
                 f"batch/trials/{name}",
@@ -804,11 +836,12 @@ def record_monte_carlo(
                 rr.SeriesPoints(names=[name], marker_sizes=[2.0]),
                 static=True,
             )
-        global_worst = int(np.argmin(metrics["min_distance"]))
+        global_worst = first + int(np.argmin(metrics["min_distance"]))
         rec.log(
             "batch/summary",
             rr.TextDocument(
-                _summary_markdown(stats, result, worst, sampled, global_worst),
+                _summary_markdown(stats, result, worst, sampled, global_worst,
+                                  drawn=sample is not None, kept=int(kept.size)),
                 media_type=rr.MediaType.MARKDOWN,
             ),
             static=True,

@@ -160,6 +160,45 @@ def _data_spec(data: Any) -> tuple[tuple[str, tuple[int, ...], Any], ...]:
     return tuple(spec)
 
 
+def _dynamics_size(dynamics: Any, size: int, dtype: Any) -> tuple[int, int] | None:
+    """``(n, m)`` of ``dynamics``, read off ``f (n,), g (n, m)`` evaluated (abstractly) on a state
+    of ``size`` entries; None if that fails or ``f`` and ``g`` disagree."""
+    try:
+        f_s, g_s = jax.eval_shape(dynamics, jax.ShapeDtypeStruct((max(size, 1),), dtype))
+        fs, gs = tuple(f_s.shape), tuple(g_s.shape)
+    except Exception:  # noqa: BLE001 - any failure: the size stays unknown
+        return None
+    if len(fs) != 1 or len(gs) != 2 or gs[0] != fs[0]:
+        return None
+    return fs[0], gs[1]
+
+
+def _fmt_shape(shape: tuple[int, ...]) -> str:
+    return str(tuple(int(s) for s in shape))
+
+
+def _state_shape_error(name: str, shape: tuple[int, ...], dynamics: Any, batched: bool,
+                       nm: tuple[int, int] | None = None) -> ValueError:
+    """The error for a state argument ``name`` (``x0 (n,)`` or ``x0s (B, n)``) of the wrong shape:
+    the shape the dynamics need (``nm = (n, m)``, else asked of ``dynamics`` when it tells) and
+    the shape given."""
+    if nm is None:
+        size = int(shape[-1]) if len(shape) else 1
+        nm = _dynamics_size(dynamics, size, _float_dtype())
+    if nm is None:
+        want = "(B, n) (one row per trial)" if batched else "(n,) (one state vector)"
+    else:
+        n, m = nm
+        want = (f"({'B, ' if batched else ''}{n}{'' if batched else ','}) to match dynamics "
+                f"(f ({n},), g ({n}, {m}))")
+    hint = ""
+    if batched and len(shape) == 1:
+        hint = "; for one initial state use execute, or pass x0s[None]"
+    elif not batched and len(shape) == 2:
+        hint = "; for a batch of initial states use monte_carlo"
+    return ValueError(f"{name} must have shape {want}, got {_fmt_shape(shape)}{hint}")
+
+
 def _integrator_mode(integrator: Any, x: Any, field: Callable, dt: Any, extra: dict) -> bool:
     """True if ``integrator`` takes ``xdot`` as a callable (needed by RK4), else False (it is
     then given the array ``xdot`` at ``x``)."""
@@ -177,24 +216,40 @@ def _integrator_mode(integrator: Any, x: Any, field: Callable, dt: Any, extra: d
 
 def _setup(x0: Array, c0: Array, sigma: Array | None, key: Array,
            dynamics: Any, integrator: Any, controller: Any, sensor: Any, estimator: Any,
-           perturbation: Any, diffusion: Any) -> tuple[int, tuple, bool, int]:
-    """Trace every function once on abstract values, checking shapes. Returns
-    ``(m, data_spec, integrator_takes_callable, q)``."""
+           perturbation: Any, diffusion: Any,
+           arg: tuple[str, tuple[int, ...]] | None = None) -> tuple[int, tuple, bool, int]:
+    """Trace every function once on abstract values, checking shapes. ``arg`` is the name and
+    shape of the user's state argument (``("x0s", (B, n))``; default ``x0``'s own), for the
+    messages. Returns ``(m, data_spec, integrator_takes_callable, q)``."""
     n = x0.shape[0]
     dtype = x0.dtype
     t0 = jnp.zeros((), dtype)
     dt0 = jnp.ones((), dtype)
+    name, shape = arg if arg is not None else ("x0", tuple(x0.shape))
+    batched = len(shape) == 2
 
     try:
         f_s, g_s = jax.eval_shape(dynamics, x0)
     except (IndexError, TypeError, ValueError) as exc:
         raise ValueError(
-            f"dynamics(x) failed on x0 of shape {tuple(x0.shape)} (wrong state size?): {exc}"
+            f"dynamics(x) failed on a state of shape ({n},) from {name} of shape "
+            f"{_fmt_shape(shape)}; does {name} have the model's state size? "
+            f"{type(exc).__name__}: {exc}"
         ) from exc
-    if tuple(f_s.shape) != (n,):
-        raise ValueError(f"dynamics(x) must return f of shape ({n},), got shape {f_s.shape}")
-    if len(g_s.shape) != 2 or g_s.shape[0] != n:
-        raise ValueError(f"dynamics(x) must return g of shape ({n}, m), got shape {g_s.shape}")
+    fs, gs = tuple(f_s.shape), tuple(g_s.shape)
+    if len(fs) == 1 and len(gs) == 2:
+        if fs[0] == gs[0] != n:
+            raise _state_shape_error(name, shape, dynamics, batched, nm=gs)
+        if fs[0] != gs[0]:
+            raise ValueError(
+                f"dynamics(x) on a state of shape ({n},) from {name} of shape "
+                f"{_fmt_shape(shape)} returned f of shape {fs} and g of shape {gs}, whose "
+                f"sizes disagree; does {name} have the model's state size?"
+            )
+    if fs != (n,):
+        raise ValueError(f"dynamics(x) must return f of shape ({n},), got shape {fs}")
+    if len(gs) != 2 or gs[0] != n:
+        raise ValueError(f"dynamics(x) must return g of shape ({n}, m), got shape {gs}")
     m = int(g_s.shape[1])
     u_s = jax.ShapeDtypeStruct((m,), dtype)
 
@@ -328,8 +383,10 @@ def _fmt_spec(spec: tuple) -> str:
 
 
 def _program(batched: tuple | None, x0: Array, c0: Array, sigma: Array | None, key: Array,
-             num_steps: int, fns: tuple) -> _Program:
-    """Cached compiled program for these functions and static arguments."""
+             num_steps: int, fns: tuple,
+             arg: tuple[str, tuple[int, ...]] | None = None) -> _Program:
+    """Cached compiled program for these functions and static arguments (``arg``: the state
+    argument's name and shape, for :func:`_setup`'s messages)."""
     dynamics, integrator, controller, sensor, estimator, perturbation, diffusion = fns
     cache_key = (
         tuple(_fn_key(f) for f in fns),
@@ -349,7 +406,7 @@ def _program(batched: tuple | None, x0: Array, c0: Array, sigma: Array | None, k
     _stats["misses"] += 1
     x1 = x0[0] if batched else x0
     k1 = key[0] if batched else key
-    m, spec, mode, q = _setup(x1, c0, sigma, k1, *fns)
+    m, spec, mode, q = _setup(x1, c0, sigma, k1, *fns, arg=arg)
     rollout = _make_rollout(x1.shape[0], x1.dtype, num_steps, m, spec, mode, q, *fns)
     if batched:
         rollout = jax.vmap(rollout, in_axes=(0, None, 0, None, None))
@@ -423,13 +480,13 @@ def execute(
     """
     fns = (dynamics, integrator, controller, sensor, estimator, perturbation, diffusion)
     dt, num_steps, sigma = _common_args(dt, num_steps, sigma, fns)
-    x0a = _validate.as_array("x0", x0, (None,))
-    if x0a.shape[0] < 1:
-        raise ValueError(f"x0 must have at least one state, got shape {x0a.shape}")
+    x0a = _validate.as_array("x0", x0)
+    if x0a.ndim != 1 or x0a.shape[0] < 1:
+        raise _state_shape_error("x0", x0a.shape, dynamics, batched=False)
     x0j = jnp.asarray(x0a, _float_dtype())
     c0j = _c0(c0, x0j.shape[0])
     keyj = jax.random.PRNGKey(0) if key is None else _as_key("key", key, batched=False)
-    prog = _program(None, x0j, c0j, sigma, keyj, num_steps, fns)
+    prog = _program(None, x0j, c0j, sigma, keyj, num_steps, fns, arg=("x0", x0a.shape))
     dtj = jnp.asarray(dt, x0j.dtype)
     out = jax.device_get(prog.run(x0j, dtj, keyj, sigma, c0j))
     x, u, z, p, vals = out
@@ -466,7 +523,8 @@ def monte_carlo(
             None, ``key`` (or ``PRNGKey(0)``) is split into ``B`` keys.
         chunk_size: trials per compiled call (memory bound); the last chunk is padded so every
             chunk reuses one compiled program.
-        progress: show a ``rich`` progress bar over chunks (for command-line use).
+        progress: show a ``rich`` progress bar over chunks (for command-line use), labelled
+            "compiling" until the first chunk (which compiles the program) is done.
         Other arguments as in :func:`execute` (shared by all trials).
 
     Returns:
@@ -476,10 +534,12 @@ def monte_carlo(
     fns = (dynamics, integrator, controller, sensor, estimator, perturbation, diffusion)
     dt, num_steps, sigma = _common_args(dt, num_steps, sigma, fns)
     chunk_size = _validate.positive_int("chunk_size", chunk_size)
-    x0a = _validate.as_array("x0s", x0s, (None, None))
+    x0a = _validate.as_array("x0s", x0s)
+    if x0a.ndim != 2 or x0a.shape[1] < 1:
+        raise _state_shape_error("x0s", x0a.shape, dynamics, batched=True)
     b, n = x0a.shape
-    if b < 1 or n < 1:
-        raise ValueError(f"x0s must have shape (B, n) with B, n >= 1, got shape {x0a.shape}")
+    if b < 1:
+        raise ValueError(f"x0s must hold at least one trial (B >= 1), got shape {x0a.shape}")
     x0j = jnp.asarray(x0a, _float_dtype())
     c0j = _c0(c0, n)
 
@@ -499,7 +559,8 @@ def monte_carlo(
 
     size = min(chunk_size, b)
     n_chunks = -(-b // size)
-    prog = _program(("mc", size), x0j[:size], c0j, sigma, keysj[:size], num_steps, fns)
+    prog = _program(("mc", size), x0j[:size], c0j, sigma, keysj[:size], num_steps, fns,
+                    arg=("x0s", x0a.shape))
     dtj = jnp.asarray(dt, x0j.dtype)
 
     bar = None
@@ -508,7 +569,8 @@ def monte_carlo(
 
         bar = Progress(transient=False)
         bar.start()
-        task = bar.add_task(f"Monte Carlo ({b} trials)", total=n_chunks)
+        label = f"Monte Carlo ({b} trials)"
+        task = bar.add_task(f"{label}: compiling", total=n_chunks)
     parts: list[Any] = []
     try:
         for i in range(n_chunks):
@@ -521,7 +583,7 @@ def monte_carlo(
             out = jax.device_get(prog.run(xs, dtj, ks, sigma, c0j))
             parts.append(jax.tree_util.tree_map(lambda a, k=hi - lo: np.asarray(a)[:k], out))
             if bar is not None:
-                bar.update(task, advance=1)
+                bar.update(task, advance=1, description=label)
     finally:
         if bar is not None:
             bar.stop()

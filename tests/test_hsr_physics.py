@@ -422,3 +422,35 @@ def test_mjx_single_env_traces_under_vmap_and_scan(model):
     robot, contact = shapes
     assert robot.shape == (5, 3, 4) and robot.dtype == jnp.float32
     assert contact.shape == (5, 3) and contact.dtype == jnp.bool_
+
+
+def test_mjx_import_does_not_print_the_missing_warp_notice():
+    import subprocess
+    import sys
+
+    code = ("import cbfkit_mj.hsr.physics_mjx as p, cbfkit_mj.hsr.closed_loop; "
+            "print('ok', p.mjx.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "Failed to import" not in out.stdout + out.stderr
+    assert out.stdout.strip() == "ok mujoco.mjx"
+
+
+def test_mjx_import_keeps_other_output(monkeypatch, capsys):
+    import builtins
+    import importlib
+
+    import cbfkit_mj.hsr.physics_mjx as pm
+
+    real_import = builtins.__import__
+
+    def noisy_import(name, *args, **kwargs):
+        module = real_import(name, *args, **kwargs)
+        if name == "mujoco" and args[2] and "mjx" in args[2]:
+            print("Failed to import warp: No module named 'warp'")
+            print("Failed to import mujoco_warp: No module named 'warp'")
+            print("Failed to import warp: CUDA driver too old")
+        return module
+
+    monkeypatch.setattr(builtins, "__import__", noisy_import)
+    assert pm._import_mjx() is importlib.import_module("mujoco.mjx")
+    assert capsys.readouterr().out == "Failed to import warp: CUDA driver too old\n"

@@ -181,7 +181,7 @@ BASE = dict(dt=0.01, num_steps=10, dynamics=DYN, integrator=integration.forward_
 @pytest.mark.parametrize(
     "change,match",
     [
-        (dict(x0=np.zeros((2, 4))), r"x0 must have shape \(\*\), got shape \(2, 4\)"),
+        (dict(x0=np.zeros((2, 4))), r"x0 must have shape \(4,\) to match dynamics .*got \(2, 4\)"),
         (dict(x0=[1.0, np.nan, 0.0, 0.0]), r"x0 must be finite, got \[ 1\. nan"),
         (dict(x0=[1.0, np.inf, 0.0, 0.0]), r"x0 must be finite"),
         (dict(x0=["a", "b"]), r"x0 must be a numeric array"),
@@ -191,7 +191,7 @@ BASE = dict(dt=0.01, num_steps=10, dynamics=DYN, integrator=integration.forward_
         (dict(num_steps=0), r"num_steps must be an integer >= 1, got 0"),
         (dict(num_steps=-3), r"num_steps must be an integer >= 1, got -3"),
         (dict(num_steps=2.5), r"num_steps must be an integer >= 1, got 2\.5"),
-        (dict(x0=np.zeros(3)), r"dynamics\(x\) (failed on x0 of shape \(3,\)|must return f)"),
+        (dict(x0=np.zeros(3)), r"x0 must have shape \(4,\) to match dynamics .*got \(3,\)"),
         (dict(sigma=np.ones(3)), r"sigma must be a square"),
         (dict(c0=np.eye(3)), r"c0 must have shape \(4, 4\), got shape \(3, 3\)"),
         (dict(key=np.zeros(5)), r"key must be one key"),
@@ -224,9 +224,59 @@ def test_varying_data_dict_is_an_error():
                           estimators.naive)
 
 
+@pytest.mark.parametrize(
+    "run,x0,match",
+    [
+        ("execute", np.zeros(3), r"^x0 must have shape \(4,\) to match dynamics \(f \(4,\), "
+         r"g \(4, 2\)\), got \(3,\)$"),
+        ("execute", np.zeros(5), r"^x0 must have shape \(4,\) to match dynamics .*, got \(5,\)$"),
+        ("execute", np.zeros((1, 4)), r"^x0 must have shape \(4,\) to match dynamics .*, "
+         r"got \(1, 4\); for a batch of initial states use monte_carlo$"),
+        ("execute", np.zeros(()), r"^x0 must have shape \(4,\) .*, got \(\)$"),
+        ("monte_carlo", np.zeros((2, 3)), r"^x0s must have shape \(B, 4\) to match dynamics "
+         r"\(f \(4,\), g \(4, 2\)\), got \(2, 3\)$"),
+        ("monte_carlo", np.zeros(4), r"^x0s must have shape \(B, 4\) .*, got \(4,\); for one "
+         r"initial state use execute"),
+        ("monte_carlo", np.zeros((2, 1, 4)), r"^x0s must have shape \(B, 4\) .*, got \(2, 1, 4\)$"),
+    ],
+)
+def test_wrong_state_shape_names_the_argument_and_shapes(run, x0, match):
+    traced = {"controller": 0}
+
+    def ctrl(t, x):
+        traced["controller"] += 1
+        return CTRL(t, x)
+
+    with pytest.raises(ValueError, match=match) as info:
+        getattr(simulator, run)(x0, **dict(BASE, controller=ctrl))
+    assert "*" not in str(info.value) and "dynamics(x) must return" not in str(info.value)
+    assert traced["controller"] == 0  # raised before the closed loop is traced
+
+
+def test_wrong_state_shape_of_a_model_that_cannot_tell_its_size():
+    def strict(x):  # fails on any state but (2,)
+        if x.shape != (2,):
+            raise ValueError("needs two states")
+        return x, jnp.eye(2)
+
+    def ctrl(t, x):
+        return jnp.zeros(2), {}
+
+    kw = dict(BASE, dynamics=strict, controller=ctrl)
+    with pytest.raises(ValueError, match=r"x0 must have shape \(n,\) \(one state vector\), "
+                                         r"got \(1, 3\)"):
+        simulator.execute(np.zeros((1, 3)), **kw)
+    with pytest.raises(ValueError, match=r"from x0 of shape \(3,\); does x0 have the model's "
+                                         r"state size\? ValueError: needs two states"):
+        simulator.execute(np.zeros(3), **kw)
+    with pytest.raises(ValueError, match=r"x0s must have shape \(B, n\) \(one row per trial\), "
+                                         r"got \(3,\)"):
+        simulator.monte_carlo(np.zeros(3), **kw)
+
+
 def test_monte_carlo_bad_input():
     kw = dict(BASE)
-    with pytest.raises(ValueError, match=r"x0s must have shape \(\*, \*\), got shape \(4,\)"):
+    with pytest.raises(ValueError, match=r"x0s must have shape \(B, 4\) .*got \(4,\)"):
         simulator.monte_carlo(X0, **kw)
     with pytest.raises(ValueError, match="x0s must be finite"):
         simulator.monte_carlo(np.full((2, 4), np.nan), **kw)

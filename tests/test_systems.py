@@ -289,3 +289,63 @@ def test_partial_observation_noise_statistics():
     np.testing.assert_allclose(np.cov(ys.T), R, atol=0.004)
     with pytest.raises(ValueError, match="R"):
         models.partial_observation(unicycle.dynamic_unicycle(), C, np.eye(3))
+
+
+# ----------------------------------------------------------------------------- public names
+
+
+#: every model of the library: its factory's name in cbfkit_mj.systems, arguments, (n, m)
+FACTORIES = {
+    "single_integrator": ((2,), (2, 2)),
+    "double_integrator": ((2,), (4, 2)),
+    "omnidirectional": ((), (3, 3)),
+    "kinematic_unicycle": ((), (3, 2)),
+    "dynamic_unicycle": ((), (4, 2)),
+    "kinematic_bicycle": ((1.0,), (5, 2)),
+    "van_der_pol": ((1.0,), (2, 1)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(FACTORIES))
+def test_every_model_is_a_factory_function_in_systems(name):
+    import inspect
+
+    import cbfkit_mj as cm
+
+    factory = getattr(cm.systems, name)
+    assert inspect.isfunction(factory), f"cm.systems.{name} is {type(factory).__name__}"
+    assert name in cm.systems.__all__
+    args, (n, m) = FACTORIES[name]
+    f, g = _fg(factory(*args), np.full(n, 0.3))
+    assert f.shape == (n,) and g.shape == (n, m)
+
+
+def test_modules_stay_reachable_by_their_path():
+    import importlib
+    import types
+
+    import cbfkit_mj as cm
+
+    for name in ("single_integrator", "double_integrator", "omnidirectional", "van_der_pol"):
+        module = importlib.import_module(f"cbfkit_mj.systems.{name}")
+        assert isinstance(module, types.ModuleType)
+        factory = getattr(cm.systems, name)
+        assert getattr(module, name) is factory
+        # the module's public names are reachable from the factory too
+        for attr in module.__all__:
+            assert getattr(factory, attr) is getattr(module, attr), (name, attr)
+        assert getattr(cm.systems, f"{name}_dynamics") is factory
+    from cbfkit_mj.systems.double_integrator import goal_controller
+
+    assert cm.systems.double_integrator.goal_controller is goal_controller
+    # the families with several models stay modules, as in the README's tour
+    assert isinstance(cm.systems.unicycle, types.ModuleType)
+    assert isinstance(cm.systems.bicycle, types.ModuleType)
+    assert callable(cm.systems.unicycle.dynamic_goal_controller(kp=1.0, xg=-2.0, yg=-2.0))
+    assert cm.systems.dynamic_unicycle is cm.systems.unicycle.dynamic_unicycle
+
+
+def test_every_public_name_resolves():
+    import cbfkit_mj as cm
+
+    assert [n for n in cm.systems.__all__ if getattr(cm.systems, n, None) is None] == []

@@ -171,8 +171,16 @@ def _check_rerun(path: str | None) -> Path | None:
     return p
 
 
-def _progress(total: int, enabled: bool):
-    """A rich progress bar over env steps (a no-op context when disabled)."""
+#: the progress bar's label until the first steps are done (XLA compiles the closed loop first)
+COMPILING_LABEL = "compiling (XLA)"
+#: its label once steps are being done
+RUNNING_LABEL = "simulating"
+
+
+def _progress(total: int, enabled: bool, console: Any = None):
+    """A rich progress bar over env steps (a no-op context when disabled), on stderr unless
+    ``console`` is given. Labelled :data:`COMPILING_LABEL` until the first callback (the
+    compilation of the closed loop takes seconds to a minute), then :data:`RUNNING_LABEL`."""
     from contextlib import nullcontext
 
     if not enabled:
@@ -191,21 +199,28 @@ def _progress(total: int, enabled: bool):
             from rich.console import Console
 
             self.progress = Progress(
-                TextColumn("[bold]simulating"),
+                TextColumn("[bold]{task.description}"),
                 BarColumn(),
                 MofNCompleteColumn(),
                 TextColumn("env steps"),
                 TimeElapsedColumn(),
                 TimeRemainingColumn(),
-                console=Console(stderr=True),
+                console=console if console is not None else Console(stderr=True),
                 transient=False,
             )
             self.task = None
+            self.started = False
+
+        def advance(self, n: int) -> None:
+            if not self.started:
+                self.started = True
+                self.progress.update(self.task, description=RUNNING_LABEL)
+            self.progress.advance(self.task, n)
 
         def __enter__(self):
             self.progress.__enter__()
-            self.task = self.progress.add_task("sim", total=total)
-            return lambda n: self.progress.advance(self.task, n)
+            self.task = self.progress.add_task(COMPILING_LABEL, total=total)
+            return self.advance
 
         def __exit__(self, *exc: Any) -> None:
             self.progress.__exit__(*exc)

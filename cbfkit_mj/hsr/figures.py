@@ -4,7 +4,8 @@
 - ``paths.png``: xy paths of robot (base centre) and human for one trial (the worst kept trial by
   default) in the corridor, with their footprint circles every 0.25 s, fading from light (start)
   to dark (end), the goal and the walls.
-- ``paths_grid.png``: the same, small, for up to 6 kept trials.
+- ``paths_grid.png``: the same, small, for the kept trials, worst first (at most 6 panels; the
+  title says how many of the kept trials it shows).
 - ``distance.png``: centre distance over time for every kept trial, with the contact distance
   (sum of radii) and the CBF's safe distance ``R`` as labelled lines: the whole range, and
   zoomed on the band around ``R`` (:func:`zoom_band`) so that dips below ``R`` show.
@@ -13,8 +14,10 @@
 - ``controls.png``: ``a`` and ``omega`` of the CBF-QP against the nominal, and the barrier values,
   for the same trial as ``paths.png``.
 
-Figures are drawn on ``matplotlib.figure.Figure`` objects with the Agg canvas (no pyplot state, no
-display needed).
+Every figure shows the Monte Carlo result's kept trials (``result.trajectories``: the trials
+:func:`cbfkit_mj.hsr.metrics.select_kept` keeps, the same ones a Rerun recording of the result
+holds), ranked by the batch's ``min_distance``, and states their count. Figures are drawn on
+``matplotlib.figure.Figure`` objects with the Agg canvas (no pyplot state, no display needed).
 """
 
 from __future__ import annotations
@@ -29,13 +32,15 @@ from matplotlib.patches import Circle, Rectangle
 from matplotlib.ticker import MaxNLocator
 
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.metrics import wilson_interval
+from cbfkit_mj.hsr.metrics import wilson_interval, worst_first
 from cbfkit_mj.hsr.montecarlo import MonteCarloResult
 
 FOOTPRINT_PERIOD = 0.25  # s between footprint circles (the paper's figure)
 #: the zoomed distance panels show ``R - ZOOM_BELOW`` to ``R + ZOOM_ABOVE`` [m]
 ZOOM_BELOW = 0.15
 ZOOM_ABOVE = 0.3
+#: panels of ``paths_grid.png`` at most
+GRID_PANELS = 6
 
 
 def _centre(robot: np.ndarray) -> np.ndarray:
@@ -49,9 +54,31 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def kept_min_distance(result: MonteCarloResult) -> np.ndarray:
+    """``(K,)`` the batch's ``min_distance`` [m] of the kept trials (``trial_index`` counts from
+    ``result.first_trial``)."""
+    tr = result.trajectories
+    pos = np.asarray(tr.trial_index, np.int64) - int(getattr(result, "first_trial", 0))
+    return np.asarray(result.min_distance, np.float64)[pos]
+
+
+def kept_worst_first(result: MonteCarloResult) -> np.ndarray:
+    """Positions (in ``result.trajectories``) of the kept trials, smallest minimum distance
+    first, ties by trial index (the order :func:`cbfkit_mj.hsr.metrics.select_kept` ranks by)."""
+    return worst_first(kept_min_distance(result), result.trajectories.trial_index)
+
+
 def worst_kept(result: MonteCarloResult) -> int:
     """Position (in ``result.trajectories``) of the kept trial with the smallest distance."""
-    return int(np.argmin(result.trajectories.distance.min(axis=1)))
+    return int(kept_worst_first(result)[0])
+
+
+def kept_text(result: MonteCarloResult, shown: int | None = None) -> str:
+    """``"K kept of B trials"``, or ``"N of K kept trials (of B)"`` if only ``shown`` are."""
+    k, b = len(result.trajectories), result.trials
+    if shown is None or shown >= k:
+        return f"{k} kept trial{'s' if k != 1 else ''} of {b}"
+    return f"{shown} of {k} kept trials (of {b})"
 
 
 def _draw_paths(ax, result: MonteCarloResult, k: int, legend: bool = True) -> None:
@@ -108,8 +135,10 @@ def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Pa
     fig = Figure(figsize=(width, height))
     ax = fig.add_subplot()
     _draw_paths(ax, result, k)
+    which = f"the worst of {kept_text(result)}" if k == worst_kept(result) else kept_text(
+        result, 1)
     fig.suptitle(
-        f"{sc.name}: {result.controller} controller, {result.backend} backend "
+        f"{sc.name}: {result.controller} controller, {result.backend} backend, {which} "
         f"(circles every {FOOTPRINT_PERIOD} s)",
         fontsize=10,
     )
@@ -117,18 +146,29 @@ def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Pa
     return _save(fig, path)
 
 
-def plot_paths_grid(result: MonteCarloResult, path: Path, max_trials: int = 6) -> Path:
-    """``paths_grid.png``: up to ``max_trials`` kept trials, worst first."""
-    order = np.argsort(result.trajectories.distance.min(axis=1))[:max_trials]
+def paths_grid_figure(result: MonteCarloResult, max_trials: int = GRID_PANELS) -> Figure:
+    """The figure of :func:`plot_paths_grid`."""
+    order = kept_worst_first(result)[:max_trials]
     n = len(order)
     cols = min(2, n)
     rows = int(np.ceil(n / cols))
-    fig = Figure(figsize=(7 * cols, 2.8 * rows))
+    fig = Figure(figsize=(7 * cols, 2.8 * rows + 0.4))
     for j, k in enumerate(order):
         ax = fig.add_subplot(rows, cols, j + 1)
         _draw_paths(ax, result, int(k), legend=(j == 0))
+    fig.suptitle(
+        f"{result.scenario.name}, {result.controller} controller: {kept_text(result, n)}, "
+        "worst first",
+        fontsize=10,
+    )
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def plot_paths_grid(result: MonteCarloResult, path: Path, max_trials: int = GRID_PANELS) -> Path:
+    """``paths_grid.png``: up to ``max_trials`` kept trials, worst first; the title says how
+    many of the kept trials are shown."""
+    return _save(paths_grid_figure(result, max_trials), path)
 
 
 def zoom_band(scenario) -> tuple[float, float]:
@@ -190,22 +230,32 @@ def plot_distance(result: MonteCarloResult, path: Path) -> Path:
     """``distance.png``: centre distance over time of the kept trials, the whole range above
     and, below, zoomed on the band around ``R`` (:func:`zoom_band`) with the region below
     ``R`` shaded and the steps below it marked."""
+    return _save(distance_figure(result), path)
+
+
+def distance_figure(result: MonteCarloResult) -> Figure:
+    """The figure of :func:`plot_distance`."""
     tr = result.trajectories
     sc = result.scenario
     r = sc.safe_distance
     fig = Figure(figsize=(8, 6.5))
     full, zoom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
     worst = worst_kept(result)
+    others = [k for k in range(len(tr)) if k != worst]
     for ax in (full, zoom):
-        for k in range(len(tr)):
+        for k in [*others, worst]:
             bold = k == worst
+            if bold:
+                label = f"trial {int(tr.trial_index[k])} (worst kept)"
+            else:
+                label = f"the other {len(others)} kept" if k == others[0] else None
             ax.plot(
                 tr.t,
                 tr.distance[k],
                 lw=1.6 if bold else 0.7,
                 alpha=1.0 if bold else 0.5,
                 color="C0" if bold else "0.5",
-                label=f"trial {int(tr.trial_index[k])} (worst kept)" if bold else None,
+                label=label,
             )
     _distance_lines(full, sc, text=False)
     full.set_ylim(0, max(3.0, r * 2))
@@ -231,11 +281,11 @@ def plot_distance(result: MonteCarloResult, path: Path) -> Path:
     n_below = int(below.any(axis=1).sum())
     full.set_title(
         f"{result.controller} controller: distance between HSR and human "
-        f"({len(tr)} kept trials, {n_below} below R)",
+        f"({kept_text(result)}; {n_below} of them below R)",
         fontsize=10,
     )
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
 
 
 def plot_min_distance_hist(result: MonteCarloResult, path: Path) -> Path:
@@ -331,8 +381,14 @@ def write_figures(result: MonteCarloResult, out_dir: str | Path) -> list[Path]:
 
 __all__ = [
     "FOOTPRINT_PERIOD",
+    "GRID_PANELS",
     "ZOOM_ABOVE",
     "ZOOM_BELOW",
+    "distance_figure",
+    "kept_min_distance",
+    "kept_text",
+    "kept_worst_first",
+    "paths_grid_figure",
     "plot_controls",
     "plot_distance",
     "plot_min_distance_hist",

@@ -8,12 +8,15 @@ See :mod:`cbfkit_mj.hsr.physics` for the semantics of ``reset`` / ``step`` / ``o
 
 from __future__ import annotations
 
+import contextlib
+import io
+import re
+import sys
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.physics import (
@@ -24,6 +27,28 @@ from cbfkit_mj.hsr.physics import (
     initial_qpos_qvel,
     robot_from_qpos_qvel,
 )
+
+#: what ``mujoco.mjx`` prints on import when the optional NVIDIA Warp package is not installed
+#: (it falls back to its JAX implementation, the one used here)
+_NO_WARP = re.compile(r"^Failed to import (warp|mujoco_warp): No module named 'warp'\s*$")
+
+
+def _import_mjx() -> Any:
+    """``mujoco.mjx``, without its "Failed to import warp" lines when Warp is simply not
+    installed; anything else it prints still goes to stdout."""
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            from mujoco import mjx as module
+    finally:
+        rest = [line for line in out.getvalue().splitlines(keepends=True)
+                if not _NO_WARP.match(line)]
+        if rest:
+            sys.stdout.write("".join(rest))
+    return module
+
+
+mjx = _import_mjx()
 
 
 class MJXState(NamedTuple):
