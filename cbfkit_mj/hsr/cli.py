@@ -7,7 +7,7 @@
                          [--rerun FILE.rrd]
     cbfkit-mj run [SCENARIO] [--seed S] [--trial I] ... (one trial, the same outputs)
 
-``SCENARIO`` defaults to the shipped ``scenarios/hsr_corridor.toml``, ``--controller`` to its
+``SCENARIO`` defaults to the shipped ``hsr_corridor`` (a TOML file or a shipped name), ``--controller`` to its
 ``controller.kind``. Outputs in ``DIR``:
 ``summary.json``, ``trials.csv`` (per-trial metrics), ``scenario.json`` (the validated
 scenario), the PNG figures of :mod:`cbfkit_mj.hsr.figures`, and with ``--rerun`` a Rerun
@@ -58,7 +58,7 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
         nargs="?",
         default=str(DEFAULT_SCENARIO),
         metavar="SCENARIO",
-        help="scenario TOML (default: %(default)s)",
+        help="scenario TOML file or shipped name (default: %(default)s)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument(

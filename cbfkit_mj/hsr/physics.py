@@ -1,6 +1,6 @@
 """HSR physics: the scene builder, the unicycle abstraction and one interface over two backends.
 
-``build_model(...)`` compiles ``assets/hsr/scene.xml`` with a scenario's corridor, human radius and
+``build_model(...)`` compiles the shipped ``hsr/scene.xml`` (package data) with a scenario's corridor, human radius and
 timestep (``mujoco.MjSpec`` edits) into an :class:`HSRModel`. ``make_backend("mjx" | "mujoco",
 model)`` returns a :class:`Backend` whose functions all work on a whole batch of ``B`` robots:
 

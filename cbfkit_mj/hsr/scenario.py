@@ -1,11 +1,11 @@
 """Typed schema of an HSR scenario, loaded from TOML and validated at load time.
 
 A scenario is a tree of frozen dataclasses (hashable, so it can key compiled programs). Every table
-and field has a default (the shipped ``scenarios/hsr_corridor.toml`` spells them out), unknown
+and field has a default (the shipped ``hsr_corridor.toml`` spells them out), unknown
 keys are errors (so a typo never goes unnoticed), and every bad value raises
 :class:`ScenarioError` naming the dotted field, the value and what was expected::
 
-    >>> load_scenario("scenarios/hsr_corridor.toml").human.speed
+    >>> load_scenario("hsr_corridor").human.speed
     (0.3, 0.6)
 
 Units are SI: metres, seconds, radians, m/s, m/s^2, rad/s.
@@ -130,7 +130,7 @@ class Simulation:
 class Physics:
     """MuJoCo options: ``n_substeps`` physics steps per control step; the physics timestep
     ``simulation.dt / n_substeps`` must be at most 0.01 s (the wheel servo's stability limit
-    under Euler is ~0.012 s; see ``scenarios/hsr_corridor.toml``)."""
+    under Euler is ~0.012 s; see the shipped ``hsr_corridor.toml``)."""
 
     n_substeps: int = 1
 
