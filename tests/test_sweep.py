@@ -28,15 +28,25 @@ GRID = {"human": {"speed": [0.35, [0.6, 0.9]]}}
 
 @pytest.fixture(scope="module")
 def scenario():
-    return replace(load_scenario(DEFAULT_SCENARIO), simulation={"duration": 0.8},
-                   human={"crossing_time": [1.0, 3.0], "aim_offset": [-0.5, 0.5]})
+    return replace(
+        load_scenario(DEFAULT_SCENARIO),
+        simulation={"duration": 0.8},
+        human={"crossing_time": [1.0, 3.0], "aim_offset": [-0.5, 0.5]},
+    )
 
 
 @pytest.fixture(scope="module")
 def local(scenario):
     grid = sweep.parse_grid(GRID)
-    return sweep.run_sweep(scenario, grid, TRIALS, seed=SEED, backend="unicycle",
-                           controller=CONTROLLER, return_metrics=True)
+    return sweep.run_sweep(
+        scenario,
+        grid,
+        TRIALS,
+        seed=SEED,
+        backend="unicycle",
+        controller=CONTROLLER,
+        return_metrics=True,
+    )
 
 
 def _toml_value(v):
@@ -77,8 +87,9 @@ def test_grid_cells_are_the_product_in_file_order(tmp_path):
     assert [c["controller.alpha"] for c in cells] == [0.5, 0.5, 1.0, 1.0, 2.0, 2.0]
     assert [c["human.speed"] for c in cells] == [0.4, (0.6, 0.9)] * 3
     j = tmp_path / "g.json"
-    j.write_text(json.dumps({"controller.alpha": [0.5, 1.0, 2.0],
-                             "human.speed": [0.4, [0.6, 0.9]]}))
+    j.write_text(
+        json.dumps({"controller.alpha": [0.5, 1.0, 2.0], "human.speed": [0.4, [0.6, 0.9]]})
+    )
     assert sweep.load_grid(j) == grid
 
 
@@ -87,8 +98,12 @@ def test_example_grid_is_valid():
     base = load_scenario(DEFAULT_SCENARIO)
     scenarios = sweep.check_grid(base, grid)
     assert len(scenarios) == len(grid) == 24
-    assert {"controller.alpha", "controller.horizon", "controller.safe_distance",
-            "human.speed"} == set(grid.fields)
+    assert {
+        "controller.alpha",
+        "controller.horizon",
+        "controller.safe_distance",
+        "human.speed",
+    } == set(grid.fields)
 
 
 def test_safe_distance_sets_the_margin():
@@ -99,17 +114,21 @@ def test_safe_distance_sets_the_margin():
     with pytest.raises(ScenarioError, match="controller.safe_distance"):
         sweep.cell_scenario(base, {"controller.safe_distance": 0.3})
     with pytest.raises(ScenarioError, match="together"):
-        sweep.cell_scenario(base, {"controller.safe_distance": 0.6,
-                                   "controller.safety_margin": 0.1})
+        sweep.cell_scenario(
+            base, {"controller.safe_distance": 0.6, "controller.safety_margin": 0.1}
+        )
 
 
-@pytest.mark.parametrize("data, needle", [
-    ({}, "at least one field"),
-    ({"alpha": [1.0]}, "'alpha'"),
-    ({"controller": {"alpha": 1.0}}, "grid.controller.alpha"),
-    ({"controller": {"alpha": []}}, "grid.controller.alpha"),
-    ({"controller": {"alpha": [1.0, 1.0]}}, "repeated"),
-])
+@pytest.mark.parametrize(
+    "data, needle",
+    [
+        ({}, "at least one field"),
+        ({"alpha": [1.0]}, "'alpha'"),
+        ({"controller": {"alpha": 1.0}}, "grid.controller.alpha"),
+        ({"controller": {"alpha": []}}, "grid.controller.alpha"),
+        ({"controller": {"alpha": [1.0, 1.0]}}, "repeated"),
+    ],
+)
 def test_parse_grid_errors_name_the_field(data, needle):
     with pytest.raises(sweep.SweepError, match=needle):
         sweep.parse_grid(data)
@@ -119,31 +138,84 @@ def test_wilson_interval_closed_form():
     lo, hi = sweep.wilson_interval(5, 10)
     assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
     lo, hi = sweep.wilson_interval(0, 20)  # upper bound z^2 / (n + z^2)
-    z2 = 1.959963984540054 ** 2
+    z2 = 1.959963984540054**2
     assert lo == 0.0 and hi == pytest.approx(z2 / (20 + z2))
     assert all(math.isnan(v) for v in sweep.wilson_interval(0, 0))
 
 
-@pytest.mark.parametrize("grid_text, needles", [
-    ('"controller.alpah" = [1.0]\n', ["controller.alpah"]),
-    ('"controller.alpha" = [1.0, -2.0]\n', ["controller.alpha", "-2.0"]),
-    ('"human.speed" = [[0.9, 0.3]]\n', ["human.speed", "0.9"]),
-    ('"controller.safe_distance" = [0.2]\n', ["controller.safe_distance", "0.2"]),
-    ('"controller.alpha" = 1.0\n', ["grid.controller.alpha", "1.0"]),
-    ('"controller.alpha" = [1.0\n', ["not valid TOML"]),
-])
+@pytest.mark.parametrize(
+    "grid_text, needles",
+    [
+        ('"controller.alpah" = [1.0]\n', ["controller.alpah"]),
+        ('"controller.alpha" = [1.0, -2.0]\n', ["controller.alpha", "-2.0"]),
+        ('"human.speed" = [[0.9, 0.3]]\n', ["human.speed", "0.9"]),
+        ('"controller.safe_distance" = [0.2]\n', ["controller.safe_distance", "0.2"]),
+        ('"controller.alpha" = 1.0\n', ["grid.controller.alpha", "1.0"]),
+        ('"controller.alpha" = [1.0\n', ["not valid TOML"]),
+        ('"controller.kind" = ["cbf", "fast"]\n', ["controller.kind", "fast"]),
+    ],
+)
 def test_cli_bad_grid_exits_2_naming_the_field(tmp_path, capsys, grid_text, needles):
     f = tmp_path / "bad.toml"
     f.write_text(grid_text)
     out = tmp_path / "out"
-    code = cli.main(["sweep", str(DEFAULT_SCENARIO), "--grid", str(f), "--trials", "4",
-                     "--out", str(out), "--quiet"])
+    code = cli.main(
+        [
+            "sweep",
+            str(DEFAULT_SCENARIO),
+            "--grid",
+            str(f),
+            "--trials",
+            "4",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("cbfkit-mj: error:") and "Traceback" not in err
     for needle in needles:
         assert needle in err
     assert not out.exists()  # nothing ran
+
+
+def test_controllers_and_a_kind_axis_conflict(tmp_path, capsys):
+    grid = sweep.parse_grid({"controller": {"kind": ["cbf", "nominal"]}})
+    with pytest.raises(sweep.SweepError, match="controller.kind"):
+        sweep.with_controllers(grid, "cbf")
+    with pytest.raises(sweep.SweepError, match="'fast'"):
+        sweep.with_controllers(sweep.parse_grid(GRID), ["cbf", "fast"])
+    with pytest.raises(sweep.SweepError, match="distinct"):
+        sweep.with_controllers(sweep.parse_grid(GRID), ["cbf", "cbf"])
+    plain = sweep.parse_grid(GRID)
+    assert sweep.with_controllers(plain, None) == (plain, None)
+    assert sweep.with_controllers(plain, "risk_cbf") == (plain, "risk_cbf")
+    axis, kind = sweep.with_controllers(plain, ["risk_cbf", "nominal"])
+    assert kind is None and axis.fields == ("controller.kind", "human.speed")
+    assert [c["controller.kind"] for c in axis.cells()] == ["risk_cbf"] * 2 + ["nominal"] * 2
+    # the command line: the same error, exit 2, nothing run
+    f = tmp_path / "g.toml"
+    f.write_text('"controller.kind" = ["cbf", "nominal"]\n')
+    out = tmp_path / "out"
+    code = cli.main(
+        [
+            "sweep",
+            "--grid",
+            str(f),
+            "--controller",
+            "cbf",
+            "robust_cbf",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "controller.kind" in err and "robust_cbf" in err
+    assert not out.exists()
+    with pytest.raises(SystemExit):
+        cli.main(["sweep", "--grid", str(f), "--controller", "fast"])
 
 
 def test_cli_missing_grid_file_exits_2(tmp_path, capsys):
@@ -160,8 +232,7 @@ def test_cells_equal_separate_monte_carlo_runs(scenario, local):
     for cell, row, metrics in zip(local.cells, local.rows, local.metrics, strict=True):
         cell_s = sweep.cell_scenario(scenario, cell)
         assert cell_s.human.speed == ((0.35, 0.35) if cell["human.speed"] == 0.35 else (0.6, 0.9))
-        mc = run_monte_carlo(cell_s, TRIALS, seed=SEED, backend="unicycle",
-                             controller=CONTROLLER)
+        mc = run_monte_carlo(cell_s, TRIALS, seed=SEED, backend="unicycle", controller=CONTROLLER)
         for k in METRIC_NAMES:
             np.testing.assert_array_equal(metrics[k], mc.metrics[k], err_msg=k)
         s = mc.summary()
@@ -183,14 +254,30 @@ def test_cli_writes_table_and_plots(tmp_path, scenario, local, capsys):
     grid = tmp_path / "grid.json"
     grid.write_text(json.dumps(GRID))
     out = tmp_path / "sweep"
-    code = cli.main(["sweep", str(scen), "--grid", str(grid), "--trials", str(TRIALS),
-                     "--seed", str(SEED), "--controller", CONTROLLER, "--backend", "unicycle",
-                     "--out", str(out)])
+    code = cli.main(
+        [
+            "sweep",
+            str(scen),
+            "--grid",
+            str(grid),
+            "--trials",
+            str(TRIALS),
+            "--seed",
+            str(SEED),
+            "--controller",
+            CONTROLLER,
+            "--backend",
+            "unicycle",
+            "--out",
+            str(out),
+        ]
+    )
     printed = capsys.readouterr().out
     assert code == 0
     assert "| human.speed |" in printed
     csv_lines = (out / "sweep.csv").read_text().splitlines()
-    assert csv_lines[0].split(",")[:3] == ["human.speed", "trials", "collisions"]
+    assert csv_lines[0].split(",")[:4] == ["human.speed", "controller", "trials", "collisions"]
+    assert csv_lines[1].split(",")[1] == CONTROLLER
     assert len(csv_lines) == 3
     md = (out / "sweep.md").read_text()
     assert md.count("\n| ") == 3  # header + 2 cells
@@ -205,14 +292,66 @@ def test_cli_writes_table_and_plots(tmp_path, scenario, local, capsys):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
+def test_a_kind_axis_gives_a_row_per_kind(scenario):
+    """One sweep over every kind given: each row is that kind's own streamed run (metrics and
+    the safety summary keys; that a cell equals a separate Monte Carlo run is checked above),
+    and ``controller=[...]`` is the same as the grid axis."""
+    from cbfkit_mj.scale import run_streaming
+
+    short = replace(scenario, simulation={"duration": 2.0})
+    kinds = ["robust_cbf", "nominal"]
+    grid = sweep.parse_grid({"controller": {"kind": kinds}, "human": {"speed": [0.35]}})
+    res = sweep.run_sweep(short, grid, 8, seed=SEED, backend="unicycle", return_metrics=True)
+    assert [r["controller"] for r in res.rows] == kinds
+    assert res.controller == "robust_cbf, nominal"
+    for cell, row, metrics in zip(res.cells, res.rows, res.metrics, strict=True):
+        mc = run_streaming(
+            sweep.cell_scenario(short, cell),
+            8,
+            seed=SEED,
+            backend="unicycle",
+            controller=cell["controller.kind"],
+            keep_worst=0,
+            keep_sample=0,
+        )
+        for k in METRIC_NAMES:
+            np.testing.assert_array_equal(metrics[k], mc.metrics[k], err_msg=k)
+        s = mc.summary()
+        assert s["controller"] == cell["controller.kind"]
+        assert row["collisions"] == s["collisions"]
+        assert row["goal_reached_rate"] == pytest.approx(s["goal_reached_rate"])
+        for k in sweep.SAFETY_KEYS:
+            assert row[k] == pytest.approx(s.get(k), nan_ok=True), k
+        assert set(sweep.RESULT_COLUMNS) <= set(row)
+    # the kinds behave differently on the same trials
+    assert not np.array_equal(res.metrics[0]["min_distance"], res.metrics[1]["min_distance"])
+    # the same sweep with the kinds given as controllers (an axis in front)
+    res2 = sweep.run_sweep(
+        short,
+        sweep.parse_grid({"human": {"speed": [0.35]}}),
+        8,
+        seed=SEED,
+        backend="unicycle",
+        controller=kinds,
+    )
+    assert res2.grid == grid and res2.cells == res.cells
+    for a, b in zip(res.rows, res2.rows, strict=True):
+        for k in sweep.RESULT_COLUMNS:
+            if k not in ("wall_s", "env_steps_per_s"):
+                assert a[k] == pytest.approx(b[k], nan_ok=True), k
+
+
 def test_plots_one_per_field(tmp_path, local):
     """Two swept fields -> two plots whose points are the means over the other field."""
     grid = sweep.Grid(("controller.alpha", "human.speed"), ((0.5, 1.0), (0.35, (0.6, 0.9))))
     cells = grid.cells()
-    rows = [{**local.rows[i % 2], "collision_rate": 0.1 * i, "goal_reached_rate": 1 - 0.1 * i}
-            for i in range(4)]
-    res = sweep.SweepResult(grid, cells, rows, None, "test", "unicycle", CONTROLLER, SEED,
-                            TRIALS, "local", 1.0)
+    rows = [
+        {**local.rows[i % 2], "collision_rate": 0.1 * i, "goal_reached_rate": 1 - 0.1 * i}
+        for i in range(4)
+    ]
+    res = sweep.SweepResult(
+        grid, cells, rows, None, "test", "unicycle", CONTROLLER, SEED, TRIALS, "local", 1.0
+    )
     paths = sweep.plot_rates(res, tmp_path)
     assert [p.name for p in paths] == ["rates_controller_alpha.png", "rates_human_speed.png"]
     assert all(p.read_bytes()[:4] == b"\x89PNG" for p in paths)
@@ -228,12 +367,23 @@ def test_ray_on_loopback_equals_local(scenario, local):
         # every daemon of this private Ray listens on loopback only
         me = psutil.Process()
         ours = {p.pid for p in me.children(recursive=True)}
-        listening = [c.laddr.ip for c in psutil.net_connections(kind="inet")
-                     if c.status == psutil.CONN_LISTEN and c.pid in ours]
+        listening = [
+            c.laddr.ip
+            for c in psutil.net_connections(kind="inet")
+            if c.status == psutil.CONN_LISTEN and c.pid in ours
+        ]
         assert listening
         assert all(ip in ("127.0.0.1", "::ffff:127.0.0.1", "::1") for ip in listening), listening
-        res = sweep.run_sweep(scenario, local.grid, TRIALS, seed=SEED, backend="unicycle",
-                              controller=CONTROLLER, ray_address="local", return_metrics=True)
+        res = sweep.run_sweep(
+            scenario,
+            local.grid,
+            TRIALS,
+            seed=SEED,
+            backend="unicycle",
+            controller=CONTROLLER,
+            ray_address="local",
+            return_metrics=True,
+        )
         assert ray.is_initialized()  # an instance it did not start is left running
     finally:
         ray.shutdown()
