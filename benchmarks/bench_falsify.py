@@ -58,9 +58,9 @@ def main(argv: list[str] | None = None) -> int:
 
     import jax
 
-    from cbfkit_mj import falsify as F
     from cbfkit_mj._paths import DEFAULT_SCENARIO
     from cbfkit_mj.cli import main as cli
+    from cbfkit_mj.hsr import falsification as F
     from cbfkit_mj.hsr.scenario import load_scenario, replace
 
     budget = 48 if args.quick else args.budget

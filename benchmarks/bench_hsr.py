@@ -69,14 +69,17 @@ class _Clock:
 
 
 def _rates(clock: _Clock, env_steps: int) -> dict:
-    return {"env_steps_per_s": env_steps / clock.wall,
-            "cpu_us_per_env_step": 1e6 * clock.cpu / env_steps,
-            "wall_s": clock.wall, "loadavg_1min": list(clock.load)}
+    return {
+        "env_steps_per_s": env_steps / clock.wall,
+        "cpu_us_per_env_step": 1e6 * clock.cpu / env_steps,
+        "wall_s": clock.wall,
+        "loadavg_1min": list(clock.load),
+    }
 
 
 def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
     """The physics backend alone (constant wheel targets, a static human)."""
-    from cbfkit_mj.hsr.physics import make_backend
+    from cbfkit_mj.hsr.backends import make_backend
 
     robot0 = np.tile([0.0, 0.0, 0.0, 0.0], (batch, 1))
     human0 = np.tile([3.0, 3.0], (batch, 1))
@@ -153,17 +156,22 @@ def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> di
     with _Clock() as clock:
         roll = simulate(sc, keys, backend, controller, record=False, **kw)
     n = batch * sc.simulation.num_steps
-    out = {"backend": backend, "controller": controller, "batch": batch,
-           "steps": sc.simulation.num_steps, "n_substeps": scenario.physics.n_substeps,
-           "compile_s": compile_s, **_rates(clock, n),
-           "qp_infeasible_steps": int(roll.metrics.qp_infeasible_steps.sum())}
+    out = {
+        "backend": backend,
+        "controller": controller,
+        "batch": batch,
+        "steps": sc.simulation.num_steps,
+        "n_substeps": scenario.physics.n_substeps,
+        "compile_s": compile_s,
+        **_rates(clock, n),
+        "qp_infeasible_steps": int(roll.metrics.qp_infeasible_steps.sum()),
+    }
     if backend != "unicycle":
         out["physics_steps_per_s"] = out["env_steps_per_s"] * scenario.physics.n_substeps
         phys = _physics_only(backend, sc, batch, sc.simulation.num_steps)
         out["physics_only"] = phys
         out["physics_only_env_steps_per_s"] = phys["env_steps_per_s"]
-        out["closed_loop_over_physics_only"] = (out["env_steps_per_s"]
-                                                / phys["env_steps_per_s"])
+        out["closed_loop_over_physics_only"] = out["env_steps_per_s"] / phys["env_steps_per_s"]
     if backend == "mujoco":
         out["control_only"] = _control_only(sc, batch, min(sc.simulation.num_steps, 100))
         out["control_only_env_steps_per_s"] = out["control_only"]["env_steps_per_s"]
@@ -178,24 +186,33 @@ def montecarlo(scenario, trials: int, backends: list[str], seed: int = 0) -> dic
     for backend in backends:
         for controller in ("cbf", "nominal"):
             load0 = _load()
-            s = summarize(run_monte_carlo(scenario, trials, seed=seed, backend=backend,
-                                          controller=controller))
+            s = summarize(
+                run_monte_carlo(scenario, trials, seed=seed, backend=backend, controller=controller)
+            )
             s["loadavg_1min"] = [load0, _load()]
             out[f"{backend}/{controller}"] = s
-            print(f"{backend:8s} {controller:8s} collisions {s['collisions']:5d}  goal "
-                  f"{s['goal_reached_rate']:.3f}  min distance {s['min_distance']:.3f} m  "
-                  f"infeasible steps {s['qp_infeasible_steps']} in {s['qp_infeasible_trials']} "
-                  f"trials  {s['env_steps_per_s']:,.0f} env-steps/s", flush=True)
+            print(
+                f"{backend:8s} {controller:8s} collisions {s['collisions']:5d}  goal "
+                f"{s['goal_reached_rate']:.3f}  min distance {s['min_distance']:.3f} m  "
+                f"infeasible steps {s['qp_infeasible_steps']} in {s['qp_infeasible_trials']} "
+                f"trials  {s['env_steps_per_s']:,.0f} env-steps/s",
+                flush=True,
+            )
     return out
 
 
 def _machine() -> dict:
     import mujoco
 
-    return {"jax_backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
-            "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "python": platform.python_version(), "jax": jax.__version__,
-            "mujoco": mujoco.__version__}
+    return {
+        "jax_backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,8 +223,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
     p.add_argument("--controller", default="cbf", choices=("cbf", "nominal"))
     p.add_argument("--out", default=str(RESULTS / "hsr.json"))
-    p.add_argument("--montecarlo", action="store_true",
-                   help="also run the must-show Monte Carlo (writes hsr_montecarlo.json)")
+    p.add_argument(
+        "--montecarlo",
+        action="store_true",
+        help="also run the must-show Monte Carlo (writes hsr_montecarlo.json)",
+    )
     p.add_argument("--mc-trials", type=int, default=1024)
     p.add_argument("--mc-backends", default="mujoco,unicycle")
     args = p.parse_args(argv)
@@ -218,15 +238,19 @@ def main(argv: list[str] | None = None) -> int:
     for backend in backends:
         for batch in batches:
             row = bench(backend, scenario, batch, args.steps, args.controller)
-            print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v)
-                              for k, v in row.items()}), flush=True)
+            print(
+                json.dumps(
+                    {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}
+                ),
+                flush=True,
+            )
             rows.append(row)
     ctrl = {str(b): _controller_only(scenario, b) for b in batches}
     result = {
         "benchmark": "hsr closed loop (physics + sensor + Kalman filter + CBF-QP)",
         "scenario": scenario.name,
         "env_step": f"one control step of one trial = {scenario.physics.n_substeps} physics "
-                    f"step(s) of {scenario.simulation.dt / scenario.physics.n_substeps:g} s",
+        f"step(s) of {scenario.simulation.dt / scenario.physics.n_substeps:g} s",
         "command": "python benchmarks/bench_hsr.py " + " ".join(argv or []),
         **_machine(),
         "results": rows,
@@ -238,10 +262,14 @@ def main(argv: list[str] | None = None) -> int:
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
     if args.montecarlo:
-        mc = {"benchmark": "hsr Monte Carlo must-show (default scenario, seed 0)",
-              "trials": args.mc_trials, **_machine(),
-              "runs": montecarlo(scenario, args.mc_trials,
-                                 [b for b in args.mc_backends.split(",") if b])}
+        mc = {
+            "benchmark": "hsr Monte Carlo must-show (default scenario, seed 0)",
+            "trials": args.mc_trials,
+            **_machine(),
+            "runs": montecarlo(
+                scenario, args.mc_trials, [b for b in args.mc_backends.split(",") if b]
+            ),
+        }
         mc_out = out.parent / "hsr_montecarlo.json"
         mc_out.write_text(json.dumps(mc, indent=2) + "\n")
         print(f"wrote {mc_out}")

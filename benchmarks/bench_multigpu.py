@@ -3,14 +3,15 @@ of GPUs, scaling efficiency, and results equal to one GPU for the same seeds.
 
 Work: the HSR corridor scenario (default: the shipped ``hsr_corridor``, 40 s trials, 4000
 control steps) on the ``mjx`` plant with the CBF-QP, trials sharded over the first ``k`` GPUs by
-:func:`cbfkit_mj.scale.simulate_sharded` (one compiled program, the batch axis split over a
+:func:`cbfkit_mj.hsr.sharding.simulate_sharded` (one compiled program, the batch axis split over a
 ``jax.sharding`` mesh; no communication between GPUs).
 
 For each batch size ``b`` per GPU (``--per-gpu``):
 
 1. **Reference, one GPU** (``jax.devices()[:1]``): the ``b * G`` trials of the seed
    (``G`` = all local GPUs) streamed in ``G`` chunks of ``b`` by
-   :func:`cbfkit_mj.scale.run_streaming`: the same per-device batch as every sharded run, so a
+   :func:`cbfkit_mj.hsr.streaming.run_streaming`: the same per-device batch as every sharded
+   run, so a
    trial meets exactly the same program on one GPU as on ``k``. Its time per chunk is the
    one-GPU throughput at batch ``b``.
 2. **k GPUs** for every ``k`` of ``--gpu-counts`` (default 1, 2, 4, ..., G): trials
@@ -24,7 +25,8 @@ For each batch size ``b`` per GPU (``--per-gpu``):
    and floats within ``--tol`` (MJX is float32; XLA may order a GPU reduction differently
    between runs unless ``--deterministic``).
 4. Optionally (``--full-batch-one-gpu``) one GPU running all ``b * G`` trials in one batch: a
-   different batch size, equal only to float32 batch effects (~1e-5 m: XLA may reorder float32 reductions with the batch size).
+   different batch size, equal only to float32 batch effects (~1e-5 m: XLA may
+   reorder float32 reductions with the batch size).
 
 NVLink multicast stays off (``NCCL_NVLS_ENABLE=0`` and friends are forced before JAX starts:
 the device notes say a program using it can take the host's GPUs out of service).
@@ -137,9 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     import numpy as np
 
-    from cbfkit_mj import scale
     from cbfkit_mj._paths import DEFAULT_SCENARIO
     from cbfkit_mj.hsr import closed_loop as cl
+    from cbfkit_mj.hsr import sharding, streaming
     from cbfkit_mj.hsr.scenario import load_scenario, replace
 
     t_start = time.perf_counter()
@@ -185,11 +187,11 @@ def main(argv: list[str] | None = None) -> int:
     def aot_compile(mesh, b_total: int) -> float:
         """Compile the start and segment programs for ``b_total`` trials on ``mesh``."""
         t = time.perf_counter()
-        scale.program_bytes(s, args.backend, args.controller, False, seg, mesh,
+        sharding.program_bytes(s, args.backend, args.controller, False, seg, mesh,
                             b_total // mesh.size)
-        progs = scale.sharded_programs(s, args.backend, args.controller, False, seg, mesh)
+        progs = sharding.sharded_programs(s, args.backend, args.controller, False, seg, mesh)
         spec = jax.ShapeDtypeStruct((b_total,), jax.random.key(0).dtype,
-                                    sharding=scale.batch_sharding(mesh))
+                                    sharding=sharding.batch_sharding(mesh))
         progs.start.lower(spec).compile()
         return time.perf_counter() - t
 
@@ -200,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
         return False
 
     # compile every configuration up front, in parallel threads (XLA compiles without the GIL)
-    mesh1 = scale.local_mesh(devs[:1])
-    meshes = {k: scale.local_mesh(devs[:k]) for k in counts}
+    mesh1 = sharding.local_mesh(devs[:1])
+    meshes = {k: sharding.local_mesh(devs[:k]) for k in counts}
     configs = sorted({(1, b) for b in per_gpu} | {(k, b * k) for b in per_gpu for k in counts}
                      | ({(1, b * n_gpu) for b in per_gpu} if args.full_batch_one_gpu else set()))
     cl._fused_programs(s, args.backend, args.controller, False, seg)
@@ -221,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         total = b * n_gpu
         c1 = compile_s[(1, b)]
         t = time.perf_counter()
-        ref = scale.run_streaming(s, total, seed=args.seed, backend=args.backend,
+        ref = streaming.run_streaming(s, total, seed=args.seed, backend=args.backend,
                                   controller=args.controller, chunk_size=b, mesh=mesh1,
                                   keep_worst=0, keep_sample=0)
         ref_wall = time.perf_counter() - t
@@ -247,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
             ck = compile_s[(k, n)]
             keys = cl.trial_keys(args.seed, n)
             t = time.perf_counter()
-            roll = scale.simulate_sharded(s, keys, args.backend, args.controller, record=False,
+            roll = sharding.simulate_sharded(s, keys, args.backend, args.controller, record=False,
                                           mesh=mesh)
             run = time.perf_counter() - t
             got = _metric_arrays(roll.metrics)
@@ -266,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.full_batch_one_gpu and not too_late():
             c = compile_s[(1, total)]
             t = time.perf_counter()
-            roll = scale.simulate_sharded(s, cl.trial_keys(args.seed, total), args.backend,
+            roll = sharding.simulate_sharded(s, cl.trial_keys(args.seed, total), args.backend,
                                           args.controller, record=False, mesh=mesh1)
             run = time.perf_counter() - t
             cmp = compare(_metric_arrays(roll.metrics), ref_m, args.tol)

@@ -56,8 +56,9 @@ def _inputs(b: int, steps: int, dt: float):
 
 def bench_mujoco(model, b: int, steps: int, nthread: int) -> dict:
     from cbfkit_mj.hsr import physics as P
+    from cbfkit_mj.hsr.backends import make_backend
 
-    backend = P.make_backend("mujoco", model, nthread=nthread)
+    backend = make_backend("mujoco", model, nthread=nthread)
     robot0, human0, v, omega, path = _inputs(b, steps + 1, model.control_dt)
     wheels = np.asarray(P.unicycle_to_wheels(v, omega), dtype=np.float64)
     state = backend.reset(robot0, human0)
@@ -93,8 +94,9 @@ def bench_mjx(model, b: int, steps: int, scan: int) -> dict:
 
         return jax.lax.scan(body, state, humans)[0]
 
-    state = jax.jit(jax.vmap(env.reset))(jnp.asarray(robot0, jnp.float32),
-                                         jnp.asarray(human0, jnp.float32))
+    state = jax.jit(jax.vmap(env.reset))(
+        jnp.asarray(robot0, jnp.float32), jnp.asarray(human0, jnp.float32)
+    )
     jax.block_until_ready(state)
     t0 = time.perf_counter()
     compiled = run.lower(state, wheels, path[0]).compile()
@@ -106,18 +108,27 @@ def bench_mjx(model, b: int, steps: int, scan: int) -> dict:
     jax.block_until_ready(state)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     assert bool(jnp.isfinite(state.data.qpos).all())
-    return dict(wall_s=wall, cpu_s=cpu, compile_s=compile_s, env_steps=b * calls * scan,
-                scan_length=scan, device=str(jax.devices()[0]))
+    return dict(
+        wall_s=wall,
+        cpu_s=cpu,
+        compile_s=compile_s,
+        env_steps=b * calls * scan,
+        scan_length=scan,
+        device=str(jax.devices()[0]),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backends", nargs="+", default=["mujoco", "mjx"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 64, 1024])
-    parser.add_argument("--scenes", nargs="+", default=["pair", "distance"],
-                        choices=list(SCENES))
-    parser.add_argument("--env-steps", type=int, default=100_000,
-                        help="target env-steps per measurement (50 to 2000 control steps)")
+    parser.add_argument("--scenes", nargs="+", default=["pair", "distance"], choices=list(SCENES))
+    parser.add_argument(
+        "--env-steps",
+        type=int,
+        default=100_000,
+        help="target env-steps per measurement (50 to 2000 control steps)",
+    )
     parser.add_argument("--scan", type=int, default=50, help="MJX control steps per call")
     parser.add_argument("--nthread", type=int, default=0)
     parser.add_argument("--timestep", type=float, default=0.01)
@@ -130,15 +141,24 @@ def main(argv: list[str] | None = None) -> int:
 
     from cbfkit_mj.hsr import physics as P
 
-    machine = dict(cpu_count=os.cpu_count(), platform=platform.platform(),
-                   python=platform.python_version(), jax=jax.__version__,
-                   mujoco=mujoco.__version__, device=str(jax.devices()[0]),
-                   loadavg_start=list(os.getloadavg()))
+    machine = dict(
+        cpu_count=os.cpu_count(),
+        platform=platform.platform(),
+        python=platform.python_version(),
+        jax=jax.__version__,
+        mujoco=mujoco.__version__,
+        device=str(jax.devices()[0]),
+        loadavg_start=list(os.getloadavg()),
+    )
     rows = []
     for scene in args.scenes:
         # a corridor wide enough that no robot reaches a wall during the run
-        model = P.build_model(corridor=(-100.0, 100.0, -100.0, 100.0), timestep=args.timestep,
-                              n_substeps=args.substeps, **SCENES[scene])
+        model = P.build_model(
+            corridor=(-100.0, 100.0, -100.0, 100.0),
+            timestep=args.timestep,
+            n_substeps=args.substeps,
+            **SCENES[scene],
+        )
         for b in args.batches:
             for name in args.backends:
                 steps = int(np.clip(args.env_steps // b, 50, 2000))
@@ -147,27 +167,38 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     steps = max(steps, args.scan)
                     r = bench_mjx(model, b, steps, args.scan)
-                r.update(backend=name, scene=scene, batch=b, n_substeps=model.n_substeps,
-                         timestep=model.timestep)
+                r.update(
+                    backend=name,
+                    scene=scene,
+                    batch=b,
+                    n_substeps=model.n_substeps,
+                    timestep=model.timestep,
+                )
                 r["env_steps_per_s"] = r["env_steps"] / r["wall_s"]
                 # process CPU time (all threads) per env-step: less disturbed by a shared machine
                 r["cpu_us_per_env_step"] = 1e6 * r["cpu_s"] / r["env_steps"]
                 r["loadavg_1min"] = os.getloadavg()[0]
                 r["physics_steps_per_s"] = r["env_steps_per_s"] * model.n_substeps
                 rows.append(r)
-                print(f"{scene:9s} {name:7s} B={b:6d}  {r['env_steps_per_s']:12,.0f} env-steps/s"
-                      f"  ({r['physics_steps_per_s']:12,.0f} physics steps/s)"
-                      f"  {r['cpu_us_per_env_step']:7.2f} us cpu/env-step"
-                      f"  compile {r['compile_s']:.1f} s", flush=True)
+                print(
+                    f"{scene:9s} {name:7s} B={b:6d}  {r['env_steps_per_s']:12,.0f} env-steps/s"
+                    f"  ({r['physics_steps_per_s']:12,.0f} physics steps/s)"
+                    f"  {r['cpu_us_per_env_step']:7.2f} us cpu/env-step"
+                    f"  compile {r['compile_s']:.1f} s",
+                    flush=True,
+                )
     for r in rows:
-        base = [q for q in rows if q["backend"] == "mujoco" and q["scene"] == r["scene"]
-                and q["batch"] == r["batch"]]
+        base = [
+            q
+            for q in rows
+            if q["backend"] == "mujoco" and q["scene"] == r["scene"] and q["batch"] == r["batch"]
+        ]
         r["ratio_to_mujoco"] = r["env_steps_per_s"] / base[0]["env_steps_per_s"] if base else None
     machine["loadavg_end"] = list(os.getloadavg())
     result = dict(
         benchmark="physics",
         work=f"HSR scene (timestep {args.timestep} s, {args.substeps} physics steps per control "
-             "step), steady arcs, mocap human walking; physics only, no controller",
+        "step), steady arcs, mocap human walking; physics only, no controller",
         env_step="one control step of one environment",
         nthread_mujoco=args.nthread,
         machine=machine,

@@ -89,8 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     import rerun as rr
 
     from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.recording import record_monte_carlo, record_trial
     from cbfkit_mj.hsr.scenario import Scenario
-    from cbfkit_mj.recording import record_monte_carlo, record_trial
 
     scenario = Scenario()
     walls = []

@@ -31,7 +31,6 @@ import numpy as np
 from cbfkit_mj._paths import DEFAULT_SCENARIO
 from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, load_scenario
-from cbfkit_mj.sweep import wilson_interval
 
 RESULTS = Path(__file__).resolve().parent / "results"
 KINDS = ("nominal", "cbf", "robust_cbf", "risk_cbf")
@@ -42,24 +41,23 @@ def _row(kind: str, result, summary: dict) -> dict:
     sc = result.scenario
     R = sc.safe_distance
     n = result.trials
-    below = int(np.sum(m["min_distance"] < R))
+    below = int(summary["safe_set_violations"])
     below_1mm = int(np.sum(m["min_distance"] < R - 1e-3))
-    speed = int(np.sum(m["max_speed"] > 1.01 * sc.robot.v_max))
-    lo, hi = wilson_interval(below, n)
+    lo, hi = summary["safe_set_violation_rate_ci95"]
     reached = m["goal_reached"]
     ttg = m["time_to_goal"][reached]
     return {
         "controller": kind,
         "trials": n,
-        "collisions": int(np.sum(m["collision"])),
-        "collisions_robot_moving": summary.get("collisions_robot_moving"),
+        "collisions": int(summary["collisions"]),
+        "collisions_robot_moving": int(summary["collisions_robot_moving"]),
         "safe_set_violations": below,
         "safe_set_violation_rate": below / n,
         "safe_set_violation_rate_ci95": [lo, hi],
-        "safe_set_violation_depth_max": float(max(0.0, R - float(m["min_distance"].min()))),
+        "safe_set_violation_depth_max": float(summary["safe_set_violation_depth_max"]),
         "trials_below_R_minus_1mm": below_1mm,
         "min_distance": float(m["min_distance"].min()),
-        "speed_limit_violations": speed,
+        "speed_limit_violations": int(summary["speed_limit_violations"]),
         "max_speed": float(m["max_speed"].max()),
         "goal_reached_rate": float(reached.mean()),
         "time_to_goal_mean": float(ttg.mean()) if ttg.size else None,
@@ -81,19 +79,35 @@ def _fmt(v) -> str:
 
 
 def table(rows: list[dict], safe_distance: float) -> str:
-    head = ["controller", "collisions", "collisions (robot moving)",
-            f"trials below R = {safe_distance:.3f} m", "rate (95 % CI)", "worst depth [mm]",
-            "below R - 1 mm", "speed > 1.01 v_max", "goal rate", "time to goal [s]",
-            "infeasible QP steps (trials)"]
+    head = [
+        "controller",
+        "collisions",
+        "collisions (robot moving)",
+        f"trials below R = {safe_distance:.3f} m",
+        "rate (95 % CI)",
+        "worst depth [mm]",
+        "below R - 1 mm",
+        "speed > 1.01 v_max",
+        "goal rate",
+        "time to goal [s]",
+        "infeasible QP steps (trials)",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
         lo, hi = r["safe_set_violation_rate_ci95"]
-        cells = [r["controller"], r["collisions"], r["collisions_robot_moving"],
-                 r["safe_set_violations"],
-                 f"{r['safe_set_violation_rate']:.4f} [{lo:.4f}, {hi:.4f}]",
-                 f"{1e3 * r['safe_set_violation_depth_max']:.1f}", r["trials_below_R_minus_1mm"],
-                 r["speed_limit_violations"], f"{r['goal_reached_rate']:.4f}",
-                 r["time_to_goal_mean"], f"{r['qp_infeasible_steps']} ({r['qp_infeasible_trials']})"]
+        cells = [
+            r["controller"],
+            r["collisions"],
+            r["collisions_robot_moving"],
+            r["safe_set_violations"],
+            f"{r['safe_set_violation_rate']:.4f} [{lo:.4f}, {hi:.4f}]",
+            f"{1e3 * r['safe_set_violation_depth_max']:.1f}",
+            r["trials_below_R_minus_1mm"],
+            r["speed_limit_violations"],
+            f"{r['goal_reached_rate']:.4f}",
+            r["time_to_goal_mean"],
+            f"{r['qp_infeasible_steps']} ({r['qp_infeasible_trials']})",
+        ]
         lines.append("| " + " | ".join(_fmt(c) for c in cells) + " |")
     return "\n".join(lines)
 
@@ -103,9 +117,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=4096)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--backend", default="mujoco", choices=("mujoco", "mjx", "unicycle"))
-    p.add_argument("--kinds", default=",".join(KINDS),
-                   help=f"comma-separated kinds out of {', '.join(CONTROLLER_KINDS)}")
+    p.add_argument(
+        "--kinds",
+        default=",".join(KINDS),
+        help=f"comma-separated kinds out of {', '.join(CONTROLLER_KINDS)}",
+    )
     p.add_argument("--out", default=str(RESULTS / "safety.json"))
+    p.add_argument(
+        "--merge",
+        action="store_true",
+        help="keep the rows of the other kinds already in --out (same trials, seed, backend)",
+    )
     args = p.parse_args(argv)
     kinds = [k for k in args.kinds.split(",") if k]
     for k in kinds:
@@ -116,8 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     for kind in kinds:
         load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
-        result = run_monte_carlo(scenario, args.trials, seed=args.seed, backend=args.backend,
-                                 controller=kind)
+        result = run_monte_carlo(
+            scenario, args.trials, seed=args.seed, backend=args.backend, controller=kind
+        )
         summary = summarize(result)
         row = _row(kind, result, summary)
         row["loadavg_1min"] = [load0, os.getloadavg()[0]]
@@ -125,15 +148,33 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         summaries[kind] = {k: v for k, v in summary.items() if not isinstance(v, list | dict)}
         print(json.dumps(row), flush=True)
+    if args.merge and Path(args.out).is_file():
+        old = json.loads(Path(args.out).read_text())
+        same = (old["trials"], old["seed"], old["backend"]) == (args.trials, args.seed, args.backend)
+        if not same:
+            p.error(f"--merge: {args.out} holds another run ({old['trials']} trials, seed "
+                    f"{old['seed']}, {old['backend']})")
+        mine = {r["controller"] for r in rows}
+        rows += [r for r in old["rows"] if r["controller"] not in mine]
+        summaries = {**{k: v for k, v in old["summaries"].items() if k not in mine}, **summaries}
+        order = {k: i for i, k in enumerate(CONTROLLER_KINDS)}
+        rows.sort(key=lambda r: (r["controller"] != "nominal", order[r["controller"]]))
     md = table(rows, scenario.safe_distance)
     out = {
         "what": "default HSR scenario, every controller kind on the same trials",
-        "scenario": scenario.name, "backend": args.backend, "trials": args.trials,
-        "seed": args.seed, "safe_distance": scenario.safe_distance,
-        "collision_distance": scenario.collision_distance, "v_max": scenario.robot.v_max,
-        "sigma_bound": scenario.controller.sigma_bound, "risk": scenario.controller.risk,
+        "scenario": scenario.name,
+        "backend": args.backend,
+        "trials": args.trials,
+        "seed": args.seed,
+        "safe_distance": scenario.safe_distance,
+        "collision_distance": scenario.collision_distance,
+        "v_max": scenario.robot.v_max,
+        "sigma_bound": scenario.controller.sigma_bound,
+        "risk": scenario.controller.risk,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-        "rows": rows, "summaries": summaries, "table_markdown": md,
+        "rows": rows,
+        "summaries": summaries,
+        "table_markdown": md,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")

@@ -5,10 +5,11 @@ Work: the HSR corridor scenario (the shipped ``hsr_corridor``) with the CBF-QP c
 its trials cut to ``--steps`` control steps (``dt = 0.01`` s) unless said otherwise. One *env
 step* is one control step of one trial (sensor, Kalman filter, CBF-QP, plant, metrics).
 
-1. ``throughput``: :func:`cbfkit_mj.scale.simulate_sharded` (every local device) on the
+1. ``throughput``: :func:`cbfkit_mj.hsr.sharding.simulate_sharded` (every local device) on the
    ``unicycle`` plant (the paper's dynamic unicycle, the "unicycle abstraction") and on ``mjx``,
    for each batch size: the first call (compile + run) and a second, timed call.
-2. ``streaming``: :func:`cbfkit_mj.scale.run_streaming` of the unicycle scenario, each size in a
+2. ``streaming``: :func:`cbfkit_mj.hsr.streaming.run_streaming` of the unicycle scenario,
+   each size in a
    fresh process so that its peak resident set size (``getrusage`` ``ru_maxrss``: host RAM, the
    device on CPU) is its own; chunks sized to ``--stream-budget-mb`` per device; per-trial
    metrics reduced on the device (``keep_metrics=False``), 8 worst + 8 sample trajectories kept.
@@ -17,7 +18,7 @@ step* is one control step of one trial (sensor, Kalman filter, CBF-QP, plant, me
 3. ``pool``: the same trials, one trial per task on a ``multiprocessing`` pool of spawned
    processes (fork deadlocks with JAX's threads), each with its own compiled single-trial
    program: CBFkit's way of running a Monte Carlo. Checked against the batched run.
-4. ``sweep``: :func:`cbfkit_mj.sweep.run_sweep` over a 2 x 2 grid (alpha x human speed), locally
+4. ``sweep``: :func:`cbfkit_mj.hsr.sweep.run_sweep` over a 2 x 2 grid (alpha x human speed), locally
    and on a private Ray instance on 127.0.0.1; cells compile separately (their scenarios differ).
 
 Writes ``benchmarks/results/scale.json`` (or ``--out``) and ``<out stem>_throughput.png``.
@@ -80,21 +81,21 @@ def _machine() -> dict:
 def throughput(backend: str, batches: list[int], steps: int) -> list[dict]:
     import jax
 
-    from cbfkit_mj import scale
+    from cbfkit_mj.hsr import sharding
     from cbfkit_mj.hsr.closed_loop import trial_keys
 
     s = _scenario(steps)
-    mesh = scale.local_mesh()
+    mesh = sharding.local_mesh()
     rows = []
     for b in batches:
         keys = trial_keys(SEED, b)
         t = time.perf_counter()
-        scale.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
+        sharding.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
         first = time.perf_counter() - t
         runs: list[float] = []
         while len(runs) < 3 or (sum(runs) < 1.0 and len(runs) < 20):  # median of >= 3 runs
             t = time.perf_counter()
-            roll = scale.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
+            roll = sharding.simulate_sharded(s, keys, backend, "cbf", record=False, mesh=mesh)
             jax.block_until_ready(roll.metrics.min_distance)
             runs.append(time.perf_counter() - t)
         run = float(np.median(runs))
@@ -126,10 +127,10 @@ def _stream_worker(trials: int, steps: int, budget_mb: float, keep_metrics: bool
     """Runs in its own process: one streaming run, its peak RSS."""
     import jax
 
-    from cbfkit_mj import scale
+    from cbfkit_mj.hsr import sharding, streaming
 
     s = _scenario(steps)
-    rss_import = scale.host_peak_rss_bytes()
+    rss_import = sharding.host_peak_rss_bytes()
     samples: list[int] = []
     import threading
 
@@ -153,7 +154,7 @@ def _stream_worker(trials: int, steps: int, budget_mb: float, keep_metrics: bool
             print(f"  {done[0] // steps} / {trials} trials, RSS "
                   f"{proc.memory_info().rss / 2**20:.0f} MiB", file=sys.stderr, flush=True)
 
-    res = scale.run_streaming(s, trials, seed=SEED, backend="unicycle", controller="cbf",
+    res = streaming.run_streaming(s, trials, seed=SEED, backend="unicycle", controller="cbf",
                               memory_budget=int(budget_mb * 2**20), keep_metrics=keep_metrics,
                               keep_worst=8, keep_sample=8, progress=progress)
     stop.set()
@@ -171,7 +172,7 @@ def _stream_worker(trials: int, steps: int, budget_mb: float, keep_metrics: bool
         "trials_per_s": trials / (res.wall_s - res.trajectory_wall_s),
         "steady_env_steps_per_s": (res.chunk_size * steps * len(steady) / sum(steady)
                                    if steady else None),
-        "peak_rss_bytes": scale.host_peak_rss_bytes(),
+        "peak_rss_bytes": sharding.host_peak_rss_bytes(),
         "rss_after_import_bytes": rss_import,
         "rss_samples_min_max_bytes": [min(samples), max(samples)] if samples else None,
         "rss_last_bytes": proc.memory_info().rss,
@@ -224,7 +225,7 @@ def _pool_run(i: int) -> tuple[int, float, bool]:
 
 
 def pool_baseline(trials: int, steps: int, processes: int) -> dict:
-    from cbfkit_mj import scale
+    from cbfkit_mj.hsr import sharding
     from cbfkit_mj.hsr.closed_loop import trial_keys
 
     ctx = mp.get_context("spawn")
@@ -237,9 +238,9 @@ def pool_baseline(trials: int, steps: int, processes: int) -> dict:
         run = time.perf_counter() - t
     s = _scenario(steps)
     keys = trial_keys(SEED, trials)
-    scale.simulate_sharded(s, keys, "unicycle", "cbf", record=False)  # compile
+    sharding.simulate_sharded(s, keys, "unicycle", "cbf", record=False)  # compile
     t = time.perf_counter()
-    roll = scale.simulate_sharded(s, keys, "unicycle", "cbf", record=False)
+    roll = sharding.simulate_sharded(s, keys, "unicycle", "cbf", record=False)
     batched = time.perf_counter() - t
     md = np.array([o[1] for o in sorted(out)])
     coll = np.array([o[2] for o in sorted(out)])
@@ -262,7 +263,7 @@ def pool_baseline(trials: int, steps: int, processes: int) -> dict:
 
 
 def sweep_bench(trials: int, steps: int, use_ray: bool) -> dict:
-    from cbfkit_mj import sweep
+    from cbfkit_mj.hsr import sweep
 
     s = _scenario(steps)
     grid = sweep.parse_grid({"controller": {"alpha": [0.5, 2.0]},

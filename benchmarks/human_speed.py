@@ -3,7 +3,7 @@
 Runs the sweep grid ``cbfkit_mj/data/scenarios/human_speed.toml`` (the careless human at fixed
 speeds 0.2 to 1.6 m/s, against the controller kinds ``cbf``, ``robust_cbf``, ``risk_cbf`` and
 ``nominal``) on the shipped scenario through the public sweep API
-(:func:`cbfkit_mj.sweep.run_sweep`): every cell runs trials ``0 .. N-1`` of one seed, so the
+(:func:`cbfkit_mj.hsr.sweep.run_sweep`): every cell runs trials ``0 .. N-1`` of one seed, so the
 cells differ only in the speed and the kind.
 
 Per cell it keeps the collision rate (with its 95 % Wilson interval), the collisions while the
@@ -77,10 +77,10 @@ def _speed(value: Any) -> float:
 
 
 def study_rows(result: Any) -> list[dict[str, Any]]:
-    """One plain row per cell of a :class:`cbfkit_mj.sweep.SweepResult`: ``kind``,
+    """One plain row per cell of a :class:`cbfkit_mj.hsr.sweep.SweepResult`: ``kind``,
     ``human_speed`` [m/s] and the sweep row's figures, with ``collisions_robot_moving_rate``
     (``collisions_robot_moving / trials``) and its Wilson interval added."""
-    from cbfkit_mj.sweep import wilson_interval
+    from cbfkit_mj.hsr.totals import wilson_interval
 
     rows = []
     for cell, row in zip(result.cells, result.rows, strict=True):
@@ -382,8 +382,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import jax
 
-    from cbfkit_mj import sweep
     from cbfkit_mj._paths import DEFAULT_SCENARIO
+    from cbfkit_mj.hsr import sweep
     from cbfkit_mj.hsr.scenario import load_scenario, replace
 
     scenario_file = Path(args.scenario or DEFAULT_SCENARIO)

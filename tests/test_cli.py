@@ -37,7 +37,7 @@ keep_sample = 1
 def only_hsr_commands(monkeypatch):
     """Build the command line from this feature's module alone (the other subcommands have
     their own tests)."""
-    monkeypatch.setattr(cli, "_COMMAND_MODULES", ("cbfkit_mj.hsr.cli",))
+    monkeypatch.setattr(cli, "COMMAND_MODULES", ("cbfkit_mj.hsr.cli",))
 
 
 @pytest.fixture
@@ -246,7 +246,7 @@ def test_other_usage_errors(tiny: Path, tmp_path: Path, capsys):
 def test_entry_point_exit_code_and_no_traceback(tmp_path: Path):
     p = tmp_path / "bad.toml"
     p.write_text("[simulation]\ndt = -1\n")
-    code = ("import sys, cbfkit_mj.cli as c; c._COMMAND_MODULES = ('cbfkit_mj.hsr.cli',); "
+    code = ("import sys, cbfkit_mj.cli as c; c.COMMAND_MODULES = ('cbfkit_mj.hsr.cli',); "
             "sys.exit(c.main())")
     proc = subprocess.run([sys.executable, "-c", code, "montecarlo", str(p), "--out",
                            str(tmp_path / "o")], capture_output=True, text=True, timeout=120)

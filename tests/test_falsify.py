@@ -15,14 +15,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cbfkit_mj import falsify as F
-from cbfkit_mj import requirements as R
 from cbfkit_mj import stl
 from cbfkit_mj.cli import build_parser, main
-from cbfkit_mj.falsification.trial import _programs, _trial_function
 from cbfkit_mj.hsr import closed_loop as CL
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr import falsification as F
+from cbfkit_mj.hsr import requirements as R
 from cbfkit_mj.hsr.closed_loop import simulate, trial_init
+from cbfkit_mj.hsr.falsification.trial import _programs, _trial_function
 from cbfkit_mj.hsr.scenario import (
     CONTROLLER_KINDS,
     Scenario,

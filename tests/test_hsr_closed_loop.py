@@ -71,8 +71,13 @@ def test_future_focused_gradient_matches_finite_differences():
         h = future_focused(3.0, 0.55, offset=0.11)
         grad = np.asarray(jax.jit(jax.vmap(jax.grad(h, argnums=1), in_axes=(None, 0)))(0.0, xs))
         hv = jax.jit(jax.vmap(h, in_axes=(None, 0)))
-        fd = np.stack([(np.asarray(hv(0.0, xs + 1e-6 * e)) - np.asarray(hv(0.0, xs - 1e-6 * e)))
-                       / 2e-6 for e in eye], axis=1)
+        fd = np.stack(
+            [
+                (np.asarray(hv(0.0, xs + 1e-6 * e)) - np.asarray(hv(0.0, xs - 1e-6 * e))) / 2e-6
+                for e in eye
+            ],
+            axis=1,
+        )
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
 
 
@@ -121,8 +126,7 @@ def test_corridor_barriers_closed_form():
     x = jnp.array([1.0, 0.3, 0.2, 0.4, 0.0, 0.0, 0.0, 0.0])
     cx, cy = 1.0 + d * np.cos(0.4), 0.3 + d * np.sin(0.4)
     vx, vy = 0.2 * np.cos(0.4), 0.2 * np.sin(0.4)
-    want = [vx + cx - (xmin + m), (xmax - m) - cx - vx, vy + cy - (ymin + m),
-            (ymax - m) - cy - vy]
+    want = [vx + cx - (xmin + m), (xmax - m) - cx - vx, vy + cy - (ymin + m), (ymax - m) - cy - vy]
     np.testing.assert_allclose([float(h(0.0, x)) for h in hs], want, rtol=1e-6)
     with pytest.raises(ValueError, match="ymax - ymin"):
         corridor_hr(0, 5, 0, 0.4, margin=0.215)
@@ -196,8 +200,7 @@ def test_scheduled_kalman_matches_the_covariance_filter():
     Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     P = solve_discrete_are(F.T, np.array([[1.0], [0.0]]), Q, np.array([[s**2]]))
     steady = P[:, 0] / (P[0, 0] + s**2)
-    np.testing.assert_allclose(HC.kalman_schedule(dt, s, q, sv, 3000).gains[-1], steady,
-                               rtol=1e-6)
+    np.testing.assert_allclose(HC.kalman_schedule(dt, s, q, sv, 3000).gains[-1], steady, rtol=1e-6)
 
 
 def test_speed_command_integrates_the_acceleration_within_a_band():
@@ -218,9 +221,10 @@ def test_mujoco_base_realises_the_commanded_acceleration():
     a t by about the servo's time constant (~12 ms), where the target v + a dt (anchored at the
     measured speed) gives only a fraction of a."""
     from cbfkit_mj.hsr import physics as P
+    from cbfkit_mj.hsr.backends import make_backend
 
     model = P.build_model()
-    b = P.make_backend("mujoco", model, nthread=1)
+    b = make_backend("mujoco", model, nthread=1)
     dt = b.dt
     accel = np.array([0.4, -0.5])  # from rest forward; braking from 0.2 m/s
     robot0 = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.2, 0.0]])
@@ -232,8 +236,11 @@ def test_mujoco_base_realises_the_commanded_acceleration():
         vs = []
         for _ in range(30):
             v = b.observe(s)[0][:, 2]
-            v_ref = (np.asarray(HC.speed_command(v_ref, v, accel, dt, 0.222), float)
-                     if name == "integrated" else v + accel * dt)
+            v_ref = (
+                np.asarray(HC.speed_command(v_ref, v, accel, dt, 0.222), float)
+                if name == "integrated"
+                else v + accel * dt
+            )
             s = b.step(s, np.asarray(P.unicycle_to_wheels(v_ref, np.zeros(2)), float), far)
             vs.append(b.observe(s)[0][:, 2])
         speeds[name] = np.array(vs)
@@ -346,8 +353,9 @@ def test_unicycle_cbf_is_safe_where_the_nominal_collides():
     assert np.array_equal(m.qp_infeasible_ff_steps, (infeasible & (rec.h[..., 0] < 0)).sum(1))
     for part in (m.qp_infeasible_wall_steps, m.qp_infeasible_speed_steps):
         assert np.all(part <= m.qp_infeasible_steps)
-    first = np.where(infeasible.any(axis=1), np.argmax(infeasible, axis=1) * SHORT.simulation.dt,
-                     np.inf)
+    first = np.where(
+        infeasible.any(axis=1), np.argmax(infeasible, axis=1) * SHORT.simulation.dt, np.inf
+    )
     np.testing.assert_allclose(m.qp_infeasible_first_t, first, rtol=1e-6)
     # the controller sees the estimate, not the truth, and the estimate is close to it
     err = np.linalg.norm(rec.human_est[:, 50:, :2] - rec.human[:, 50:], axis=-1)
@@ -363,8 +371,7 @@ def test_same_keys_same_trials_in_any_batch():
         np.testing.assert_array_equal(getattr(a.metrics, name), getattr(b.metrics, name))
     full = simulate(SHORT, keys, "unicycle", "nominal")
     half = simulate(SHORT, keys[4:], "unicycle", "nominal")  # (the Monte Carlo test's chunks)
-    np.testing.assert_allclose(half.metrics.min_distance, full.metrics.min_distance[4:],
-                               atol=1e-5)
+    np.testing.assert_allclose(half.metrics.min_distance, full.metrics.min_distance[4:], atol=1e-5)
     np.testing.assert_array_equal(half.metrics.collision, full.metrics.collision[4:])
 
 
@@ -376,8 +383,7 @@ def test_segments_do_not_change_the_result():
     b = simulate(SHORT, keys, "unicycle", "nominal", segment_steps=n, record=False)
     assert b.record is None  # metrics only: reduced in the carry
     for name in METRIC_NAMES:
-        np.testing.assert_allclose(getattr(b.metrics, name), getattr(a.metrics, name),
-                                   atol=1e-6)
+        np.testing.assert_allclose(getattr(b.metrics, name), getattr(a.metrics, name), atol=1e-6)
     np.testing.assert_allclose(b.metrics.min_distance, a.record.distance.min(axis=1), atol=1e-6)
     with pytest.raises(ValueError, match="segment_steps"):
         simulate(SHORT, keys, "unicycle", "nominal", segment_steps=7)
@@ -392,36 +398,55 @@ def test_monte_carlo_reduces_chunks_and_keeps_the_worst():
     assert set(worst) | {0, 1} == set(tr.trial_index.tolist())
     for k, i in enumerate(tr.trial_index):
         assert tr.distance[k].min() == pytest.approx(res.min_distance[i], abs=1e-6)
-    small = run_monte_carlo(SHORT, 12, seed=0, backend="unicycle", controller="nominal",
-                            chunk_size=4)
+    small = run_monte_carlo(
+        SHORT, 12, seed=0, backend="unicycle", controller="nominal", chunk_size=4
+    )
     np.testing.assert_allclose(small.min_distance, res.min_distance, atol=1e-5)
     np.testing.assert_array_equal(small.collision, res.collision)
     s = summarize(res)
     assert s["trials"] == 12 and s["collisions"] == int(res.collision.sum())
     assert s["qp_infeasible_steps"] == 0 and "nominal" in s["qp_infeasible_explanation"]
     assert s["collision_rate"] == pytest.approx(res.collision.mean())
-    off = run_monte_carlo(SHORT, 4, seed=0, backend="unicycle", controller="nominal",
-                          first_trial=5, chunk_size=4)
+    off = run_monte_carlo(
+        SHORT, 4, seed=0, backend="unicycle", controller="nominal", first_trial=5, chunk_size=4
+    )
     np.testing.assert_allclose(off.min_distance, res.min_distance[5:9], atol=1e-5)
     assert off.trajectories.trial_index.tolist()[:2] == [5, 6]
 
 
 def test_infeasible_steps_are_explained_in_the_summary():
     s = Scenario()
-    base = {"controller": "cbf", "trials": 10, "steps_per_trial": 100,
-            "qp_infeasible_steps": 0, "qp_infeasible_trials": 0}
+    base = {
+        "controller": "cbf",
+        "trials": 10,
+        "steps_per_trial": 100,
+        "qp_infeasible_steps": 0,
+        "qp_infeasible_trials": 0,
+    }
     assert "feasible at every one of the 1000" in explain_infeasible(base, s)
     assert "nominal" in explain_infeasible(base | {"controller": "nominal"}, s)
-    some = base | {"qp_infeasible_steps": 12, "qp_infeasible_trials": 2,
-                   "qp_infeasible_ff_steps": 11, "qp_infeasible_wall_steps": 9,
-                   "qp_infeasible_speed_steps": 3, "qp_infeasible_early_trials": 1,
-                   "collisions_in_infeasible_trials": 0,
-                   "qp_infeasible_min_distance": 0.55, "qp_infeasible_first_t_min": 4.5}
+    some = base | {
+        "qp_infeasible_steps": 12,
+        "qp_infeasible_trials": 2,
+        "qp_infeasible_ff_steps": 11,
+        "qp_infeasible_wall_steps": 9,
+        "qp_infeasible_speed_steps": 3,
+        "qp_infeasible_early_trials": 1,
+        "collisions_in_infeasible_trials": 0,
+        "qp_infeasible_min_distance": 0.55,
+        "qp_infeasible_first_t_min": 4.5,
+    }
     text = explain_infeasible(some, s)
-    for piece in ("12 of 1000 control steps (2 of 10 trials)", "at 11 of these steps h_ff < 0",
-                  "corridor condition (h_r1..h_r4) at 9 steps", "the speed limit at 3",
-                  "In 1 of the 2 trials the first came within 1 s",
-                  "0 of these 2 trials collided", "0.550 m", "t = 4.50 s"):
+    for piece in (
+        "12 of 1000 control steps (2 of 10 trials)",
+        "at 11 of these steps h_ff < 0",
+        "corridor condition (h_r1..h_r4) at 9 steps",
+        "the speed limit at 3",
+        "In 1 of the 2 trials the first came within 1 s",
+        "0 of these 2 trials collided",
+        "0.550 m",
+        "t = 4.50 s",
+    ):
         assert piece in text, piece
 
 
@@ -459,28 +484,33 @@ def test_mjx_fused_loop_traces_with_the_shapes_of_the_others():
         start, segment = _fused_programs(short, backend, "cbf", True, 10)
         inits, carry = jax.eval_shape(start, keys)
         carry, rec = jax.eval_shape(segment, inits, carry, jnp.int32(0))
-        shapes[backend] = (jax.tree.map(lambda a: (a.shape, a.dtype), carry[1]),
-                           jax.tree.map(lambda a: (a.shape, a.dtype), rec))
+        shapes[backend] = (
+            jax.tree.map(lambda a: (a.shape, a.dtype), carry[1]),
+            jax.tree.map(lambda a: (a.shape, a.dtype), rec),
+        )
     assert shapes["mjx"] == shapes["unicycle"]
     assert shapes["mjx"][1].robot == ((3, 10, 4), jnp.float32)
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SLOW") != "1",
-                    reason="MJX closed loop (~20 s of compilation on a CPU): set CBFKIT_MJ_SLOW=1")
+@pytest.mark.skipif(
+    os.environ.get("CBFKIT_MJ_SLOW") != "1",
+    reason="MJX closed loop (~20 s of compilation on a CPU): set CBFKIT_MJ_SLOW=1",
+)
 def test_mjx_backend_agrees_with_mujoco():
     short = replace(SHORT, simulation={"duration": 1.0})
     keys = trial_keys(0, 2)
     mjx_run = simulate(short, keys, "mjx", "nominal")
     muj = simulate(short, keys, "mujoco", "nominal", nthread=1)
-    np.testing.assert_allclose(mjx_run.record.robot[..., :2], muj.record.robot[..., :2],
-                               atol=1e-3)
+    np.testing.assert_allclose(mjx_run.record.robot[..., :2], muj.record.robot[..., :2], atol=1e-3)
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("CBFKIT_MJ_SLOW") != "1",
-                    reason="the 1024-trial must-show (~1 min per controller on 2 cores): set "
-                           "CBFKIT_MJ_SLOW=1, or run benchmarks/bench_hsr.py --montecarlo")
+@pytest.mark.skipif(
+    os.environ.get("CBFKIT_MJ_SLOW") != "1",
+    reason="the 1024-trial must-show (~1 min per controller on 2 cores): set "
+    "CBFKIT_MJ_SLOW=1, or run benchmarks/bench_hsr.py --montecarlo",
+)
 def test_default_scenario_1024_trials_zero_collisions():
     """The must-show claim (about a minute per controller on 2 CPU cores with MuJoCo C)."""
     s = Scenario()

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import physics as P
+from cbfkit_mj.hsr.backends import make_backend
 from cbfkit_mj.hsr.physics_mujoco import state_slices
 
 SECONDS = 4.0
@@ -25,11 +26,16 @@ FAR = np.array([5.5, 1.2])  # inside the corridor, away from every trial's robot
 TOUCH = C.BASE_RADIUS + C.HUMAN_RADIUS
 
 # steady commands (v [m/s], omega [rad/s]) from rest
-DRIVES = [(0.222, 0.0), (0.2, 0.5), (0.1, -1.0), (0.05, 0.3), (0.15, -0.2), (0.0, 0.5),
-          (-0.1, 0.3)]
+DRIVES = [(0.222, 0.0), (0.2, 0.5), (0.1, -1.0), (0.05, 0.3), (0.15, -0.2), (0.0, 0.5), (-0.1, 0.3)]
 # static contact placements: (distance of the human from the base centre [m], bearing [rad])
-PLACEMENTS = [(TOUCH - 0.05, 0.0), (TOUCH - 0.005, 1.0), (TOUCH + 0.005, 2.0),
-              (TOUCH + 0.05, -2.5), (TOUCH - 0.01, np.pi), (TOUCH + 0.01, -1.0)]
+PLACEMENTS = [
+    (TOUCH - 0.05, 0.0),
+    (TOUCH - 0.005, 1.0),
+    (TOUCH + 0.005, 2.0),
+    (TOUCH + 0.05, -2.5),
+    (TOUCH - 0.01, np.pi),
+    (TOUCH + 0.01, -1.0),
+]
 HUMAN_SPEED = 0.5  # m/s, walking trials
 
 
@@ -66,8 +72,13 @@ def _trials(dt: float, steps: int):
     paths.append(np.stack([walk_x, np.zeros(steps)], axis=-1))
     labels.append("walk_into")
     human0 = np.stack([p[0] for p in paths])  # start where the first step's target is
-    return (np.asarray(robot0, float), human0, np.asarray(wheels, float),
-            np.stack(paths, axis=1), labels)
+    return (
+        np.asarray(robot0, float),
+        human0,
+        np.asarray(wheels, float),
+        np.stack(paths, axis=1),
+        labels,
+    )
 
 
 def _run(backend, steps, robot0, human0, wheels, paths, wheel_speeds):
@@ -81,9 +92,15 @@ def _run(backend, steps, robot0, human0, wheels, paths, wheel_speeds):
         contact.append(np.asarray(c))
         human.append(np.asarray(backend.human(state)))
         spin.append(np.asarray(wheel_speeds(state)))
-    return dict(robot0=np.asarray(r0), contact0=np.asarray(c0), robot=np.stack(robot),
-                contact=np.stack(contact), human=np.stack(human), wheel=np.stack(spin),
-                state=state)
+    return dict(
+        robot0=np.asarray(r0),
+        contact0=np.asarray(c0),
+        robot=np.stack(robot),
+        contact=np.stack(contact),
+        human=np.stack(human),
+        wheel=np.stack(spin),
+        state=state,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -95,16 +112,33 @@ def model():
 def runs(model):
     steps = int(round(SECONDS / model.control_dt))
     robot0, human0, wheels, paths, labels = _trials(model.control_dt, steps)
-    mj = P.make_backend("mujoco", model, nthread=1)
+    mj = make_backend("mujoco", model, nthread=1)
     sl = state_slices(model.mj_model)
-    out = {"mujoco": _run(mj, steps, robot0, human0, wheels, paths,
-                          lambda s: s.rows[:, sl["qvel"]][:, 6:8])}
-    mx = P.make_backend("mjx", model)
-    out["mjx"] = _run(mx, steps, jnp.asarray(robot0), jnp.asarray(human0), jnp.asarray(wheels),
-                      jnp.asarray(paths), lambda s: s.data.qvel[:, 6:8])
+    out = {
+        "mujoco": _run(
+            mj, steps, robot0, human0, wheels, paths, lambda s: s.rows[:, sl["qvel"]][:, 6:8]
+        )
+    }
+    mx = make_backend("mjx", model)
+    out["mjx"] = _run(
+        mx,
+        steps,
+        jnp.asarray(robot0),
+        jnp.asarray(human0),
+        jnp.asarray(wheels),
+        jnp.asarray(paths),
+        lambda s: s.data.qvel[:, 6:8],
+    )
     labels = np.array(labels)
-    return dict(out, labels=labels, paths=paths, wheels=wheels, robot0=robot0, steps=steps,
-                dt=model.control_dt)
+    return dict(
+        out,
+        labels=labels,
+        paths=paths,
+        wheels=wheels,
+        robot0=robot0,
+        steps=steps,
+        dt=model.control_dt,
+    )
 
 
 # --- the model ---------------------------------------------------------------------------------
@@ -118,8 +152,11 @@ def test_model_loads_and_has_only_cheap_explicit_contacts(model):
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
     assert m.npair == 9
     kinds = {mujoco.mjtGeom(int(m.geom_type[g])) for g in np.r_[m.pair_geom1, m.pair_geom2]}
-    assert kinds == {mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE,
-                     mujoco.mjtGeom.mjGEOM_CAPSULE}
+    assert kinds == {
+        mujoco.mjtGeom.mjGEOM_PLANE,
+        mujoco.mjtGeom.mjGEOM_SPHERE,
+        mujoco.mjtGeom.mjGEOM_CAPSULE,
+    }
     for joint, act in zip(C.WHEEL_JOINTS, C.WHEEL_ACTUATORS, strict=True):
         a = m.actuator(act)
         assert m.jnt_qposadr[m.joint(joint).id] in (7, 8)
@@ -149,16 +186,18 @@ def test_default_physics_is_the_scenarios(model):
 
 
 def test_build_model_edits_the_scene_per_scenario():
-    hm = P.build_model(corridor=(-2.0, 8.0, -0.75, 1.25), human_radius=0.4, timestep=0.002,
-                       n_substeps=5)
+    hm = P.build_model(
+        corridor=(-2.0, 8.0, -0.75, 1.25), human_radius=0.4, timestep=0.002, n_substeps=5
+    )
     m = hm.mj_model
     assert m.opt.timestep == 0.002 and hm.control_dt == pytest.approx(0.01)
     assert m.geom(C.HUMAN_GEOM).size[0] == 0.4
     assert m.geom("wall_xmin").pos[0] == -2.0 and m.geom("wall_xmax").pos[0] == 8.0
     assert m.geom("wall_ymin").pos[1] == -0.75 and m.geom("wall_ymax").pos[1] == 1.25
     # wall normals point into the corridor
-    np.testing.assert_allclose(m.geom("wall_ymax").quat, [np.cos(np.pi / 4), np.sin(np.pi / 4),
-                                                          0, 0], atol=1e-12)
+    np.testing.assert_allclose(
+        m.geom("wall_ymax").quat, [np.cos(np.pi / 4), np.sin(np.pi / 4), 0, 0], atol=1e-12
+    )
     lean = P.build_model(human_contact="distance", walls=False)
     assert lean.mj_model.npair == 4 and lean.mj_model.nsensor == 0
 
@@ -166,7 +205,7 @@ def test_build_model_edits_the_scene_per_scenario():
 def test_walls_stop_the_robot():
     # a corridor ending 0.5 m ahead: driving at full speed, the base stops at the wall plane
     hm = P.build_model(corridor=(-1.0, 0.5, -1.0, 1.0))
-    b = P.make_backend("mujoco", hm, nthread=1)
+    b = make_backend("mujoco", hm, nthread=1)
     s = b.reset(np.zeros((1, 4)), np.array([[-0.8, 0.9]]))
     w = np.asarray(P.unicycle_to_wheels(np.array([0.222]), np.array([0.0])))
     for _ in range(int(4.0 / b.dt)):
@@ -195,10 +234,10 @@ def test_build_model_rejects_bad_options(kwargs, field):
 
 def test_make_backend_rejects_bad_arguments(model):
     with pytest.raises(ValueError, match="name"):
-        P.make_backend("bullet", model)
+        make_backend("bullet", model)
     with pytest.raises(ValueError, match="nthread"):
-        P.make_backend("mujoco", model, nthread=-1)
-    b = P.make_backend("mujoco", model, nthread=1)
+        make_backend("mujoco", model, nthread=-1)
+    b = make_backend("mujoco", model, nthread=1)
     with pytest.raises(ValueError, match="robot0"):
         b.reset(np.zeros((2, 3)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="human0"):
@@ -226,8 +265,7 @@ def test_unicycle_to_wheels_limits_and_keeps_curvature(v, omega):
     scale = C.WHEEL_SPEED_LIMIT / peak if peak > C.WHEEL_SPEED_LIMIT else 1.0
     np.testing.assert_allclose(w, ideal * scale, rtol=1e-5, atol=1e-4)
     v_back, w_back = (float(x) for x in P.wheels_to_unicycle(w))
-    np.testing.assert_allclose([v_back, w_back], [v * scale, omega * scale], rtol=1e-5,
-                               atol=1e-5)
+    np.testing.assert_allclose([v_back, w_back], [v * scale, omega * scale], rtol=1e-5, atol=1e-5)
 
 
 def test_unicycle_to_wheels_batches():
@@ -329,7 +367,7 @@ def test_contact_detected_when_overlapping_and_not_otherwise(runs, name):
 
 def test_distance_mode_uses_the_centre_test_and_the_human_is_a_ghost():
     hm = P.build_model(human_contact="distance")
-    b = P.make_backend("mujoco", hm, nthread=1)
+    b = make_backend("mujoco", hm, nthread=1)
     dists = np.array([TOUCH - 0.01, TOUCH + 0.01, 0.1])
     human = np.stack([C.BASE_OFFSET + dists, np.zeros(3)], axis=-1)
     s = b.reset(np.zeros((3, 4)), human)
@@ -343,7 +381,7 @@ def test_distance_mode_uses_the_centre_test_and_the_human_is_a_ghost():
 
 def test_reset_with_speed_starts_rolling(model):
     # a robot reset at v keeps v when its wheels are commanded to v / r: no start-up jerk
-    b = P.make_backend("mujoco", model, nthread=1)
+    b = make_backend("mujoco", model, nthread=1)
     robot0 = np.array([[0.0, 0.0, 0.2, 0.7], [1.0, 0.5, -0.1, -2.0]])
     s = b.reset(robot0, np.full((2, 2), 5.0))
     w = np.asarray(P.unicycle_to_wheels(robot0[:, 2], np.zeros(2)))
@@ -351,8 +389,9 @@ def test_reset_with_speed_starts_rolling(model):
     for _ in range(int(0.5 / b.dt)):
         s = b.step(s, w, np.full((2, 2), 5.0))
         speeds.append(b.observe(s)[0][:, 2])
-    np.testing.assert_allclose(np.array(speeds), np.broadcast_to(robot0[:, 2], (len(speeds), 2)),
-                               rtol=0.01)
+    np.testing.assert_allclose(
+        np.array(speeds), np.broadcast_to(robot0[:, 2], (len(speeds), 2)), rtol=0.01
+    )
     robot, _ = b.observe(s)
     travelled = robot[:, :2] - robot0[:, :2]
     expected = 0.5 * robot0[:, 2:3] * np.stack([np.cos(robot0[:, 3]), np.sin(robot0[:, 3])], -1)
@@ -360,7 +399,7 @@ def test_reset_with_speed_starts_rolling(model):
 
 
 def test_mujoco_state_is_a_value(model):
-    b = P.make_backend("mujoco", model, nthread=1)
+    b = make_backend("mujoco", model, nthread=1)
     s0 = b.reset(np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0]]), np.full((2, 2), 3.0))
     rows = s0.rows.copy()
     w = np.array([[4.0, 5.0], [-2.0, 2.0]])
@@ -382,7 +421,7 @@ def test_stepper_steps_in_place_as_the_backend(model, tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)  # MuJoCo logs its warnings to ./MUJOCO_LOG.TXT
 
-    b = P.make_backend("mujoco", model, nthread=1)
+    b = make_backend("mujoco", model, nthread=1)
     robot0 = np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0], [2.0, 0.2, 0.0, 0.0]])
     human = np.array([[3.0, 3.0], [4.0, 0.0], [2.0 + C.BASE_OFFSET + TOUCH - 0.02, 0.2]])
     w = np.array([[4.0, 5.0], [-2.0, 2.0], [0.0, 0.0]])
@@ -417,8 +456,9 @@ def test_mjx_single_env_traces_under_vmap_and_scan(model):
 
         return jax.lax.scan(body, env.reset(robot0, human0), None, length=3)[1]
 
-    shapes = jax.eval_shape(jax.vmap(rollout), jnp.zeros((5, 4)), jnp.zeros((5, 2)),
-                            jnp.zeros((5, 2)))
+    shapes = jax.eval_shape(
+        jax.vmap(rollout), jnp.zeros((5, 4)), jnp.zeros((5, 2)), jnp.zeros((5, 2))
+    )
     robot, contact = shapes
     assert robot.shape == (5, 3, 4) and robot.dtype == jnp.float32
     assert contact.shape == (5, 3) and contact.dtype == jnp.bool_
@@ -428,8 +468,10 @@ def test_mjx_import_does_not_print_the_missing_warp_notice():
     import subprocess
     import sys
 
-    code = ("import cbfkit_mj.hsr.physics_mjx as p, cbfkit_mj.hsr.closed_loop; "
-            "print('ok', p.mjx.__name__)")
+    code = (
+        "import cbfkit_mj.hsr.physics_mjx as p, cbfkit_mj.hsr.closed_loop; "
+        "print('ok', p.mjx.__name__)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "Failed to import" not in out.stdout + out.stderr
     assert out.stdout.strip() == "ok mujoco.mjx"

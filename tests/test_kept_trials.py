@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from cbfkit_mj.hsr import figures
-from cbfkit_mj.hsr.metrics import select_kept, worst_first
-from cbfkit_mj.recording import record_monte_carlo
+from cbfkit_mj.hsr.recording import record_monte_carlo
+from cbfkit_mj.hsr.totals import select_kept, worst_first
 
 TRIALS, KEEP_WORST, KEEP_SAMPLE = 12, 3, 7  # 7 to 10 kept trials: more than the grid's panels
 
@@ -20,10 +20,14 @@ def result():
     from cbfkit_mj.hsr.montecarlo import run_monte_carlo
     from cbfkit_mj.hsr.scenario import Scenario, replace
 
-    scenario = replace(Scenario(), simulation={"duration": 2.0},
-                       montecarlo={"keep_worst": KEEP_WORST, "keep_sample": KEEP_SAMPLE})
-    return run_monte_carlo(scenario, trials=TRIALS, seed=0, backend="unicycle",
-                           controller="nominal")
+    scenario = replace(
+        Scenario(),
+        simulation={"duration": 2.0},
+        montecarlo={"keep_worst": KEEP_WORST, "keep_sample": KEEP_SAMPLE},
+    )
+    return run_monte_carlo(
+        scenario, trials=TRIALS, seed=0, backend="unicycle", controller="nominal"
+    )
 
 
 def _worst_first_kept(result) -> list[int]:
@@ -82,12 +86,15 @@ def test_write_figures_and_recording_agree(result, tmp_path):
 
 def test_trial_numbers_from_a_later_first_trial(result, tmp_path):
     shift = 100
-    tr = dataclasses.replace(result.trajectories,
-                             trial_index=result.trajectories.trial_index + shift)
+    tr = dataclasses.replace(
+        result.trajectories, trial_index=result.trajectories.trial_index + shift
+    )
     later = dataclasses.replace(result, trajectories=tr, first_trial=shift)
     out = record_monte_carlo(later, tmp_path / "later.rrd")
     got = sorted(t.trial_index for t in (*out.worst, *out.sample))
     assert got == [int(i) + shift for i in result.trajectories.trial_index]
     assert figures.worst_kept(later) == figures.worst_kept(result)
-    assert f"trial {_worst_first_kept(result)[0] + shift} (worst kept)" in (
-        figures.distance_figure(later).axes[0].get_legend_handles_labels()[1])
+    assert (
+        f"trial {_worst_first_kept(result)[0] + shift} (worst kept)"
+        in (figures.distance_figure(later).axes[0].get_legend_handles_labels()[1])
+    )

@@ -20,6 +20,7 @@ CORE = (
     "cbfkit_mj.estimators",
     "cbfkit_mj.perturbations",
     "cbfkit_mj.simulator",
+    "cbfkit_mj.simulator_setup",
     "cbfkit_mj.simulation",
     "cbfkit_mj.qp",
     "cbfkit_mj.certificates",
@@ -27,9 +28,8 @@ CORE = (
     "cbfkit_mj.stl",
     "cbfkit_mj.codegen",
 )
-SHELL = ("cbfkit_mj.hsr", "cbfkit_mj.ros", "cbfkit_mj.cli", "cbfkit_mj.falsify",
-         "cbfkit_mj.falsification", "cbfkit_mj.sweep", "cbfkit_mj.scale", "cbfkit_mj.recording",
-         "cbfkit_mj.recording_cli", "cbfkit_mj.requirements")
+SHELL = ("cbfkit_mj.hsr", "cbfkit_mj.ros", "cbfkit_mj.cli")
+MAX_LINES = 500
 
 
 def _modules() -> dict[str, Path]:
@@ -69,6 +69,61 @@ def _imports(name: str, path: Path) -> set[str]:
     return deps
 
 
+def _edges(name: str, path: Path) -> set[str]:
+    """:func:`_imports` plus the modules ``name`` names in a string that is exactly a module's
+    name (``importlib.import_module("cbfkit_mj.hsr.cli")``: the CLI's subcommand registry)."""
+    deps = _imports(name, path)
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            if node.value in MODULES and node.value not in (name, "cbfkit_mj"):
+                deps.add(node.value)
+    return deps
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+    for root in sorted(graph):
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = len(index)
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in graph:
+                    continue
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on_stack:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = []
+                    while True:
+                        w = stack.pop()
+                        on_stack.discard(w)
+                        comp.append(w)
+                        if w == v:
+                            break
+                    if len(comp) > 1:
+                        out.append(sorted(comp))
+    return out
+
+
 def _in(name: str, prefixes: tuple[str, ...]) -> bool:
     return any(name == p or name.startswith(p + ".") for p in prefixes)
 
@@ -81,8 +136,30 @@ def test_core_imports_no_lab_ros_or_cli(name):
 
 def test_the_rules_see_real_imports():
     """The reader is not vacuous: it finds known edges, lazy ones included."""
-    assert "cbfkit_mj.qp" in _imports("cbfkit_mj.controllers.cbf_clf_qp",
-                                      MODULES["cbfkit_mj.controllers.cbf_clf_qp"])
-    assert "cbfkit_mj.hsr.closed_loop" in _imports("cbfkit_mj.hsr.montecarlo",
-                                                   MODULES["cbfkit_mj.hsr.montecarlo"])
+    assert "cbfkit_mj.qp" in _imports(
+        "cbfkit_mj.controllers.cbf_clf_qp", MODULES["cbfkit_mj.controllers.cbf_clf_qp"]
+    )
+    assert "cbfkit_mj.hsr.closed_loop" in _imports(
+        "cbfkit_mj.hsr.montecarlo", MODULES["cbfkit_mj.hsr.montecarlo"]
+    )
     assert len([n for n in MODULES if _in(n, CORE)]) > 40
+
+
+def test_no_import_cycles():
+    """No module imports itself back through others: module-level and lazy (in-function)
+    imports, relative ones resolved, and the modules named by ``importlib`` strings (the CLI's
+    subcommand registry) all count."""
+    graph = {n: _edges(n, p) for n, p in MODULES.items()}
+    assert _cycles(graph) == []
+
+
+def test_the_cycle_finder_finds_cycles():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+    assert "cbfkit_mj.hsr.cli" in _edges("cbfkit_mj.cli", MODULES["cbfkit_mj.cli"])
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_no_module_over_500_lines(name):
+    n = len(MODULES[name].read_text().splitlines())
+    assert n <= MAX_LINES, f"{name}: {n} lines (split it along a real seam)"

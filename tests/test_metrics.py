@@ -12,6 +12,7 @@ import pytest
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import metrics as M
+from cbfkit_mj.hsr import totals as T
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, FALLBACK_BRAKE, FALLBACK_GUARD
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
@@ -87,20 +88,32 @@ def test_speed_limit_violation_is_above_one_percent_over_v_max():
         m = trial([2.0] * 3, speeds=[0.0, factor * V_MAX, 0.5 * V_MAX])
         assert bool(m.speed_limit_violation) is over, factor
         assert float(m.max_speed) == pytest.approx(abs(factor) * V_MAX, rel=1e-6)
+    # a person pushing the base (in contact now or at the previous step) is not its speed
+    near = S.collision_distance - 0.1
+    pushed = trial([2.0, near, near, 2.0, 2.0], speeds=[0.0, 0.0, 2 * V_MAX, 2 * V_MAX, 0.0])
+    assert bool(pushed.collision) and not bool(pushed.speed_limit_violation)
+    rolled_on = trial([2.0, near, 2.0, 2.0, 2.0], speeds=[0.0, 0.0, 0.0, 0.0, 2 * V_MAX])
+    assert bool(rolled_on.speed_limit_violation)  # two steps after the contact: counted
 
 
-def test_collision_robot_moving_needs_the_robot_to_move():
+def test_collision_robot_moving_is_judged_by_the_speed_before_the_contact():
     near = S.collision_distance - 0.1
     for v, moving in ((0.01, False), (-0.01, False), (0.1, True), (-0.1, True)):
-        m = trial([2.0, near, 2.0], speeds=[0.2, v, 0.2])
+        m = trial([2.0, 2.0, near, 2.0], speeds=[0.2, v, 0.0, 0.2])
         assert bool(m.collision), v
         assert bool(m.collision_robot_moving) is moving, v
+    # a standing base walked into and pushed: the speed during the contact is the push
+    m = trial([2.0, near, near, near], speeds=[0.0, 0.0, 0.5, 0.9])
+    assert bool(m.collision) and not bool(m.collision_robot_moving)
     # the engine's contact flag is a collision too, at any distance
     m = trial([2.0, 2.0], speeds=[0.1, 0.1], contact=[False, True])
     assert bool(m.collision) and bool(m.contact) and bool(m.collision_robot_moving)
     # moving, but no touch: no collision
     m = trial([2.0, S.collision_distance + 1e-3], speeds=[0.2, 0.2])
     assert not bool(m.collision) and not bool(m.collision_robot_moving)
+    # the carry holds the last step's speed and touch
+    m = trial([2.0, near], speeds=[0.1, -0.05])
+    assert float(m.final_speed) == pytest.approx(0.05) and bool(m.final_touch)
 
 
 def test_fallback_counters_and_qp_counts_are_exact():
@@ -133,9 +146,10 @@ def test_table_builds_the_carry():
         assert {"bool": jnp.bool_, "int": jnp.int32, "float": jnp.float32}[spec.kind] == x.dtype
     from cbfkit_mj.hsr import closed_loop as cl
     from cbfkit_mj.hsr import montecarlo as mc
+    from cbfkit_mj.hsr import trial_loop as tl
 
     assert cl.TrialMetrics is M.TrialMetrics and mc.METRIC_NAMES == M.METRIC_NAMES
-    assert cl._update_metrics is M.update_metrics and cl._metrics0 is M.metrics0
+    assert tl._update_metrics is M.update_metrics and tl._metrics0 is M.metrics0
 
 
 # --- the summary -------------------------------------------------------------------------------
@@ -154,8 +168,8 @@ def test_summary_rate_interval_is_the_wilson_interval(k, n):
     flags = np.zeros(n, bool)
     flags[:k] = True
     depth = np.where(flags, 0.002, 0.0)
-    s = M.summary_stats(
-        M.host_totals({"safe_set_violation": flags, "safe_set_violation_depth": depth})
+    s = T.summary_stats(
+        T.host_totals({"safe_set_violation": flags, "safe_set_violation_depth": depth})
     )
     assert s["safe_set_violations"] == k
     assert s["safe_set_violation_rate"] == k / n
@@ -170,8 +184,8 @@ def test_summary_rate_interval_is_the_wilson_interval(k, n):
 def test_summary_of_a_partial_table_and_kept_trials():
     md = np.array([0.7, 0.5, 0.9, 0.5])
     steps = np.array([0, 3, 0, 1], np.int32)
-    s = M.summary_stats(
-        M.host_totals({"min_distance": md, "qp_infeasible_steps": steps}), steps_per_trial=10
+    s = T.summary_stats(
+        T.host_totals({"min_distance": md, "qp_infeasible_steps": steps}), steps_per_trial=10
     )
     assert s == {
         "min_distance": 0.5,
@@ -184,15 +198,15 @@ def test_summary_of_a_partial_table_and_kept_trials():
     }
     index = np.array([12, 10, 11, 13])
     # the two smallest minimum distances (tie by trial number) and trial 10 (the sample)
-    assert M.select_kept(md, index, 2, 1, first=10).tolist() == [1, 3]
-    assert M.select_kept(md, index, 1, 2, first=10).tolist() == [1, 2]
+    assert T.select_kept(md, index, 2, 1, first=10).tolist() == [1, 3]
+    assert T.select_kept(md, index, 1, 2, first=10).tolist() == [1, 2]
 
 
 def test_summarize_and_streaming_summary_agree_key_for_key():
     """One compiled program (unicycle, CBF-QP, 8 trials of 0.6 s in which the human crosses at
     once): the per-trial metrics through montecarlo.summarize, and the on-device totals through
     the streaming summary, give the same summary."""
-    from cbfkit_mj import scale
+    from cbfkit_mj.hsr import streaming
     from cbfkit_mj.hsr.montecarlo import ROBUSTNESS_NAMES, summarize
 
     s = replace(
@@ -203,16 +217,16 @@ def test_summarize_and_streaming_summary_agree_key_for_key():
     common = dict(
         seed=3, backend="unicycle", controller="cbf", chunk_size=8, keep_worst=0, keep_sample=0
     )
-    kept = scale.run_streaming(s, 8, keep_metrics=True, **common)
-    totals = scale.run_streaming(s, 8, keep_metrics=False, **common)
+    kept = streaming.run_streaming(s, 8, keep_metrics=True, **common)
+    totals = streaming.run_streaming(s, 8, keep_metrics=False, **common)
     a = summarize(kept.to_monte_carlo())
     b = totals.summary()
     timing = {"wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s"}
-    streaming = {"chunk_size", "n_devices", "trajectory_wall_s", "peak_device_bytes"}
-    assert set(b) - timing - streaming == set(scale.TOTALS_SUMMARY_KEYS)
-    assert set(a) - timing == set(scale.TOTALS_SUMMARY_KEYS)  # no robustness: no trajectories
+    extra = {"chunk_size", "n_devices", "trajectory_wall_s", "peak_device_bytes"}
+    assert set(b) - timing - extra == set(streaming.TOTALS_SUMMARY_KEYS)
+    assert set(a) - timing == set(streaming.TOTALS_SUMMARY_KEYS)  # no robustness: no trajectories
     assert not set(ROBUSTNESS_NAMES) & set(kept.metrics)
-    for key in scale.TOTALS_SUMMARY_KEYS:
+    for key in streaming.TOTALS_SUMMARY_KEYS:
         x, y = a[key], b[key]
         assert type(y) is type(x), key
         if isinstance(x, float | list):  # float32 sums on the device, float64 on the host

@@ -24,10 +24,10 @@ import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from cbfkit_mj import recording as rec_mod
-from cbfkit_mj import recording_cli
-from cbfkit_mj.cli import UsageError
-from cbfkit_mj.recording import Scene, record_monte_carlo, record_trial, scene_from_scenario
+from cbfkit_mj.cli.args import UsageError
+from cbfkit_mj.hsr import recording as rec_mod
+from cbfkit_mj.hsr.recording import Scene, record_monte_carlo, record_trial, scene_from_scenario
+from cbfkit_mj.hsr.recording import cli as recording_cli
 
 # --------------------------------------------------------------------------------------------
 # Fixtures: analytics off (config in a temp dir), synthetic results
@@ -645,7 +645,7 @@ def _children(pid: int) -> list[int]:
 def test_view_web_serves_on_loopback_only(tmp_path: Path):
     path = tmp_path / "served.rrd"
     record_trial(synthetic_trajectories(K=1, T=20), 0, path, scene=SCENE)
-    code = ("import argparse, sys; from cbfkit_mj import recording_cli as rc; "
+    code = ("import argparse, sys; from cbfkit_mj.hsr.recording import cli as rc; "
             "p = argparse.ArgumentParser(); rc.register(p.add_subparsers()); "
             "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))")
     env = {**os.environ, "DISPLAY": "", "WAYLAND_DISPLAY": ""}

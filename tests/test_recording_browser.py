@@ -28,8 +28,8 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
-from cbfkit_mj import recording_cli
-from cbfkit_mj.recording import Scene, record_trial
+from cbfkit_mj.hsr.recording import Scene, record_trial
+from cbfkit_mj.hsr.recording import cli as recording_cli
 
 CHROMIUM = Path("/usr/bin/chromium")
 

@@ -635,11 +635,12 @@ def test_resolve_from_the_scenario():
 
 
 def test_controller_kinds_and_the_command_line_override():
+    from cbfkit_mj.cli.args import controller_choices
     from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS
     from cbfkit_mj.ros import cli
     from cbfkit_mj.ros.params import CONTROLLERS
 
-    assert CONTROLLERS == cli.CONTROLLERS == CONTROLLER_KINDS
+    assert CONTROLLERS == controller_choices() == CONTROLLER_KINDS  # bridge --controller
     p, sc = cli.load_inputs()
     assert p.controller == sc.controller.kind == "robust_cbf"  # the shipped scenario's
     assert p.dt == 0.05 and sc.simulation.dt == 0.01

@@ -1,4 +1,5 @@
-"""Tests of cbfkit_mj.scale: sharding over forced host devices, streaming, kept trials, budgets.
+"""Tests of cbfkit_mj.hsr.sharding and cbfkit_mj.hsr.streaming: sharding over forced host
+devices, streaming, kept trials, budgets.
 
 The sharded runs need several JAX devices, which XLA makes only if
 ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` is set before JAX starts: they run once
@@ -19,8 +20,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from cbfkit_mj import scale
 from cbfkit_mj._paths import DEFAULT_SCENARIO
+from cbfkit_mj.hsr import sharding, streaming
 from cbfkit_mj.hsr.montecarlo import METRIC_NAMES
 from cbfkit_mj.hsr.scenario import load_scenario, replace
 
@@ -28,15 +29,17 @@ TRIALS, CHUNK, DEVICES, WORST, SAMPLE = 48, 12, 4, 3, 1
 
 # A short trial in which the human crosses the robot's path at once: the CBF-QP's constraints
 # are active (and at times infeasible) from the first steps, so its branches are exercised.
-SCENARIO_CHANGES = {"simulation": {"duration": 0.6},
-                    "human": {"crossing_time": [1.0, 3.0], "aim_offset": [-0.5, 0.5]}}
+SCENARIO_CHANGES = {
+    "simulation": {"duration": 0.6},
+    "human": {"crossing_time": [1.0, 3.0], "aim_offset": [-0.5, 0.5]},
+}
 
 _WORKER = textwrap.dedent(f"""
     import json, os, sys
     from concurrent.futures import ThreadPoolExecutor
     import numpy as np
     import jax
-    from cbfkit_mj import scale
+    from cbfkit_mj.hsr import sharding, streaming
     from cbfkit_mj._paths import DEFAULT_SCENARIO
     from cbfkit_mj.hsr import closed_loop as cl
     from cbfkit_mj.hsr.montecarlo import METRIC_NAMES
@@ -45,8 +48,8 @@ _WORKER = textwrap.dedent(f"""
     out = sys.argv[1]
     s = replace(load_scenario(DEFAULT_SCENARIO), **{SCENARIO_CHANGES!r})
     assert len(jax.devices()) == {DEVICES}, jax.devices()
-    mesh1 = scale.local_mesh(jax.devices()[:1])
-    mesh4 = scale.local_mesh()
+    mesh1 = sharding.local_mesh(jax.devices()[:1])
+    mesh4 = sharding.local_mesh()
     seg = cl.segment_length(s.simulation.num_steps)
     # compile the three closed-loop programs at once (runs below then find them compiled)
     for rec in (False, True):
@@ -54,14 +57,14 @@ _WORKER = textwrap.dedent(f"""
     jobs = [(False, mesh1, {CHUNK}), (False, mesh4, {CHUNK}), (True, mesh1, {WORST + SAMPLE})]
     with ThreadPoolExecutor(len(jobs)) as ex:
         nbytes = list(ex.map(
-            lambda a: scale.program_bytes(s, "unicycle", "cbf", a[0], seg, a[1], a[2]), jobs))
+            lambda a: sharding.program_bytes(s, "unicycle", "cbf", a[0], seg, a[1], a[2]), jobs))
     # one device, trials streamed in chunks of {CHUNK}, worst + sample trajectories kept
-    s1 = scale.run_streaming(s, {TRIALS}, seed=3, chunk_size={CHUNK}, mesh=mesh1,
+    s1 = streaming.run_streaming(s, {TRIALS}, seed=3, chunk_size={CHUNK}, mesh=mesh1,
                              keep_worst={WORST}, keep_sample={SAMPLE})
     # 4 devices, one sharded chunk of {TRIALS} ({CHUNK} a device)
-    s4 = scale.run_streaming(s, {TRIALS}, seed=3, chunk_size={TRIALS}, mesh=mesh4,
+    s4 = streaming.run_streaming(s, {TRIALS}, seed=3, chunk_size={TRIALS}, mesh=mesh4,
                              keep_worst=0, keep_sample=0, keep_metrics=False)
-    sh = scale.simulate_sharded(s, cl.trial_keys(3, {TRIALS}), "unicycle", record=False,
+    sh = sharding.simulate_sharded(s, cl.trial_keys(3, {TRIALS}), "unicycle", record=False,
                                 mesh=mesh4)
     arrays = {{}}
     for tag, m in (("s1", s1.metrics), ("sh", sh.metrics._asdict())):
@@ -73,9 +76,9 @@ _WORKER = textwrap.dedent(f"""
     arrays["kept.robot0"] = tr.robot[:, 0]
     inits = jax.vmap(lambda k: cl.trial_init(k, s))(cl.trial_keys(3, {TRIALS}))
     arrays["robot0"] = np.asarray(inits.robot0)
-    per_trial = scale.trial_bytes(s, "unicycle", "cbf", False, seg, mesh4, {CHUNK})
+    per_trial = sharding.trial_bytes(s, "unicycle", "cbf", False, seg, mesh4, {CHUNK})
     budgets = [int(per_trial * f) for f in (0.5, 1, 1.5, 3, 7.9, 12, 12.5, 40, 1e3, 1e6)]
-    chunks = [scale.chunk_size_for_budget(s, "unicycle", "cbf", b, mesh4, max_chunk=4000,
+    chunks = [sharding.chunk_size_for_budget(s, "unicycle", "cbf", b, mesh4, max_chunk=4000,
                                           probe_per_device={CHUNK}) for b in budgets]
     mc_sum = s1.to_monte_carlo().summary()
     st_sum = s4.summary()  # from the device totals: s4 kept no per-trial metrics
@@ -84,7 +87,7 @@ _WORKER = textwrap.dedent(f"""
     info = {{
         "totals_summary_vs_mc": {{k: [st_sum.get(k), v] for k, v in mc_sum.items()
                                  if k not in skip and k in st_sum}},
-        "totals_summary_missing": sorted(set(scale.TOTALS_SUMMARY_KEYS) - set(st_sum)),
+        "totals_summary_missing": sorted(set(streaming.TOTALS_SUMMARY_KEYS) - set(st_sum)),
         "kept_summary_vs_mc": {{k: [s1_sum.get(k), v] for k, v in mc_sum.items()
                                if k not in skip}},
         "devices": len(jax.devices()),
@@ -93,9 +96,9 @@ _WORKER = textwrap.dedent(f"""
         "s1_chunks_run": len(s1.chunk_wall_s),
         "per_trial": per_trial, "budgets": budgets, "chunks": chunks,
         "program_bytes_1": nbytes[0], "program_bytes_4": nbytes[1],
-        "default_budget": scale.default_memory_budget(mesh4),
-        "host_available": scale._host_available_bytes(),
-        "max_chunk": scale._max_chunk(s, 4),
+        "default_budget": sharding.default_memory_budget(mesh4),
+        "host_available": sharding._host_available_bytes(),
+        "max_chunk": sharding._max_chunk(s, 4),
     }}
     np.savez(os.path.join(out, "arrays.npz"), **arrays)
     with open(os.path.join(out, "info.json"), "w") as f:
@@ -107,12 +110,26 @@ _WORKER = textwrap.dedent(f"""
 def run4(tmp_path_factory):
     out = tmp_path_factory.mktemp("scale4")
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") +
-                        f" --xla_force_host_platform_device_count={DEVICES}").strip()
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={DEVICES}"
+    ).strip()
     env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.run(
-        [sys.executable, "-W", "error", "-W", "ignore::DeprecationWarning", "-c", _WORKER,
-         str(out)], env=env, capture_output=True, text=True, timeout=600)
+        [
+            sys.executable,
+            "-W",
+            "error",
+            "-W",
+            "ignore::DeprecationWarning",
+            "-c",
+            _WORKER,
+            str(out),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
     arrays = dict(np.load(out / "arrays.npz"))
     info = json.loads((out / "info.json").read_text())
@@ -172,7 +189,8 @@ def test_device_totals_match_per_trial_metrics(run4):
         assert t["qp_infeasible_trials"] == int(inf.sum())
         assert t["collisions_in_infeasible_trials"] == int((m["collision"] & inf).sum())
         assert t["qp_infeasible_min_distance"] == pytest.approx(
-            float(m["min_distance"][inf].min()), abs=1e-6)
+            float(m["min_distance"][inf].min()), abs=1e-6
+        )
         assert t["qp_infeasible_early_trials"] == int((m["qp_infeasible_first_t"] < 1.0).sum())
         assert t["safe_set_violation.count"] == int((m["min_distance"] < r).sum())
 
@@ -193,7 +211,7 @@ def test_streaming_summary_equals_monte_carlo_summary(run4):
         same(got, want, key)
     assert info["totals_summary_missing"] == []
     shared = info["totals_summary_vs_mc"]
-    assert set(scale.TOTALS_SUMMARY_KEYS) <= set(shared)
+    assert set(streaming.TOTALS_SUMMARY_KEYS) <= set(shared)
     for key, (got, want) in shared.items():
         same(got, want, key)
 
@@ -209,10 +227,8 @@ def test_kept_trials_are_the_worst_and_the_sample(run4):
     assert index.tolist() == sorted(index.tolist())
     # the recorded trajectories are those trials: same start, same closest approach (to float32
     # rounding: the re-run is another batch size, which XLA vectorises differently)
-    np.testing.assert_allclose(arrays["kept.robot0"], arrays["robot0"][index], rtol=0,
-                               atol=1e-6)
-    np.testing.assert_allclose(arrays["kept.distance"].min(axis=1), md[index], rtol=0,
-                               atol=1e-6)
+    np.testing.assert_allclose(arrays["kept.robot0"], arrays["robot0"][index], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(arrays["kept.distance"].min(axis=1), md[index], rtol=0, atol=1e-6)
 
 
 def test_chunk_sizing_is_monotone_and_bounded(run4):
@@ -245,7 +261,7 @@ def test_select_kept_against_brute_force():
         md = rng.choice([0.1, 0.2, 0.3, 0.5], n) if rng.random() < 0.5 else rng.random(n)
         index = rng.permutation(1000)[:n] + 5
         k, sample = int(rng.integers(0, 6)), int(rng.integers(0, 4))
-        pick = scale.select_kept(md, index, k, sample, first=5)
+        pick = streaming.select_kept(md, index, k, sample, first=5)
         order = sorted(range(n), key=lambda i: (md[i], index[i]))  # ties by trial number
         want = set(order[:k]) | {i for i in range(n) if index[i] < 5 + sample}
         assert set(pick.tolist()) == want
@@ -254,38 +270,47 @@ def test_select_kept_against_brute_force():
 
 def test_totals_come_from_the_metric_table():
     from cbfkit_mj.hsr import metrics as M
+    from cbfkit_mj.hsr import totals as T
 
-    assert scale.SPECIAL_TOTALS == tuple(d.name for d in M.DERIVED)
-    assert [scale.total_kind(n) for n in scale.SPECIAL_TOTALS] == [
-        "min" if d.reduce == "min" else "sum" for d in M.DERIVED]
-    assert [scale.total_kind(n) for n in ("guard_steps.sum", "guard_steps.max",
-                                          "min_distance.min", "collision.count")] == [
-        "sum", "max", "min", "sum"]
-    for key in ("safe_set_violations", "safe_set_violation_rate_ci95",
-                "safe_set_violation_depth_max", "speed_limit_violations",
-                "collisions_robot_moving", "fallback_brake_steps", "guard_steps"):
-        assert key in scale.TOTALS_SUMMARY_KEYS
-    assert scale.select_kept is M.select_kept
+    assert streaming.SPECIAL_TOTALS == tuple(d.name for d in M.DERIVED)
+    assert [streaming.total_kind(n) for n in streaming.SPECIAL_TOTALS] == [
+        "min" if d.reduce == "min" else "sum" for d in M.DERIVED
+    ]
+    assert [
+        streaming.total_kind(n)
+        for n in ("guard_steps.sum", "guard_steps.max", "min_distance.min", "collision.count")
+    ] == ["sum", "max", "min", "sum"]
+    for key in (
+        "safe_set_violations",
+        "safe_set_violation_rate_ci95",
+        "safe_set_violation_depth_max",
+        "speed_limit_violations",
+        "collisions_robot_moving",
+        "fallback_brake_steps",
+        "guard_steps",
+    ):
+        assert key in streaming.TOTALS_SUMMARY_KEYS
+    assert streaming.select_kept is T.select_kept
 
 
 def test_padded_size_and_bad_inputs():
-    assert [scale.padded_size(n, 4) for n in (1, 4, 5, 8, 9)] == [4, 4, 8, 8, 12]
+    assert [sharding.padded_size(n, 4) for n in (1, 4, 5, 8, 9)] == [4, 4, 8, 8, 12]
     s = replace(load_scenario(DEFAULT_SCENARIO), simulation={"duration": 0.1})
     with pytest.raises(ValueError, match="n_devices"):
-        scale.padded_size(3, 0)
+        sharding.padded_size(3, 0)
     with pytest.raises(ValueError, match="trials"):
-        scale.run_streaming(s, 0)
+        streaming.run_streaming(s, 0)
     with pytest.raises(ValueError, match="backend"):
-        scale.run_streaming(s, 4, backend="bullet")
+        streaming.run_streaming(s, 4, backend="bullet")
     with pytest.raises(ValueError, match="memory_budget"):
-        scale.run_streaming(s, 4, memory_budget=0)
+        streaming.run_streaming(s, 4, memory_budget=0)
     with pytest.raises(ValueError, match="chunk_size"):
-        scale.run_streaming(s, 4, chunk_size=-2)
+        streaming.run_streaming(s, 4, chunk_size=-2)
     with pytest.raises(ValueError, match="first_trial"):
-        scale.run_streaming(s, 4, first_trial=-1)
+        streaming.run_streaming(s, 4, first_trial=-1)
     with pytest.raises(ValueError, match="segment_steps"):
-        scale.simulate_sharded(s, np.zeros(0), segment_steps=7)
+        sharding.simulate_sharded(s, np.zeros(0), segment_steps=7)
     with pytest.raises(ValueError, match="backend"):
-        scale.simulate_sharded(s, np.zeros(0), backend="mujoco")
+        sharding.simulate_sharded(s, np.zeros(0), backend="mujoco")
     with pytest.raises(ValueError, match="devices"):
-        scale.local_mesh([])
+        sharding.local_mesh([])

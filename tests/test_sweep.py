@@ -1,4 +1,4 @@
-"""Tests of cbfkit_mj.sweep: grid files, cells == separate Monte Carlo runs, CLI outputs, Ray.
+"""Tests of cbfkit_mj.hsr.sweep: grid files, cells == separate Monte Carlo runs, CLI outputs, Ray.
 
 The simulating tests share one short scenario and a 2-cell grid over the human's speed, with
 the nominal controller (its closed loop compiles in a few seconds; the sweep machinery does not
@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cbfkit_mj import cli, sweep
+from cbfkit_mj import cli
 from cbfkit_mj._paths import DEFAULT_SCENARIO
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr import sweep, totals
 from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, run_monte_carlo
 from cbfkit_mj.hsr.scenario import ScenarioError, load_scenario, replace
 
@@ -135,12 +136,12 @@ def test_parse_grid_errors_name_the_field(data, needle):
 
 
 def test_wilson_interval_closed_form():
-    lo, hi = sweep.wilson_interval(5, 10)
+    lo, hi = totals.wilson_interval(5, 10)
     assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
-    lo, hi = sweep.wilson_interval(0, 20)  # upper bound z^2 / (n + z^2)
+    lo, hi = totals.wilson_interval(0, 20)  # upper bound z^2 / (n + z^2)
     z2 = 1.959963984540054**2
     assert lo == 0.0 and hi == pytest.approx(z2 / (20 + z2))
-    assert all(math.isnan(v) for v in sweep.wilson_interval(0, 0))
+    assert all(math.isnan(v) for v in totals.wilson_interval(0, 0))
 
 
 @pytest.mark.parametrize(
@@ -296,7 +297,7 @@ def test_a_kind_axis_gives_a_row_per_kind(scenario):
     """One sweep over every kind given: each row is that kind's own streamed run (metrics and
     the safety summary keys; that a cell equals a separate Monte Carlo run is checked above),
     and ``controller=[...]`` is the same as the grid axis."""
-    from cbfkit_mj.scale import run_streaming
+    from cbfkit_mj.hsr.streaming import run_streaming
 
     short = replace(scenario, simulation={"duration": 2.0})
     kinds = ["robust_cbf", "nominal"]

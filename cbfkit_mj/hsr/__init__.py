@@ -1,34 +1,4 @@
-"""The HSR lab: MJCF scene, physics backends (MJX, MuJoCo C) and the unicycle abstraction.
-
-Keep this a plain list of re-exports, one block per module.
-"""
-
-from cbfkit_mj.hsr import constants
-from cbfkit_mj.hsr.physics import (
-    BACKENDS,
-    HUMAN_CONTACT_MODES,
-    Backend,
-    HSRModel,
-    base_centre,
-    build_model,
-    centre_distance,
-    make_backend,
-    unicycle_to_wheels,
-    wheels_to_unicycle,
-)
-
-__all__ = [
-    # constants
-    "constants",
-    # physics
-    "BACKENDS",
-    "HUMAN_CONTACT_MODES",
-    "Backend",
-    "HSRModel",
-    "base_centre",
-    "build_model",
-    "centre_distance",
-    "make_backend",
-    "unicycle_to_wheels",
-    "wheels_to_unicycle",
-]
+"""The HSR lab: the MuJoCo scene, the physics backends (MJX, MuJoCo C), the closed loop, Monte
+Carlo, the sweep, falsification and the recording. Import the modules themselves
+(``from cbfkit_mj.hsr import closed_loop``); this package re-exports nothing, so importing one
+module never drags in the others (and no module imports itself back through it)."""

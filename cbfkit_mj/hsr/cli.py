@@ -7,8 +7,8 @@
                          [--rerun FILE.rrd]
     cbfkit-mj run [SCENARIO] [--seed S] [--trial I] ... (one trial, the same outputs)
 
-``SCENARIO`` defaults to the shipped ``hsr_corridor`` (a TOML file or a shipped name), ``--controller`` to its
-``controller.kind``. Outputs in ``DIR``:
+``SCENARIO`` (a TOML file or a shipped name) defaults to the shipped ``hsr_corridor``,
+``--controller`` to its ``controller.kind``. Outputs in ``DIR``:
 ``summary.json``, ``trials.csv`` (per-trial metrics), ``scenario.json`` (the validated
 scenario), the PNG figures of :mod:`cbfkit_mj.hsr.figures`, and with ``--rerun`` a Rerun
 recording. A bad scenario or argument is a one-line error with exit code 2.
@@ -23,53 +23,26 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from cbfkit_mj._paths import DEFAULT_SCENARIO
-from cbfkit_mj.cli import UsageError
-
-BACKEND_CHOICES = ("mujoco", "mjx", "unicycle")
-
-
-def _int_at_least(minimum: int) -> Any:
-    """An argparse type: an integer ``>= minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(
-                f"must be an integer >= {minimum}, got {text!r}"
-            ) from exc
-        if v < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}")
-        return v
-
-    return parse
-
-
-_positive_int = _int_at_least(1)
-_nonneg_int = _int_at_least(0)
+from cbfkit_mj.cli.args import (
+    UsageError,
+    add_backend_argument,
+    add_controller_argument,
+    add_scenario_argument,
+    nonneg_int,
+    positive_int,
+)
 
 
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
-    from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS
-
-    p.add_argument(
-        "scenario",
-        nargs="?",
-        default=str(DEFAULT_SCENARIO),
-        metavar="SCENARIO",
-        help="scenario TOML file or shipped name (default: %(default)s)",
-    )
+    add_scenario_argument(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    p.add_argument(
-        "--backend",
-        choices=BACKEND_CHOICES,
+    add_backend_argument(
+        p,
         default="mujoco",
         help="physics: MuJoCo C, MJX or the pure-JAX unicycle (default: %(default)s)",
     )
-    p.add_argument(
-        "--controller",
-        choices=CONTROLLER_KINDS,
+    add_controller_argument(
+        p,
         default=None,
         help="a CBF-QP kind or the nominal LQR alone (default: the scenario's controller.kind)",
     )
@@ -83,7 +56,7 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
         help="also write a Rerun recording of the kept trials",
     )
     p.add_argument(
-        "--nthread", type=_positive_int, default=None, help="MuJoCo C threads (default: all CPUs)"
+        "--nthread", type=positive_int, default=None, help="MuJoCo C threads (default: all CPUs)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -99,23 +72,23 @@ def register(subparsers: Any) -> None:
     )
     _common(mc, "out/montecarlo")
     mc.add_argument(
-        "--trials", type=_positive_int, default=1024, help="number of trials (default: %(default)s)"
+        "--trials", type=positive_int, default=1024, help="number of trials (default: %(default)s)"
     )
     mc.add_argument(
         "--chunk-size",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help="trials per compiled batch (default: the scenario's)",
     )
     mc.add_argument(
         "--keep-worst",
-        type=_nonneg_int,
+        type=nonneg_int,
         default=None,
         help="full trajectories kept for the worst trials (default: the scenario's)",
     )
     mc.add_argument(
         "--keep-sample",
-        type=_nonneg_int,
+        type=nonneg_int,
         default=None,
         help="full trajectories kept for the first trials (default: the scenario's)",
     )
@@ -130,7 +103,7 @@ def register(subparsers: Any) -> None:
     _common(run, "out/run")
     run.add_argument(
         "--trial",
-        type=_nonneg_int,
+        type=nonneg_int,
         default=0,
         help="which trial of the seed's sequence to run (default: %(default)s)",
     )
@@ -276,7 +249,7 @@ def _execute(
         w.writerows(rows)
     figures = write_figures(result, out)
     if rerun is not None:
-        from cbfkit_mj.recording import record_monte_carlo
+        from cbfkit_mj.hsr.recording import record_monte_carlo
 
         rerun.parent.mkdir(parents=True, exist_ok=True)
         record_monte_carlo(result, rerun)

@@ -15,7 +15,7 @@
   for the same trial as ``paths.png``.
 
 Every figure shows the Monte Carlo result's kept trials (``result.trajectories``: the trials
-:func:`cbfkit_mj.hsr.metrics.select_kept` keeps, the same ones a Rerun recording of the result
+:func:`cbfkit_mj.hsr.totals.select_kept` keeps, the same ones a Rerun recording of the result
 holds), ranked by the batch's ``min_distance``, and states their count. Figures are drawn on
 ``matplotlib.figure.Figure`` objects with the Agg canvas (no pyplot state, no display needed).
 """
@@ -32,8 +32,8 @@ from matplotlib.patches import Circle, Rectangle
 from matplotlib.ticker import MaxNLocator
 
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.metrics import wilson_interval, worst_first
 from cbfkit_mj.hsr.montecarlo import MonteCarloResult
+from cbfkit_mj.hsr.totals import wilson_interval, worst_first
 
 FOOTPRINT_PERIOD = 0.25  # s between footprint circles (the paper's figure)
 #: the zoomed distance panels show ``R - ZOOM_BELOW`` to ``R + ZOOM_ABOVE`` [m]
@@ -64,7 +64,7 @@ def kept_min_distance(result: MonteCarloResult) -> np.ndarray:
 
 def kept_worst_first(result: MonteCarloResult) -> np.ndarray:
     """Positions (in ``result.trajectories``) of the kept trials, smallest minimum distance
-    first, ties by trial index (the order :func:`cbfkit_mj.hsr.metrics.select_kept` ranks by)."""
+    first, ties by trial index (the order :func:`cbfkit_mj.hsr.totals.select_kept` ranks by)."""
     return worst_first(kept_min_distance(result), result.trajectories.trial_index)
 
 
@@ -135,8 +135,7 @@ def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Pa
     fig = Figure(figsize=(width, height))
     ax = fig.add_subplot()
     _draw_paths(ax, result, k)
-    which = f"the worst of {kept_text(result)}" if k == worst_kept(result) else kept_text(
-        result, 1)
+    which = f"the worst of {kept_text(result)}" if k == worst_kept(result) else kept_text(result, 1)
     fig.suptitle(
         f"{sc.name}: {result.controller} controller, {result.backend} backend, {which} "
         f"(circles every {FOOTPRINT_PERIOD} s)",

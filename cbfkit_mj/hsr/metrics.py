@@ -9,15 +9,9 @@ these two tables:
 
 - the scan carry :class:`TrialMetrics` (its fields, in table order), :func:`metrics0` and the
   per-step :func:`update_metrics`;
-- the totals of a batch (:func:`trial_totals` on the devices, :func:`host_totals` on NumPy
-  arrays): for every metric, by its kind, ``<name>.count`` (bool), ``<name>.sum`` and
-  ``<name>.max`` (int), ``<name>.min``, ``<name>.max``, ``<name>.sum`` and ``<name>.finite``
-  (float: ``min`` of all trials, ``max`` / ``sum`` / count of the finite values), and every
-  derived total under its own name; they merge over chunks and devices by :func:`total_kind`;
-- the summary numbers (:func:`summary_stats`), from those totals alone, so the Monte Carlo
-  summary (:func:`cbfkit_mj.hsr.montecarlo.summarize`), the streaming summary
-  (:func:`cbfkit_mj.scale.summarize_streaming`) and the Rerun batch statistics
-  (:mod:`cbfkit_mj.recording`) agree by construction.
+- the totals of a batch and the summary numbers read from them alone
+  (:mod:`cbfkit_mj.hsr.totals`), so the Monte Carlo summary, the streaming summary and the
+  Rerun batch statistics agree by construction.
 
 Distances are centre to centre [m] on the true robot and human positions (the controller sees
 only the estimate); ``R`` is ``scenario.safe_distance``, the contact distance
@@ -33,13 +27,11 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.controller import FALLBACK_BRAKE, FALLBACK_GUARD
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.qp.status import INACCURATE, INFEASIBLE
-from cbfkit_mj.sweep import wilson_interval
 
 Array = jax.Array
 
@@ -65,7 +57,10 @@ class StepSignals(NamedTuple):
     ``violation (nb,)`` their conditions' shortfall at the applied input (order of
     ``BARRIER_NAMES``); ``fallback`` int32 the supervisor's branch (``FALLBACK_*`` of
     :mod:`cbfkit_mj.hsr.controller`); ``safe_distance`` ``R`` [m] and ``v_max`` [m/s] of the
-    scenario.
+    scenario; ``prev_speed`` [m/s] and ``prev_touch`` the speed and the touch flag of the
+    previous step (0 and False at the first), so that a collision is judged by the robot's
+    speed *before* the contact (a person walking into a standing base pushes it: the speed
+    during the contact is the push, not the robot's doing).
     """
 
     t: Array
@@ -81,6 +76,8 @@ class StepSignals(NamedTuple):
     fallback: Array
     safe_distance: float
     v_max: float
+    prev_speed: Array
+    prev_touch: Array
 
 
 class Reduction(NamedTuple):
@@ -94,8 +91,9 @@ class Reduction(NamedTuple):
 
 
 #: the reduction rules: ``any`` (the signal held at some step), ``count`` (steps at which it
-#: held), ``min`` / ``max`` (extremum of a value; ``max`` of non-negative values from 0) and
-#: ``first`` (the time [s] of the first step at which it held, ``inf`` if none)
+#: held), ``min`` / ``max`` (extremum of a value; ``max`` of non-negative values from 0),
+#: ``first`` (the time [s] of the first step at which it held, ``inf`` if none) and ``last`` /
+#: ``last_flag`` (the value / flag at the trial's final step)
 REDUCTIONS: dict[str, Reduction] = {
     "any": Reduction("bool", False, lambda old, x, t: old | x),
     "count": Reduction("int", 0, lambda old, x, t: old + x.astype(jnp.int32)),
@@ -104,6 +102,8 @@ REDUCTIONS: dict[str, Reduction] = {
     "first": Reduction(
         "float", math.inf, lambda old, x, t: jnp.where(x & ~jnp.isfinite(old), t, old)
     ),
+    "last": Reduction("float", 0.0, lambda old, x, t: x),
+    "last_flag": Reduction("bool", False, lambda old, x, t: x),
 }
 
 
@@ -247,17 +247,33 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "speed_limit_violation",
         "any",
-        lambda s: s.speed > SPEED_LIMIT_TOL * s.v_max,
+        lambda s: (s.speed > SPEED_LIMIT_TOL * s.v_max) & ~s.touch & ~s.prev_touch,
         (("speed_limit_violations", "count"),),
-        "|v| > SPEED_LIMIT_TOL * v_max at some step",
+        "|v| > SPEED_LIMIT_TOL * v_max at some step out of contact (at this and the previous "
+        "step: a person pushing the base is not the base's speed)",
     ),
     Metric(
         "collision_robot_moving",
         "any",
-        lambda s: s.touch & (s.speed > MOVING_SPEED),
+        lambda s: s.touch & ~s.prev_touch & (s.prev_speed > MOVING_SPEED),
         (("collisions_robot_moving", "count"),),
-        "a collision at a step with |v| > MOVING_SPEED (the robot's fault, as opposed to a "
-        "stopped robot being walked into)",
+        "a contact that began while the robot moved at |v| > MOVING_SPEED (its speed at the "
+        "step before the contact: the robot's fault, as opposed to a stopped robot being "
+        "walked into and pushed)",
+    ),
+    Metric(
+        "final_speed",
+        "last",
+        lambda s: s.speed,
+        (),
+        "[m/s] |v| at the trial's last step",
+    ),
+    Metric(
+        "final_touch",
+        "last_flag",
+        lambda s: s.touch,
+        (),
+        "base and human touching at the trial's last step",
     ),
     Metric(
         "fallback_brake_steps",
@@ -360,11 +376,14 @@ def step_signals(
     human: Array,
     contact: Array,
     data: Mapping[str, Array],
+    prev_speed: Array | float = 0.0,
+    prev_touch: Array | bool = False,
 ) -> StepSignals:
     """The :class:`StepSignals` of one step: ``t ()`` [s], ``robot (4,)`` ``[x, y, v, theta]``
     of the axle midpoint and ``human (2,)`` [m] the true states, ``contact ()`` the engine's
     flag, ``data`` the controller's dict (``status``, ``h``, ``violation``, ``fallback``; a
-    missing ``fallback`` counts as ``FALLBACK_NONE``)."""
+    missing ``fallback`` counts as ``FALLBACK_NONE``), ``prev_speed``/``prev_touch`` the previous
+    step's (the carry's ``final_speed`` / ``final_touch``)."""
     th = robot[3]
     centre = robot[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
     dist = jnp.linalg.norm(centre - human)
@@ -398,6 +417,8 @@ def step_signals(
         fallback=fallback,
         safe_distance=scenario.safe_distance,
         v_max=scenario.robot.v_max,
+        prev_speed=jnp.asarray(prev_speed),
+        prev_touch=jnp.asarray(prev_touch, bool),
     )
 
 
@@ -412,186 +433,13 @@ def update_metrics(
 ) -> tuple[TrialMetrics, Array]:
     """Fold one step into the metrics (arguments as :func:`step_signals`) -> (metrics,
     true centre distance ``()`` [m])."""
-    s = step_signals(scenario, t, robot, human, contact, data)
+    s = step_signals(scenario, t, robot, human, contact, data, m.final_speed, m.final_touch)
     new = []
     for spec in METRICS:
         old = getattr(m, spec.name)
         x = spec.signal(s)
         new.append(REDUCTIONS[spec.reduce].fold(old, x, t).astype(old.dtype))
     return TrialMetrics(*new), s.distance
-
-
-# --- totals ------------------------------------------------------------------------------------
-
-
-def total_kind(name: str) -> str:
-    """How a total merges over chunks and devices: ``"sum"``, ``"min"`` or ``"max"``."""
-    if name.endswith(".min"):
-        return "min"
-    if name.endswith(".max"):
-        return "max"
-    for d in DERIVED:
-        if d.name == name:
-            return "min" if d.reduce == "min" else "sum"
-    return "sum"
-
-
-def trial_totals(
-    m: Mapping[str, Any],
-    valid: Any,
-    xp: Any = jnp,
-    keepdims: bool = False,
-    int_dtype: Any = None,
-    float_dtype: Any = None,
-) -> dict[str, Any]:
-    """Totals of the trials with ``valid (B,)`` of per-trial metrics ``m`` (``{name: (B,)}``;
-    names not in :data:`METRICS` are ignored, missing ones and the derived totals that need
-    them are left out). ``xp``: ``jax.numpy`` (on the devices; ``keepdims=True`` gives ``(1,)``
-    totals) or ``numpy``. Values are cast by the table's kind: bool, ``int_dtype`` (default
-    int32), ``float_dtype`` (default: as given)."""
-    int_dtype = xp.int32 if int_dtype is None else int_dtype
-
-    def count(b: Any) -> Any:
-        return xp.sum(xp.where(valid, b, False).astype(int_dtype), keepdims=keepdims)
-
-    def fmin(x: Any) -> Any:
-        return xp.min(xp.where(valid, x, xp.inf), keepdims=keepdims)
-
-    cast: dict[str, Any] = {}
-    out: dict[str, Any] = {"trials": count(xp.ones_like(valid))}
-    for spec in METRICS:
-        if spec.name not in m:
-            continue
-        x = m[spec.name]
-        name = spec.name
-        if spec.kind == "bool":
-            x = x.astype(bool)
-            out[f"{name}.count"] = count(x)
-        elif spec.kind == "int":
-            x = x.astype(int_dtype)
-            out[f"{name}.sum"] = xp.sum(xp.where(valid, x, 0), keepdims=keepdims)
-            out[f"{name}.max"] = xp.max(
-                xp.where(valid, x, xp.iinfo(x.dtype).min), keepdims=keepdims
-            )
-        else:
-            x = x if float_dtype is None else x.astype(float_dtype)
-            fin = valid & xp.isfinite(x)
-            out[f"{name}.min"] = fmin(x)
-            out[f"{name}.max"] = xp.max(xp.where(fin, x, -xp.inf), keepdims=keepdims)
-            out[f"{name}.sum"] = xp.sum(xp.where(fin, x, 0.0), keepdims=keepdims)
-            out[f"{name}.finite"] = count(fin)
-        cast[name] = x
-    for d in DERIVED:
-        if all(n in cast for n in d.needs):
-            v = d.value(cast, xp)
-            out[d.name] = count(v) if d.reduce == "count" else fmin(v)
-    return out
-
-
-def host_totals(m: Mapping[str, Any]) -> dict[str, int | float]:
-    """:func:`trial_totals` of every trial of NumPy per-trial metrics (``(B,)`` each, any
-    numeric dtype), as Python numbers (int64 / float64 sums)."""
-    arrays = {k: np.asarray(v).reshape(-1) for k, v in m.items() if k in _BY_NAME}
-    if not arrays:
-        raise ValueError(f"m must hold at least one of {METRIC_NAMES}, got {sorted(m)}")
-    n = next(iter(arrays.values())).shape[0]
-    tot = trial_totals(arrays, np.ones(n, bool), np, int_dtype=np.int64, float_dtype=np.float64)
-    return {
-        k: (int(v) if np.issubdtype(np.asarray(v).dtype, np.integer) else float(v))
-        for k, v in tot.items()
-    }
-
-
-# --- the summary -------------------------------------------------------------------------------
-
-_MISSING = object()
-
-
-def _finite_or_none(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
-
-
-def _stat(
-    stat: str, spec: Metric, t: Mapping[str, Any], n: int, steps_per_trial: int | None
-) -> Any:
-    """One summary number of metric ``spec`` from totals ``t`` of ``n`` trials."""
-    name = spec.name
-    needs = {
-        "count": ".count",
-        "rate": ".count",
-        "rate_ci95": ".count",
-        "sum": ".sum",
-        "step_fraction": ".sum",
-        "max": ".max",
-        "min": ".min",
-        "mean": ".sum",
-        "finite_mean": ".sum",
-    }[stat]
-    if f"{name}{needs}" not in t or (stat == "step_fraction" and not steps_per_trial):
-        return _MISSING
-    if stat == "count":
-        return int(t[f"{name}.count"])
-    if stat == "rate":
-        return t[f"{name}.count"] / n
-    if stat == "rate_ci95":
-        return list(wilson_interval(int(t[f"{name}.count"]), n))
-    if stat == "sum":
-        return int(t[f"{name}.sum"])
-    if stat == "step_fraction":
-        return t[f"{name}.sum"] / (n * steps_per_trial)
-    if stat == "max":
-        v = t[f"{name}.max"]
-        return int(v) if spec.kind == "int" else _finite_or_none(v)
-    if stat == "min":
-        return _finite_or_none(t[f"{name}.min"])
-    if stat == "mean":
-        return t[f"{name}.sum"] / n
-    finite = int(t[f"{name}.finite"])  # finite_mean: over the trials where it is finite
-    return t[f"{name}.sum"] / finite if finite else None
-
-
-def summary_stats(totals: Mapping[str, Any], steps_per_trial: int | None = None) -> dict[str, Any]:
-    """The summary numbers of a run from its totals (:func:`trial_totals` /
-    :func:`host_totals`, merged): for every ``(key, stat)`` of :data:`METRICS` whose totals are
-    present, and every derived total. Stats: ``count`` (trials where a bool metric held),
-    ``rate`` (``count / trials``), ``rate_ci95`` (``[lo, hi]``, the 95 % Wilson score interval
-    of that rate), ``sum``, ``max`` / ``min`` (``None`` where no trial has a finite value),
-    ``mean`` (over all trials), ``finite_mean`` (over the trials with a finite value, ``None``
-    if none) and ``step_fraction`` (``sum / (trials * steps_per_trial)``, left out without
-    ``steps_per_trial``)."""
-    n = int(totals["trials"])
-    out: dict[str, Any] = {}
-    for spec in METRICS:
-        for key, stat in spec.summary:
-            v = _stat(stat, spec, totals, n, steps_per_trial)
-            if v is not _MISSING:
-                out[key] = v
-    for d in DERIVED:
-        if d.name in totals:
-            v = totals[d.name]
-            out[d.name] = int(v) if d.reduce == "count" else _finite_or_none(v)
-    return out
-
-
-# --- kept trials -------------------------------------------------------------------------------
-
-
-def worst_first(min_distance: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """Positions ``(N,)`` ordering trials by minimum distance, smallest first, ties by trial
-    index ``index (N,)``."""
-    return np.lexsort((np.asarray(index), np.asarray(min_distance)))
-
-
-def select_kept(
-    min_distance: np.ndarray, index: np.ndarray, keep_worst: int, keep_sample: int, first: int = 0
-) -> np.ndarray:
-    """Positions (into ``index (N,)``) of the trials to keep: the ``keep_worst`` smallest
-    minimum distances ``min_distance (N,)`` [m] (ties by trial index) and the trials
-    ``first .. first + keep_sample - 1``, in trial order."""
-    index = np.asarray(index)
-    pick = set(worst_first(min_distance, index)[:keep_worst].tolist())
-    pick |= set(np.nonzero(index < first + keep_sample)[0].tolist())
-    return np.asarray(sorted(pick, key=lambda i: index[i]), dtype=np.int64)
 
 
 __all__ = [
@@ -609,14 +457,7 @@ __all__ = [
     "Reduction",
     "StepSignals",
     "TrialMetrics",
-    "host_totals",
     "metrics0",
-    "select_kept",
     "step_signals",
-    "summary_stats",
-    "total_kind",
-    "trial_totals",
     "update_metrics",
-    "wilson_interval",
-    "worst_first",
 ]

@@ -21,16 +21,17 @@ import numpy as np
 
 from cbfkit_mj.hsr.closed_loop import BACKENDS, StepRecord, simulate, trial_keys
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
-from cbfkit_mj.hsr.metrics import EARLY_S, METRIC_NAMES, host_totals, select_kept, summary_stats
-from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.requirements import (
+from cbfkit_mj.hsr.metrics import EARLY_S, METRIC_NAMES
+from cbfkit_mj.hsr.requirements import (
     METRIC_PREFIX,
     REQUIREMENTS,
     robustness_metrics,
     robustness_summary,
 )
+from cbfkit_mj.hsr.scenario import Scenario
+from cbfkit_mj.hsr.totals import host_totals, select_kept, summary_stats
 
-#: per-trial STL robustness [m] of every requirement (cbfkit_mj.requirements), computed batched
+#: per-trial STL robustness [m] of every requirement (cbfkit_mj.hsr.requirements), computed batched
 #: on each chunk's trajectories; columns of ``MonteCarloResult.metrics`` next to METRIC_NAMES
 ROBUSTNESS_NAMES = tuple(f"{METRIC_PREFIX}{name}" for name in REQUIREMENTS)
 
@@ -138,9 +139,9 @@ def summary_from_totals(
     seed: int,
     first_trial: int,
 ) -> dict[str, Any]:
-    """A summary without timings from a run's totals (:func:`cbfkit_mj.hsr.metrics.host_totals`
+    """A summary without timings from a run's totals (:func:`cbfkit_mj.hsr.totals.host_totals`
     or the streamed device totals): :func:`summary_head`, the numbers of
-    :func:`cbfkit_mj.hsr.metrics.summary_stats` and ``qp_infeasible_explanation``."""
+    :func:`cbfkit_mj.hsr.totals.summary_stats` and ``qp_infeasible_explanation``."""
     out = summary_head(scenario, backend, controller, seed, int(totals["trials"]), first_trial)
     out.update(summary_stats(totals, scenario.simulation.num_steps))
     out["qp_infeasible_explanation"] = explain_infeasible(out, scenario)

@@ -22,85 +22,20 @@ from pathlib import Path
 from typing import Any
 
 from cbfkit_mj.hsr import constants as C
-
-
-class ScenarioError(ValueError):
-    """A scenario field with a bad value: ``ScenarioError(field, value, reason)``.
-
-    ``field`` is the dotted path (``"human.speed"``), ``value`` what the file gave, ``reason``
-    what was expected. ``str(err)`` reads ``human.speed: must be ..., got [..]``.
-    """
-
-    def __init__(self, field: str, value: Any, reason: str):
-        self.field = field
-        self.value = value
-        self.reason = reason
-        super().__init__(f"{field}: {reason}, got {value!r}")
-
-
-# --- field checks (raise ScenarioError) ---------------------------------------------------------
-
-
-def _number(path: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(path, value, "must be a number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ScenarioError(path, value, "must be finite")
-    return v
-
-
-def _positive(path: str, value: Any) -> float:
-    v = _number(path, value)
-    if v <= 0:
-        raise ScenarioError(path, value, "must be > 0")
-    return v
-
-
-def _nonneg(path: str, value: Any) -> float:
-    v = _number(path, value)
-    if v < 0:
-        raise ScenarioError(path, value, "must be >= 0")
-    return v
-
-
-def _int(path: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(path, value, f"must be an integer >= {minimum}")
-    if value < minimum:
-        raise ScenarioError(path, value, f"must be an integer >= {minimum}")
-    return int(value)
-
-
-def _vector(path: str, value: Any, n: int) -> tuple[float, ...]:
-    if not isinstance(value, list | tuple) or len(value) != n:
-        raise ScenarioError(path, value, f"must be a list of {n} numbers")
-    return tuple(_number(f"{path}[{i}]", v) for i, v in enumerate(value))
-
-
-def _interval(path: str, value: Any, lower: float | None = None) -> tuple[float, float]:
-    """A ``[lo, hi]`` range with ``lo <= hi`` (a single number means ``[v, v]``)."""
-    if isinstance(value, int | float) and not isinstance(value, bool):
-        value = [value, value]
-    lo, hi = _vector(path, value, 2)
-    if lo > hi:
-        raise ScenarioError(path, value, "must be [lo, hi] with lo <= hi")
-    if lower is not None and lo < lower:
-        raise ScenarioError(path, value, f"must lie in [{lower}, inf)")
-    return lo, hi
-
-
-def _choice(path: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ScenarioError(path, value, f"must be one of {', '.join(choices)}")
-    return value
-
-
-def _string(path: str, value: Any) -> str:
-    if not isinstance(value, str):
-        raise ScenarioError(path, value, "must be a string")
-    return value
-
+from cbfkit_mj.hsr.scenario_fields import (
+    ScenarioError,
+    _choice,
+    _int,
+    _interval,
+    _nonneg,
+    _number,
+    _positive,
+    _risk,
+    _sigma_bound,
+    _string,
+    _vector,
+)
+from cbfkit_mj.hsr.scenario_fields import check_consistency as _check_consistency
 
 # --- schema ------------------------------------------------------------------------------------
 
@@ -150,13 +85,18 @@ class Corridor:
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Corridor:
-        vals = {k: _number(f"{p}.{k}", d.get(k, getattr(cls, k))) for k in
-                ("xmin", "xmax", "ymin", "ymax")}
+        vals = {
+            k: _number(f"{p}.{k}", d.get(k, getattr(cls, k)))
+            for k in ("xmin", "xmax", "ymin", "ymax")
+        }
         for lo, hi in (("xmin", "xmax"), ("ymin", "ymax")):
             if vals[hi] - vals[lo] <= 2 * C.BASE_RADIUS + 0.05:
-                raise ScenarioError(f"{p}.{hi}", d.get(hi, vals[hi]),
-                                    f"must exceed {lo} + the robot's diameter + 0.05 m "
-                                    f"({vals[lo] + 2 * C.BASE_RADIUS + 0.05:.3f})")
+                raise ScenarioError(
+                    f"{p}.{hi}",
+                    d.get(hi, vals[hi]),
+                    f"must exceed {lo} + the robot's diameter + 0.05 m "
+                    f"({vals[lo] + 2 * C.BASE_RADIUS + 0.05:.3f})",
+                )
         return cls(**vals)
 
 
@@ -183,16 +123,20 @@ class Robot:
                 raise ScenarioError(f"{p}.start_jitter[{i}]", j, "must be >= 0")
         v_max = _positive(f"{p}.v_max", d.get("v_max", cls.v_max))
         if v_max > C.MAX_SPEED + 1e-9:
-            raise ScenarioError(f"{p}.v_max", d.get("v_max"),
-                                f"must be <= the HSR's top speed {C.MAX_SPEED} m/s")
+            raise ScenarioError(
+                f"{p}.v_max", d.get("v_max"), f"must be <= the HSR's top speed {C.MAX_SPEED} m/s"
+            )
         a_max = _positive(f"{p}.a_max", d.get("a_max", cls.a_max))
         omega_max = _positive(f"{p}.omega_max", d.get("omega_max", cls.omega_max))
         # a wheel runs at (v +- omega * track / 2) / r: keep it within the wheel limit.
         wheel = (v_max + omega_max * C.WHEEL_TRACK / 2) / C.WHEEL_RADIUS
         if wheel > C.WHEEL_SPEED_LIMIT:
-            raise ScenarioError(f"{p}.omega_max", d.get("omega_max"),
-                                f"with v_max needs {wheel:.1f} rad/s at a wheel, over the "
-                                f"{C.WHEEL_SPEED_LIMIT} rad/s limit")
+            raise ScenarioError(
+                f"{p}.omega_max",
+                d.get("omega_max"),
+                f"with v_max needs {wheel:.1f} rad/s at a wheel, over the "
+                f"{C.WHEEL_SPEED_LIMIT} rad/s limit",
+            )
         yaw_accel = _positive(f"{p}.yaw_accel_max", d.get("yaw_accel_max", cls.yaw_accel_max))
         return cls(start, jitter, v_max, a_max, omega_max, yaw_accel)
 
@@ -206,8 +150,10 @@ class Goal:
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Goal:
-        return cls(_vector(f"{p}.position", d.get("position", list(cls.position)), 2),
-                   _positive(f"{p}.tolerance", d.get("tolerance", cls.tolerance)))
+        return cls(
+            _vector(f"{p}.position", d.get("position", list(cls.position)), 2),
+            _positive(f"{p}.tolerance", d.get("tolerance", cls.tolerance)),
+        )
 
 
 HUMAN_MODELS = ("careless", "crossing", "waypoints", "static")
@@ -243,16 +189,18 @@ class Human:
         if radius > 1.0:
             raise ScenarioError(f"{p}.radius", d.get("radius"), "must be <= 1.0 m")
         speed = _interval(f"{p}.speed", d.get("speed", list(cls.speed)), lower=0.0)
-        ctime = _interval(f"{p}.crossing_time", d.get("crossing_time", list(cls.crossing_time)),
-                          lower=0.0)
+        ctime = _interval(
+            f"{p}.crossing_time", d.get("crossing_time", list(cls.crossing_time)), lower=0.0
+        )
         aim = _interval(f"{p}.aim_offset", d.get("aim_offset", list(cls.aim_offset)))
-        angle = _interval(f"{p}.approach_angle", d.get("approach_angle",
-                                                       list(cls.approach_angle)))
+        angle = _interval(f"{p}.approach_angle", d.get("approach_angle", list(cls.approach_angle)))
         if max(abs(angle[0]), abs(angle[1])) >= math.pi / 2:
-            raise ScenarioError(f"{p}.approach_angle", d.get("approach_angle"),
-                                "must lie in (-pi/2, pi/2)")
-        delay = _interval(f"{p}.start_delay", d.get("start_delay", list(cls.start_delay)),
-                          lower=0.0)
+            raise ScenarioError(
+                f"{p}.approach_angle", d.get("approach_angle"), "must lie in (-pi/2, pi/2)"
+            )
+        delay = _interval(
+            f"{p}.start_delay", d.get("start_delay", list(cls.start_delay)), lower=0.0
+        )
         n_wp = _int(f"{p}.n_waypoints", d.get("n_waypoints", cls.n_waypoints), minimum=2)
         if model != "static" and speed[1] <= 0:
             raise ScenarioError(f"{p}.speed", d.get("speed"), "must have hi > 0")
@@ -289,10 +237,13 @@ class Estimator:
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Estimator:
-        return cls(_choice(f"{p}.kind", d.get("kind", cls.kind), ESTIMATORS),
-                   _positive(f"{p}.accel_noise", d.get("accel_noise", cls.accel_noise)),
-                   _positive(f"{p}.initial_velocity_std",
-                             d.get("initial_velocity_std", cls.initial_velocity_std)))
+        return cls(
+            _choice(f"{p}.kind", d.get("kind", cls.kind), ESTIMATORS),
+            _positive(f"{p}.accel_noise", d.get("accel_noise", cls.accel_noise)),
+            _positive(
+                f"{p}.initial_velocity_std", d.get("initial_velocity_std", cls.initial_velocity_std)
+            ),
+        )
 
 
 QP_SOLVERS = ("exact", "qpax", "osqp")
@@ -346,26 +297,13 @@ class Controller:
             _nonneg(f"{p}.corridor_margin", d.get("corridor_margin", cls.corridor_margin)),
             _positive(f"{p}.alpha", d.get("alpha", cls.alpha)),
             _positive(f"{p}.speed_alpha", d.get("speed_alpha", cls.speed_alpha)),
-            q, r,
+            q,
+            r,
             _choice(f"{p}.solver", d.get("solver", cls.solver), QP_SOLVERS),
             _choice(f"{p}.kind", d.get("kind", cls.kind), CONTROLLER_KINDS),
             _sigma_bound(f"{p}.sigma_bound", d.get("sigma_bound", cls.sigma_bound)),
             _risk(f"{p}.risk", d.get("risk", cls.risk)),
         )
-
-
-def _sigma_bound(path: str, value: Any) -> float:
-    v = _nonneg(path, value)
-    if v > 10.0:
-        raise ScenarioError(path, value, "must lie in [0, 10] (standard deviations)")
-    return v
-
-
-def _risk(path: str, value: Any) -> float:
-    v = _number(path, value)
-    if not 0.0 < v < 0.5:
-        raise ScenarioError(path, value, "must be a probability in (0, 0.5)")
-    return v
 
 
 @dataclass(frozen=True)
@@ -379,9 +317,11 @@ class MonteCarlo:
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> MonteCarlo:
-        return cls(_int(f"{p}.chunk_size", d.get("chunk_size", cls.chunk_size)),
-                   _int(f"{p}.keep_worst", d.get("keep_worst", cls.keep_worst), minimum=0),
-                   _int(f"{p}.keep_sample", d.get("keep_sample", cls.keep_sample), minimum=0))
+        return cls(
+            _int(f"{p}.chunk_size", d.get("chunk_size", cls.chunk_size)),
+            _int(f"{p}.keep_worst", d.get("keep_worst", cls.keep_worst), minimum=0),
+            _int(f"{p}.keep_sample", d.get("keep_sample", cls.keep_sample), minimum=0),
+        )
 
 
 @dataclass(frozen=True)
@@ -413,10 +353,12 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (lists for tuples), the inverse of :func:`parse_scenario`."""
+
         def conv(v: Any) -> Any:
             if isinstance(v, tuple):
                 return [conv(x) for x in v]
             return v
+
         out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
@@ -435,8 +377,9 @@ def _check_keys(path: str, d: Mapping[str, Any], cls: type) -> None:
     for key in d:
         if key not in allowed:
             where = f"{path}.{key}" if path else key
-            raise ScenarioError(where, d[key],
-                                f"unknown field (expected one of {', '.join(sorted(allowed))})")
+            raise ScenarioError(
+                where, d[key], f"unknown field (expected one of {', '.join(sorted(allowed))})"
+            )
 
 
 def parse_scenario(data: Mapping[str, Any]) -> Scenario:
@@ -460,34 +403,6 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
     return scenario
 
 
-def _inside(c: Corridor, x: float, y: float, margin: float) -> bool:
-    return (c.xmin + margin <= x <= c.xmax - margin) and (c.ymin + margin <= y <= c.ymax - margin)
-
-
-def _check_consistency(s: Scenario) -> None:
-    c = s.corridor
-    margin = C.BASE_RADIUS + s.controller.corridor_margin
-    sx, sy, _ = s.robot.start
-    jx, jy, _ = s.robot.start_jitter
-    for x in (sx - jx, sx + jx):
-        for y in (sy - jy, sy + jy):
-            if not _inside(c, x, y, margin):
-                raise ScenarioError("robot.start", list(s.robot.start),
-                                    "must keep the whole base (with start_jitter and "
-                                    "controller.corridor_margin) inside the corridor")
-    gx, gy = s.goal.position
-    if not _inside(c, gx, gy, margin):
-        raise ScenarioError("goal.position", list(s.goal.position),
-                            "must keep the whole base (with controller.corridor_margin) inside "
-                            "the corridor")
-    if math.hypot(gx - sx, gy - sy) < 1e-6:
-        raise ScenarioError("goal.position", list(s.goal.position), "must differ from robot.start")
-    if s.simulation.dt / s.physics.n_substeps > 0.01 + 1e-12:
-        raise ScenarioError("physics.n_substeps", s.physics.n_substeps,
-                            f"must make the physics timestep simulation.dt / n_substeps <= 0.01 s "
-                            f"(dt = {s.simulation.dt})")
-
-
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file, or a shipped scenario by name.
 
@@ -505,8 +420,12 @@ def load_scenario(path: str | Path) -> Scenario:
         if name in shipped:
             p = shipped[name]
         else:
-            raise ScenarioError("<file>", str(path), "is neither a scenario file nor a shipped "
-                                f"scenario (shipped: {', '.join(shipped) or 'none'})")
+            raise ScenarioError(
+                "<file>",
+                str(path),
+                "is neither a scenario file nor a shipped "
+                f"scenario (shipped: {', '.join(shipped) or 'none'})",
+            )
     try:
         text = p.read_bytes()
     except OSError as exc:
@@ -519,8 +438,12 @@ def load_scenario(path: str | Path) -> Scenario:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError("<file>", str(p), f"is not valid TOML ({exc})") from exc
     if not data:
-        raise ScenarioError("<file>", str(p), "is empty (a scenario file needs at least one "
-                            "table, e.g. [human]; fields it leaves out take their defaults)")
+        raise ScenarioError(
+            "<file>",
+            str(p),
+            "is empty (a scenario file needs at least one "
+            "table, e.g. [human]; fields it leaves out take their defaults)",
+        )
     return parse_scenario(data)
 
 

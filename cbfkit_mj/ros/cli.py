@@ -13,7 +13,7 @@ import sys
 from importlib import resources
 from typing import Any
 
-from cbfkit_mj.ros.params import CONTROLLERS
+from cbfkit_mj.cli.args import add_controller_argument
 
 NETWORKS = ("default", "loopback")
 
@@ -72,9 +72,8 @@ def register(subparsers: Any) -> None:
         "(remapping: --ros-args -r /omni_base_controller/cmd_vel:=/cmd).",
     )
     _common(b, "default")
-    b.add_argument(
-        "--controller",
-        choices=CONTROLLERS,
+    add_controller_argument(
+        b,
         default=None,
         help="controller kind (overrides the params' controller; default: the "
         "scenario's controller.kind)",
@@ -174,7 +173,7 @@ def load_inputs(
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, Any]:
-    from cbfkit_mj.cli import UsageError
+    from cbfkit_mj.cli.args import UsageError
 
     try:
         return load_inputs(args.params, args.scenario, getattr(args, "controller", None))
@@ -183,7 +182,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
 
 
 def _transport(kind: str, node_name: str, ros_args: list[str] | None) -> Any:
-    from cbfkit_mj.cli import UsageError
+    from cbfkit_mj.cli.args import UsageError
     from cbfkit_mj.ros.rclpy_node import make_transport
 
     try:
@@ -223,7 +222,7 @@ def _bridge(args: argparse.Namespace) -> int:
 
 
 def _simrobot(args: argparse.Namespace) -> int:
-    from cbfkit_mj.cli import UsageError
+    from cbfkit_mj.cli.args import UsageError
 
     if args.network == "loopback":
         use_loopback()
@@ -270,7 +269,7 @@ def _simrobot(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m cbfkit_mj.ros.cli {bridge,simrobot} ...``: the two ROS commands alone (the
     same as ``cbfkit-mj bridge`` / ``cbfkit-mj simrobot``)."""
-    from cbfkit_mj.cli import UsageError
+    from cbfkit_mj.cli.args import UsageError
 
     parser = argparse.ArgumentParser(prog="cbfkit-mj")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

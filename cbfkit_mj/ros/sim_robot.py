@@ -59,8 +59,8 @@ class SimRobot:
     ):
         import jax
 
+        from cbfkit_mj.hsr.backends import make_backend
         from cbfkit_mj.hsr.closed_loop import hsr_model, trial_init, trial_keys
-        from cbfkit_mj.hsr.physics import make_backend
 
         self.transport, self.params, self.scenario = transport, params, scenario
         self.dt = scenario.simulation.dt

@@ -1,4 +1,5 @@
-"""``cbfkit-mj view FILE.rrd``: show a recording written by ``--rerun`` or ``cbfkit_mj.recording``.
+"""``cbfkit-mj view FILE.rrd``: show a recording written by ``--rerun`` or
+:mod:`cbfkit_mj.hsr.recording`.
 
 ``view`` opens the native Rerun viewer when a display is available; otherwise (or with
 ``--web``) it serves the web viewer and the recording over gRPC, both bound to ``127.0.0.1``
@@ -18,7 +19,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from cbfkit_mj.cli import UsageError
+from cbfkit_mj.cli.args import UsageError
 
 LOOPBACK = "127.0.0.1"
 DEFAULT_WEB_PORT = 9090
@@ -51,8 +52,14 @@ def rerun_executable() -> str:
     return str(exe)
 
 
-def viewer_command(path: str | os.PathLike, *, web: bool, web_port: int = DEFAULT_WEB_PORT,
-                   grpc_port: int = DEFAULT_GRPC_PORT, executable: str = "rerun") -> list[str]:
+def viewer_command(
+    path: str | os.PathLike,
+    *,
+    web: bool,
+    web_port: int = DEFAULT_WEB_PORT,
+    grpc_port: int = DEFAULT_GRPC_PORT,
+    executable: str = "rerun",
+) -> list[str]:
     """The ``rerun`` command line that shows ``path``: native viewer, or (``web``) the web viewer
     served on ``127.0.0.1:web_port`` with the data on ``127.0.0.1:grpc_port``. Every server it
     starts is bound to loopback. A port of 0 picks a free one."""
@@ -64,8 +71,9 @@ def viewer_command(path: str | os.PathLike, *, web: bool, web_port: int = DEFAUL
 
 def web_url(web_port: int, grpc_port: int) -> str:
     """Where the web viewer started by ``viewer_command(..., web=True)`` is reached."""
-    return (f"http://{LOOPBACK}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOOPBACK}%3A{grpc_port}"
-            "%2Fproxy")
+    return (
+        f"http://{LOOPBACK}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOOPBACK}%3A{grpc_port}%2Fproxy"
+    )
 
 
 def _port(text: str) -> int:
@@ -95,16 +103,27 @@ def _view(args: argparse.Namespace) -> int:
     path = Path(args.file)
     _check_recording(path)
     web = bool(args.web) or not display_available()
-    cmd = viewer_command(path, web=web, web_port=args.web_port, grpc_port=args.grpc_port,
-                         executable=rerun_executable())
+    cmd = viewer_command(
+        path,
+        web=web,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
+        executable=rerun_executable(),
+    )
     if args.print_command:
         print(" ".join(cmd))
         return 0
     if web:
-        where = (web_url(args.web_port, args.grpc_port) if args.web_port and args.grpc_port
-                 else f"http://{LOOPBACK}:<port> (printed by rerun below)")
-        print(f"cbfkit-mj: serving the web viewer on {where} (loopback only; Ctrl-C stops)",
-              file=sys.stderr, flush=True)
+        where = (
+            web_url(args.web_port, args.grpc_port)
+            if args.web_port and args.grpc_port
+            else f"http://{LOOPBACK}:<port> (printed by rerun below)"
+        )
+        print(
+            f"cbfkit-mj: serving the web viewer on {where} (loopback only; Ctrl-C stops)",
+            file=sys.stderr,
+            flush=True,
+        )
     try:
         return subprocess.call(cmd)
     except KeyboardInterrupt:
@@ -114,17 +133,30 @@ def _view(args: argparse.Namespace) -> int:
 def register(subparsers: Any) -> None:
     """Add ``view`` to the ``cbfkit-mj`` command line."""
     p = subparsers.add_parser(
-        "view", help="open a Rerun recording (.rrd) in the viewer",
+        "view",
+        help="open a Rerun recording (.rrd) in the viewer",
         description="Open FILE.rrd in the native Rerun viewer if a display is available, else "
-                    "serve the web viewer on 127.0.0.1 (never on other interfaces).",
+        "serve the web viewer on 127.0.0.1 (never on other interfaces).",
     )
     p.add_argument("file", metavar="FILE.rrd", help="recording written by --rerun")
-    p.add_argument("--web", action="store_true",
-                   help="serve the web viewer even when a display is available")
-    p.add_argument("--web-port", type=_port, default=DEFAULT_WEB_PORT,
-                   help=f"HTTP port of the web viewer on 127.0.0.1 (default {DEFAULT_WEB_PORT})")
-    p.add_argument("--grpc-port", type=_port, default=DEFAULT_GRPC_PORT,
-                   help=f"gRPC port of the data server on 127.0.0.1 (default {DEFAULT_GRPC_PORT})")
-    p.add_argument("--print-command", action="store_true",
-                   help="print the rerun command line instead of running it")
+    p.add_argument(
+        "--web", action="store_true", help="serve the web viewer even when a display is available"
+    )
+    p.add_argument(
+        "--web-port",
+        type=_port,
+        default=DEFAULT_WEB_PORT,
+        help=f"HTTP port of the web viewer on 127.0.0.1 (default {DEFAULT_WEB_PORT})",
+    )
+    p.add_argument(
+        "--grpc-port",
+        type=_port,
+        default=DEFAULT_GRPC_PORT,
+        help=f"gRPC port of the data server on 127.0.0.1 (default {DEFAULT_GRPC_PORT})",
+    )
+    p.add_argument(
+        "--print-command",
+        action="store_true",
+        help="print the rerun command line instead of running it",
+    )
     p.set_defaults(func=_view)

@@ -1,76 +1,28 @@
-"""Parameter sweeps of the HSR scenario: a grid of scenario overrides, one Monte Carlo per cell.
-
-::
-
-    cbfkit-mj sweep [SCENARIO] --grid GRID.toml --trials N --seed S --backend unicycle
-                    [--controller KIND ...] [--ray ADDRESS | --ray local] [--ray-gpus N] --out DIR
-
-The grid file (TOML or JSON) maps dotted scenario fields to lists of values; the sweep runs the
-Cartesian product of the lists, in the file's order (the last field varies fastest)::
-
-    "controller.alpha" = [0.5, 1.0, 2.0]
-    "controller.horizon" = [1.0, 3.0]          # T of the future-focused CBF [s]
-    "controller.safe_distance" = [0.5, 0.6]    # R of h_ff [m] (sets controller.safety_margin)
-    "human.speed" = [[0.3, 0.6], [0.6, 0.9]]   # a range [lo, hi] per value (or one number)
-    "controller.kind" = ["cbf", "robust_cbf", "risk_cbf", "nominal"]
-
-(nested tables, ``[controller] alpha = [...]``, mean the same). The controller of a cell is its
-scenario's ``controller.kind``: a ``controller.kind`` axis runs every kind in one sweep, and so
-does ``--controller`` with several kinds (which adds that axis, first); one ``--controller``
-kind runs that kind in every cell. Every cell is a validated
-scenario (:func:`cbfkit_mj.hsr.scenario.replace`), so a bad field or value is a one-line error
-before anything runs. Every cell runs the same trials ``0 .. N-1`` of the same seed (common random
-numbers): cell ``c`` gives what ``run_monte_carlo(cell_scenario(c), N, seed)`` gives (bit for bit
-when both run the trials in batches of one size; to float32 rounding otherwise), and differences
-between cells are the parameters', not the noise's.
-
-Cells run locally one after the other (each one sharded over every local JAX device by
-:mod:`cbfkit_mj.scale` on the ``unicycle`` and ``mjx`` backends) or as Ray tasks (``--ray
-ADDRESS`` of a running cluster, or ``--ray local`` to start a private one whose daemons all
-listen on 127.0.0.1 only; ``--ray-gpus N`` GPUs per task on a GPU cluster). Each cell compiles
-its own closed loop (its scenario is a compile-time constant): a few seconds on a CPU, so cells
-of a few hundred trials are compile-bound. Outputs in
-``DIR``: ``sweep.csv`` and ``sweep.md`` (one row per cell: the swept values, rates with 95 %
-Wilson intervals, safe-set violations (centre distance below the CBF's safe distance R), speed
-limit violations, collisions while the robot moved, distances, QP infeasibility, wall time),
-``sweep.json`` (the same plus the grid and provenance) and, per swept field,
-``rates_<field>.png``: collision rate and goal rate against that field (mean over the other
-fields' cells, range as bars; one pair of lines per kind where the grid sweeps the kind).
-
-The grid, the Ray tasks and the outputs live in :mod:`cbfkit_mj.sweeping` (``grid``, ``ray``,
-``outputs``); this module runs the cells and is their public face.
-"""
+"""One cell of a sweep (:func:`run_cell`, :func:`cell_row`) and the sweep (:func:`run_sweep`,
+:class:`SweepResult`); see :mod:`cbfkit_mj.hsr.sweep` for the grid file and the outputs."""
 
 from __future__ import annotations
 
-import argparse
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cbfkit_mj.sweeping.grid import (
-    DERIVED_FIELDS,
-    KIND_FIELD,
+from cbfkit_mj.hsr.closed_loop import BACKENDS
+from cbfkit_mj.hsr.sweep.grid import (
     Grid,
-    SweepError,
-    _controllers,
     _plain,
     cell_scenario,
     check_grid,
-    load_grid,
-    parse_grid,
     with_controllers,
 )
-from cbfkit_mj.sweeping.outputs import _cell_text, markdown_table, plot_rates, write_outputs
-from cbfkit_mj.sweeping.ray import _run_ray, start_local_ray
+from cbfkit_mj.hsr.sweep.outputs import _cell_text
+from cbfkit_mj.hsr.sweep.ray import _run_ray
+from cbfkit_mj.hsr.totals import wilson_interval
 
 ENGINES = ("local", "ray")
-BACKENDS = ("mujoco", "mjx", "unicycle")
 
 # per-cell columns after the swept fields, in table order
 RESULT_COLUMNS = (
@@ -110,24 +62,7 @@ SAFETY_KEYS = (
 )
 
 
-def __getattr__(name: str) -> Any:
-    if name == "CONTROLLERS":  # the controller kinds a sweep can run
-        return _controllers()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 # --- one cell ----------------------------------------------------------------------------------
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial rate ``successes / n``."""
-    if n <= 0:
-        return (math.nan, math.nan)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def _number(v: Any) -> Any:
@@ -141,7 +76,8 @@ def _number(v: Any) -> Any:
 
 def cell_row(summary: Mapping[str, Any]) -> dict[str, Any]:
     """The table columns (:data:`RESULT_COLUMNS`) of one cell from a Monte Carlo summary
-    (:func:`cbfkit_mj.hsr.montecarlo.summarize` or :func:`cbfkit_mj.scale.summarize_streaming`):
+    (:func:`cbfkit_mj.hsr.montecarlo.summarize` or
+    :func:`cbfkit_mj.hsr.streaming.summarize_streaming`):
     the ``controller`` kind, collision and goal rates with 95 % Wilson intervals, the
     :data:`SAFETY_KEYS` as the summary gives them (``None`` where it lacks one),
     ``time_to_goal_mean`` [s] over the trials that reached the goal, distances [m], QP
@@ -187,7 +123,8 @@ def run_cell(
     ``controller`` (default the cell scenario's ``controller.kind``).
 
     ``scenario_dict`` is ``Scenario.to_dict()`` (plain data, so the call can travel to a Ray
-    worker). The ``unicycle`` and ``mjx`` backends run through :func:`cbfkit_mj.scale.run_streaming`
+    worker). The ``unicycle`` and ``mjx`` backends run through
+    :func:`cbfkit_mj.hsr.streaming.run_streaming`
     (sharded over the local devices, metrics only, no trajectories), ``mujoco`` through
     :func:`cbfkit_mj.hsr.montecarlo.run_monte_carlo`. Returns ``{"cell", "row", "summary"}`` and,
     with ``return_metrics``, ``"metrics"`` (per-trial NumPy arrays).
@@ -212,7 +149,7 @@ def run_cell(
         summary = summarize(result)
         metrics = result.metrics
     else:
-        from cbfkit_mj.scale import run_streaming
+        from cbfkit_mj.hsr.streaming import run_streaming
 
         result = run_streaming(
             scenario,
@@ -309,7 +246,7 @@ def run_sweep(
             Ray task: ``"local"`` starts a private Ray on 127.0.0.1 (shut down at the end), any
             other value is passed to ``ray.init(address=...)`` (``"auto"``, ``"ray://host:10001"``).
             If Ray is already initialised in this process it is used as it is.
-        chunk_size, memory_budget: per cell, see :func:`cbfkit_mj.scale.run_streaming`.
+        chunk_size, memory_budget: per cell, see :func:`cbfkit_mj.hsr.streaming.run_streaming`.
         return_metrics: keep every cell's per-trial metrics in the result.
         ray_init_kwargs: extra ``ray.init`` arguments (e.g. ``num_cpus``).
         progress: called as ``progress(done_cells, total_cells)``.
@@ -375,174 +312,12 @@ def run_sweep(
     )
 
 
-# --- command line ------------------------------------------------------------------------------
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from exc
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return v
-
-
-def register(subparsers: Any) -> None:
-    """Add the ``sweep`` subcommand to ``cbfkit-mj``."""
-    from cbfkit_mj._paths import DEFAULT_SCENARIO
-
-    p = subparsers.add_parser(
-        "sweep",
-        help="parameter sweep of an HSR scenario (locally or on Ray)",
-        description="Run a Monte Carlo per cell of a grid of scenario parameters (controller "
-        "alpha, horizon T, safety margin, human speed, ...) and write one table "
-        "(CSV + Markdown) and plots of collision and goal rates.",
-    )
-    p.add_argument(
-        "scenario",
-        nargs="?",
-        default=str(DEFAULT_SCENARIO),
-        metavar="SCENARIO",
-        help="scenario TOML (default: %(default)s)",
-    )
-    p.add_argument(
-        "--grid",
-        required=True,
-        metavar="FILE",
-        help="TOML or JSON file mapping dotted scenario fields to lists of values",
-    )
-    p.add_argument(
-        "--trials", type=_positive_int, default=256, help="trials per cell (default: %(default)s)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
-    p.add_argument(
-        "--backend", choices=BACKENDS, default="unicycle", help="physics (default: %(default)s)"
-    )
-    kinds = _controllers()
-    p.add_argument(
-        "--controller",
-        choices=kinds,
-        nargs="+",
-        default=None,
-        metavar="KIND",
-        help=f"controller kind(s) ({', '.join(kinds)}): one runs in every "
-        "cell, several add a controller.kind axis (default: each cell's "
-        "controller.kind, i.e. the scenario's or the grid's)",
-    )
-    p.add_argument(
-        "--chunk-size",
-        type=_positive_int,
-        default=None,
-        help="trials per compiled batch (default: from the memory budget)",
-    )
-    p.add_argument(
-        "--memory-budget",
-        type=float,
-        default=None,
-        metavar="GB",
-        help="memory a chunk may use on each device [GiB] (default: half the free "
-        "GPU memory, or a share of the host's)",
-    )
-    p.add_argument(
-        "--ray",
-        default=None,
-        metavar="ADDRESS",
-        help="run the cells as Ray tasks: a cluster address, or 'local' to start a "
-        "private Ray on 127.0.0.1",
-    )
-    p.add_argument(
-        "--ray-gpus",
-        type=float,
-        default=0.0,
-        metavar="N",
-        help="GPUs each Ray task (cell) asks for (default: %(default)s)",
-    )
-    p.add_argument(
-        "--out", default="out/sweep", metavar="DIR", help="output directory (default: %(default)s)"
-    )
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    p.set_defaults(func=_main)
-
-
-def _main(args: argparse.Namespace) -> int:
-    from cbfkit_mj.cli import UsageError
-    from cbfkit_mj.hsr.scenario import ScenarioError, load_scenario
-
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        raise UsageError(f"scenario {args.scenario}: {exc}") from exc
-    controller = args.controller
-    if controller is not None and len(controller) == 1:
-        controller = controller[0]
-    try:
-        grid, _ = with_controllers(load_grid(args.grid), controller)
-        check_grid(scenario, grid)
-    except ScenarioError as exc:
-        raise UsageError(f"grid {args.grid}: {exc}") from exc
-    except SweepError as exc:
-        raise UsageError(str(exc)) from exc
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out must be a directory, got the file {str(out)!r}")
-    budget = None
-    if args.memory_budget is not None:
-        if not (args.memory_budget > 0 and math.isfinite(args.memory_budget)):
-            raise UsageError(f"--memory-budget must be > 0 GB, got {args.memory_budget!r}")
-        budget = int(args.memory_budget * 2**30)
-
-    def show(done: int, total: int) -> None:
-        if not args.quiet:
-            print(f"sweep: {done}/{total} cells done", flush=True)
-
-    try:
-        result = run_sweep(
-            scenario,
-            grid,
-            args.trials,
-            seed=args.seed,
-            backend=args.backend,
-            controller=controller,
-            ray_address=args.ray,
-            chunk_size=args.chunk_size,
-            memory_budget=budget,
-            progress=show,
-            ray_gpus_per_cell=args.ray_gpus,
-        )
-    except (SweepError, ValueError) as exc:
-        raise UsageError(str(exc)) from exc
-    report = write_outputs(result, out)
-    if not args.quiet:
-        print(markdown_table(*result.table()), end="")
-        print(
-            f"wrote {out / 'sweep.csv'}, {out / 'sweep.md'}, {out / 'sweep.json'}, "
-            f"{len(report['figures'])} plots ({result.wall_s:.1f} s, "
-            f"{result.trials_per_s:.0f} trials/s)"
-        )
-    return 0
-
-
 __all__ = [
-    "Grid",
-    "DERIVED_FIELDS",
-    "KIND_FIELD",
+    "ENGINES",
     "RESULT_COLUMNS",
     "SAFETY_KEYS",
-    "SweepError",
     "SweepResult",
     "cell_row",
-    "cell_scenario",
-    "check_grid",
-    "load_grid",
-    "markdown_table",
-    "parse_grid",
-    "plot_rates",
-    "register",
     "run_cell",
     "run_sweep",
-    "start_local_ray",
-    "wilson_interval",
-    "with_controllers",
-    "write_outputs",
 ]

@@ -1,54 +1,4 @@
-"""Falsification of the HSR mission requirements: search for the human behaviour that breaks them.
-
-A *candidate* is a point of the scenario's behaviour space (:class:`SearchSpace`, in
-:mod:`cbfkit_mj.falsification.space`; ``--speed`` and ``--aim`` replace the scenario's speed and
-aim ranges, :func:`with_behaviour`): the human's
-parameters that the scenario draws from ranges (for the ``careless`` walker: ``speed``,
-``crossing_time``, ``aim_offset`` and ``approach_angle``, i.e. speed, timing, start point and
-heading), the sensor noise level ``sensor.position_noise`` (its realisation and the robot's start
-jitter come from the trial seed), and the side of the corridor the human comes from. Its cost is
-the STL robustness (:mod:`cbfkit_mj.requirements`) of the closed-loop trial, computed in JAX in
-the same compiled program as the simulation, batched over candidates.
-
-Two searches minimise it:
-
-- :func:`falsify` with ``method="cem"``: the cross-entropy method. Generation 0 is uniform over
-  the box; each later one samples a diagonal Gaussian (clipped to the box) and a Bernoulli side
-  fitted to the elite (the lowest ``elite_frac`` of the generation plus the best so far), smoothed
-  by ``smoothing``. One generation is one batched simulation.
-- ``method="gradient"``: projected Adam on the box (through a logistic map) with the exact
-  gradient of the robustness through the whole closed loop (sensor, Kalman filter, CBF-QP,
-  plant), from ``starts`` random starting points at once; every iterate is one evaluation. On
-  the ``"unicycle"`` plant the gradient is reverse-mode (``jax.value_and_grad``); on ``"mjx"`` it
-  is forward-mode (``jax.jacfwd``, one tangent per searched parameter), because MJX's constraint
-  solver is a ``lax.while_loop``, which reverse-mode autodiff cannot transpose (MuJoCo issue
-  #2259); ``grad_mode`` picks either where both work.
-
-Every candidate is reproducible from a scenario file: :func:`worst_case_scenario` collapses the
-searched ranges to the candidate's values, and trial 0 of the candidate's seed
-(``closed_loop.trial_keys(seed, 1)[0]``) is exactly the evaluated trial, so
-``cbfkit-mj run worst_case.toml --seed S --backend unicycle --controller KIND`` replays it (the
-scenario schema has no seed field: the seed is written in the file's header comment and the JSON
-report). :func:`write_report` replays it that way and records the difference. The search runs
-the same closed loop with the same Kalman gains (see :class:`SearchSpace` for the noise level),
-but its behaviour parameters are traced values where ``run`` has constants, so the two compiled
-programs may round differently in the last bit: on the unicycle the replay gave the search's
-robustness to <= 3e-7 m, except on trials at the edge of safety (many infeasible QP steps),
-where such differences grew to ~3e-4 m. On MJX a trial agrees with ``run``'s until base and
-human touch; after that, contact amplifies the differences (a few millimetres). The verdict
-(violated or not) reproduced in every case we ran.
-
-A candidate's trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate` itself (its
-trial init, its controller side ``closed_loop._make_loop`` and its plant, driven by one
-``lax.scan`` with the behaviour parameters as traced values), so the search evaluates what
-``cbfkit-mj run`` replays, for every controller kind. A searched noise level is a traced value of
-the same loop (``_make_loop(..., noise_levels=...)``: the sensor's std, and the Kalman gains and
-covariances of ``run``'s schedule at that level); the test suite checks such trials against
-:func:`~cbfkit_mj.hsr.closed_loop.simulate` (equal to float32 rounding).
-
-The pieces live in :mod:`cbfkit_mj.falsification` (``space``, ``trial``, ``search``,
-``report``); this module is their public face and the ``cbfkit-mj falsify`` command.
-"""
+"""``cbfkit-mj falsify``: the command line of :mod:`cbfkit_mj.hsr.falsification`."""
 
 from __future__ import annotations
 
@@ -57,43 +7,24 @@ import json
 from pathlib import Path
 from typing import Any
 
-from cbfkit_mj.falsification.report import (
-    comparison,
-    report_markdown,
-    reproduce,
-    reproduce_command,
-    scenario_toml,
-    write_report,
+from cbfkit_mj.cli.args import (
+    UsageError,
+    add_backend_argument,
+    add_controller_argument,
+    add_scenario_argument,
+    positive_int,
 )
-from cbfkit_mj.falsification.search import GRAD_MODES, METHODS, FalsificationResult, falsify
-from cbfkit_mj.falsification.space import (
-    MODEL_PARAMETERS,
-    NOISE,
-    SearchSpace,
-    search_space,
-    with_behaviour,
-    worst_case_scenario,
-)
-from cbfkit_mj.falsification.trial import (
-    CONTROLLERS,
-    SEARCH_BACKENDS,
-    candidate_keys,
-    candidate_sides,
-    evaluate_candidates,
-)
-from cbfkit_mj.requirements import REQUIREMENTS
+from cbfkit_mj.hsr.falsification.report import comparison, write_report
+from cbfkit_mj.hsr.falsification.search import GRAD_MODES, METHODS, FalsificationResult, falsify
+from cbfkit_mj.hsr.falsification.space import search_space, with_behaviour
+from cbfkit_mj.hsr.falsification.trial import COMPARE_ORDER, SEARCH_BACKENDS
+from cbfkit_mj.hsr.requirements import REQUIREMENTS
 
-#: ``--compare``: every controller kind, the nominal baseline first
-COMPARE_ORDER = ("nominal", *(k for k in CONTROLLERS if k != "nominal"))
-
-
-# --- command line ------------------------------------------------------------------------------
+# --- the subcommand ------------------------------------------------------------------------------
 
 
 def register(subparsers: Any) -> None:
     """Add the ``falsify`` subcommand to ``cbfkit-mj``."""
-    from cbfkit_mj._paths import DEFAULT_SCENARIO
-
     p = subparsers.add_parser(
         "falsify",
         help="search for the human behaviour that violates a requirement",
@@ -103,13 +34,7 @@ def register(subparsers: Any) -> None:
         "(unicycle or MJX physics); write the worst case (scenario TOML, figures, "
         "Rerun file) and a report.",
     )
-    p.add_argument(
-        "scenario",
-        nargs="?",
-        default=str(DEFAULT_SCENARIO),
-        metavar="SCENARIO",
-        help="scenario TOML (default: %(default)s)",
-    )
+    add_scenario_argument(p)
     p.add_argument(
         "--requirement",
         choices=REQUIREMENTS,
@@ -118,13 +43,12 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--budget",
-        type=_positive_int,
+        type=positive_int,
         default=300,
         help="closed-loop trials to simulate (default: %(default)s)",
     )
-    p.add_argument(
-        "--controller",
-        choices=CONTROLLERS,
+    add_controller_argument(
+        p,
         default=None,
         help="controller under test (default: the scenario's controller.kind)",
     )
@@ -156,13 +80,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--population",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help="CEM candidates per generation (default: clip(budget // 6, 8, 128))",
     )
     p.add_argument(
         "--starts",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help="gradient: parallel starting points (default: min(16, budget))",
     )
@@ -194,7 +118,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--noise-levels",
-        type=_positive_int,
+        type=positive_int,
         default=16,
         help="noise levels searched over the range (default: %(default)s)",
     )
@@ -222,9 +146,9 @@ def register(subparsers: Any) -> None:
         help="falsify every controller kind with the same budget and write "
         "comparison.md / comparison.json (one subdirectory per kind)",
     )
-    p.add_argument(
+    add_backend_argument(
+        p,
         "--confirm-backend",
-        choices=("mujoco", "mjx", "unicycle"),
         default=None,
         help="also replay the worst case on this backend",
     )
@@ -233,22 +157,11 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=_main)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from exc
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return v
-
-
 def _pair_text(values: Any) -> str:
     return " ".join(f"{v:g}" for v in values)
 
 
 def _main(args: argparse.Namespace) -> int:
-    from cbfkit_mj.cli import UsageError
     from cbfkit_mj.hsr.scenario import ScenarioError, load_scenario, replace
 
     try:
@@ -321,28 +234,4 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = [
-    "COMPARE_ORDER",
-    "CONTROLLERS",
-    "GRAD_MODES",
-    "METHODS",
-    "MODEL_PARAMETERS",
-    "NOISE",
-    "SEARCH_BACKENDS",
-    "FalsificationResult",
-    "SearchSpace",
-    "candidate_keys",
-    "candidate_sides",
-    "comparison",
-    "evaluate_candidates",
-    "falsify",
-    "register",
-    "report_markdown",
-    "reproduce",
-    "reproduce_command",
-    "scenario_toml",
-    "search_space",
-    "with_behaviour",
-    "worst_case_scenario",
-    "write_report",
-]
+__all__ = ["register"]

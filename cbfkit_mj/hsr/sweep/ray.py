@@ -7,7 +7,7 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
-from cbfkit_mj.sweeping.grid import SweepError
+from cbfkit_mj.hsr.sweep.grid import SweepError
 
 
 def _import_ray() -> Any:

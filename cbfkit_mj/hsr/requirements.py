@@ -65,8 +65,9 @@ def signals(scenario: Scenario, robot: Array, human: Array) -> dict[str, Array]:
     c = scenario.corridor
     r = C.BASE_RADIUS
     cx, cy = centre[..., 0], centre[..., 1]
-    margin = jnp.min(jnp.stack([cx - r - c.xmin, c.xmax - cx - r, cy - r - c.ymin,
-                                c.ymax - cy - r]), axis=0)
+    margin = jnp.min(
+        jnp.stack([cx - r - c.xmin, c.xmax - cx - r, cy - r - c.ymin, c.ymax - cy - r]), axis=0
+    )
     goal = jnp.asarray(scenario.goal.position, centre.dtype)
     return {
         "distance": jnp.linalg.norm(centre - human, axis=-1),
@@ -80,18 +81,21 @@ def safety_distance(scenario: Scenario, threshold: str | float = "collision") ->
     ``"cbf"`` (the CBF's ``R``, :attr:`Scenario.safe_distance`) or a number > 0."""
     if isinstance(threshold, str):
         if threshold not in SAFETY_THRESHOLDS:
-            raise ValueError(f"threshold must be one of {SAFETY_THRESHOLDS} or a number > 0, "
-                             f"got {threshold!r}")
+            raise ValueError(
+                f"threshold must be one of {SAFETY_THRESHOLDS} or a number > 0, got {threshold!r}"
+            )
         return scenario.collision_distance if threshold == "collision" else scenario.safe_distance
     v = float(threshold)
     if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"threshold must be one of {SAFETY_THRESHOLDS} or a number > 0, "
-                         f"got {threshold!r}")
+        raise ValueError(
+            f"threshold must be one of {SAFETY_THRESHOLDS} or a number > 0, got {threshold!r}"
+        )
     return v
 
 
-def requirements(scenario: Scenario, safety: str | float = "collision",
-                 goal_time: float | None = None) -> dict[str, stl.Formula]:
+def requirements(
+    scenario: Scenario, safety: str | float = "collision", goal_time: float | None = None
+) -> dict[str, stl.Formula]:
     """The mission requirements of ``scenario`` as STL formulas (``{name: Formula}`` with names
     :data:`REQUIREMENTS`).
 
@@ -113,16 +117,20 @@ def robustness_batch(phi: stl.Formula, sigs: dict[str, Array], dt: float) -> Arr
 
 
 @functools.partial(jax.jit, static_argnames=("scenario", "items"))
-def _trajectory_robustness(scenario: Scenario, items: tuple[tuple[str, stl.Formula], ...],
-                           robot: Array, human: Array) -> dict[str, Array]:
+def _trajectory_robustness(
+    scenario: Scenario, items: tuple[tuple[str, stl.Formula], ...], robot: Array, human: Array
+) -> dict[str, Array]:
     sigs = signals(scenario, robot, human)
     dt = scenario.simulation.dt
-    return {name: jax.vmap(lambda s, phi=phi: stl.robustness(phi, s, dt)[0])(sigs)
-            for name, phi in items}
+    return {
+        name: jax.vmap(lambda s, phi=phi: stl.robustness(phi, s, dt)[0])(sigs)
+        for name, phi in items
+    }
 
 
-def record_robustness(scenario: Scenario, robot: Any, human: Any,
-                      formulas: dict[str, stl.Formula] | None = None) -> dict[str, np.ndarray]:
+def record_robustness(
+    scenario: Scenario, robot: Any, human: Any, formulas: dict[str, stl.Formula] | None = None
+) -> dict[str, np.ndarray]:
     """Robustness ``{name: (B,)}`` of recorded trials: ``robot (B, T, 4)``, ``human (B, T, 2)``
     (a :class:`~cbfkit_mj.hsr.closed_loop.StepRecord`'s or ``Trajectories``' fields), all
     requirements in one compiled call (cached per scenario, formulas and batch shape).
@@ -140,8 +148,9 @@ def record_robustness(scenario: Scenario, robot: Any, human: Any,
 METRIC_PREFIX = "robustness_"
 
 
-def robustness_metrics(scenario: Scenario, robot: Any, human: Any,
-                       formulas: dict[str, stl.Formula] | None = None) -> dict[str, np.ndarray]:
+def robustness_metrics(
+    scenario: Scenario, robot: Any, human: Any, formulas: dict[str, stl.Formula] | None = None
+) -> dict[str, np.ndarray]:
     """Per-trial metric columns of a Monte Carlo chunk: ``{"robustness_<name>": (B,)}`` [m] of
     every requirement (default :func:`requirements`) over the chunk's recorded trajectories
     ``robot (B, T, 4)``, ``human (B, T, 2)``, in one batched JAX call per requirement."""
@@ -158,16 +167,21 @@ def robustness_summary(metrics: dict[str, Any]) -> dict[str, float | int]:
         if not key.startswith(METRIC_PREFIX):
             continue
         v = np.asarray(values, dtype=np.float64).reshape(-1)
-        name = key[len(METRIC_PREFIX):]
+        name = key[len(METRIC_PREFIX) :]
         out[f"{key}_min"] = float(v.min())
         out[f"{key}_mean"] = float(v.mean())
         out[f"{name}_violations"] = int(np.sum(v < 0))
     return out
 
 
-def trial_robustness(scenario: Scenario, keys: Array, backend: str = "unicycle",
-                     kind: str = "cbf", formulas: dict[str, stl.Formula] | None = None,
-                     chunk_size: int | None = None) -> dict[str, np.ndarray]:
+def trial_robustness(
+    scenario: Scenario,
+    keys: Array,
+    backend: str = "unicycle",
+    kind: str = "cbf",
+    formulas: dict[str, stl.Formula] | None = None,
+    chunk_size: int | None = None,
+) -> dict[str, np.ndarray]:
     """Run the trials of ``keys (B,)`` with :func:`cbfkit_mj.hsr.closed_loop.simulate` in chunks
     of ``chunk_size`` (default the scenario's) and return the robustness ``{name: (B,)}`` of every
     trial, computed per chunk in one batched JAX call."""
@@ -179,7 +193,7 @@ def trial_robustness(scenario: Scenario, keys: Array, backend: str = "unicycle",
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size!r}")
     parts: list[dict[str, np.ndarray]] = []
     for lo in range(0, n, chunk):
-        roll = simulate(scenario, keys[lo:lo + chunk], backend, kind, record=True)
+        roll = simulate(scenario, keys[lo : lo + chunk], backend, kind, record=True)
         parts.append(record_robustness(scenario, roll.record.robot, roll.record.human, formulas))
     return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
 

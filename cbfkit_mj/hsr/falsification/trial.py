@@ -1,6 +1,6 @@
 """One falsification candidate's closed-loop trial, compiled and batched.
 
-A candidate is a unit-cube point ``u`` of a :class:`~cbfkit_mj.falsification.space.SearchSpace`
+A candidate is a unit-cube point ``u`` of a :class:`~cbfkit_mj.hsr.falsification.space.SearchSpace`
 and a trial seed. Its trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate`
 itself: the trial init of the scenario with the searched human ranges collapsed to the
 candidate's values, the controller side ``closed_loop._make_loop`` (the noise std a traced
@@ -22,16 +22,18 @@ import numpy as np
 
 from cbfkit_mj import stl
 from cbfkit_mj._validate import one_of
-from cbfkit_mj.falsification.space import NOISE, SearchSpace, _scenario_at, search_space
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.falsification.space import NOISE, SearchSpace, _scenario_at, search_space
+from cbfkit_mj.hsr.requirements import requirements, signals
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
-from cbfkit_mj.requirements import requirements, signals
 
 Array = jax.Array
 
 SEARCH_BACKENDS = ("unicycle", "mjx")
 #: the controllers a search can test (``scenario.controller.kind`` by default)
 CONTROLLERS = CONTROLLER_KINDS
+#: ``--compare``: every controller kind, the nominal baseline first
+COMPARE_ORDER = ("nominal", *(k for k in CONTROLLERS if k != "nominal"))
 _MAX_SEED = 2**31 - 1
 
 
@@ -53,9 +55,10 @@ def _trial_function(
     as the fused backends step them."""
     from cbfkit_mj.hsr import closed_loop as CL
     from cbfkit_mj.hsr.humans import human_position
+    from cbfkit_mj.hsr.plants import mjx_plant, unicycle_plant
 
     n_steps = scenario.simulation.num_steps
-    plant = CL._unicycle_plant(scenario) if backend == "unicycle" else CL._mjx_plant(scenario)
+    plant = unicycle_plant(scenario) if backend == "unicycle" else mjx_plant(scenario)
     i_noise = space.names.index(NOISE) if NOISE in space.names else None
     levels = None if i_noise is None else tuple(float(v) for v in space.noise_grid())
     loop = CL._make_loop(scenario, kind, noise_levels=levels)
@@ -234,6 +237,7 @@ def evaluate_candidates(
 
 
 __all__ = [
+    "COMPARE_ORDER",
     "CONTROLLERS",
     "SEARCH_BACKENDS",
     "candidate_keys",

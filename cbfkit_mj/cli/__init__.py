@@ -1,8 +1,10 @@
 """The ``cbfkit-mj`` command line: the imperative shell over the functional core.
 
 Each feature module that owns a subcommand exposes ``register(subparsers)``, which adds its
-parser and sets ``func=<callable(args) -> int>``. Modules are imported only when the command
-line is built, so ``import cbfkit_mj`` stays light.
+parser and sets ``func=<callable(args) -> int>``; the registry :data:`COMMAND_MODULES` names
+them. Modules are imported only when the command line is built, so ``import cbfkit_mj`` stays
+light. The subcommands take :class:`UsageError` and the shared argument types from
+:mod:`cbfkit_mj.cli.args`, which imports none of them (no import cycle).
 """
 
 from __future__ import annotations
@@ -11,18 +13,16 @@ import argparse
 import importlib
 import sys
 
+from cbfkit_mj.cli.args import UsageError
+
 # (module, feature) in the order the subcommands are listed in --help.
-_COMMAND_MODULES = (
+COMMAND_MODULES = (
     "cbfkit_mj.hsr.cli",  # run, montecarlo
-    "cbfkit_mj.recording_cli",  # view
+    "cbfkit_mj.hsr.recording.cli",  # view
     "cbfkit_mj.ros.cli",  # bridge, simrobot
-    "cbfkit_mj.sweep",  # sweep
-    "cbfkit_mj.falsify",  # falsify
+    "cbfkit_mj.hsr.sweep.cli",  # sweep
+    "cbfkit_mj.hsr.falsification.cli",  # falsify
 )
-
-
-class UsageError(Exception):
-    """A user-facing error: printed as one line, exit code 2, no traceback."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in _COMMAND_MODULES:
+    for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -55,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("cbfkit-mj: interrupted", file=sys.stderr)
         return 130
+
+
+__all__ = ["COMMAND_MODULES", "UsageError", "build_parser", "main"]
 
 
 if __name__ == "__main__":  # pragma: no cover

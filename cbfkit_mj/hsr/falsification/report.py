@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from cbfkit_mj.falsification.search import FalsificationResult
+from cbfkit_mj.hsr.falsification.search import FalsificationResult
+from cbfkit_mj.hsr.requirements import requirements
 from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.requirements import requirements
 
 
 def _toml_value(v: Any) -> str:
@@ -71,8 +71,8 @@ def reproduce(
     float}`` (from the recorded trajectory) and the ``MonteCarloResult``; ``controller``
     defaults to the scenario's ``controller.kind``."""
     from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.requirements import record_robustness
     from cbfkit_mj.hsr.scenario import load_scenario
-    from cbfkit_mj.requirements import record_robustness
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     controller = sc.controller.kind if controller is None else controller
@@ -173,7 +173,7 @@ def write_report(
     rrd = None
     if rerun:
         try:
-            from cbfkit_mj.recording import record_monte_carlo
+            from cbfkit_mj.hsr.recording import record_monte_carlo
         except ModuleNotFoundError:  # rerun-sdk not installed
             rrd = None
         else:

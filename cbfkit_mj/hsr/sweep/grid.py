@@ -2,7 +2,7 @@
 
 A grid maps fields (``"controller.alpha"``, ``"human.speed"``, ``"controller.kind"``) to lists
 of values; its cells are their Cartesian product, each a validated scenario
-(:func:`cell_scenario`). See :mod:`cbfkit_mj.sweep` for the file format.
+(:func:`cell_scenario`). See :mod:`cbfkit_mj.hsr.sweep` for the file format.
 """
 
 from __future__ import annotations

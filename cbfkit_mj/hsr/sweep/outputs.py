@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from cbfkit_mj.sweeping.grid import KIND_FIELD, _freeze
+from cbfkit_mj.hsr.sweep.grid import KIND_FIELD, _freeze
 
-#: a :class:`cbfkit_mj.sweep.SweepResult` (not imported here: that module imports this one)
+#: a :class:`cbfkit_mj.hsr.sweep.SweepResult` (not imported here: that module imports this one)
 SweepResult = Any
 
 

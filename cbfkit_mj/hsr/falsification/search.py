@@ -1,8 +1,9 @@
 """The falsification searches: the cross-entropy method and projected Adam on gradients.
 
 Both minimise the robustness of a requirement over the candidates of a
-:class:`~cbfkit_mj.falsification.space.SearchSpace` (see :mod:`cbfkit_mj.falsify` for the
-method); :func:`falsify` runs one and returns a :class:`FalsificationResult`.
+:class:`~cbfkit_mj.hsr.falsification.space.SearchSpace` (see
+:mod:`cbfkit_mj.hsr.falsification` for the method); :func:`falsify` runs one and returns a
+:class:`FalsificationResult`.
 """
 
 from __future__ import annotations
@@ -18,16 +19,16 @@ import numpy as np
 
 from cbfkit_mj import stl
 from cbfkit_mj._validate import one_of, positive_int
-from cbfkit_mj.falsification.space import SearchSpace, search_space, worst_case_scenario
-from cbfkit_mj.falsification.trial import (
+from cbfkit_mj.hsr.falsification.space import SearchSpace, search_space, worst_case_scenario
+from cbfkit_mj.hsr.falsification.trial import (
     CONTROLLERS,
     SEARCH_BACKENDS,
     _draw_seeds,
     _programs,
     candidate_keys,
 )
+from cbfkit_mj.hsr.requirements import REQUIREMENTS, requirements
 from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.requirements import REQUIREMENTS, requirements
 
 METHODS = ("cem", "gradient")
 GRAD_MODES = ("reverse", "forward")
@@ -279,9 +280,9 @@ def falsify(
 
     Args:
         scenario: the :class:`~cbfkit_mj.hsr.scenario.Scenario` (its ranges bound the search).
-        requirement: one of :data:`~cbfkit_mj.requirements.REQUIREMENTS`.
+        requirement: one of :data:`~cbfkit_mj.hsr.requirements.REQUIREMENTS`.
         budget: the most closed-loop trials to simulate (>= 1).
-        controller: one of :data:`~cbfkit_mj.falsification.trial.CONTROLLERS` (default
+        controller: one of :data:`~cbfkit_mj.hsr.falsification.trial.CONTROLLERS` (default
             ``scenario.controller.kind``).
         method: ``"cem"`` (cross-entropy, ``population`` per generation, default
             ``clip(budget // 6, 8, 128)``) or ``"gradient"`` (Adam with the gradient through the
@@ -292,7 +293,7 @@ def falsify(
         grad_mode: ``"reverse"`` or ``"forward"`` autodiff for ``"gradient"`` (default: reverse
             on the unicycle, forward on MJX, the only mode MJX supports).
         space: the :class:`SearchSpace` (default :func:`search_space`).
-        safety, goal_time: thresholds of :func:`cbfkit_mj.requirements.requirements`.
+        safety, goal_time: thresholds of :func:`cbfkit_mj.hsr.requirements.requirements`.
 
     Returns a :class:`FalsificationResult`; its ``evaluations`` is ``budget`` rounded down to a
     whole number of generations / iterations.

@@ -1,0 +1,249 @@
+"""One trial of the HSR closed loop, before any plant: its keys (:func:`trial_keys`), its
+initial state and human path (:func:`trial_init`), and the per-step controller side
+(``_make_loop``: sensor -> Kalman filter -> CBF-QP -> supervisor -> speed and turn commands ->
+metrics), which :mod:`cbfkit_mj.hsr.closed_loop` drives with each plant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.controller import (
+    KalmanSchedule,
+    human_sensor,
+    kalman_schedule,
+    make_controller,
+    scheduled_covariance,
+    scheduled_kalman_update,
+    speed_command,
+    turn_command,
+)
+from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
+from cbfkit_mj.hsr.metrics import TrialMetrics
+from cbfkit_mj.hsr.metrics import metrics0 as _metrics0
+from cbfkit_mj.hsr.metrics import update_metrics as _update_metrics
+from cbfkit_mj.hsr.scenario import Scenario
+
+Array = jax.Array
+
+
+class TrialInit(NamedTuple):
+    """Initial conditions of a trial: ``robot0 (4,)`` ``[x, y, v, theta]`` of the axle midpoint,
+    the human's ``path`` and the ``sensor_key`` of its measurement noise."""
+
+    robot0: Array
+    path: HumanPath
+    sensor_key: Array
+
+
+class StepRecord(NamedTuple):
+    """One step of a recorded trajectory (``(B, T, ...)`` stacked): ``robot (4,)``,
+    ``human (2,)`` true position, ``human_est (4,)`` estimate, ``measurement (2,)``, ``u (2,)``
+    applied, ``u_nom (2,)``, ``h (nb,)``, ``status ()``, ``slack ()``, ``distance ()`` centre
+    distance [m], ``contact ()``."""
+
+    robot: Array
+    human: Array
+    human_est: Array
+    measurement: Array
+    u: Array
+    u_nom: Array
+    h: Array
+    status: Array
+    slack: Array
+    distance: Array
+    contact: Array
+
+
+class Rollout(NamedTuple):
+    """Output of :func:`simulate`: ``metrics`` (NumPy, ``(B,)`` each), ``record`` (NumPy
+    :class:`StepRecord` ``(B, T, ...)`` or ``None``), ``t (T,)`` [s]."""
+
+    metrics: TrialMetrics
+    record: StepRecord | None
+    t: np.ndarray
+
+
+def trial_keys(seed: int, n: int, first: int = 0) -> Array:
+    """Keys of trials ``first .. first + n - 1`` of a run with ``seed``: trial ``i`` gets
+    ``fold_in(key(seed), i)`` whatever the number of trials."""
+    base = jax.random.key(int(seed))
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(
+        jnp.arange(int(first), int(first) + int(n), dtype=jnp.uint32)
+    )
+
+
+def trial_init(key: Array, scenario: Scenario) -> TrialInit:
+    """Draw a trial's initial conditions: the start pose jittered uniformly within
+    ``robot.start_jitter`` (base centre), speed 0, and the human path."""
+    k_start, k_human, k_sensor = jax.random.split(key, 3)
+    r = scenario.robot
+    jitter = jax.random.uniform(k_start, (3,), minval=-1.0, maxval=1.0) * jnp.asarray(
+        r.start_jitter
+    )
+    cx, cy, th = jnp.asarray(r.start) + jitter
+    robot0 = jnp.stack(
+        [cx - C.BASE_OFFSET * jnp.cos(th), cy - C.BASE_OFFSET * jnp.sin(th), jnp.zeros_like(cx), th]
+    )
+    path = sample_human(k_human, scenario, robot_start=jnp.stack([cx, cy]))
+    return TrialInit(robot0, path, k_sensor)
+
+
+class _Loop(NamedTuple):
+    """The per-trial pieces of the loop (unbatched pure functions)."""
+
+    init: Callable[[Array], TrialInit]
+    ctrl_init: Callable[[TrialInit], Any]
+    ctrl_step: Callable[..., Any]
+    dt: float
+
+
+def _make_loop(
+    scenario: Scenario, kind: str, noise_levels: tuple[float, ...] | None = None
+) -> _Loop:
+    """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
+
+    The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
+    and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.controller.speed_command`,
+    :func:`~cbfkit_mj.hsr.controller.turn_command`) and the metrics (``carry[2]``). The Kalman
+    filter runs on gains precomputed for the scenario's period
+    (:func:`~cbfkit_mj.hsr.controller.kalman_schedule`): the covariance does not depend on the
+    measurements, so it is not carried.
+
+    With ``noise_levels`` (increasing stds [m]) the sensor noise std is a traced per-trial
+    value instead of ``scenario.sensor.position_noise``: ``ctrl_init(init, noise_std ())``
+    takes it, and the carry gains a fourth element (the std and its place among the levels).
+    The sensor uses the std itself; the Kalman gains and covariances are those of
+    :func:`~cbfkit_mj.hsr.controller.kalman_schedule` at every level (computed on the host, as
+    the untraced loop computes them), interpolated linearly between neighbouring levels in the
+    form ``(1 - w) a + w b``. At a level (``noise_std`` equal to ``float32(level)``) the weight
+    is exactly 0 or 1, so every step is the untraced loop's for ``sensor.position_noise =
+    level``, bit for bit; between levels the filter is an interpolation of two Kalman filters.
+    """
+    dt = scenario.simulation.dt
+    controller = make_controller(scenario, kind)
+    est = scenario.estimator
+    n_steps = scenario.simulation.num_steps
+    truth = est.kind == "ground_truth"
+    v_max = scenario.robot.v_max
+    yaw_accel = scenario.robot.yaw_accel_max
+    traced = noise_levels is not None
+    if traced:
+        levels = np.asarray([float(v) for v in noise_levels], np.float64)
+        if (
+            levels.ndim != 1
+            or levels.size < 1
+            or not np.all(np.isfinite(levels))
+            or np.any(levels < 0)
+            or np.any(np.diff(levels) <= 0)
+        ):
+            raise ValueError(
+                "noise_levels must be a non-empty increasing sequence of stds "
+                f">= 0 [m], got {noise_levels!r}"
+            )
+        tables = [
+            kalman_schedule(dt, float(v), est.accel_noise, est.initial_velocity_std, n_steps)
+            for v in levels
+        ]
+        if levels.size == 1:  # one level: a degenerate interval [level, level]
+            levels, tables = np.repeat(levels, 2), tables * 2
+        gain_table = np.stack([s.gains for s in tables])  # (L, N, 2)
+        cov_table = np.stack([s.cov for s in tables])  # (L, N + 1, 3)
+        schedule = None
+    else:
+        sensor = human_sensor(scenario.sensor.position_noise)
+        schedule = kalman_schedule(
+            dt, scenario.sensor.position_noise, est.accel_noise, est.initial_velocity_std, n_steps
+        )
+
+    def noise_place(std: Array, dtype: Any) -> tuple[Array, Array, Array]:
+        """``(std, i, w)``: the std as ``dtype``, and ``levels[i] <= std <= levels[i + 1]`` with
+        the weight ``w`` of ``levels[i + 1]`` (clipped to [0, 1] outside the levels)."""
+        std = jnp.asarray(std, dtype)
+        lv = jnp.asarray(levels, dtype)
+        i = jnp.clip(jnp.searchsorted(lv, std, side="right") - 1, 0, lv.shape[0] - 2)
+        width = lv[i + 1] - lv[i]
+        w = jnp.where(width > 0, (std - lv[i]) / jnp.where(width > 0, width, 1), 0)
+        return std, i.astype(jnp.int32), jnp.clip(w, 0, 1).astype(dtype)
+
+    def step_schedule(noise: tuple[Array, Array, Array], k: Array, dtype: Any) -> Any:
+        """The schedule of update ``k`` alone (one row, so the shared helpers index row 0)."""
+        _, i, w = noise
+
+        def row(table: np.ndarray, j: Array) -> Array:
+            t = jnp.asarray(table, dtype)
+            j = jnp.clip(j, 0, t.shape[1] - 1)
+            return (1 - w) * t[i, j] + w * t[i + 1, j]
+
+        return KalmanSchedule(row(gain_table, k - 1)[None], row(cov_table, k)[None], dt)
+
+    def ctrl_init(init: TrialInit, noise_std: Array | None = None) -> Any:
+        dtype = init.robot0.dtype
+        refs = jnp.stack([init.robot0[2], jnp.zeros((), dtype)])
+        carry = (jnp.zeros(4, dtype), refs, _metrics0(dtype))
+        if not traced:
+            if noise_std is not None:
+                raise ValueError("noise_std needs a loop made with noise_levels")
+            return carry
+        if noise_std is None:
+            raise ValueError("a loop made with noise_levels needs ctrl_init(init, noise_std)")
+        return (*carry, noise_place(noise_std, dtype))
+
+    def ctrl_step(
+        init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
+    ) -> tuple[Any, Array, Array, Array, StepRecord]:
+        """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
+        z, refs, metrics = carry[:3]
+        dtype = robot.dtype
+        t = k.astype(dtype) * dt
+        xh = human_position(init.path, t).astype(dtype)
+        key = jax.random.fold_in(init.sensor_key, k)
+        if traced:
+            noise = carry[3]
+            y = xh[:2] + noise[0] * jax.random.normal(key, (2,), dtype=dtype)
+            sched = step_schedule(noise, k, dtype)
+        else:
+            y = sensor(t, xh, None, key)
+            sched = schedule
+        if truth:
+            z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
+            cov = jnp.zeros((4, 4), dtype)
+        else:
+            # first measurement: z = [y, 0] (the prior of constant_velocity_kalman)
+            z_new = jnp.where(
+                k == 0,
+                jnp.concatenate([y, jnp.zeros(2, dtype)]),
+                scheduled_kalman_update(sched, k, y, z),
+            )
+            cov = scheduled_covariance(sched, k, dtype)
+        x8 = jnp.concatenate([robot, z_new])
+        u, data = controller(t, x8, cov)
+        v_cmd = speed_command(refs[0], robot[2], u[0], dt, v_max, toward=data["toward"])
+        w_cmd = turn_command(refs[1], u[1], dt, yaw_accel)
+        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data)
+        h_next = human_position(init.path, t + dt).astype(dtype)
+        rec = StepRecord(
+            robot,
+            xh,
+            z_new,
+            y,
+            u,
+            data["u_nom"],
+            data["h"],
+            data["status"],
+            data["slack"],
+            dist,
+            contact,
+        )
+        return ((z_new, jnp.stack([v_cmd, w_cmd]), metrics, *carry[3:]), v_cmd, w_cmd, h_next, rec)
+
+    return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
+
+
+__all__ = ["TrialInit", "StepRecord", "Rollout", "trial_keys", "trial_init"]
