@@ -37,9 +37,13 @@ def _pieces():
     from cbfkit_mj import estimators, integration, sensors
     from cbfkit_mj.systems import unicycle
 
-    return (unicycle.dynamic_unicycle(), integration.forward_euler,
-            unicycle.dynamic_goal_controller(kp=1.0, xg=-2.0, yg=-2.0), sensors.perfect,
-            estimators.naive)
+    return (
+        unicycle.dynamic_unicycle(),
+        integration.forward_euler,
+        unicycle.dynamic_goal_controller(kp=1.0, xg=-2.0, yg=-2.0),
+        sensors.perfect,
+        estimators.naive,
+    )
 
 
 # ----------------------------------------------------------------------------- pool workers
@@ -74,9 +78,15 @@ def _pool_bench(b: int, processes: int, repeats: int) -> dict:
             out = pool.map(_worker_run, list(x0s), chunksize=max(1, b // (4 * processes)))
             runs.append(time.perf_counter() - t)
     run_s = statistics.median(runs)
-    return {"trials": b, "processes": processes, "startup_and_compile_s": startup,
-            "run_s": run_s, "trials_per_s": b / run_s, "steps": STEPS,
-            "_final": np.stack([o[0][-1] for o in out])}
+    return {
+        "trials": b,
+        "processes": processes,
+        "startup_and_compile_s": startup,
+        "run_s": run_s,
+        "trials_per_s": b / run_s,
+        "steps": STEPS,
+        "_final": np.stack([o[0][-1] for o in out]),
+    }
 
 
 # ----------------------------------------------------------------------------- main
@@ -98,11 +108,15 @@ def main() -> None:
     result: dict = {
         "benchmark": "core",
         "work": "dynamic unicycle, proportional goal law, perfect sensor, naive estimator, "
-                f"forward Euler, dt={DT}, {STEPS} steps per trial",
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-                    "python": platform.python_version(), "jax": jax.__version__,
-                    "device": str(jax.devices()[0]),
-                    "loadavg_start": list(os.getloadavg())},
+        f"forward Euler, dt={DT}, {STEPS} steps per trial",
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "device": str(jax.devices()[0]),
+            "loadavg_start": list(os.getloadavg()),
+        },
     }
 
     # one run: compile (first call) and run separately
@@ -116,9 +130,14 @@ def main() -> None:
         simulator.execute(X0 + 0.01 * i, DT, STEPS, *fns)
         runs.append(time.perf_counter() - t)
     run_s = statistics.median(runs)
-    result["single_run"] = {"steps": STEPS, "dt": DT, "first_call_s": first,
-                            "compile_s": first - run_s, "run_s": run_s,
-                            "steps_per_s": STEPS / run_s}
+    result["single_run"] = {
+        "steps": STEPS,
+        "dt": DT,
+        "first_call_s": first,
+        "compile_s": first - run_s,
+        "run_s": run_s,
+        "steps_per_s": STEPS / run_s,
+    }
     print(f"single run: compile {first - run_s:.3f} s, run {run_s * 1e3:.2f} ms")
 
     mc_rows, finals = [], {}
@@ -134,11 +153,18 @@ def main() -> None:
             runs.append(time.perf_counter() - t)
         finals[b] = x[:, -1]
         r = statistics.median(runs)
-        mc_rows.append({"trials": b, "steps": STEPS, "first_call_s": first,
-                        "compile_s": first - r, "run_s": r, "trials_per_s": b / r,
-                        "env_steps_per_s": b * STEPS / r})
-        print(f"monte carlo {b:5d}: compile {first - r:.3f} s, run {r:.3f} s, "
-              f"{b / r:.1f} trials/s")
+        mc_rows.append(
+            {
+                "trials": b,
+                "steps": STEPS,
+                "first_call_s": first,
+                "compile_s": first - r,
+                "run_s": r,
+                "trials_per_s": b / r,
+                "env_steps_per_s": b * STEPS / r,
+            }
+        )
+        print(f"monte carlo {b:5d}: compile {first - r:.3f} s, run {r:.3f} s, {b / r:.1f} trials/s")
     result["monte_carlo"] = mc_rows
 
     procs = max(1, min(2, os.cpu_count() or 1))
@@ -148,16 +174,23 @@ def main() -> None:
         final = row.pop("_final")
         row["matches_monte_carlo"] = bool(np.allclose(final, finals[b], rtol=1e-4, atol=1e-4))
         pool_rows.append(row)
-        print(f"pool({procs}) {b:5d}: startup {row['startup_and_compile_s']:.2f} s, run "
-              f"{row['run_s']:.3f} s, {row['trials_per_s']:.1f} trials/s")
+        print(
+            f"pool({procs}) {b:5d}: startup {row['startup_and_compile_s']:.2f} s, run "
+            f"{row['run_s']:.3f} s, {row['trials_per_s']:.1f} trials/s"
+        )
     result["pool"] = pool_rows
     result["speedup_monte_carlo_over_pool"] = {
         str(m["trials"]): m["trials_per_s"] / p["trials_per_s"]
         for m, p in zip(mc_rows, pool_rows, strict=True)
     }
     big = mc_rows[-1]
-    result["target"] = {"trials": 1000, "steps": STEPS, "limit_s": 5.0,
-                        "run_s_after_compile": big["run_s"], "met": big["run_s"] < 5.0}
+    result["target"] = {
+        "trials": 1000,
+        "steps": STEPS,
+        "limit_s": 5.0,
+        "run_s_after_compile": big["run_s"],
+        "met": big["run_s"] < 5.0,
+    }
     result["machine"]["loadavg_end"] = list(os.getloadavg())
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

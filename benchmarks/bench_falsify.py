@@ -46,8 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--budget", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--methods", nargs="+", default=["cem", "gradient"],
-                    choices=["cem", "gradient"])
+    ap.add_argument(
+        "--methods", nargs="+", default=["cem", "gradient"], choices=["cem", "gradient"]
+    )
     names = ["default", "slow_human", "slow_human_aim_behind", "fast_human_aim_behind"]
     ap.add_argument("--scenarios", nargs="+", default=names, choices=names)
     ap.add_argument("--mjx", action="store_true", help="also search on the MJX physics")
@@ -67,32 +68,44 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     base = load_scenario(DEFAULT_SCENARIO)
     if args.quick:
-        base = replace(base, simulation={"duration": 6.0},
-                       human={"crossing_time": [3.0, 5.0]})
+        base = replace(base, simulation={"duration": 6.0}, human={"crossing_time": [3.0, 5.0]})
     scenarios = {
         "default": base,
-        "slow_human": replace(base, name="hsr_corridor_slow_human",
-                              description="the HSR corridor with a careless human slower than "
-                                          "the robot's top speed (0.1-0.2 < 0.222 m/s)",
-                              human={"speed": [0.1, 0.2]}),
+        "slow_human": replace(
+            base,
+            name="hsr_corridor_slow_human",
+            description="the HSR corridor with a careless human slower than "
+            "the robot's top speed (0.1-0.2 < 0.222 m/s)",
+            human={"speed": [0.1, 0.2]},
+        ),
         "slow_human_aim_behind": replace(
-            base, name="hsr_corridor_slow_human_aim_behind",
+            base,
+            name="hsr_corridor_slow_human_aim_behind",
             description="the slow human (0.1-0.2 m/s) aimed from 1.5 m behind to 0.25 m ahead "
-                        "of the nominal robot", human={"speed": [0.1, 0.2],
-                                                       "aim_offset": [-1.5, 0.25]}),
+            "of the nominal robot",
+            human={"speed": [0.1, 0.2], "aim_offset": [-1.5, 0.25]},
+        ),
         "fast_human_aim_behind": replace(
-            base, name="hsr_corridor_fast_human_aim_behind",
+            base,
+            name="hsr_corridor_fast_human_aim_behind",
             description="a running human (0.8-1.4 m/s) aimed from 1.5 m behind to 0.25 m ahead "
-                        "of the nominal robot", human={"speed": [0.8, 1.4],
-                                                       "aim_offset": [-1.5, 0.25]}),
+            "of the nominal robot",
+            human={"speed": [0.8, 1.4], "aim_offset": [-1.5, 0.25]},
+        ),
     }
     backends = ["unicycle"] + (["mjx"] if args.mjx else [])
     out: dict = {
         "command": "python benchmarks/bench_falsify.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "jax_backend": jax.default_backend(),
-                    "load_avg_1min_at_start": os.getloadavg()[0]},
-        "budget": budget, "search_seed": args.seed, "runs": [],
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "jax_backend": jax.default_backend(),
+            "load_avg_1min_at_start": os.getloadavg()[0],
+        },
+        "budget": budget,
+        "search_seed": args.seed,
+        "runs": [],
     }
     for name in args.scenarios:
         sc = scenarios[name]
@@ -101,9 +114,24 @@ def main(argv: list[str] | None = None) -> int:
         for backend in backends:
             for method in args.methods:
                 target = args.out / f"{name}_{backend}_{method}"
-                cmd = ["falsify", str(path), "--requirement", "safety", "--budget", str(budget),
-                       "--method", method, "--backend", backend, "--seed", str(args.seed),
-                       "--compare", "--out", str(target), "--quiet"]
+                cmd = [
+                    "falsify",
+                    str(path),
+                    "--requirement",
+                    "safety",
+                    "--budget",
+                    str(budget),
+                    "--method",
+                    method,
+                    "--backend",
+                    backend,
+                    "--seed",
+                    str(args.seed),
+                    "--compare",
+                    "--out",
+                    str(target),
+                    "--quiet",
+                ]
                 t0 = time.perf_counter()
                 rc = cli(cmd)
                 wall = time.perf_counter() - t0
@@ -111,35 +139,47 @@ def main(argv: list[str] | None = None) -> int:
                     raise SystemExit(f"cbfkit-mj {' '.join(cmd)} exited with {rc}")
                 rows = json.loads((target / "comparison.json").read_text())
                 for row in rows:
-                    s = json.loads((target / row["controller"] / "falsification.json")
-                                   .read_text())
-                    row.update({
-                        "scenario": name, "backend": backend,
-                        "human_speed": list(sc.human.speed), "robot_v_max": sc.robot.v_max,
-                        "collision_distance": sc.collision_distance,
-                        "replay_robustness": s["replay"]["robustness"],
-                        "replay_abs_difference": s["replay"]["abs_difference"],
-                        "replay_collision": s["replay"]["collision"],
-                        "worst_params": s["params"], "settings": s["settings"],
-                        "scenario_file": s["scenario_file"], "recording": s["recording"],
-                        "figures": s["figures"],
-                    })
+                    s = json.loads((target / row["controller"] / "falsification.json").read_text())
+                    row.update(
+                        {
+                            "scenario": name,
+                            "backend": backend,
+                            "human_speed": list(sc.human.speed),
+                            "robot_v_max": sc.robot.v_max,
+                            "collision_distance": sc.collision_distance,
+                            "replay_robustness": s["replay"]["robustness"],
+                            "replay_abs_difference": s["replay"]["abs_difference"],
+                            "replay_collision": s["replay"]["collision"],
+                            "worst_params": s["params"],
+                            "settings": s["settings"],
+                            "scenario_file": s["scenario_file"],
+                            "recording": s["recording"],
+                            "figures": s["figures"],
+                        }
+                    )
                     out["runs"].append(row)
-                    print(f"{name:10s} {backend:8s} {method:8s} {row['controller']:7s} "
-                          f"lowest robustness {row['lowest_robustness']:+.4f} m "
-                          f"({'FALSIFIED' if row['falsified'] else 'not falsified'}, first "
-                          f"after {row['first_falsified']}, {row['evaluations']} evaluations, "
-                          f"replay diff {row['replay_abs_difference']:.1e}, "
-                          f"{row['wall_s']:.1f} s)", flush=True)
+                    print(
+                        f"{name:10s} {backend:8s} {method:8s} {row['controller']:7s} "
+                        f"lowest robustness {row['lowest_robustness']:+.4f} m "
+                        f"({'FALSIFIED' if row['falsified'] else 'not falsified'}, first "
+                        f"after {row['first_falsified']}, {row['evaluations']} evaluations, "
+                        f"replay diff {row['replay_abs_difference']:.1e}, "
+                        f"{row['wall_s']:.1f} s)",
+                        flush=True,
+                    )
                 out.setdefault("command_wall_s", {})[f"{name}_{backend}_{method}"] = wall
-    table = ["| scenario | backend | method | controller | evaluations | lowest robustness [m] "
-             "| falsified | first violation after | min distance [m] | replay diff [m] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    table = [
+        "| scenario | backend | method | controller | evaluations | lowest robustness [m] "
+        "| falsified | first violation after | min distance [m] | replay diff [m] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in out["runs"]:
-        table.append(f"| {r['scenario']} | {r['backend']} | {r['method']} | {r['controller']} | "
-                     f"{r['evaluations']} | {r['lowest_robustness']:.4f} | {r['falsified']} | "
-                     f"{r['first_falsified'] if r['first_falsified'] is not None else '-'} | "
-                     f"{r['min_distance']:.4f} | {r['replay_abs_difference']:.1e} |")
+        table.append(
+            f"| {r['scenario']} | {r['backend']} | {r['method']} | {r['controller']} | "
+            f"{r['evaluations']} | {r['lowest_robustness']:.4f} | {r['falsified']} | "
+            f"{r['first_falsified'] if r['first_falsified'] is not None else '-'} | "
+            f"{r['min_distance']:.4f} | {r['replay_abs_difference']:.1e} |"
+        )
     out["table_markdown"] = "\n".join(table) + "\n"
     print(out["table_markdown"])
     args.results.parent.mkdir(parents=True, exist_ok=True)

@@ -72,9 +72,13 @@ def quadprog_reference(P, q, G, h, lb, ub) -> np.ndarray | None:
 def least_violation(G, h, lb, ub) -> float:
     """``t* = min t s.t. G u - t <= h, lb <= u <= ub`` by HiGHS."""
     k, m = G.shape
-    res = linprog(np.r_[np.zeros(m), 1.0], A_ub=np.c_[G, -np.ones(k)].astype(float),
-                  b_ub=h.astype(float), bounds=[(float(lb[i]), float(ub[i])) for i in range(m)]
-                  + [(None, None)], method="highs")
+    res = linprog(
+        np.r_[np.zeros(m), 1.0],
+        A_ub=np.c_[G, -np.ones(k)].astype(float),
+        b_ub=h.astype(float),
+        bounds=[(float(lb[i]), float(ub[i])) for i in range(m)] + [(None, None)],
+        method="highs",
+    )
     return float(res.x[-1])
 
 
@@ -99,11 +103,20 @@ def accuracy(data, refs, t_star, u, status) -> dict:
     u = np.asarray(u, float)
     st = np.asarray(status.status)
     feasible = np.array([r is not None for r in refs])
-    errs = np.array([np.max(np.abs(u[i] - r)) / (1 + np.max(np.abs(r)))
-                     for i, r in enumerate(refs) if r is not None])
+    errs = np.array(
+        [
+            np.max(np.abs(u[i] - r)) / (1 + np.max(np.abs(r)))
+            for i, r in enumerate(refs)
+            if r is not None
+        ]
+    )
     G, h = data[2].astype(float), data[3].astype(float)
-    excess = np.array([(np.max(G[i] @ u[i] - h[i]) - t_star[i]) / (1 + np.max(np.abs(h[i])))
-                       for i in np.flatnonzero(~feasible)])
+    excess = np.array(
+        [
+            (np.max(G[i] @ u[i] - h[i]) - t_star[i]) / (1 + np.max(np.abs(h[i])))
+            for i in np.flatnonzero(~feasible)
+        ]
+    )
     return {
         "n_feasible": int(feasible.sum()),
         "max_rel_err": float(errs.max()),
@@ -111,11 +124,14 @@ def accuracy(data, refs, t_star, u, status) -> dict:
         "median_rel_err": float(np.median(errs)),
         "share_above_1e-6": float(np.mean(errs > 1e-6)),
         "share_above_1e-3": float(np.mean(errs > 1e-3)),
-        "status_on_feasible": {"solved": int(np.sum(st[feasible] == SOLVED)),
-                               "other": int(np.sum(st[feasible] != SOLVED))},
+        "status_on_feasible": {
+            "solved": int(np.sum(st[feasible] == SOLVED)),
+            "other": int(np.sum(st[feasible] != SOLVED)),
+        },
         "n_infeasible": int((~feasible).sum()),
         "share_infeasible_flagged": float(np.mean(st[~feasible] == INFEASIBLE))
-        if excess.size else None,
+        if excess.size
+        else None,
         "fallback_excess_violation_max": float(excess.max()) if excess.size else None,
         "fallback_excess_violation_median": float(np.median(excess)) if excess.size else None,
         "any_nan": bool(np.any(~np.isfinite(u))),
@@ -152,14 +168,20 @@ def bench_exact_m3(batch: int, repeats: int) -> dict:
     """The exact solver with three variables (``m = 3``, ``k = 5``): time and accuracy."""
     data = make_problems(batch, 3, 5, seed=3)
     refs = [quadprog_reference(*(a[i] for a in data)) for i in range(batch)]
-    t_star = [np.nan if r is not None else least_violation(data[2][i], data[3][i], data[4][i],
-                                                          data[5][i]) for i, r in enumerate(refs)]
+    t_star = [
+        np.nan if r is not None else least_violation(data[2][i], data[3][i], data[4][i], data[5][i])
+        for i, r in enumerate(refs)
+    ]
     args = [jnp.asarray(a) for a in data]
     batched = jax.jit(lambda *a: solve_qp_batched(*a, backend="exact"))
     compile_s, best, (u, status) = _time_batched(batched, args, repeats)
-    return {"m": 3, "k": 5, "compile_s": round(compile_s, 3),
-            "batched_us_per_qp": round(1e6 * best / batch, 3),
-            "accuracy": accuracy(data, refs, t_star, u, status)}
+    return {
+        "m": 3,
+        "k": 5,
+        "compile_s": round(compile_s, 3),
+        "batched_us_per_qp": round(1e6 * best / batch, 3),
+        "accuracy": accuracy(data, refs, t_star, u, status),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -175,21 +197,35 @@ def main(argv: list[str] | None = None) -> dict:
     load0 = os.getloadavg()
     data = make_problems(args.batch, 2, args.k, seed=0)
     refs = [quadprog_reference(*(a[i] for a in data)) for i in range(args.batch)]
-    t_star = [np.nan if r is not None else least_violation(data[2][i], data[3][i], data[4][i],
-                                                          data[5][i]) for i, r in enumerate(refs)]
+    t_star = [
+        np.nan if r is not None else least_violation(data[2][i], data[3][i], data[4][i], data[5][i])
+        for i, r in enumerate(refs)
+    ]
     results = {}
     for backend in args.backends.split(","):
         results[backend] = bench_backend(backend, data, refs, t_star, args.single, args.repeats)
         print(json.dumps(results[backend]), flush=True)
     out = {
         "benchmark": "qp",
-        "problem": {"m": 2, "k": args.k, "box": True, "dtype": "float32", "batch": args.batch,
-                    "n_infeasible": int(sum(r is None for r in refs)), "seed": 0},
+        "problem": {
+            "m": 2,
+            "k": args.k,
+            "box": True,
+            "dtype": "float32",
+            "batch": args.batch,
+            "n_infeasible": int(sum(r is None for r in refs)),
+            "seed": 0,
+        },
         "backends": results,
         "exact_m3": bench_exact_m3(args.batch, args.repeats) if "exact" in results else None,
-        "machine": {"jax": jax.__version__, "device": str(jax.devices()[0]),
-                    "platform": platform.platform(), "cpu_count": os.cpu_count(),
-                    "loadavg_start": load0, "loadavg_end": os.getloadavg()},
+        "machine": {
+            "jax": jax.__version__,
+            "device": str(jax.devices()[0]),
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "loadavg_start": load0,
+            "loadavg_end": os.getloadavg(),
+        },
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     if "exact" in results:
@@ -197,9 +233,11 @@ def main(argv: list[str] | None = None) -> dict:
         for other in ("osqp", "qpax"):
             if other in results:
                 out[f"ratio_{other}_over_exact_batched"] = round(
-                    results[other]["batched_us_per_qp"] / ex["batched_us_per_qp"], 2)
+                    results[other]["batched_us_per_qp"] / ex["batched_us_per_qp"], 2
+                )
                 out[f"ratio_{other}_over_exact_single"] = round(
-                    results[other]["single_us"] / ex["single_us"], 2)
+                    results[other]["single_us"] / ex["single_us"], 2
+                )
         out["target_ratio_osqp_over_exact_batched"] = 20
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")

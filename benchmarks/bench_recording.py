@@ -44,14 +44,20 @@ def _per_step_log_loop(traj, k: int, path: Path) -> None:
     for i in range(traj.t.shape[0]):
         rec.set_time("step", sequence=i)
         rec.set_time("sim_time", duration=float(traj.t[i]))
-        rec.log(f"{w}/robot", rr.Transform3D(
-            translation=[centre[i, 0], centre[i, 1], 0.0],
-            quaternion=[0.0, 0.0, np.sin(th[i] / 2), np.cos(th[i] / 2)]))
+        rec.log(
+            f"{w}/robot",
+            rr.Transform3D(
+                translation=[centre[i, 0], centre[i, 1], 0.0],
+                quaternion=[0.0, 0.0, np.sin(th[i] / 2), np.cos(th[i] / 2)],
+            ),
+        )
         rec.log(f"{w}/human", rr.Transform3D(translation=[*traj.human[k, i], 0.0]))
         est = traj.human_est[k, i]
         rec.log(f"{w}/human_est", rr.Points3D([[est[0], est[1], 0.03]]))
-        rec.log(f"{w}/human_est/velocity", rr.Arrows3D(origins=[[est[0], est[1], 0.03]],
-                                                       vectors=[[est[2], est[3], 0.0]]))
+        rec.log(
+            f"{w}/human_est/velocity",
+            rr.Arrows3D(origins=[[est[0], est[1], 0.03]], vectors=[[est[2], est[3], 0.0]]),
+        )
         for j, name in enumerate(traj.h_names):
             rec.log(f"{m}/h/{name}", rr.Scalars(traj.h[k, i, j]))
         for j, name in enumerate(("accel", "omega")):
@@ -96,8 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     walls = []
     for _ in range(2):  # first: with compilation; second: warm
         t0 = time.perf_counter()
-        result = run_monte_carlo(scenario, trials=args.trials, seed=args.seed,
-                                 backend=args.backend)
+        result = run_monte_carlo(scenario, trials=args.trials, seed=args.seed, backend=args.backend)
         walls.append(time.perf_counter() - t0)
         print(f"monte carlo: {walls[-1]:.2f} s", flush=True)
     traj = result.trajectories
@@ -107,12 +112,21 @@ def main(argv: list[str] | None = None) -> int:
     key = jax.random.key(args.seed)
     out: dict = {
         "command": "python benchmarks/bench_recording.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "load_avg_1min_at_start": os.getloadavg()[0]},
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "load_avg_1min_at_start": os.getloadavg()[0],
+        },
         "rerun_sdk": rr.__version__,
-        "monte_carlo": {"trials": args.trials, "steps_per_trial": steps,
-                        "backend": args.backend, "kept_trajectories": kept,
-                        "wall_s_with_compile": walls[0], "wall_s_warm": walls[1]},
+        "monte_carlo": {
+            "trials": args.trials,
+            "steps_per_trial": steps,
+            "backend": args.backend,
+            "kept_trajectories": kept,
+            "wall_s_with_compile": walls[0],
+            "wall_s_warm": walls[1],
+        },
     }
 
     def record(worst: int, sample: int, name: str) -> dict:
@@ -120,29 +134,49 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()  # the first call also compiles the key-based draw (once)
         rec = record_monte_carlo(result, path, worst_k=worst, sample=sample, key=key)
         first = time.perf_counter() - t0
-        med, times = _timed(lambda: record_monte_carlo(result, path, worst_k=worst,
-                                                       sample=sample, key=key), args.repeats)
+        med, times = _timed(
+            lambda: record_monte_carlo(result, path, worst_k=worst, sample=sample, key=key),
+            args.repeats,
+        )
         n = len(rec.worst) + len(rec.sample)
-        entry = {"worst_k": worst, "sample": sample, "trials_recorded": n,
-                 "steps_recorded": n * steps, "first_call_s": first, "s_median": med,
-                 "s_all": times,
-                 "rrd_bytes": path.stat().st_size,
-                 "fraction_of_warm_monte_carlo": med / walls[1]}
-        print(f"{name}: {n} trials in {med:.3f} s ({entry['fraction_of_warm_monte_carlo']:.2%} "
-              f"of the warm Monte Carlo), {entry['rrd_bytes'] / 1e6:.1f} MB", flush=True)
+        entry = {
+            "worst_k": worst,
+            "sample": sample,
+            "trials_recorded": n,
+            "steps_recorded": n * steps,
+            "first_call_s": first,
+            "s_median": med,
+            "s_all": times,
+            "rrd_bytes": path.stat().st_size,
+            "fraction_of_warm_monte_carlo": med / walls[1],
+        }
+        print(
+            f"{name}: {n} trials in {med:.3f} s ({entry['fraction_of_warm_monte_carlo']:.2%} "
+            f"of the warm Monte Carlo), {entry['rrd_bytes'] / 1e6:.1f} MB",
+            flush=True,
+        )
         return entry
 
     out["record_monte_carlo"] = record(args.worst, args.sample, "default")
     out["record_all_kept"] = record(kept, 0, "all_kept")
 
     cols, cols_all = _timed(lambda: record_trial(traj, 0, tmp / "columns.rrd"), args.repeats)
-    loop, loop_all = _timed(lambda: _per_step_log_loop(traj, 0, tmp / "loop.rrd"),
-                            max(1, args.repeats))
-    out["one_trial"] = {"steps": steps, "send_columns_s": cols, "send_columns_s_all": cols_all,
-                        "per_step_log_loop_s": loop, "per_step_log_loop_s_all": loop_all,
-                        "speedup": loop / cols}
-    print(f"one trial of {steps} steps: send_columns {cols * 1e3:.1f} ms, per-step log loop "
-          f"{loop * 1e3:.1f} ms ({loop / cols:.0f}x)", flush=True)
+    loop, loop_all = _timed(
+        lambda: _per_step_log_loop(traj, 0, tmp / "loop.rrd"), max(1, args.repeats)
+    )
+    out["one_trial"] = {
+        "steps": steps,
+        "send_columns_s": cols,
+        "send_columns_s_all": cols_all,
+        "per_step_log_loop_s": loop,
+        "per_step_log_loop_s_all": loop_all,
+        "speedup": loop / cols,
+    }
+    print(
+        f"one trial of {steps} steps: send_columns {cols * 1e3:.1f} ms, per-step log loop "
+        f"{loop * 1e3:.1f} ms ({loop / cols:.0f}x)",
+        flush=True,
+    )
     for f in tmp.iterdir():
         f.unlink()
     tmp.rmdir()

@@ -150,10 +150,16 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(row), flush=True)
     if args.merge and Path(args.out).is_file():
         old = json.loads(Path(args.out).read_text())
-        same = (old["trials"], old["seed"], old["backend"]) == (args.trials, args.seed, args.backend)
+        same = (old["trials"], old["seed"], old["backend"]) == (
+            args.trials,
+            args.seed,
+            args.backend,
+        )
         if not same:
-            p.error(f"--merge: {args.out} holds another run ({old['trials']} trials, seed "
-                    f"{old['seed']}, {old['backend']})")
+            p.error(
+                f"--merge: {args.out} holds another run ({old['trials']} trials, seed "
+                f"{old['seed']}, {old['backend']})"
+            )
         mine = {r["controller"] for r in rows}
         rows += [r for r in old["rows"] if r["controller"] not in mine]
         summaries = {**{k: v for k, v in old["summaries"].items() if k not in mine}, **summaries}

@@ -61,11 +61,15 @@ def _scenario(steps: int | None, path: str | None = None):
 def _machine() -> dict:
     import jax
 
-    out = {"platform": platform.platform(), "python": platform.python_version(),
-           "cpu_count": os.cpu_count(), "jax": jax.__version__,
-           "devices": [str(d) for d in jax.devices()],
-           "device_kind": jax.devices()[0].device_kind,
-           "loadavg_start": list(os.getloadavg())}
+    out = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "jax": jax.__version__,
+        "devices": [str(d) for d in jax.devices()],
+        "device_kind": jax.devices()[0].device_kind,
+        "loadavg_start": list(os.getloadavg()),
+    }
     try:
         import mujoco
 
@@ -99,15 +103,26 @@ def throughput(backend: str, batches: list[int], steps: int) -> list[dict]:
             jax.block_until_ready(roll.metrics.min_distance)
             runs.append(time.perf_counter() - t)
         run = float(np.median(runs))
-        row = {"backend": backend, "batch": b, "steps": steps, "devices": mesh.size,
-               "first_call_s": first, "compile_s": max(0.0, first - run), "run_s": run,
-               "runs": len(runs),
-               "env_steps_per_s": b * steps / run, "trials_per_s": b / run,
-               "collision_rate": float(np.mean(roll.metrics.collision)),
-               "loadavg": os.getloadavg()[0]}
+        row = {
+            "backend": backend,
+            "batch": b,
+            "steps": steps,
+            "devices": mesh.size,
+            "first_call_s": first,
+            "compile_s": max(0.0, first - run),
+            "run_s": run,
+            "runs": len(runs),
+            "env_steps_per_s": b * steps / run,
+            "trials_per_s": b / run,
+            "collision_rate": float(np.mean(roll.metrics.collision)),
+            "loadavg": os.getloadavg()[0],
+        }
         rows.append(row)
-        print(f"[throughput] {backend:8s} batch {b:7d}: compile {row['compile_s']:6.1f} s, "
-              f"run {run:7.2f} s, {row['env_steps_per_s']:12.0f} env-steps/s", flush=True)
+        print(
+            f"[throughput] {backend:8s} batch {b:7d}: compile {row['compile_s']:6.1f} s, "
+            f"run {run:7.2f} s, {row['env_steps_per_s']:12.0f} env-steps/s",
+            flush=True,
+        )
     return rows
 
 
@@ -115,9 +130,11 @@ def saturation(rows: list[dict], frac: float = 0.9) -> dict:
     """The smallest batch reaching ``frac`` of the best throughput of a backend."""
     best = max(r["env_steps_per_s"] for r in rows)
     sat = min(r["batch"] for r in rows if r["env_steps_per_s"] >= frac * best)
-    return {"best_env_steps_per_s": best,
-            "best_batch": max(rows, key=lambda r: r["env_steps_per_s"])["batch"],
-            f"saturates_at_batch_{int(frac * 100)}pct": sat}
+    return {
+        "best_env_steps_per_s": best,
+        "best_batch": max(rows, key=lambda r: r["env_steps_per_s"])["batch"],
+        f"saturates_at_batch_{int(frac * 100)}pct": sat,
+    }
 
 
 # --- 2. streaming in a fresh process -------------------------------------------------------------
@@ -151,34 +168,55 @@ def _stream_worker(trials: int, steps: int, budget_mb: float, keep_metrics: bool
         done[0] += env_steps
         if time.perf_counter() - done[1] > 30:
             done[1] = time.perf_counter()
-            print(f"  {done[0] // steps} / {trials} trials, RSS "
-                  f"{proc.memory_info().rss / 2**20:.0f} MiB", file=sys.stderr, flush=True)
+            print(
+                f"  {done[0] // steps} / {trials} trials, RSS "
+                f"{proc.memory_info().rss / 2**20:.0f} MiB",
+                file=sys.stderr,
+                flush=True,
+            )
 
-    res = streaming.run_streaming(s, trials, seed=SEED, backend="unicycle", controller="cbf",
-                              memory_budget=int(budget_mb * 2**20), keep_metrics=keep_metrics,
-                              keep_worst=8, keep_sample=8, progress=progress)
+    res = streaming.run_streaming(
+        s,
+        trials,
+        seed=SEED,
+        backend="unicycle",
+        controller="cbf",
+        memory_budget=int(budget_mb * 2**20),
+        keep_metrics=keep_metrics,
+        keep_worst=8,
+        keep_sample=8,
+        progress=progress,
+    )
     stop.set()
     th.join()
     summ = res.summary()
     n_chunks = len(res.chunk_wall_s)
     steady = res.chunk_wall_s[1:-1] if n_chunks > 2 else res.chunk_wall_s[1:]
     return {
-        "trials": trials, "steps": steps, "devices": len(jax.devices()),
-        "memory_budget_mb_per_device": budget_mb, "keep_metrics": keep_metrics,
-        "chunk_size": res.chunk_size, "chunks": n_chunks,
-        "wall_s": res.wall_s, "first_chunk_s": res.chunk_wall_s[0],
+        "trials": trials,
+        "steps": steps,
+        "devices": len(jax.devices()),
+        "memory_budget_mb_per_device": budget_mb,
+        "keep_metrics": keep_metrics,
+        "chunk_size": res.chunk_size,
+        "chunks": n_chunks,
+        "wall_s": res.wall_s,
+        "first_chunk_s": res.chunk_wall_s[0],
         "trajectory_wall_s": res.trajectory_wall_s,
         "env_steps_per_s": res.env_steps_per_s,
         "trials_per_s": trials / (res.wall_s - res.trajectory_wall_s),
-        "steady_env_steps_per_s": (res.chunk_size * steps * len(steady) / sum(steady)
-                                   if steady else None),
+        "steady_env_steps_per_s": (
+            res.chunk_size * steps * len(steady) / sum(steady) if steady else None
+        ),
         "peak_rss_bytes": sharding.host_peak_rss_bytes(),
         "rss_after_import_bytes": rss_import,
         "rss_samples_min_max_bytes": [min(samples), max(samples)] if samples else None,
         "rss_last_bytes": proc.memory_info().rss,
         "kept_trajectories": len(res.trajectories),
-        "collision_rate": summ["collision_rate"], "goal_reached_rate": summ["goal_reached_rate"],
-        "min_distance": summ["min_distance"], "qp_infeasible_trials": summ["qp_infeasible_trials"],
+        "collision_rate": summ["collision_rate"],
+        "goal_reached_rate": summ["goal_reached_rate"],
+        "min_distance": summ["min_distance"],
+        "qp_infeasible_trials": summ["qp_infeasible_trials"],
         "loadavg_end": os.getloadavg()[0],
     }
 
@@ -186,20 +224,35 @@ def _stream_worker(trials: int, steps: int, budget_mb: float, keep_metrics: bool
 def streaming(sizes: list[int], steps: int, budget_mb: float, keep_metrics: bool) -> list[dict]:
     rows = []
     for n in sizes:
-        cmd = [sys.executable, __file__, "--_stream-worker", str(n), str(steps), str(budget_mb),
-               "1" if keep_metrics else "0"]
+        cmd = [
+            sys.executable,
+            __file__,
+            "--_stream-worker",
+            str(n),
+            str(steps),
+            str(budget_mb),
+            "1" if keep_metrics else "0",
+        ]
         t = time.perf_counter()
-        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=None, text=True,
-                              env={**os.environ, "JAX_PLATFORMS": "cpu"})
+        proc = subprocess.run(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=None,
+            text=True,
+            env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        )
         if proc.returncode != 0:
             raise RuntimeError(f"streaming worker failed (exit {proc.returncode})")
         row = json.loads(proc.stdout.strip().splitlines()[-1])
         row["process_wall_s"] = time.perf_counter() - t
         rows.append(row)
-        print(f"[streaming] {n:8d} trials x {steps} steps: chunk {row['chunk_size']}, "
-              f"{row['chunks']} chunks, {row['wall_s']:.1f} s, "
-              f"{row['env_steps_per_s']:.0f} env-steps/s, peak RSS "
-              f"{row['peak_rss_bytes'] / 2**20:.0f} MiB", flush=True)
+        print(
+            f"[streaming] {n:8d} trials x {steps} steps: chunk {row['chunk_size']}, "
+            f"{row['chunks']} chunks, {row['wall_s']:.1f} s, "
+            f"{row['env_steps_per_s']:.0f} env-steps/s, peak RSS "
+            f"{row['peak_rss_bytes'] / 2**20:.0f} MiB",
+            flush=True,
+        )
     return rows
 
 
@@ -219,8 +272,7 @@ def _pool_init(steps: int) -> None:
 
 def _pool_run(i: int) -> tuple[int, float, bool]:
     cl = _W["cl"]
-    roll = cl.simulate(_W["s"], cl.trial_keys(SEED, 1, first=i), "unicycle", "cbf",
-                       record=False)
+    roll = cl.simulate(_W["s"], cl.trial_keys(SEED, 1, first=i), "unicycle", "cbf", record=False)
     return i, float(roll.metrics.min_distance[0]), bool(roll.metrics.collision[0])
 
 
@@ -244,18 +296,27 @@ def pool_baseline(trials: int, steps: int, processes: int) -> dict:
     batched = time.perf_counter() - t
     md = np.array([o[1] for o in sorted(out)])
     coll = np.array([o[2] for o in sorted(out)])
-    row = {"trials": trials, "steps": steps, "processes": processes,
-           "startup_and_compile_s": startup, "run_s": run, "trials_per_s": trials / run,
-           "env_steps_per_s": trials * steps / run,
-           "batched_run_s": batched, "batched_trials_per_s": trials / batched,
-           "speedup_batched_over_pool": run / batched,
-           "max_abs_min_distance_diff": float(np.max(np.abs(md - roll.metrics.min_distance))),
-           "collisions_equal": bool(np.array_equal(coll, roll.metrics.collision))}
+    row = {
+        "trials": trials,
+        "steps": steps,
+        "processes": processes,
+        "startup_and_compile_s": startup,
+        "run_s": run,
+        "trials_per_s": trials / run,
+        "env_steps_per_s": trials * steps / run,
+        "batched_run_s": batched,
+        "batched_trials_per_s": trials / batched,
+        "speedup_batched_over_pool": run / batched,
+        "max_abs_min_distance_diff": float(np.max(np.abs(md - roll.metrics.min_distance))),
+        "collisions_equal": bool(np.array_equal(coll, roll.metrics.collision)),
+    }
     row["matches_batched"] = row["collisions_equal"] and row["max_abs_min_distance_diff"] < 1e-5
-    print(f"[pool] {processes} spawned processes, {trials} trials: {row['trials_per_s']:.1f} "
-          f"trials/s (startup {startup:.1f} s) vs batched {row['batched_trials_per_s']:.1f} "
-          f"trials/s: x{row['speedup_batched_over_pool']:.1f}, matches {row['matches_batched']}",
-          flush=True)
+    print(
+        f"[pool] {processes} spawned processes, {trials} trials: {row['trials_per_s']:.1f} "
+        f"trials/s (startup {startup:.1f} s) vs batched {row['batched_trials_per_s']:.1f} "
+        f"trials/s: x{row['speedup_batched_over_pool']:.1f}, matches {row['matches_batched']}",
+        flush=True,
+    )
     return row
 
 
@@ -266,41 +327,65 @@ def sweep_bench(trials: int, steps: int, use_ray: bool) -> dict:
     from cbfkit_mj.hsr import sweep
 
     s = _scenario(steps)
-    grid = sweep.parse_grid({"controller": {"alpha": [0.5, 2.0]},
-                             "human": {"speed": [[0.3, 0.6], [0.6, 0.9]]}})
+    grid = sweep.parse_grid(
+        {"controller": {"alpha": [0.5, 2.0]}, "human": {"speed": [[0.3, 0.6], [0.6, 0.9]]}}
+    )
     cells = len(grid)
-    out: dict = {"trials_per_cell": trials, "cells": cells, "steps": steps,
-                 "grid": grid.to_dict()}
+    out: dict = {"trials_per_cell": trials, "cells": cells, "steps": steps, "grid": grid.to_dict()}
     t = time.perf_counter()
-    local = sweep.run_sweep(s, grid, trials, seed=SEED, backend="unicycle", controller="cbf",
-                            return_metrics=True)
+    local = sweep.run_sweep(
+        s, grid, trials, seed=SEED, backend="unicycle", controller="cbf", return_metrics=True
+    )
     wall = time.perf_counter() - t
-    out["local"] = {"wall_s": wall, "trials_per_s": cells * trials / wall,
-                    "env_steps_per_s": cells * trials * steps / wall,
-                    "cell_wall_s": [r["wall_s"] for r in local.rows],
-                    "collision_rate": [r["collision_rate"] for r in local.rows],
-                    "goal_reached_rate": [r["goal_reached_rate"] for r in local.rows]}
-    print(f"[sweep] local: {cells} cells x {trials} trials in {wall:.1f} s "
-          f"({out['local']['trials_per_s']:.0f} trials/s, compilation included)", flush=True)
+    out["local"] = {
+        "wall_s": wall,
+        "trials_per_s": cells * trials / wall,
+        "env_steps_per_s": cells * trials * steps / wall,
+        "cell_wall_s": [r["wall_s"] for r in local.rows],
+        "collision_rate": [r["collision_rate"] for r in local.rows],
+        "goal_reached_rate": [r["goal_reached_rate"] for r in local.rows],
+    }
+    print(
+        f"[sweep] local: {cells} cells x {trials} trials in {wall:.1f} s "
+        f"({out['local']['trials_per_s']:.0f} trials/s, compilation included)",
+        flush=True,
+    )
     if use_ray:
         sweep.start_local_ray(num_cpus=os.cpu_count() or 1)
         import ray
 
         try:
             t = time.perf_counter()
-            res = sweep.run_sweep(s, grid, trials, seed=SEED, backend="unicycle",
-                                  controller="cbf", ray_address="local", return_metrics=True)
+            res = sweep.run_sweep(
+                s,
+                grid,
+                trials,
+                seed=SEED,
+                backend="unicycle",
+                controller="cbf",
+                ray_address="local",
+                return_metrics=True,
+            )
             wall = time.perf_counter() - t
         finally:
             ray.shutdown()
-        same = all(np.array_equal(a[k], b[k]) for a, b in zip(res.metrics, local.metrics,
-                                                                strict=True) for k in a)
-        out["ray_local"] = {"wall_s": wall, "trials_per_s": cells * trials / wall,
-                            "env_steps_per_s": cells * trials * steps / wall,
-                            "workers": os.cpu_count(), "equals_local": same}
-        print(f"[sweep] ray (127.0.0.1, {os.cpu_count()} CPUs): {wall:.1f} s "
-              f"({out['ray_local']['trials_per_s']:.0f} trials/s), equals local: {same}",
-              flush=True)
+        same = all(
+            np.array_equal(a[k], b[k])
+            for a, b in zip(res.metrics, local.metrics, strict=True)
+            for k in a
+        )
+        out["ray_local"] = {
+            "wall_s": wall,
+            "trials_per_s": cells * trials / wall,
+            "env_steps_per_s": cells * trials * steps / wall,
+            "workers": os.cpu_count(),
+            "equals_local": same,
+        }
+        print(
+            f"[sweep] ray (127.0.0.1, {os.cpu_count()} CPUs): {wall:.1f} s "
+            f"({out['ray_local']['trials_per_s']:.0f} trials/s), equals local: {same}",
+            flush=True,
+        )
     return out
 
 
@@ -316,8 +401,12 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
     for backend in sorted({r["backend"] for r in rows}):
         rs = sorted((r for r in rows if r["backend"] == backend), key=lambda r: r["batch"])
-        ax.plot([r["batch"] for r in rs], [r["env_steps_per_s"] for r in rs], marker="o",
-                label=f"{backend} ({rs[0]['devices']} device{'s' if rs[0]['devices'] > 1 else ''})")
+        ax.plot(
+            [r["batch"] for r in rs],
+            [r["env_steps_per_s"] for r in rs],
+            marker="o",
+            label=f"{backend} ({rs[0]['devices']} device{'s' if rs[0]['devices'] > 1 else ''})",
+        )
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xlabel("batch size (trials)")
@@ -340,26 +429,44 @@ def _ints(text: str) -> list[int]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke run)")
-    ap.add_argument("--gpu", action="store_true",
-                    help="GPU sizes: both plants on the default JAX device, batches to 131072")
-    ap.add_argument("--million", action="store_true",
-                    help="streaming run of 1M trials (and 20k); takes minutes to hours")
+    ap.add_argument(
+        "--gpu",
+        action="store_true",
+        help="GPU sizes: both plants on the default JAX device, batches to 131072",
+    )
+    ap.add_argument(
+        "--million",
+        action="store_true",
+        help="streaming run of 1M trials (and 20k); takes minutes to hours",
+    )
     ap.add_argument("--steps", type=int, default=100, help="control steps per trial")
-    ap.add_argument("--stream-steps", type=int, default=None,
-                    help="control steps per trial of the streaming runs (default --steps)")
+    ap.add_argument(
+        "--stream-steps",
+        type=int,
+        default=None,
+        help="control steps per trial of the streaming runs (default --steps)",
+    )
     ap.add_argument("--stream-sizes", type=_ints, default=None, help="e.g. 2000,20000")
-    ap.add_argument("--stream-budget-mb", type=float, default=64.0,
-                    help="device memory per chunk [MiB] of the streaming runs")
+    ap.add_argument(
+        "--stream-budget-mb",
+        type=float,
+        default=64.0,
+        help="device memory per chunk [MiB] of the streaming runs",
+    )
     ap.add_argument("--batches-unicycle", type=_ints, default=None)
     ap.add_argument("--batches-mjx", type=_ints, default=None)
     ap.add_argument("--pool-trials", type=int, default=None)
     ap.add_argument("--sweep-trials", type=int, default=None)
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray sweep")
-    ap.add_argument("--skip", default="", help="comma list of parts to skip: "
-                    "throughput,streaming,pool,sweep")
+    ap.add_argument(
+        "--skip", default="", help="comma list of parts to skip: throughput,streaming,pool,sweep"
+    )
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--merge", action="store_true",
-                    help="keep the parts of an existing --out file that this run skips")
+    ap.add_argument(
+        "--merge",
+        action="store_true",
+        help="keep the parts of an existing --out file that this run skips",
+    )
     ap.add_argument("--_stream-worker", nargs=4, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -372,34 +479,40 @@ def main(argv: list[str] | None = None) -> int:
     skip = set(args.skip.split(",")) - {""}
     q = args.quick
     if args.gpu:
-        bu = args.batches_unicycle or ([1024, 16384] if q else
-                                       [1024, 4096, 16384, 65536, 131072])
+        bu = args.batches_unicycle or ([1024, 16384] if q else [1024, 4096, 16384, 65536, 131072])
         bm = args.batches_mjx or ([1024, 16384] if q else [1024, 4096, 16384, 65536, 131072])
     else:
         bu = args.batches_unicycle or ([64, 256] if q else [64, 256, 1024, 4096])
         bm = args.batches_mjx or ([16] if q else [16, 64, 256])
     stream_steps = args.stream_steps or args.steps
-    sizes = args.stream_sizes or ([1000] if q else [20_000, 1_000_000] if args.million
-                                  else [2000, 20_000])
+    sizes = args.stream_sizes or (
+        [1000] if q else [20_000, 1_000_000] if args.million else [2000, 20_000]
+    )
     pool_trials = args.pool_trials or (16 if q else 64)
     sweep_trials = args.sweep_trials or (64 if q else 1024)
 
     result: dict = {
         "benchmark": "scale",
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "work": ("HSR corridor scenario, CBF-QP controller (h_ff + corridor + speed rows, exact "
-                 f"QP), Kalman filter, dt = 0.01 s; trials cut to {args.steps} control steps "
-                 "unless noted; env step = one control step of one trial"),
+        "work": (
+            "HSR corridor scenario, CBF-QP controller (h_ff + corridor + speed rows, exact "
+            f"QP), Kalman filter, dt = 0.01 s; trials cut to {args.steps} control steps "
+            "unless noted; env step = one control step of one trial"
+        ),
         "machine": _machine(),
     }
     if "throughput" not in skip:
         rows = throughput("unicycle", bu, args.steps) + throughput("mjx", bm, args.steps)
         result["throughput"] = rows
-        result["saturation"] = {b: saturation([r for r in rows if r["backend"] == b])
-                                for b in ("unicycle", "mjx")}
+        result["saturation"] = {
+            b: saturation([r for r in rows if r["backend"] == b]) for b in ("unicycle", "mjx")
+        }
         png = args.out.with_name(args.out.stem + "_throughput.png")
-        plot(rows, png, f"HSR closed loop, {args.steps} steps/trial, "
-                        f"{result['machine']['device_kind']}")
+        plot(
+            rows,
+            png,
+            f"HSR closed loop, {args.steps} steps/trial, {result['machine']['device_kind']}",
+        )
         result["plot"] = png.name
     if "streaming" not in skip and not args.gpu:
         rows = streaming(sizes, stream_steps, args.stream_budget_mb, keep_metrics=False)
@@ -409,24 +522,28 @@ def main(argv: list[str] | None = None) -> int:
             a, b = rows[0], rows[-1]
             result[f"{key}_peak_rss_ratio"] = {
                 "trials_ratio": b["trials"] / a["trials"],
-                "peak_rss_ratio": b["peak_rss_bytes"] / a["peak_rss_bytes"]}
+                "peak_rss_ratio": b["peak_rss_bytes"] / a["peak_rss_bytes"],
+            }
             if args.million:
                 full = _scenario(None).simulation.num_steps
                 result["streaming_million"][-1]["projected_s_for_full_trials"] = (
-                    b["trials"] * full / b["env_steps_per_s"])
+                    b["trials"] * full / b["env_steps_per_s"]
+                )
                 result["streaming_million"][-1]["full_trial_steps"] = full
     if "pool" not in skip and not args.gpu:
         result["pool"] = pool_baseline(pool_trials, args.steps, min(2, os.cpu_count() or 1))
     if "sweep" not in skip:
         result["sweep"] = sweep_bench(sweep_trials, args.steps, not args.no_ray and not args.gpu)
     result["machine"]["loadavg_end"] = list(os.getloadavg())
-    result["machine"]["peak_rss_bytes_main"] = resource.getrusage(
-        resource.RUSAGE_SELF).ru_maxrss * 1024
+    result["machine"]["peak_rss_bytes_main"] = (
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    )
     if args.merge and args.out.exists():  # this run's parts into the earlier file
         old = json.loads(args.out.read_text())
         parts = [k for k in result if k not in ("benchmark", "command", "work", "machine")]
         old.setdefault("merged_runs", []).append(
-            {"command": result["command"], "machine": result["machine"], "parts": parts})
+            {"command": result["command"], "machine": result["machine"], "parts": parts}
+        )
         old.update({k: result[k] for k in parts})
         result = old
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -35,8 +35,14 @@ def run(out: Path, trials: int, seed: int, duration: float, backends: list[str])
     arrays = {"device": np.asarray(str(jax.devices()[0]))}
     for backend in backends:
         for controller in ("cbf", "nominal"):
-            res = run_monte_carlo(scenario, trials, seed=seed, backend=backend,
-                                  controller=controller, chunk_size=trials)
+            res = run_monte_carlo(
+                scenario,
+                trials,
+                seed=seed,
+                backend=backend,
+                controller=controller,
+                chunk_size=trials,
+            )
             for name in METRIC_NAMES:
                 arrays[f"{backend}/{controller}/{name}"] = np.asarray(res.metrics[name])
     np.savez(out, **arrays)
@@ -57,8 +63,13 @@ def compare(a_path: Path, b_path: Path, json_out: Path | None) -> int:
             ok &= bool(np.array_equal(np.isfinite(x), np.isfinite(y)))
             diff = float(np.max(np.abs(x[both] - y[both]))) if both.any() else 0.0
         rows.append({"metric": key, "max_abs_diff": diff})
-    report = {"a": str(a["device"]), "b": str(b["device"]), "equal_discrete_outcomes": bool(ok),
-              "rows": rows, "machine": platform.platform()}
+    report = {
+        "a": str(a["device"]),
+        "b": str(b["device"]),
+        "equal_discrete_outcomes": bool(ok),
+        "rows": rows,
+        "machine": platform.platform(),
+    }
     for r in rows:
         print(f"{r['metric']:45s} {r['max_abs_diff']}")
     print("discrete outcomes equal:", ok)

@@ -35,47 +35,131 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
 
-def suite(quick: bool, gpu: bool, cpu: bool, n_gpus: int,
-          r: Path = RESULTS) -> list[tuple[str, list[str]]]:
+def suite(
+    quick: bool, gpu: bool, cpu: bool, n_gpus: int, r: Path = RESULTS
+) -> list[tuple[str, list[str]]]:
     """``(name, argv)`` of every benchmark to run, writing into ``r``; ``name`` is also the
     JSON's stem."""
     jobs: list[tuple[str, list[str]]] = []
     if cpu:
         jobs += [
-            ("core", ["bench_core.py", *(["--quick"] if quick else []),
-                      "--out", str(r / "core.json")]),
-            ("qp", ["bench_qp.py", *(["--batch", "256", "--single", "50", "--repeats", "2"]
-                                     if quick else []), "--out", str(r / "qp.json")]),
-            ("controller", ["bench_controller.py", *(["--quick"] if quick else []),
-                            "--out", str(r / "controller.json")]),
-            ("hsr", ["bench_hsr.py", "--batches", "1,64" if quick else "1,64,1024",
-                     "--steps", "50" if quick else "200", "--out", str(r / "hsr.json")]),
-            ("physics", ["bench_physics.py", "--batches", *(["1", "64"] if quick else
-                                                            ["1", "64", "1024"]),
-                         *(["--env-steps", "20000"] if quick else []),
-                         "--out", str(r / "physics.json")]),
-            ("recording", ["bench_recording.py", *(["--quick"] if quick else []),
-                           "--out", str(r / "recording.json")]),
-            ("falsify", ["bench_falsify.py", *(["--quick"] if quick else []),
-                         "--results", str(r / "falsify.json")]),
-            ("scale", ["bench_scale.py", *(["--quick"] if quick else []),
-                       "--out", str(r / "scale.json")]),
+            (
+                "core",
+                ["bench_core.py", *(["--quick"] if quick else []), "--out", str(r / "core.json")],
+            ),
+            (
+                "qp",
+                [
+                    "bench_qp.py",
+                    *(["--batch", "256", "--single", "50", "--repeats", "2"] if quick else []),
+                    "--out",
+                    str(r / "qp.json"),
+                ],
+            ),
+            (
+                "controller",
+                [
+                    "bench_controller.py",
+                    *(["--quick"] if quick else []),
+                    "--out",
+                    str(r / "controller.json"),
+                ],
+            ),
+            (
+                "hsr",
+                [
+                    "bench_hsr.py",
+                    "--batches",
+                    "1,64" if quick else "1,64,1024",
+                    "--steps",
+                    "50" if quick else "200",
+                    "--out",
+                    str(r / "hsr.json"),
+                ],
+            ),
+            (
+                "physics",
+                [
+                    "bench_physics.py",
+                    "--batches",
+                    *(["1", "64"] if quick else ["1", "64", "1024"]),
+                    *(["--env-steps", "20000"] if quick else []),
+                    "--out",
+                    str(r / "physics.json"),
+                ],
+            ),
+            (
+                "recording",
+                [
+                    "bench_recording.py",
+                    *(["--quick"] if quick else []),
+                    "--out",
+                    str(r / "recording.json"),
+                ],
+            ),
+            (
+                "falsify",
+                [
+                    "bench_falsify.py",
+                    *(["--quick"] if quick else []),
+                    "--results",
+                    str(r / "falsify.json"),
+                ],
+            ),
+            (
+                "scale",
+                ["bench_scale.py", *(["--quick"] if quick else []), "--out", str(r / "scale.json")],
+            ),
         ]
     if gpu:
         jobs += [
-            ("hsr_gpu", ["bench_hsr.py", "--backends", "mjx,unicycle", "--batches",
-                         "1024,16384" if quick else "1024,4096,16384,65536",
-                         "--out", str(r / "hsr_gpu.json")]),
-            ("physics_gpu", ["bench_physics.py", "--backends", "mjx", "--batches",
-                             *(["1024", "16384"] if quick else ["1024", "8192", "65536"]),
-                             "--out", str(r / "physics_gpu.json")]),
-            ("scale_gpu", ["bench_scale.py", "--gpu", *(["--quick"] if quick else []),
-                           "--out", str(r / "scale_gpu.json")]),
+            (
+                "hsr_gpu",
+                [
+                    "bench_hsr.py",
+                    "--backends",
+                    "mjx,unicycle",
+                    "--batches",
+                    "1024,16384" if quick else "1024,4096,16384,65536",
+                    "--out",
+                    str(r / "hsr_gpu.json"),
+                ],
+            ),
+            (
+                "physics_gpu",
+                [
+                    "bench_physics.py",
+                    "--backends",
+                    "mjx",
+                    "--batches",
+                    *(["1024", "16384"] if quick else ["1024", "8192", "65536"]),
+                    "--out",
+                    str(r / "physics_gpu.json"),
+                ],
+            ),
+            (
+                "scale_gpu",
+                [
+                    "bench_scale.py",
+                    "--gpu",
+                    *(["--quick"] if quick else []),
+                    "--out",
+                    str(r / "scale_gpu.json"),
+                ],
+            ),
         ]
         if n_gpus > 1:
-            jobs.append(("multigpu", ["bench_multigpu.py", *(
-                ["--per-gpu", "1024", "--duration", "5"] if quick else []),
-                "--out", str(r / "multigpu.json")]))
+            jobs.append(
+                (
+                    "multigpu",
+                    [
+                        "bench_multigpu.py",
+                        *(["--per-gpu", "1024", "--duration", "5"] if quick else []),
+                        "--out",
+                        str(r / "multigpu.json"),
+                    ],
+                )
+            )
     return jobs
 
 
@@ -85,8 +169,9 @@ def count_gpus() -> int:
     env.pop("JAX_PLATFORMS", None)
     code = "import jax; print(sum(d.platform == 'gpu' for d in jax.devices()))"
     try:
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                             env=env, timeout=300)
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300
+        )
         return int(out.stdout.strip().splitlines()[-1])
     except (subprocess.SubprocessError, ValueError, IndexError):
         return 0
@@ -95,17 +180,49 @@ def count_gpus() -> int:
 # --- the table ------------------------------------------------------------------------------
 
 # a leaf is a headline figure if its key has one of these words (split at "_")...
-_HEADLINE_WORDS = {"speedup", "ratio", "efficiency", "equal", "bitwise", "matches", "met",
-                   "saturates", "peak", "us", "projected"}
+_HEADLINE_WORDS = {
+    "speedup",
+    "ratio",
+    "efficiency",
+    "equal",
+    "bitwise",
+    "matches",
+    "met",
+    "saturates",
+    "peak",
+    "us",
+    "projected",
+}
 # ... or ends so
 _HEADLINE_ENDS = ("per_s", "compile_s", "wall_s", "rss_bytes")
 # but not these (series, samples, per-metric details)
 _SKIP_WORDS = {"loadavg", "all", "samples", "import", "last", "lo", "hi", "diff"}
-_SKIP_KEYS = {"chunk_wall_s", "process_wall_s", "first_chunk_s", "trajectory_wall_s",
-              "first_call_s", "cell_wall_s"}
+_SKIP_KEYS = {
+    "chunk_wall_s",
+    "process_wall_s",
+    "first_chunk_s",
+    "trajectory_wall_s",
+    "first_call_s",
+    "cell_wall_s",
+}
 # fields that name a case within a list of results
-_CASE_KEYS = ("kind", "backend", "solver", "scene", "controller", "n_gpus", "per_gpu_batch",
-              "batch", "trials", "processes", "k", "steps", "method", "scenario", "name")
+_CASE_KEYS = (
+    "kind",
+    "backend",
+    "solver",
+    "scene",
+    "controller",
+    "n_gpus",
+    "per_gpu_batch",
+    "batch",
+    "trials",
+    "processes",
+    "k",
+    "steps",
+    "method",
+    "scenario",
+    "name",
+)
 
 
 def _is_headline(key: str) -> bool:
@@ -134,8 +251,11 @@ def _fmt(v: object) -> str:
 
 
 def _case(d: dict) -> str:
-    parts = [f"{k}={_fmt(d[k])}" for k in _CASE_KEYS
-             if k in d and isinstance(d[k], str | int | float) and not isinstance(d[k], bool)]
+    parts = [
+        f"{k}={_fmt(d[k])}"
+        for k in _CASE_KEYS
+        if k in d and isinstance(d[k], str | int | float) and not isinstance(d[k], bool)
+    ]
     return ", ".join(parts)
 
 
@@ -163,8 +283,11 @@ def _machine_line(name: str, d: dict) -> str:
     if not isinstance(m, dict):
         return f"- `{name}.json`: {m}"
     devices = m.get("devices")
-    dev = m.get("device_kind") or m.get("device") or (
-        devices[0] if isinstance(devices, list) and devices else devices or "?")
+    dev = (
+        m.get("device_kind")
+        or m.get("device")
+        or (devices[0] if isinstance(devices, list) and devices else devices or "?")
+    )
     cpus = m.get("cpu_count") or m.get("cpus")
     load = m.get("loadavg_start") or m.get("load_avg_1min_at_start")
     if isinstance(load, list):
@@ -185,11 +308,17 @@ def _machine_line(name: str, d: dict) -> str:
 
 def build_table(results: Path = RESULTS) -> str:
     files = sorted(p for p in results.glob("*.json"))
-    lines = ["# Benchmark results", "",
-             "Built by `benchmarks/run_all.py` from every `benchmarks/results/*.json`; each "
-             "benchmark's JSON holds the full figures, its script's docstring says what is "
-             "measured. Timings depend on the machine and its load (below): compare figures "
-             "of one file, measured in one run.", "", "## Machines", ""]
+    lines = [
+        "# Benchmark results",
+        "",
+        "Built by `benchmarks/run_all.py` from every `benchmarks/results/*.json`; each "
+        "benchmark's JSON holds the full figures, its script's docstring says what is "
+        "measured. Timings depend on the machine and its load (below): compare figures "
+        "of one file, measured in one run.",
+        "",
+        "## Machines",
+        "",
+    ]
     rows = []
     for p in files:
         try:
@@ -200,8 +329,7 @@ def build_table(results: Path = RESULTS) -> str:
         lines.append(_machine_line(p.stem, d))
         for case, fig, v in figures(d):
             rows.append((p.stem, case, fig, v))
-    lines += ["", "## Figures", "", "| benchmark | case | figure | value |",
-              "|---|---|---|---|"]
+    lines += ["", "## Figures", "", "| benchmark | case | figure | value |", "|---|---|---|---|"]
     for bench, case, fig, v in rows:
         text = _fmt(v)
         if fig.endswith("bytes") and isinstance(v, int | float) and not isinstance(v, bool):
@@ -220,13 +348,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gpu-only", action="store_true", help="only the GPU benchmarks")
     ap.add_argument("--only", default="", help="comma list of benchmark names to run")
     ap.add_argument("--skip", default="", help="comma list of benchmark names to skip")
-    ap.add_argument("--timeout", type=float, default=4 * 3600.0,
-                    help="seconds per benchmark (default: %(default)s)")
+    ap.add_argument(
+        "--timeout",
+        type=float,
+        default=4 * 3600.0,
+        help="seconds per benchmark (default: %(default)s)",
+    )
     ap.add_argument("--table-only", action="store_true", help="only rebuild README.md")
     ap.add_argument("--dry-run", action="store_true", help="print the commands only")
-    ap.add_argument("--results", type=Path, default=RESULTS,
-                    help="directory the benchmarks write into and whose *.json make the table "
-                         "(default: %(default)s)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=RESULTS,
+        help="directory the benchmarks write into and whose *.json make the table "
+        "(default: %(default)s)",
+    )
     args = ap.parse_args(argv)
 
     failed: list[str] = []
@@ -242,8 +378,10 @@ def main(argv: list[str] | None = None) -> int:
         known = {n for n, _ in jobs}
         bad = (only | skip) - known
         if bad:
-            print(f"run_all: unknown benchmark(s) {sorted(bad)}; known: {sorted(known)}",
-                  file=sys.stderr)
+            print(
+                f"run_all: unknown benchmark(s) {sorted(bad)}; known: {sorted(known)}",
+                file=sys.stderr,
+            )
             return 2
         jobs = [(n, a) for n, a in jobs if (not only or n in only) and n not in skip]
         args.results.mkdir(parents=True, exist_ok=True)
@@ -261,15 +399,23 @@ def main(argv: list[str] | None = None) -> int:
                     env.setdefault("JAX_PLATFORMS", "cpu")
                 t = time.perf_counter()
                 try:
-                    proc = subprocess.run(cmd, capture_output=True, text=True, env=env,
-                                          timeout=args.timeout, cwd=HERE.parent)
+                    proc = subprocess.run(
+                        cmd,
+                        capture_output=True,
+                        text=True,
+                        env=env,
+                        timeout=args.timeout,
+                        cwd=HERE.parent,
+                    )
                     code, out = proc.returncode, proc.stdout + proc.stderr
                 except subprocess.TimeoutExpired as exc:
                     code = -1
                     out = f"timed out after {args.timeout} s\n" + str(exc.stdout or "")
                 wall = time.perf_counter() - t
-                logf.write(f"\n===== {name} ({time.strftime('%Y-%m-%d %H:%M:%S')}, "
-                           f"{wall:.0f} s, exit {code}): {' '.join(cmd[1:])}\n{out}")
+                logf.write(
+                    f"\n===== {name} ({time.strftime('%Y-%m-%d %H:%M:%S')}, "
+                    f"{wall:.0f} s, exit {code}): {' '.join(cmd[1:])}\n{out}"
+                )
                 logf.flush()
                 status = "ok" if code == 0 else f"FAILED (exit {code})"
                 print(f"run_all: {name}: {status} in {wall:.0f} s", flush=True)
@@ -280,8 +426,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     table = build_table(args.results)
     (args.results / "README.md").write_text(table)
-    print(f"run_all: wrote {args.results / 'README.md'}"
-          + (f"; failed: {', '.join(failed)}" if failed else ""))
+    print(
+        f"run_all: wrote {args.results / 'README.md'}"
+        + (f"; failed: {', '.join(failed)}" if failed else "")
+    )
     return 1 if failed else 0
 
 

@@ -12,9 +12,11 @@ import numpy as np
 
 
 def _short(value: Any) -> str:
-    text = np.array2string(np.asarray(value), threshold=12, precision=4) if _is_arraylike(
-        value
-    ) else repr(value)
+    text = (
+        np.array2string(np.asarray(value), threshold=12, precision=4)
+        if _is_arraylike(value)
+        else repr(value)
+    )
     return text if len(text) < 200 else text[:197] + "..."
 
 
@@ -22,8 +24,9 @@ def _is_arraylike(value: Any) -> bool:
     return hasattr(value, "shape") or isinstance(value, list | tuple)
 
 
-def as_array(name: str, value: Any, shape: tuple[int | str | None, ...] | None = None,
-             finite: bool = True) -> np.ndarray:
+def as_array(
+    name: str, value: Any, shape: tuple[int | str | None, ...] | None = None, finite: bool = True
+) -> np.ndarray:
     """Return ``value`` as a float NumPy array, checking its shape and finiteness.
 
     ``shape`` may contain ``None`` or a dimension's name (a ``str``, e.g. ``"n"``) for any size

@@ -58,8 +58,9 @@ def _update(x_pred: Array, p_pred: Array, y: Array, h: Callable, r: Array) -> tu
     return z, 0.5 * (p + p.T)
 
 
-def kalman_filter(A: object, B: object, C: object, Q: object, R: object, dt: float,
-                  discrete: bool = False) -> Callable:
+def kalman_filter(
+    A: object, B: object, C: object, Q: object, R: object, dt: float, discrete: bool = False
+) -> Callable:
     """Linear Kalman filter for ``x' = A x + B u + w``, ``y = C x + v``.
 
     ``A: (n, n)``, ``B: (n, m)``, ``C: (p, n)``, ``Q: (n, n)``, ``R: (p, p)``, ``dt`` [s]. By
@@ -98,8 +99,9 @@ def _euler_step(dynamics: Callable, dt: float) -> Callable:
     return step
 
 
-def extended_kalman_filter(dynamics: Callable, dt: float, Q: object, R: object,
-                           measurement: object = None) -> Callable:
+def extended_kalman_filter(
+    dynamics: Callable, dt: float, Q: object, R: object, measurement: object = None
+) -> Callable:
     """Extended Kalman filter for ``x' = f(x) + g(x) u + w``, ``y = h(x) + v``.
 
     ``dynamics: x -> (f, g)``; ``measurement``: ``h`` as a callable ``x -> (p,)``, a ``(p, n)``
@@ -124,9 +126,16 @@ def extended_kalman_filter(dynamics: Callable, dt: float, Q: object, R: object,
     return estimator
 
 
-def unscented_kalman_filter(dynamics: Callable, dt: float, Q: object, R: object,
-                            measurement: object = None, alpha: float = 1.0, beta: float = 2.0,
-                            kappa: float = 0.0) -> Callable:
+def unscented_kalman_filter(
+    dynamics: Callable,
+    dt: float,
+    Q: object,
+    R: object,
+    measurement: object = None,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    kappa: float = 0.0,
+) -> Callable:
     """Unscented Kalman filter (scaled symmetric sigma points, ``2n + 1`` of them).
 
     Same model arguments as :func:`extended_kalman_filter`. ``lambda = alpha^2 (n + kappa) - n``;

@@ -42,9 +42,13 @@ def runge_kutta_4(x: Array, xdot: Field, dt: float) -> Array:
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def euler_maruyama(x: Array, xdot: Field, dt: float,
-                   diffusion: Array | Callable[[Array], Array] | None = None,
-                   dw: Array | None = None) -> Array:
+def euler_maruyama(
+    x: Array,
+    xdot: Field,
+    dt: float,
+    diffusion: Array | Callable[[Array], Array] | None = None,
+    dw: Array | None = None,
+) -> Array:
     """Euler-Maruyama step of ``dx = xdot(x) dt + G(x) dW``: ``x + dt xdot(x) + G(x) dw``.
 
     ``diffusion``: ``G`` as an ``(n, q)`` array or a callable ``x -> (n, q)``; ``dw: (q,)`` the
@@ -56,8 +60,9 @@ def euler_maruyama(x: Array, xdot: Field, dt: float,
     if diffusion is None:
         return out
     if dw is None:
-        raise ValueError("euler_maruyama: dw (the Brownian increment, (q,)) is required with "
-                         "diffusion")
+        raise ValueError(
+            "euler_maruyama: dw (the Brownian increment, (q,)) is required with diffusion"
+        )
     g = diffusion(x) if callable(diffusion) else jnp.asarray(diffusion)
     return out + g @ dw
 

@@ -64,8 +64,10 @@ def gaussian(cov: object = None) -> Callable[..., Array]:
 
     def sensor(t: Array, x: Array, sigma: Array | None = None, key: Array | None = None) -> Array:
         if sigma is None and root is None:
-            raise ValueError("gaussian sensor needs a covariance: pass sigma= to the simulator "
-                             "or cov= to gaussian()")
+            raise ValueError(
+                "gaussian sensor needs a covariance: pass sigma= to the simulator "
+                "or cov= to gaussian()"
+            )
         if key is None:
             raise ValueError("gaussian sensor needs a jax.random key")
         return x + _noise(sigma, root, key, x.dtype)

@@ -130,7 +130,7 @@ def _window(x: Array, a: int, b: int | None, op: str) -> Array:
     suffix = acc(blocks, axis=1, reverse=True).reshape(-1)
     prefix = acc(blocks, axis=1).reshape(-1)
     pick = jnp.minimum if op == "min" else jnp.maximum
-    return pick(suffix[:T], prefix[width - 1:width - 1 + T])
+    return pick(suffix[:T], prefix[width - 1 : width - 1 + T])
 
 
 def _until(rphi: Array, rpsi: Array, a: int, b: int | None) -> Array:

@@ -45,9 +45,7 @@ class Estimator(Protocol):
     ``c: (n, n)`` previous covariance -> new ``z: (n,)``, ``c: (n, n)``.
     """
 
-    def __call__(
-        self, t: Array, y: Array, z: Array, u: Array, c: Array
-    ) -> tuple[Array, Array]: ...
+    def __call__(self, t: Array, y: Array, z: Array, u: Array, c: Array) -> tuple[Array, Array]: ...
 
 
 class Integrator(Protocol):

@@ -153,10 +153,19 @@ def run(models_root: Path, num_steps: int = 1000, dt: float = 1e-2) -> dict:
     finally:
         sys.path.remove(str(models_root))
     return {
-        "x": np.asarray(x), "u": np.asarray(u), "z": np.asarray(z), "p": np.asarray(p),
-        "data": data, "h_obstacle": h_obstacle, "h_speed": h_speed, "x0": np.asarray(
-            initial_state), "limits": np.asarray(actuation_limits), "dt": dt,
-        "t_codegen": t_codegen, "t_setup": t_setup, "t_sim": t_sim,
+        "x": np.asarray(x),
+        "u": np.asarray(u),
+        "z": np.asarray(z),
+        "p": np.asarray(p),
+        "data": data,
+        "h_obstacle": h_obstacle,
+        "h_speed": h_speed,
+        "x0": np.asarray(initial_state),
+        "limits": np.asarray(actuation_limits),
+        "dt": dt,
+        "t_codegen": t_codegen,
+        "t_setup": t_setup,
+        "t_sim": t_sim,
     }
 
 
@@ -252,9 +261,9 @@ def summarize(result: dict, tol: float) -> dict:
         "min_h_speed": float(result["h_speed"].min()),
         "max_speed_m_s": float(np.abs(x[:, 2]).max()),
         "final_goal_distance_m": float(np.hypot(x[-1, 0] - GOAL[0], x[-1, 1] - GOAL[1])),
-        "qp_status_counts": {int(s): int(c) for s, c in zip(*np.unique(status,
-                                                                     return_counts=True),
-                                                            strict=True)},
+        "qp_status_counts": {
+            int(s): int(c) for s, c in zip(*np.unique(status, return_counts=True), strict=True)
+        },
         "codegen_s": round(result["t_codegen"], 4),
         "controller_setup_s": round(result["t_setup"], 4),
         "simulate_s (incl. compile)": round(result["t_sim"], 4),
@@ -266,14 +275,23 @@ def summarize(result: dict, tol: float) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/unicycle_reach_avoid"),
-                        help="folder for the PNG figures and summary.json")
-    parser.add_argument("--models-dir", type=Path, default=None,
-                        help="where to write models/accel_unicycle (default: a temp folder)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/unicycle_reach_avoid"),
+        help="folder for the PNG figures and summary.json",
+    )
+    parser.add_argument(
+        "--models-dir",
+        type=Path,
+        default=None,
+        help="where to write models/accel_unicycle (default: a temp folder)",
+    )
     parser.add_argument("--steps", type=int, default=1000, help="number of steps (10 s)")
     parser.add_argument("--dt", type=float, default=1e-2, help="time step [s]")
-    parser.add_argument("--tol", type=float, default=1e-3,
-                        help="allowed barrier violation for the safety check")
+    parser.add_argument(
+        "--tol", type=float, default=1e-3, help="allowed barrier violation for the safety check"
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     args = parser.parse_args(argv)
     if args.steps < 1 or not args.dt > 0 or not args.tol >= 0:

@@ -21,9 +21,11 @@ def test_unknown_attribute_is_an_attribute_error():
 
 
 def test_import_does_not_load_the_heavy_optional_parts():
-    code = ("import sys, cbfkit_mj; "
-            "print(sorted(m for m in ('jax', 'mujoco', 'rerun', 'rclpy', 'ray', 'cyclonedds') "
-            "if m in sys.modules))")
+    code = (
+        "import sys, cbfkit_mj; "
+        "print(sorted(m for m in ('jax', 'mujoco', 'rerun', 'rclpy', 'ray', 'cyclonedds') "
+        "if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 

@@ -82,12 +82,21 @@ def models_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     generate_model(root, **listing1())
     generate_model(root, **vdp_args())
     generate_model(
-        root, model_name="moving", drift_dynamics=listing1()["drift_dynamics"],
+        root,
+        model_name="moving",
+        drift_dynamics=listing1()["drift_dynamics"],
         control_matrix=listing1()["control_matrix"],
         barrier_funcs="(x[0] - (cx + vx * t))**2 + (x[1] - (cy + vy * t))**2 - r**2",
         nominal_controller="[0.5 * t - x[2], 0]",
-        params={"cbf": {"cx: float": 1.0, "cy: float": 0.5, "vx: float": -0.3,
-                        "vy: float": 0.2, "r: float": 0.4}},
+        params={
+            "cbf": {
+                "cx: float": 1.0,
+                "cy: float": 0.5,
+                "vx: float": -0.3,
+                "vy: float": 0.2,
+                "r: float": 0.4,
+            }
+        },
     )
     return root
 
@@ -124,16 +133,23 @@ def test_unicycle_round_trip_matches_hand_written(models_dir: Path) -> None:
         np.testing.assert_allclose(u, ur, atol=1e-12)
         np.testing.assert_array_equal(data["u_nom"], u)
 
-        np.testing.assert_allclose(_on_states(cbf(xo=0.9, yo=1.0, r=0.5), 0.0, xs),
-                                   _on_states(circle_obstacle([0.9, 1.0], 0.5), 0.0, xs),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            _on_states(cbf(xo=0.9, yo=1.0, r=0.5), 0.0, xs),
+            _on_states(circle_obstacle([0.9, 1.0], 0.5), 0.0, xs),
+            atol=1e-12,
+        )
         pkg = cbf2_package(certificate_conditions=linear_class_k(1.0), l=0.7)
         ref_pkg = certificate_package(lambda: speed_limit(0.7, index=2), 4)(
-            certificate_conditions=linear_class_k(1.0))
-        np.testing.assert_allclose(_on_states(pkg.functions[0], 0.0, xs), 0.49 - xs[:, 2] ** 2,
-                                   atol=1e-12)
-        np.testing.assert_allclose(_on_states(pkg.jacobians[0], 0.0, xs),
-                                   _on_states(ref_pkg.jacobians[0], 0.0, xs), atol=1e-12)
+            certificate_conditions=linear_class_k(1.0)
+        )
+        np.testing.assert_allclose(
+            _on_states(pkg.functions[0], 0.0, xs), 0.49 - xs[:, 2] ** 2, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            _on_states(pkg.jacobians[0], 0.0, xs),
+            _on_states(ref_pkg.jacobians[0], 0.0, xs),
+            atol=1e-12,
+        )
     assert model.STATE_DIM == 4 and model.CONTROL_DIM == 2
 
 
@@ -164,33 +180,43 @@ def test_van_der_pol_round_trip(models_dir: Path) -> None:
             np.testing.assert_array_equal(g, gr)
             ctrl = model.controllers.controller_1(mu=mu, k1=1.5, k2=0.8)
             ctrl_ref = van_der_pol.stabilizing_controller(mu=mu, k1=1.5, k2=0.8)
-            np.testing.assert_allclose(_on_states(ctrl, 0.0, xs)[0],
-                                       _on_states(ctrl_ref, 0.0, xs)[0], atol=1e-12)
+            np.testing.assert_allclose(
+                _on_states(ctrl, 0.0, xs)[0], _on_states(ctrl_ref, 0.0, xs)[0], atol=1e-12
+            )
         # Array parameter: h = c . (x0, x1) - b equals the library half-plane.
-        np.testing.assert_allclose(_on_states(bars.barrier_1.cbf(c=(0.3, 2.0), b=0.25), 0.0, xs),
-                                   _on_states(half_plane([0.3, 2.0], 0.25), 0.0, xs), atol=1e-12)
-        np.testing.assert_allclose(_on_states(lyap.lyapunov_1.clf(xg=0.5, yg=-1.0), 0.0, xs),
-                                   _on_states(goal_distance([0.5, -1.0]), 0.0, xs), atol=1e-12)
+        np.testing.assert_allclose(
+            _on_states(bars.barrier_1.cbf(c=(0.3, 2.0), b=0.25), 0.0, xs),
+            _on_states(half_plane([0.3, 2.0], 0.25), 0.0, xs),
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(
+            _on_states(lyap.lyapunov_1.clf(xg=0.5, yg=-1.0), 0.0, xs),
+            _on_states(goal_distance([0.5, -1.0]), 0.0, xs),
+            atol=1e-12,
+        )
         pkg = lyap.clf1_package(certificate_conditions=linear_class_k(2.0), xg=0.5, yg=-1.0)
-        np.testing.assert_allclose(_on_states(pkg.jacobians[0], 0.0, xs),
-                                   2 * (xs - jnp.array([0.5, -1.0])), atol=1e-12)
+        np.testing.assert_allclose(
+            _on_states(pkg.jacobians[0], 0.0, xs), 2 * (xs - jnp.array([0.5, -1.0])), atol=1e-12
+        )
 
 
 def test_time_varying_barrier_round_trip(models_dir: Path) -> None:
     model = load_model(models_dir, "moving")
     pkg = model.certificate_functions.barrier_functions.cbf1_package
     with jax.enable_x64(True):
-        ours = pkg(certificate_conditions=linear_class_k(1.0), cx=1.0, cy=0.5, vx=-0.3, vy=0.2,
-                   r=0.4)
-        ref = certificate_package(
-            lambda: moving_obstacle([1.0, 0.5], [-0.3, 0.2], 0.4), 4)(
-            certificate_conditions=linear_class_k(1.0))
+        ours = pkg(
+            certificate_conditions=linear_class_k(1.0), cx=1.0, cy=0.5, vx=-0.3, vy=0.2, r=0.4
+        )
+        ref = certificate_package(lambda: moving_obstacle([1.0, 0.5], [-0.3, 0.2], 0.4), 4)(
+            certificate_conditions=linear_class_k(1.0)
+        )
         xs = _states(jax.random.key(3), 64, [-3, -3, -1, -3], [3, 3, 1, 3])
         ts = jax.random.uniform(jax.random.key(4), (64,), maxval=10.0)
         for field in ("functions", "partials", "jacobians"):
             ours_k, ref_k = getattr(ours, field)[0], getattr(ref, field)[0]
-            np.testing.assert_allclose(jax.jit(jax.vmap(ours_k))(ts, xs),
-                                       jax.jit(jax.vmap(ref_k))(ts, xs), atol=1e-12)
+            np.testing.assert_allclose(
+                jax.jit(jax.vmap(ours_k))(ts, xs), jax.jit(jax.vmap(ref_k))(ts, xs), atol=1e-12
+            )
         u, _ = jax.jit(jax.vmap(model.controllers.controller_1()))(ts, xs)
         np.testing.assert_allclose(u, np.stack([0.5 * ts - xs[:, 2], 0 * ts], 1), atol=1e-12)
 
@@ -214,47 +240,110 @@ def _assert_nothing_written(tmp_path: Path) -> None:
     ("changes", "field", "reason", "col", "end_col"),
     [
         # syntax error: position of the offending token
-        ({"barrier_funcs": ["(x[0] - xo)**2 +* 2", "l"]}, "barrier_funcs[0]",
-         "syntax error", 17, None),
+        (
+            {"barrier_funcs": ["(x[0] - xo)**2 +* 2", "l"]},
+            "barrier_funcs[0]",
+            "syntax error",
+            17,
+            None,
+        ),
         # unknown name, with its span
-        ({"barrier_funcs": ["(x[0] - xoo)**2 - r**2", "l"]}, "barrier_funcs[0]",
-         "unknown name 'xoo'", 9, 12),
+        (
+            {"barrier_funcs": ["(x[0] - xoo)**2 - r**2", "l"]},
+            "barrier_funcs[0]",
+            "unknown name 'xoo'",
+            9,
+            12,
+        ),
         # state index out of range (n = 4)
-        ({"drift_dynamics": ["x[2] * cos(x[3])", "x[2] * sin(x[4])", "0", "0"]},
-         "drift_dynamics[1]", "state index 4 is out of range (allowed 0..3)", 12, 16),
-        ({"drift_dynamics": ["x[-1]", "0", "0", "0"]}, "drift_dynamics[0]",
-         "out of range", 1, 6),
-        ({"drift_dynamics": ["x[0.5]", "0", "0", "0"]}, "drift_dynamics[0]",
-         "must be a literal integer", 3, 6),
-        ({"control_matrix": ["[0, 0]", "[0, 0]", "[1, x[9]]", "[0, 1]"]}, "control_matrix[2]",
-         "state index 9", 5, 9),
+        (
+            {"drift_dynamics": ["x[2] * cos(x[3])", "x[2] * sin(x[4])", "0", "0"]},
+            "drift_dynamics[1]",
+            "state index 4 is out of range (allowed 0..3)",
+            12,
+            16,
+        ),
+        ({"drift_dynamics": ["x[-1]", "0", "0", "0"]}, "drift_dynamics[0]", "out of range", 1, 6),
+        (
+            {"drift_dynamics": ["x[0.5]", "0", "0", "0"]},
+            "drift_dynamics[0]",
+            "must be a literal integer",
+            3,
+            6,
+        ),
+        (
+            {"control_matrix": ["[0, 0]", "[0, 0]", "[1, x[9]]", "[0, 1]"]},
+            "control_matrix[2]",
+            "state index 9",
+            5,
+            9,
+        ),
         # unknown function, wrong arity, t in the dynamics, forbidden constructs
-        ({"drift_dynamics": ["x[2] * cosine(x[3])", "0", "0", "0"]}, "drift_dynamics[0]",
-         "unknown function 'cosine'", 8, 14),
-        ({"drift_dynamics": ["arctan2(x[1])", "0", "0", "0"]}, "drift_dynamics[0]",
-         "takes 2 argument(s), got 1", 1, 14),
-        ({"drift_dynamics": ["t * x[2]", "0", "0", "0"]}, "drift_dynamics[0]",
-         "the time t is not available", 1, 2),
-        ({"barrier_funcs": ["x[0] if x[1] > 0 else x[2]", "l"]}, "barrier_funcs[0]",
-         "cannot be traced", 1, None),
-        ({"barrier_funcs": ["x[0] > 0 and x[1] > 0", "l"]}, "barrier_funcs[0]",
-         "cannot be traced", 1, None),
-        ({"barrier_funcs": ["__import__('os')", "l"]}, "barrier_funcs[0]",
-         "unknown function '__import__'", 1, 11),
+        (
+            {"drift_dynamics": ["x[2] * cosine(x[3])", "0", "0", "0"]},
+            "drift_dynamics[0]",
+            "unknown function 'cosine'",
+            8,
+            14,
+        ),
+        (
+            {"drift_dynamics": ["arctan2(x[1])", "0", "0", "0"]},
+            "drift_dynamics[0]",
+            "takes 2 argument(s), got 1",
+            1,
+            14,
+        ),
+        (
+            {"drift_dynamics": ["t * x[2]", "0", "0", "0"]},
+            "drift_dynamics[0]",
+            "the time t is not available",
+            1,
+            2,
+        ),
+        (
+            {"barrier_funcs": ["x[0] if x[1] > 0 else x[2]", "l"]},
+            "barrier_funcs[0]",
+            "cannot be traced",
+            1,
+            None,
+        ),
+        (
+            {"barrier_funcs": ["x[0] > 0 and x[1] > 0", "l"]},
+            "barrier_funcs[0]",
+            "cannot be traced",
+            1,
+            None,
+        ),
+        (
+            {"barrier_funcs": ["__import__('os')", "l"]},
+            "barrier_funcs[0]",
+            "unknown function '__import__'",
+            1,
+            11,
+        ),
         ({"barrier_funcs": ["x.sum()", "l"]}, "barrier_funcs[0]", "unknown function", 1, 6),
         ({"barrier_funcs": ["'a'", "l"]}, "barrier_funcs[0]", "only numbers", 1, 4),
-        ({"barrier_funcs": ["norm(x, 2)", "l"]}, "barrier_funcs[0]",
-         "takes 1 argument(s)", 1, 11),
+        ({"barrier_funcs": ["norm(x, 2)", "l"]}, "barrier_funcs[0]", "takes 1 argument(s)", 1, 11),
         # shape check: a vector where a scalar is needed
-        ({"barrier_funcs": ["x[0] * 2", "x * l"]}, "barrier_funcs[1]", "must be a scalar",
-         None, None),
-        ({"drift_dynamics": ["dot([1, 2], x)", "0", "0", "0"]}, "drift_dynamics[0]",
-         "cannot be evaluated", None, None),
+        (
+            {"barrier_funcs": ["x[0] * 2", "x * l"]},
+            "barrier_funcs[1]",
+            "must be a scalar",
+            None,
+            None,
+        ),
+        (
+            {"drift_dynamics": ["dot([1, 2], x)", "0", "0", "0"]},
+            "drift_dynamics[0]",
+            "cannot be evaluated",
+            None,
+            None,
+        ),
     ],
 )
-def test_bad_expressions_raise_with_position(tmp_path: Path, changes: dict, field: str,
-                                             reason: str, col: int | None,
-                                             end_col: int | None) -> None:
+def test_bad_expressions_raise_with_position(
+    tmp_path: Path, changes: dict, field: str, reason: str, col: int | None, end_col: int | None
+) -> None:
     with pytest.raises(CodegenError) as info:
         _gen(tmp_path, **changes)
     err = info.value
@@ -292,8 +381,10 @@ def test_syntax_error_reports_the_position(tmp_path: Path) -> None:
         ({"control_matrix": ["[0, 0]", "[0, 0]", "[1]", "[0, 1]"]}, "has 1 columns"),
         ({"nominal_controller": "kp * x[0]"}, "gives 1 input"),
         ({"params": {"cbf": [{"xo: float": 1.0}]}}, "expected 2 dict"),
-        ({"params": {"cbf": [{"xo: complex": 1.0, "yo": 1, "r": 1}, {"l": 1}]}},
-         "has type 'complex'"),
+        (
+            {"params": {"cbf": [{"xo: complex": 1.0, "yo": 1, "r": 1}, {"l": 1}]}},
+            "has type 'complex'",
+        ),
         ({"params": {"cbf": [{"x: float": 1.0}, {"l: float": 1}]}}, "reserved"),
         ({"params": {"cbf": [{"sin: float": 1.0}, {"l: float": 1}]}}, "reserved"),
         ({"params": {"cbf": [{"2r: float": 1.0}, {"l: float": 1}]}}, "not a valid identifier"),
@@ -314,36 +405,49 @@ def test_bad_model_descriptions(tmp_path: Path, changes: dict, match: str) -> No
 
 def test_single_string_forms_and_np_prefixes(tmp_path: Path) -> None:
     root = generate_model(
-        tmp_path / "models", "di",
-        drift_dynamics="[x[1], 0]", control_matrix="[[0], [1]]",
-        barrier_funcs="np.cos(x[0]) + jnp.pi - x[1]", nominal_controller="-x[0] - x[1]",
+        tmp_path / "models",
+        "di",
+        drift_dynamics="[x[1], 0]",
+        control_matrix="[[0], [1]]",
+        barrier_funcs="np.cos(x[0]) + jnp.pi - x[1]",
+        nominal_controller="-x[0] - x[1]",
     )
     model = load_model(root.parent, "di")
     f, g = model.plant()(jnp.array([1.0, 2.0]))
     np.testing.assert_allclose(f, [2.0, 0.0])
     np.testing.assert_allclose(g, [[0.0], [1.0]])
     h = model.certificate_functions.barrier_functions.barrier_1.cbf()
-    np.testing.assert_allclose(h(0.0, jnp.array([1.0, 2.0])), np.cos(1.0) + np.pi - 2.0,
-                               rtol=1e-6)
+    np.testing.assert_allclose(h(0.0, jnp.array([1.0, 2.0])), np.cos(1.0) + np.pi - 2.0, rtol=1e-6)
     u, _ = model.controllers.controller_1()(0.0, jnp.array([1.0, 2.0]))
     assert u.shape == (1,) and float(u[0]) == -3.0
     with pytest.raises(CodegenError, match=r"state index 2 is out of range") as info:
-        generate_model(tmp_path / "other", "di", drift_dynamics="[x[1], x[2]]",
-                       control_matrix="[[0], [1]]", barrier_funcs=None,
-                       nominal_controller=None)
+        generate_model(
+            tmp_path / "other",
+            "di",
+            drift_dynamics="[x[1], x[2]]",
+            control_matrix="[[0], [1]]",
+            barrier_funcs=None,
+            nominal_controller=None,
+        )
     assert info.value.col == 8
     with pytest.raises(CodegenError, match=r"control_matrix \(row 1\): state index 5") as info:
-        generate_model(tmp_path / "other", "di", drift_dynamics="[x[1], 0]",
-                       control_matrix="[[0], [x[5]]]", barrier_funcs=None,
-                       nominal_controller=None)
+        generate_model(
+            tmp_path / "other",
+            "di",
+            drift_dynamics="[x[1], 0]",
+            control_matrix="[[0], [x[5]]]",
+            barrier_funcs=None,
+            nominal_controller=None,
+        )
     assert not (tmp_path / "other").exists()
 
 
 # ----------------------------------------------------------------------------- file system
 
 
-def test_nothing_half_written_when_the_move_fails(tmp_path: Path,
-                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+def test_nothing_half_written_when_the_move_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     target = _gen(tmp_path)
     before = {p: p.read_bytes() for p in target.rglob("*.py")}
 
@@ -391,12 +495,15 @@ def test_output_is_deterministic(tmp_path: Path) -> None:
     assert files_a == files_b and len(files_a) == 8
     # Another interpreter with another hash seed gives the same bytes.
     here = str(Path(__file__).parent)
-    code = (f"import json, sys; sys.path.insert(0, {here!r}); from test_codegen import "
-            "listing1, vdp_args; from cbfkit_mj.codegen import build_sources; "
-            "print(json.dumps([build_sources(**listing1()), build_sources(**vdp_args())]))")
+    code = (
+        f"import json, sys; sys.path.insert(0, {here!r}); from test_codegen import "
+        "listing1, vdp_args; from cbfkit_mj.codegen import build_sources; "
+        "print(json.dumps([build_sources(**listing1()), build_sources(**vdp_args())]))"
+    )
     env = {**os.environ, "PYTHONHASHSEED": "12345", "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
     other = json.loads(out.stdout)
     assert other == [build_sources(**listing1()), build_sources(**vdp_args())]
 
@@ -409,8 +516,11 @@ def _long_model() -> dict:
     ctrl["l: float"] = 1.0
     return dict(
         model_name="long_model",
-        drift_dynamics=[f"({terms}) * l", "arctan2(x[1], x[0]) * " + terms.replace("sin", "cos"),
-                        "where(x[0] > 0, -x[2], x[2] ** 3)"],
+        drift_dynamics=[
+            f"({terms}) * l",
+            "arctan2(x[1], x[0]) * " + terms.replace("sin", "cos"),
+            "where(x[0] > 0, -x[2], x[2] ** 3)",
+        ],
         control_matrix=["[1, 0]", "[0, cos(x[2])]", "[sin(x[2]), 1]"],
         barrier_funcs=[f"-({terms}) - (x[0] - x[1]) * (x[1] - x[2]) / (1 + x[2]**2)"],
         nominal_controller=f"{terms}, -({terms}) ** 2 - l",
@@ -430,9 +540,22 @@ def test_generated_files_pass_ruff(tmp_path: Path) -> None:
     # The generated package is user code: cbfkit_mj is third-party to it. The rules are the
     # project's (pyproject.toml), without its E741 exemption.
     proc = subprocess.run(
-        [ruff, "check", "--isolated", "--no-cache", "--select", "E,F,W,I,B,UP",
-         "--line-length", "100", "--target-version", "py311", "."],
-        cwd=root, capture_output=True, text=True,
+        [
+            ruff,
+            "check",
+            "--isolated",
+            "--no-cache",
+            "--select",
+            "E,F,W,I,B,UP",
+            "--line-length",
+            "100",
+            "--target-version",
+            "py311",
+            ".",
+        ],
+        cwd=root,
+        capture_output=True,
+        text=True,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     longest = max(len(line) for p in root.rglob("*.py") for line in p.read_text().splitlines())
@@ -462,14 +585,17 @@ def _trees() -> st.SearchStrategy[ast.expr]:
     ops = st.sampled_from([ast.Add(), ast.Sub(), ast.Mult(), ast.Div(), ast.Pow(), ast.Mod()])
 
     def extend(children: st.SearchStrategy[ast.expr]) -> st.SearchStrategy[ast.expr]:
-        binop = st.builds(lambda l, o, r: ast.BinOp(left=l, op=o, right=r), children, ops,
-                          children)
+        binop = st.builds(lambda l, o, r: ast.BinOp(left=l, op=o, right=r), children, ops, children)
         unary = st.builds(lambda e: ast.UnaryOp(op=ast.USub(), operand=e), children)
-        call = st.builds(lambda args: ast.Call(func=ast.parse("jnp.arctan2", mode="eval").body,
-                                               args=args, keywords=[]),
-                         st.lists(children, min_size=1, max_size=3))
-        compare = st.builds(lambda l, r: ast.Compare(left=l, ops=[ast.Lt()], comparators=[r]),
-                            children, children)
+        call = st.builds(
+            lambda args: ast.Call(
+                func=ast.parse("jnp.arctan2", mode="eval").body, args=args, keywords=[]
+            ),
+            st.lists(children, min_size=1, max_size=3),
+        )
+        compare = st.builds(
+            lambda l, r: ast.Compare(left=l, ops=[ast.Lt()], comparators=[r]), children, children
+        )
         return st.one_of(binop, unary, call, compare)
 
     return st.recursive(leaves, extend, max_leaves=40)
@@ -498,7 +624,8 @@ def _depth(node: ast.AST) -> int:
 def test_paper_example_end_to_end(tmp_path: Path) -> None:
     """examples/unicycle_reach_avoid.py (Listings 1-4): safe, QP solved, reaches the goal."""
     spec = importlib.util.spec_from_file_location(
-        "unicycle_reach_avoid", Path(__file__).parents[1] / "examples" / "unicycle_reach_avoid.py")
+        "unicycle_reach_avoid", Path(__file__).parents[1] / "examples" / "unicycle_reach_avoid.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     out = tmp_path / "out"
@@ -517,11 +644,17 @@ def test_paper_example_end_to_end(tmp_path: Path) -> None:
 
 def test_typed_and_required_parameters(tmp_path: Path) -> None:
     root = generate_model(
-        tmp_path / "models", "typed", drift_dynamics=["x[1]", "-k * x[0]"],
-        control_matrix=["[0]", "[1]"], barrier_funcs="norm(x - c) - rho",
+        tmp_path / "models",
+        "typed",
+        drift_dynamics=["x[1]", "-k * x[0]"],
+        control_matrix=["[0]", "[1]"],
+        barrier_funcs="norm(x - c) - rho",
         nominal_controller="-gains[0] * x[0] - gains[1] * x[1]",
-        params={"dynamics": {"k: int": 2}, "controller": {"gains: Array": [1.0, 2.0]},
-                "cbf": {"c: Array": None, "rho: float": None}},
+        params={
+            "dynamics": {"k: int": 2},
+            "controller": {"gains: Array": [1.0, 2.0]},
+            "cbf": {"c: Array": None, "rho: float": None},
+        },
     )
     model = load_model(root.parent, "typed")
     x = jnp.array([0.5, -1.0])
@@ -537,7 +670,12 @@ def test_typed_and_required_parameters(tmp_path: Path) -> None:
     with pytest.raises(TypeError):
         cbf(0.0, 0.0)  # keyword-only, as in the paper's calls
     with pytest.raises(CodegenError, match="index of parameter gains 2 is out of range"):
-        generate_model(tmp_path / "models", "typed2", drift_dynamics=["x[1]", "0"],
-                       control_matrix=["[0]", "[1]"], barrier_funcs=None,
-                       nominal_controller="gains[2]",
-                       params={"controller": {"gains: Array": [1.0, 2.0]}})
+        generate_model(
+            tmp_path / "models",
+            "typed2",
+            drift_dynamics=["x[1]", "0"],
+            control_matrix=["[0]", "[1]"],
+            barrier_funcs=None,
+            nominal_controller="gains[2]",
+            params={"controller": {"gains: Array": [1.0, 2.0]}},
+        )

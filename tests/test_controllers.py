@@ -167,8 +167,9 @@ def test_non_finite_state_is_flagged_invalid_input_not_solved():
     u, data = _batched(ctrl, xs)
     u = np.asarray(u)[:, 0]
     assert np.all(np.isfinite(u))
-    np.testing.assert_array_equal(np.asarray(data["status"]), [SOLVED, INVALID_INPUT,
-                                                               INVALID_INPUT, SOLVED])
+    np.testing.assert_array_equal(
+        np.asarray(data["status"]), [SOLVED, INVALID_INPUT, INVALID_INPUT, SOLVED]
+    )
     np.testing.assert_allclose(u[[0, 3]], [-0.5, -0.5], atol=1e-6)
     np.testing.assert_allclose(u[[1, 2]], [-0.5, -0.5], atol=1e-6)  # the clipped nominal
 

@@ -44,8 +44,9 @@ def _run_filter(est, ys, us, z0, c0):
         z, c = est(0.0, yu[0], carry[0], yu[1], carry[1])
         return (z, c), (z, c)
 
-    return jax.lax.scan(body, (jnp.asarray(z0), jnp.asarray(c0)),
-                        (jnp.asarray(ys), jnp.asarray(us)))[1]
+    return jax.lax.scan(
+        body, (jnp.asarray(z0), jnp.asarray(c0)), (jnp.asarray(ys), jnp.asarray(us))
+    )[1]
 
 
 def test_naive_returns_measurement():
@@ -72,8 +73,9 @@ def test_ekf_and_ukf_equal_kalman_on_linear_model(which):
         if which == "ekf":
             other = estimators.extended_kalman_filter(_linear_dynamics, DT, Q, R, measurement=C)
         else:
-            other = estimators.unscented_kalman_filter(_linear_dynamics, DT, Q, R,
-                                                       measurement=lambda x: jnp.asarray(C) @ x)
+            other = estimators.unscented_kalman_filter(
+                _linear_dynamics, DT, Q, R, measurement=lambda x: jnp.asarray(C) @ x
+            )
         ys, us = _data(150, seed=1)
         z0, c0 = np.array([0.5, -0.2]), np.diag([0.3, 0.2])
         zk, ck = _run_filter(kf, ys, us, z0, c0)
@@ -86,8 +88,9 @@ def test_ukf_equals_kalman_with_singular_start_and_other_alpha():
     """c0 = 0 (exact start, as the simulator's default) and alpha = 0.5 still equal the KF."""
     with jax.enable_x64(True):
         kf = estimators.kalman_filter(A, B, C, Q, R, DT)
-        ukf = estimators.unscented_kalman_filter(_linear_dynamics, DT, Q, R, measurement=C,
-                                                 alpha=0.5, kappa=1.0)
+        ukf = estimators.unscented_kalman_filter(
+            _linear_dynamics, DT, Q, R, measurement=C, alpha=0.5, kappa=1.0
+        )
         ys, us = _data(50, seed=2)
         zk, ck = _run_filter(kf, ys, us, np.zeros(2), np.zeros((2, 2)))
         zu, cu = _run_filter(ukf, ys, us, np.zeros(2), np.zeros((2, 2)))
@@ -107,9 +110,18 @@ def test_kalman_filter_in_loop_is_consistent_nees():
     kf = estimators.kalman_filter(A, B, C, Q, R, DT)
     x0s = np.tile([1.0, 0.0], (b, 1))
     x, u, z, p, *_ = sim.monte_carlo(
-        x0s, DT, steps, _linear_dynamics, integration.forward_euler, _lin_ctrl,
-        sensors.linear(C), kf, perturbation=model.perturbation(DT), sigma=R,
-        key=jax.random.PRNGKey(7))
+        x0s,
+        DT,
+        steps,
+        _linear_dynamics,
+        integration.forward_euler,
+        _lin_ctrl,
+        sensors.linear(C),
+        kf,
+        perturbation=model.perturbation(DT),
+        sigma=R,
+        key=jax.random.PRNGKey(7),
+    )
     # z[:, k] estimates the state at the start of step k, i.e. x[:, k - 1]
     err = x[:, -2, :] - z[:, -1, :]
     pinv = np.linalg.inv(p[0, -1])
@@ -134,8 +146,17 @@ def test_ekf_tracks_partially_observed_unicycle():
     x0 = np.array([0.0, 0.0, 0.5, 0.3])
     for est in (ekf, ukf):
         x, u, z, p, *_ = sim.execute(
-            x0, dt, 300, dyn, integration.forward_euler, ctrl, sensors.linear(c_mat, r), est,
-            key=jax.random.PRNGKey(4), c0=np.diag([0.01, 0.01, 0.1, 0.1]))
+            x0,
+            dt,
+            300,
+            dyn,
+            integration.forward_euler,
+            ctrl,
+            sensors.linear(c_mat, r),
+            est,
+            key=jax.random.PRNGKey(4),
+            c0=np.diag([0.01, 0.01, 0.1, 0.1]),
+        )
         err = x[100:-1] - z[101:]
         assert np.sqrt(np.mean(err[:, :2] ** 2)) < 0.05
         assert np.sqrt(np.mean(err[:, 2] ** 2)) < 0.1  # speed [m/s], never measured
@@ -152,5 +173,13 @@ def test_filter_argument_errors():
         estimators.unscented_kalman_filter(None, DT, Q, R)
     # the naive estimator cannot run behind a partial sensor: clear error from the simulator
     with pytest.raises(ValueError, match="estimator must return z of shape"):
-        sim.execute(np.zeros(2), DT, 5, _linear_dynamics, integration.forward_euler, _lin_ctrl,
-                    sensors.linear(C), estimators.naive)
+        sim.execute(
+            np.zeros(2),
+            DT,
+            5,
+            _linear_dynamics,
+            integration.forward_euler,
+            _lin_ctrl,
+            sensors.linear(C),
+            estimators.naive,
+        )

@@ -34,8 +34,9 @@ def test_default_scenario_file_matches_schema_defaults():
     assert s.to_dict() | {"description": ""} == d.to_dict()
     assert s.robot.v_max == pytest.approx(C.MAX_SPEED)
     assert s.simulation.num_steps == round(s.simulation.duration / s.simulation.dt)
-    assert s.safe_distance == pytest.approx(C.BASE_RADIUS + s.human.radius
-                                            + s.controller.safety_margin)
+    assert s.safe_distance == pytest.approx(
+        C.BASE_RADIUS + s.human.radius + s.controller.safety_margin
+    )
 
 
 def test_scenario_is_hashable_and_round_trips():
@@ -178,10 +179,16 @@ def test_careless_walker_meets_the_nominal_robot():
     for i in range(64):
         p = _at(paths, i)
         k_speed, k_time, k_aim, *_ = jax.random.split(keys[i], 7)
-        t_c = float(jax.random.uniform(k_time, (), minval=s.human.crossing_time[0],
-                                       maxval=s.human.crossing_time[1]))
-        aim = float(jax.random.uniform(k_aim, (), minval=s.human.aim_offset[0],
-                                       maxval=s.human.aim_offset[1]))
+        t_c = float(
+            jax.random.uniform(
+                k_time, (), minval=s.human.crossing_time[0], maxval=s.human.crossing_time[1]
+            )
+        )
+        aim = float(
+            jax.random.uniform(
+                k_aim, (), minval=s.human.aim_offset[0], maxval=s.human.aim_offset[1]
+            )
+        )
         # at t_c the human stands on the start-goal line, where the nominal robot will be
         pos = np.asarray(H.human_position(p, jnp.asarray(t_c)))
         expect_x = s.robot.start[0] + float(H.nominal_progress(s, jnp.asarray(t_c))) + aim
@@ -199,9 +206,11 @@ def test_nominal_progress_is_trapezoidal():
     r = s.robot
     t_acc = r.v_max / r.a_max
     assert float(H.nominal_progress(s, jnp.asarray(t_acc))) == pytest.approx(
-        0.5 * r.a_max * t_acc**2, rel=1e-5)
+        0.5 * r.a_max * t_acc**2, rel=1e-5
+    )
     assert float(H.nominal_progress(s, jnp.asarray(10.0))) == pytest.approx(
-        r.v_max * (10.0 - t_acc / 2), rel=1e-5)
+        r.v_max * (10.0 - t_acc / 2), rel=1e-5
+    )
     assert float(H.nominal_progress(s, jnp.asarray(1e3))) == pytest.approx(5.0)
 
 

@@ -49,19 +49,23 @@ def test_integrators_take_array_or_callable():
     x = jnp.array([1.0, 2.0])
     xdot = jnp.array([0.5, -1.0])
     np.testing.assert_allclose(integration.forward_euler(x, xdot, 0.1), [1.05, 1.9], rtol=1e-6)
-    np.testing.assert_allclose(integration.forward_euler(x, lambda z: xdot, 0.1), [1.05, 1.9],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        integration.forward_euler(x, lambda z: xdot, 0.1), [1.05, 1.9], rtol=1e-6
+    )
     # constant field: RK4 is exact
-    np.testing.assert_allclose(integration.runge_kutta_4(x, lambda z: xdot, 0.1), [1.05, 1.9],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        integration.runge_kutta_4(x, lambda z: xdot, 0.1), [1.05, 1.9], rtol=1e-6
+    )
     with pytest.raises(TypeError, match="callable"):
         integration.runge_kutta_4(x, xdot, 0.1)
     g = jnp.array([[1.0], [2.0]])
     dw = jnp.array([0.3])
-    np.testing.assert_allclose(integration.euler_maruyama(x, xdot, 0.1, g, dw),
-                               [1.35, 2.5], rtol=1e-6)
-    np.testing.assert_allclose(integration.euler_maruyama(x, xdot, 0.1, lambda z: g, dw),
-                               [1.35, 2.5], rtol=1e-6)
+    np.testing.assert_allclose(
+        integration.euler_maruyama(x, xdot, 0.1, g, dw), [1.35, 2.5], rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        integration.euler_maruyama(x, xdot, 0.1, lambda z: g, dw), [1.35, 2.5], rtol=1e-6
+    )
     with pytest.raises(ValueError, match="dw"):
         integration.euler_maruyama(x, xdot, 0.1, g)
 
@@ -98,8 +102,17 @@ def test_euler_maruyama_ou_stationary_moments():
     b, dt, steps = 4000, 0.005, 400
     x0s = MU + np.sqrt(STAT_VAR) * np.random.default_rng(0).standard_normal((b, 1))
     x, *_ = sim.monte_carlo(
-        x0s, dt, steps, _ou_dynamics, integration.euler_maruyama, _zero_controller,
-        sensors.perfect, estimators.naive, diffusion=_ou_diffusion, key=jax.random.PRNGKey(1))
+        x0s,
+        dt,
+        steps,
+        _ou_dynamics,
+        integration.euler_maruyama,
+        _zero_controller,
+        sensors.perfect,
+        estimators.naive,
+        diffusion=_ou_diffusion,
+        key=jax.random.PRNGKey(1),
+    )
     _check_moments(x[:, -1, 0], MU, STAT_VAR)
     _check_moments(x[:, steps // 2, 0], MU, STAT_VAR)
 
@@ -114,12 +127,29 @@ def test_ou_transient_moments_and_perturbation_route():
     var = STAT_VAR * (1.0 - np.exp(-2 * THETA * t))
     x0s = np.full((b, 1), 2.0)
     xa, *_ = sim.monte_carlo(
-        x0s, dt, steps, _ou_dynamics, integration.euler_maruyama, _zero_controller,
-        sensors.perfect, estimators.naive, diffusion=_ou_diffusion, key=jax.random.PRNGKey(2))
+        x0s,
+        dt,
+        steps,
+        _ou_dynamics,
+        integration.euler_maruyama,
+        _zero_controller,
+        sensors.perfect,
+        estimators.naive,
+        diffusion=_ou_diffusion,
+        key=jax.random.PRNGKey(2),
+    )
     xb, *_ = sim.monte_carlo(
-        x0s, dt, steps, _ou_dynamics, integration.forward_euler, _zero_controller,
-        sensors.perfect, estimators.naive,
-        perturbation=perturbations.stochastic(_ou_diffusion, dt), key=jax.random.PRNGKey(3))
+        x0s,
+        dt,
+        steps,
+        _ou_dynamics,
+        integration.forward_euler,
+        _zero_controller,
+        sensors.perfect,
+        estimators.naive,
+        perturbation=perturbations.stochastic(_ou_diffusion, dt),
+        key=jax.random.PRNGKey(3),
+    )
     _check_moments(xa[:, -1, 0], mean, var)
     _check_moments(xb[:, -1, 0], mean, var)
 

@@ -41,8 +41,18 @@ from cbfkit_mj.qp.exact import candidate_count, least_violation
 
 B = 256
 K = 5
-KINDS = ("generic", "parallel", "antiparallel", "duplicate", "zero", "tight", "equal", "infbox",
-         "through", "infeasible")
+KINDS = (
+    "generic",
+    "parallel",
+    "antiparallel",
+    "duplicate",
+    "zero",
+    "tight",
+    "equal",
+    "infbox",
+    "through",
+    "infeasible",
+)
 
 
 # --------------------------------------------------------------------------- references
@@ -68,8 +78,13 @@ def quadprog_solve(P, q, G, h, lb, ub):
     u = np.where(fixed, 0.0 if lb is None else np.where(fixed, lb, 0.0), 0.0)
     free = ~fixed
     Ps = 0.5 * (P + P.T)
-    A, b = _rows(P, G, h, None if lb is None else np.where(fixed, -np.inf, lb),
-                 None if ub is None else np.where(fixed, np.inf, ub))
+    A, b = _rows(
+        P,
+        G,
+        h,
+        None if lb is None else np.where(fixed, -np.inf, lb),
+        None if ub is None else np.where(fixed, np.inf, ub),
+    )
     b = b - A[:, fixed] @ u[fixed]
     A = A[:, free]
     zero = np.linalg.norm(A, axis=1) == 0
@@ -93,10 +108,20 @@ def quadprog_solve(P, q, G, h, lb, ub):
 def minimax(G, h, lb, ub):
     """``min t s.t. G u - t <= h, box`` by HiGHS (``-inf`` if unbounded)."""
     k, m = G.shape
-    bounds = [(None if lb is None or not np.isfinite(lb[i]) else lb[i],
-               None if ub is None or not np.isfinite(ub[i]) else ub[i]) for i in range(m)]
-    res = linprog(np.r_[np.zeros(m), 1.0], A_ub=np.c_[G, -np.ones(k)], b_ub=h,
-                  bounds=bounds + [(None, None)], method="highs")
+    bounds = [
+        (
+            None if lb is None or not np.isfinite(lb[i]) else lb[i],
+            None if ub is None or not np.isfinite(ub[i]) else ub[i],
+        )
+        for i in range(m)
+    ]
+    res = linprog(
+        np.r_[np.zeros(m), 1.0],
+        A_ub=np.c_[G, -np.ones(k)],
+        b_ub=h,
+        bounds=bounds + [(None, None)],
+        method="highs",
+    )
     return res.x[-1] if res.status == 0 else -np.inf
 
 
@@ -188,7 +213,7 @@ def run_batched(data, dtype, backend="exact", **options):
     fn = _batched(backend, **options)
     us, sts = [], []
     for s in range(0, data[0].shape[0], B):
-        chunk = [None if a is None else jnp.asarray(a[s:s + B], dtype) for a in data]
+        chunk = [None if a is None else jnp.asarray(a[s : s + B], dtype) for a in data]
         u, status = fn(*chunk)
         assert u.dtype == dtype
         us.append(np.asarray(u, np.float64))
@@ -221,8 +246,9 @@ def check_against_reference(kinds, data, refs, u, status, tol_u, tol_t, tol_c):
             assert abs(dv) <= tol_t, (n, kinds[n], dv)
             c_ref = cost(P[n], q[n], ref)
             assert cost(P[n], q[n], un) - c_ref <= tol_c * (1 + abs(c_ref)), (n, kinds[n])
-            assert np.isclose(status.residual[n], max(t, 0.0), rtol=1e-4,
-                              atol=tol_t * (1 + np.max(np.abs(h[n]))))
+            assert np.isclose(
+                status.residual[n], max(t, 0.0), rtol=1e-4, atol=tol_t * (1 + np.max(np.abs(h[n])))
+            )
     return n_feas, n_inf
 
 
@@ -234,8 +260,9 @@ CASES = [(1, 1), (2, 4), (3, 2)]  # (m, batches of 256): 1792 problems per preci
 def test_exact_matches_reference_float32(m, n_batches):
     kinds, data, refs = problem_set(m, n_batches, seed=m)
     u, status = run_batched(data, jnp.float32)
-    n_feas, n_inf = check_against_reference(kinds, data, refs, u, status,
-                                            tol_u=1e-6, tol_t=2e-5, tol_c=5e-5)
+    n_feas, n_inf = check_against_reference(
+        kinds, data, refs, u, status, tol_u=1e-6, tol_t=2e-5, tol_c=5e-5
+    )
     assert n_feas > 0.3 * len(refs) and n_inf > 0.1 * len(refs)
     assert np.all(status.iterations == candidate_count(m, K))
 
@@ -252,8 +279,9 @@ def test_exact_matches_reference_float64(m, n_batches):
 def test_exact_without_box_rows(dtype):
     """lb = ub = None: the minimax LP may hold lines (antiparallel rows): flats are needed."""
     rng = np.random.default_rng(7)
-    kinds = [("generic", "parallel", "duplicate", "collinear", "infeasible")[i % 5]
-             for i in range(B)]
+    kinds = [
+        ("generic", "parallel", "duplicate", "collinear", "infeasible")[i % 5] for i in range(B)
+    ]
     probs = [random_qp(rng, 2, kind, k=3) for kind in kinds]
     data = [np.stack([p[a] for p in probs]) for a in range(4)]
     refs = [reference(*p[:4], None, None) for p in probs]
@@ -275,8 +303,14 @@ def test_exact_box_only_and_one_sided():
     np.testing.assert_allclose(u, ref, atol=1e-6)
     assert status.status == SOLVED and status.residual == 0
     u, status = solve_qp(P, q, jnp.array([[1.0, 1.0]]), jnp.array([0.5]), lb=None, ub=ub)
-    ref = quadprog_solve(np.asarray(P, float), np.asarray(q, float), np.array([[1.0, 1.0]]),
-                         np.array([0.5]), None, np.asarray(ub, float))
+    ref = quadprog_solve(
+        np.asarray(P, float),
+        np.asarray(q, float),
+        np.array([[1.0, 1.0]]),
+        np.array([0.5]),
+        None,
+        np.asarray(ub, float),
+    )
     np.testing.assert_allclose(u, ref, atol=1e-6)
 
 
@@ -291,11 +325,15 @@ def test_exact_fallback_closed_form():
     G3 = G.at[2, 1].set(1.0)
     h, h3 = jnp.array([-1.0, -1.0, 1.0]), jnp.array([-1.0, -1.0, -1.0])
     inf = jnp.full(2, jnp.inf)
-    cases = [(G, h, -inf, inf), (G, h, jnp.array([-2.0, -2.0]), jnp.array([2.0, 0.2])),
-             (G3, h3, -inf, inf)]
+    cases = [
+        (G, h, -inf, inf),
+        (G, h, jnp.array([-2.0, -2.0]), jnp.array([2.0, 0.2])),
+        (G3, h3, -inf, inf),
+    ]
     stack = lambda xs: jnp.stack(xs)
     u, status = jax.jit(jax.vmap(solve_qp, in_axes=(None, None, 0, 0, 0, 0)))(
-        P, q, *map(stack, zip(*cases, strict=True)))
+        P, q, *map(stack, zip(*cases, strict=True))
+    )
     np.testing.assert_allclose(u, [[0.0, 0.3], [0.0, 0.2], [0.0, 0.0]], atol=1e-6)
     assert np.all(status.status == INFEASIBLE)
     np.testing.assert_allclose(status.residual, 1.0, rtol=1e-6)
@@ -312,9 +350,14 @@ def test_exact_rounding_scale_regressions(dtype):
     with jax.enable_x64(dtype == "float64"):
         dt = jnp.dtype(dtype)
         fn = jax.jit(solve_qp)
-        u, status = fn(jnp.ones((1, 1), dt), jnp.array([-0.7], dt),
-                       jnp.array([[0.25], [1.1875]], dt), jnp.zeros(2, dt),
-                       jnp.array([-0.5], dt), jnp.array([0.6], dt))
+        u, status = fn(
+            jnp.ones((1, 1), dt),
+            jnp.array([-0.7], dt),
+            jnp.array([[0.25], [1.1875]], dt),
+            jnp.zeros(2, dt),
+            jnp.array([-0.5], dt),
+            jnp.array([0.6], dt),
+        )
         assert float(u[0]) == 0.0 and status.status == SOLVED
         if dtype == "float64":  # (b) is a float32 case: in float64 the margin is 1e8 eps
             return
@@ -332,8 +375,7 @@ def test_exact_under_transformations():
     and grad go through the plain implementation: with one active row a'u <= b and P = I,
     du/dq = -(I - a a' / |a|^2)."""
     rng = np.random.default_rng(3)
-    probs = [random_qp(rng, 2, ("generic", "infeasible", "parallel")[i % 3], k=2)
-             for i in range(8)]
+    probs = [random_qp(rng, 2, ("generic", "infeasible", "parallel")[i % 3], k=2) for i in range(8)]
     sub = [jnp.asarray(np.stack([p[a] for p in probs]), jnp.float32) for a in range(6)]
     one = jax.jit(solve_qp)
     u_one = np.stack([np.asarray(one(*(a[i] for a in sub))[0]) for i in range(8)])
@@ -344,15 +386,18 @@ def test_exact_under_transformations():
     P0, lb0, ub0 = sub[0][0], sub[4][0], sub[5][0]
 
     def branch(q, G, h):
-        return jax.lax.cond(q[0] > 0, lambda: jnp.zeros(2),
-                            lambda: solve_qp(P0, q, G, h, lb0, ub0)[0])
+        return jax.lax.cond(
+            q[0] > 0, lambda: jnp.zeros(2), lambda: solve_qp(P0, q, G, h, lb0, ub0)[0]
+        )
 
     pairs = [a.reshape(2, 4, *a.shape[1:]) for a in sub[1:4]]
     u_nested = np.asarray(jax.jit(jax.vmap(jax.vmap(branch)))(*pairs)).reshape(8, 2)
-    u_shared = np.stack([np.asarray(one(P0, sub[1][i], sub[2][i], sub[3][i], lb0, ub0)[0])
-                         for i in range(8)])
-    np.testing.assert_allclose(u_nested, np.where(np.asarray(sub[1][:, :1]) > 0, 0.0, u_shared),
-                               atol=1e-6)
+    u_shared = np.stack(
+        [np.asarray(one(P0, sub[1][i], sub[2][i], sub[3][i], lb0, ub0)[0]) for i in range(8)]
+    )
+    np.testing.assert_allclose(
+        u_nested, np.where(np.asarray(sub[1][:, :1]) > 0, 0.0, u_shared), atol=1e-6
+    )
 
     a = jnp.array([1.0, 2.0])
     P, G, h = jnp.eye(2), a[None], jnp.array([0.5])
@@ -361,8 +406,7 @@ def test_exact_under_transformations():
     qs = jnp.array([[-1.0, -1.0], [-2.0, 0.5], [-0.5, -3.0]])  # a'(-q) > 0.5: the row is active
     u_of_q = lambda q: solve_qp(P, q, G, h, lb, ub)[0]
     for jac in (jax.jacfwd(u_of_q), jax.jacrev(u_of_q)):
-        np.testing.assert_allclose(jax.jit(jax.vmap(jac))(qs), np.stack([jac_ref] * 3),
-                                   atol=1e-5)
+        np.testing.assert_allclose(jax.jit(jax.vmap(jac))(qs), np.stack([jac_ref] * 3), atol=1e-5)
 
 
 # --------------------------------------------------------------------------- hypothesis
@@ -386,8 +430,9 @@ def qp_problem(draw, m):
         elif op == "antiparallel":
             G[r] = -2.0 * G[r - 1]
     centre = np.array(draw(st.lists(finite, min_size=m, max_size=m)))
-    half = np.array(draw(st.lists(st.sampled_from([0.0, 1e-3, 0.5, 2.0, np.inf]),
-                                  min_size=m, max_size=m)))
+    half = np.array(
+        draw(st.lists(st.sampled_from([0.0, 1e-3, 0.5, 2.0, np.inf]), min_size=m, max_size=m))
+    )
     return P, q, G, h, _f32(centre - half), _f32(centre + half)
 
 
@@ -438,8 +483,7 @@ def _well_conditioned(seed):
     return data, [reference(*p) for p in probs]
 
 
-@pytest.mark.parametrize(("backend", "options", "tol"),
-                         [("qpax", {}, 1e-5), ("osqp", {}, 5e-2)])
+@pytest.mark.parametrize(("backend", "options", "tol"), [("qpax", {}, 1e-5), ("osqp", {}, 5e-2)])
 def test_iterative_backends_agree_with_reference(backend, options, tol):
     """qpax (solver_tol 1e-5) to 1e-5; jaxopt OSQP at its defaults (tol 1e-3 on the
     residuals) to 5e-2 in u. Clearly infeasible problems (t* > 1e-2) give the exact fallback."""
@@ -467,19 +511,25 @@ def test_qpax_never_reports_a_short_iterate_as_solved():
     any cap (duality gap ~5): the gap flags those INACCURATE; SOLVED only with the optimum
     (quadprog)."""
     P, lb, ub = np.diag([1.0, 0.1]), np.array([-1.0, -np.pi]), np.array([1.0, np.pi])
-    q = np.array([[-1.96091938, 0.05975951], [-4.43119669, 0.01204944],
-                  [-1.15322423, 0.03633937]])
-    G = np.array([[[-1.04290581, -5.30038929], [-1.62633061, 0.0]],
-                  [[0.31362092, 5.41701698], [-1.84290576, 0.0]],
-                  [[-3.45831275, -4.66277981], [-1.37139773, 0.0]]])
-    h = np.array([[98.43094635, 0.33876219], [89.02298737, 0.15092459],
-                  [117.85659027, 0.52981704]])
+    q = np.array([[-1.96091938, 0.05975951], [-4.43119669, 0.01204944], [-1.15322423, 0.03633937]])
+    G = np.array(
+        [
+            [[-1.04290581, -5.30038929], [-1.62633061, 0.0]],
+            [[0.31362092, 5.41701698], [-1.84290576, 0.0]],
+            [[-3.45831275, -4.66277981], [-1.37139773, 0.0]],
+        ]
+    )
+    h = np.array([[98.43094635, 0.33876219], [89.02298737, 0.15092459], [117.85659027, 0.52981704]])
     refs = np.stack([quadprog_solve(P, q[i], G[i], h[i], lb, ub) for i in range(3)])
     from cbfkit_mj.qp.qpax_backend import solve_qpax
 
     for max_iter in (30, 100):
-        fn = jax.jit(jax.vmap(functools.partial(solve_qpax, max_iter=max_iter),
-                              in_axes=(None, 0, 0, 0, None, None)))
+        fn = jax.jit(
+            jax.vmap(
+                functools.partial(solve_qpax, max_iter=max_iter),
+                in_axes=(None, 0, 0, 0, None, None),
+            )
+        )
         u, status = fn(*(jnp.asarray(a, jnp.float32) for a in (P, q, G, h, lb, ub)))
         err = np.max(np.abs(np.asarray(u) - refs), axis=1)
         assert np.all((status.status == SOLVED) == (err <= 1e-4)), (max_iter, err, status)

@@ -41,8 +41,12 @@ def _no_analytics(tmp_path_factory: pytest.TempPathFactory):
     saved = {k: os.environ.get(k) for k in ("XDG_CONFIG_HOME", "XDG_DATA_HOME")}
     os.environ["XDG_CONFIG_HOME"] = str(home / "config")
     os.environ["XDG_DATA_HOME"] = str(home / "data")
-    subprocess.run([recording_cli.rerun_executable(), "analytics", "disable"], check=True,
-                   capture_output=True, timeout=60)
+    subprocess.run(
+        [recording_cli.rerun_executable(), "analytics", "disable"],
+        check=True,
+        capture_output=True,
+        timeout=60,
+    )
     yield
     for k, v in saved.items():
         if v is None:
@@ -85,13 +89,15 @@ class Result(NamedTuple):
 CORRIDOR = (-1.0, 6.0, -1.2, 1.3)
 GOAL = (5.0, 0.2)
 R_SAFE, R_HUMAN = 0.55, 0.25
-SCENE = Scene(corridor=CORRIDOR, goal=GOAL, goal_tolerance=0.15, human_radius=R_HUMAN,
-              safe_distance=R_SAFE)
+SCENE = Scene(
+    corridor=CORRIDOR, goal=GOAL, goal_tolerance=0.15, human_radius=R_HUMAN, safe_distance=R_SAFE
+)
 H_NAMES = ["h_ff", "h_r1", "h_r2", "h_r3", "h_r4", "h_v"]
 
 
-def synthetic_trajectories(K: int, T: int, dt: float = 0.05,
-                           trial_index: np.ndarray | None = None) -> Traj:
+def synthetic_trajectories(
+    K: int, T: int, dt: float = 0.05, trial_index: np.ndarray | None = None
+) -> Traj:
     """Closed-form data: trial ``k`` drives a circular arc (speed 0.2, turn rate 0.1 + 0.05 k)
     from ``(0, 0.1 k)``; the human walks a straight line; barriers by the paper's formulas."""
     t = np.arange(T) * dt
@@ -103,25 +109,41 @@ def synthetic_trajectories(K: int, T: int, dt: float = 0.05,
     y = 0.1 * k - v / w * (np.cos(th) - np.cos(th0))
     robot = np.stack([x, y, np.full_like(x, v), th], axis=-1)
     human = np.stack([4.0 + 0.1 * k - 0.3 * t, -1.0 + 0.1 * t + 0 * k], axis=-1)
-    human_est = np.concatenate([
-        human + 0.01 * np.stack([np.sin(t), np.cos(t)], -1)[None],
-        np.broadcast_to(np.array([-0.3, 0.1]), (K, T, 2)),
-    ], axis=-1)
+    human_est = np.concatenate(
+        [
+            human + 0.01 * np.stack([np.sin(t), np.cos(t)], -1)[None],
+            np.broadcast_to(np.array([-0.3, 0.1]), (K, T, 2)),
+        ],
+        axis=-1,
+    )
     centre = robot[..., :2] + 0.11 * np.stack([np.cos(th), np.sin(th)], -1)
     dist = np.linalg.norm(centre - human, axis=-1)
     xmin, xmax, ymin, ymax = CORRIDOR
-    h = np.stack([
-        dist**2 - R_SAFE**2,
-        v * np.cos(th) + x - xmin, xmax - x - v * np.cos(th),
-        v * np.sin(th) + y - ymin, ymax - y - v * np.sin(th),
-        0.222 - np.full_like(x, v),
-    ], axis=-1)
+    h = np.stack(
+        [
+            dist**2 - R_SAFE**2,
+            v * np.cos(th) + x - xmin,
+            xmax - x - v * np.cos(th),
+            v * np.sin(th) + y - ymin,
+            ymax - y - v * np.sin(th),
+            0.222 - np.full_like(x, v),
+        ],
+        axis=-1,
+    )
     u = np.stack([np.zeros_like(x), np.broadcast_to(w, x.shape)], -1)
     u_nom = np.stack([0.1 * np.cos(t) + 0 * k, w + 0.2 * np.sin(t)], -1)
     return Traj(
-        t=t, robot=robot, human=human, human_est=human_est, u=u, u_nom=u_nom, h=h,
-        h_names=list(H_NAMES), status=(dist < 1.5).astype(np.int32),
-        slack=np.maximum(0.0, 1.5 - dist), distance=dist,
+        t=t,
+        robot=robot,
+        human=human,
+        human_est=human_est,
+        u=u,
+        u_nom=u_nom,
+        h=h,
+        h_names=list(H_NAMES),
+        status=(dist < 1.5).astype(np.int32),
+        slack=np.maximum(0.0, 1.5 - dist),
+        distance=dist,
         trial_index=np.arange(K) if trial_index is None else np.asarray(trial_index),
     )
 
@@ -135,10 +157,18 @@ def synthetic_result(B: int = 30, K: int = 6, T: int = 40) -> Result:
     md[7] = 0.05  # the batch's worst trial was not kept
     ttg = np.where(rng.uniform(size=B) < 0.8, rng.uniform(10, 20, B), np.inf)
     return Result(
-        collision=md < 0.46, goal_reached=np.isfinite(ttg), min_distance=md,
+        collision=md < 0.46,
+        goal_reached=np.isfinite(ttg),
+        min_distance=md,
         corridor_violation=rng.uniform(size=B) < 0.1,
-        qp_infeasible_steps=rng.integers(0, 3, B), time_to_goal=ttg, trajectories=traj,
-        scenario=SCENE, backend="synthetic", seed=3, wall_s=1.5, env_steps_per_s=2.0e4,
+        qp_infeasible_steps=rng.integers(0, 3, B),
+        time_to_goal=ttg,
+        trajectories=traj,
+        scenario=SCENE,
+        backend="synthetic",
+        seed=3,
+        wall_s=1.5,
+        env_steps_per_s=2.0e4,
     )
 
 
@@ -172,8 +202,10 @@ def read(path: Path) -> Readback:
     temporal = {}
     for ent, ts in parts.items():
         tab = pa.concat_tables(ts, promote_options="default")
-        order = np.argsort(np.asarray(tab.column("step") if "step" in tab.column_names
-                                      else tab.column("trial")), kind="stable")
+        order = np.argsort(
+            np.asarray(tab.column("step") if "step" in tab.column_names else tab.column("trial")),
+            kind="stable",
+        )
         temporal[ent] = tab.take(pa.array(order))
     return Readback(static, temporal, timelines, len(chunks))
 
@@ -184,19 +216,37 @@ def col(tab: pa.Table, name: str) -> np.ndarray:
 
 
 def verify(path: Path) -> None:
-    out = subprocess.run([recording_cli.rerun_executable(), "rrd", "verify", str(path)],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [recording_cli.rerun_executable(), "rrd", "verify", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stdout + out.stderr
 
 
 def trial_entities(world: str, metrics: str, h_names=H_NAMES) -> tuple[set[str], set[str]]:
-    temporal = {f"/{world}/robot", f"/{world}/human", f"/{world}/human_est",
-                f"/{world}/human_est/velocity", f"/{metrics}/u/accel", f"/{metrics}/u/omega",
-                f"/{metrics}/qp/status", f"/{metrics}/qp/slack", f"/{metrics}/distance"}
+    temporal = {
+        f"/{world}/robot",
+        f"/{world}/human",
+        f"/{world}/human_est",
+        f"/{world}/human_est/velocity",
+        f"/{metrics}/u/accel",
+        f"/{metrics}/u/omega",
+        f"/{metrics}/qp/status",
+        f"/{metrics}/qp/slack",
+        f"/{metrics}/distance",
+    }
     temporal |= {f"/{metrics}/h/{n}" for n in h_names}
-    static = {f"/{world}/robot/footprint", f"/{world}/robot/heading", f"/{world}/human/body",
-              f"/{world}/human/safety", f"/{world}/human/contact", f"/{world}/path/robot",
-              f"/{world}/path/human"}
+    static = {
+        f"/{world}/robot/footprint",
+        f"/{world}/robot/heading",
+        f"/{world}/human/body",
+        f"/{world}/human/safety",
+        f"/{world}/human/contact",
+        f"/{world}/path/robot",
+        f"/{world}/path/human",
+    }
     return temporal, static
 
 
@@ -234,8 +284,11 @@ def check_trial_values(rb: Readback, traj: Traj, k: int, world: str, metrics: st
         got = col(rb.temporal[f"/{metrics}/u/{name}"], "Scalars:scalars")
         np.testing.assert_array_equal(got[:, 0], traj.u[k, :, j])
         np.testing.assert_array_equal(got[:, 1], traj.u_nom[k, :, j])
-    for name, arr in (("qp/status", traj.status), ("qp/slack", traj.slack),
-                      ("distance", traj.distance)):
+    for name, arr in (
+        ("qp/status", traj.status),
+        ("qp/slack", traj.slack),
+        ("distance", traj.distance),
+    ):
         got = col(rb.temporal[f"/{metrics}/{name}"], "Scalars:scalars")
         np.testing.assert_array_equal(got[:, 0], arr[k])
 
@@ -249,13 +302,19 @@ def test_record_trial_round_trip(tmp_path: Path):
     traj = synthetic_trajectories(K=3, T=57, trial_index=np.array([4, 9, 12]))
     path = tmp_path / "trial.rrd"
     out = record_trial(traj, 1, path, scene=SCENE)
-    assert out == rec_mod.TrialRecording("trial_0009", 9, "world/trial_0009",
-                                         "metrics/trial_0009", 57)
+    assert out == rec_mod.TrialRecording(
+        "trial_0009", 9, "world/trial_0009", "metrics/trial_0009", 57
+    )
     verify(path)
     rb = read(path)
     temporal, static = trial_entities(out.world, out.metrics)
-    scene = {"/world", "/world/scene/floor", "/world/scene/walls", "/world/scene/goal",
-             "/world/scene/goal/region"}
+    scene = {
+        "/world",
+        "/world/scene/floor",
+        "/world/scene/walls",
+        "/world/scene/goal",
+        "/world/scene/goal/region",
+    }
     assert set(rb.temporal) == temporal
     assert static | scene <= set(rb.static)
     assert set(rb.static) - {"/__properties"} <= static | scene | temporal
@@ -278,18 +337,22 @@ def test_static_scene_geometry(tmp_path: Path):
     walls = s["/world/scene/walls"]
     c = np.asarray(walls["Boxes3D:centers"])
     hs = np.asarray(walls["Boxes3D:half_sizes"])
-    inner = {"y_min": c[0, 1] + hs[0, 1], "y_max": c[1, 1] - hs[1, 1],
-             "x_min": c[2, 0] + hs[2, 0], "x_max": c[3, 0] - hs[3, 0]}
+    inner = {
+        "y_min": c[0, 1] + hs[0, 1],
+        "y_max": c[1, 1] - hs[1, 1],
+        "x_min": c[2, 0] + hs[2, 0],
+        "x_max": c[3, 0] - hs[3, 0],
+    }
     assert walls["Boxes3D:labels"] == ["y_min", "y_max", "x_min", "x_max"]
-    np.testing.assert_allclose([inner["x_min"], inner["x_max"], inner["y_min"], inner["y_max"]],
-                               CORRIDOR, atol=1e-6)  # inner faces on the corridor bounds
+    np.testing.assert_allclose(
+        [inner["x_min"], inner["x_max"], inner["y_min"], inner["y_max"]], CORRIDOR, atol=1e-6
+    )  # inner faces on the corridor bounds
     floor = s["/world/scene/floor"]
     fc, fh = np.asarray(floor["Boxes3D:centers"])[0], np.asarray(floor["Boxes3D:half_sizes"])[0]
     assert fc[0] - fh[0] < xmin and fc[0] + fh[0] > xmax
     assert fc[1] - fh[1] < ymin and fc[1] + fh[1] > ymax
     assert fc[2] + fh[2] <= 1e-9  # floor top at z = 0
-    np.testing.assert_allclose(s["/world/scene/goal"]["Points3D:positions"][0][:2], GOAL,
-                               atol=1e-6)
+    np.testing.assert_allclose(s["/world/scene/goal"]["Points3D:positions"][0][:2], GOAL, atol=1e-6)
     region = np.asarray(s["/world/scene/goal/region"]["LineStrips3D:strips"][0])
     np.testing.assert_allclose(np.linalg.norm(region[:, :2] - GOAL, axis=1), 0.15, atol=1e-6)
     # Circles around the human: the safe distance R and the contact distance.
@@ -314,8 +377,9 @@ def _view_rules(path: Path) -> dict[str, tuple[str, list[str]]]:
         if "ViewBlueprint:class_identifier" in rb.schema.names:
             classes[c.entity_path] = rb.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
         if "ViewContents:query" in rb.schema.names:
-            rules[c.entity_path.removesuffix("/ViewContents")] = (
-                rb.column("ViewContents:query").to_pylist()[-1])
+            rules[c.entity_path.removesuffix("/ViewContents")] = rb.column(
+                "ViewContents:query"
+            ).to_pylist()[-1]
     return {v: (classes[v], rules.get(v, [])) for v in classes}
 
 
@@ -379,13 +443,20 @@ def test_bad_inputs_name_the_field(tmp_path: Path):
     result = synthetic_result()
     with pytest.raises(ValueError, match="worst_k must be an integer >= 0, got -1"):
         record_monte_carlo(result, f, worst_k=-1)
-    bad = result._replace(trajectories=result.trajectories._replace(
-        slack=result.trajectories.slack[:, :3]))
+    bad = result._replace(
+        trajectories=result.trajectories._replace(slack=result.trajectories.slack[:, :3])
+    )
     with pytest.raises(ValueError, match="trajectories.slack must have shape"):
         record_monte_carlo(bad, f, key=jax.random.key(0))
     with pytest.raises(ValueError, match="trajectories.trial_index must lie in"):
-        record_monte_carlo(result._replace(trajectories=result.trajectories._replace(
-            trial_index=result.trajectories.trial_index + 100)), f)
+        record_monte_carlo(
+            result._replace(
+                trajectories=result.trajectories._replace(
+                    trial_index=result.trajectories.trial_index + 100
+                )
+            ),
+            f,
+        )
     assert not f.exists()
 
 
@@ -429,36 +500,52 @@ def test_record_monte_carlo_worst_sample_and_stats(tmp_path: Path):
         check_trial_values(rb, traj, k, tr.world, tr.metrics)
         expected_temporal |= trial_entities(tr.world, tr.metrics)[0]
     B = result.min_distance.shape[0]
-    metrics = ("collision", "goal_reached", "min_distance", "corridor_violation",
-               "qp_infeasible_steps", "time_to_goal")
+    metrics = (
+        "collision",
+        "goal_reached",
+        "min_distance",
+        "corridor_violation",
+        "qp_infeasible_steps",
+        "time_to_goal",
+    )
     expected_temporal |= {f"/batch/trials/{m}" for m in metrics}
     assert set(rb.temporal) == expected_temporal  # no other trial recorded
     for m in metrics:
         tab = rb.temporal[f"/batch/trials/{m}"]
         assert tab.num_rows == B and rb.timelines[f"/batch/trials/{m}"] == {"trial"}
         np.testing.assert_array_equal(np.asarray(tab.column("trial")), np.arange(B))
-        np.testing.assert_array_equal(col(tab, "Scalars:scalars")[:, 0],
-                                      np.asarray(getattr(result, m), dtype=float))
-    stats = {e.removeprefix("/batch/stats/"): v["Scalars:scalars"][0]
-             for e, v in rb.static.items() if e.startswith("/batch/stats/")}
+        np.testing.assert_array_equal(
+            col(tab, "Scalars:scalars")[:, 0], np.asarray(getattr(result, m), dtype=float)
+        )
+    stats = {
+        e.removeprefix("/batch/stats/"): v["Scalars:scalars"][0]
+        for e, v in rb.static.items()
+        if e.startswith("/batch/stats/")
+    }
     md, ttg = result.min_distance, result.time_to_goal
     q = result.qp_infeasible_steps
     T = traj.t.shape[0]
     # the summary's numbers of the contract's metrics (cbfkit_mj.hsr.metrics), by hand
     expected = {
-        "trials": B, "collisions": result.collision.sum(),
-        "collision_rate": result.collision.mean(), "goal_reached": result.goal_reached.sum(),
+        "trials": B,
+        "collisions": result.collision.sum(),
+        "collision_rate": result.collision.mean(),
+        "goal_reached": result.goal_reached.sum(),
         "goal_reached_rate": result.goal_reached.mean(),
         "time_to_goal_mean": ttg[np.isfinite(ttg)].mean(),
         "time_to_goal_max": ttg[np.isfinite(ttg)].max(),
-        "min_distance": md.min(), "min_distance_mean": md.mean(),
+        "min_distance": md.min(),
+        "min_distance_mean": md.mean(),
         "corridor_violations": result.corridor_violation.sum(),
-        "qp_infeasible_steps": q.sum(), "qp_infeasible_steps_max": q.max(),
+        "qp_infeasible_steps": q.sum(),
+        "qp_infeasible_steps_max": q.max(),
         "qp_infeasible_fraction": q.sum() / (B * T),
         "qp_infeasible_trials": (q > 0).sum(),
         "collisions_in_infeasible_trials": (result.collision & (q > 0)).sum(),
         "qp_infeasible_min_distance": md[q > 0].min(),
-        "min_distance_p05": np.percentile(md, 5), "wall_s": 1.5, "env_steps_per_s": 2.0e4,
+        "min_distance_p05": np.percentile(md, 5),
+        "wall_s": 1.5,
+        "env_steps_per_s": 2.0e4,
     }
     assert stats.keys() == expected.keys()
     for name, value in expected.items():
@@ -474,10 +561,15 @@ def test_monte_carlo_records_extra_metrics_and_robustness(tmp_path: Path):
     result = synthetic_result()
     B = result.min_distance.shape[0]
     rho = result.min_distance - 0.46  # the safety robustness of these trials
-    extra = {"robustness_safety": rho, "contact": result.collision.copy(),
-             "label": np.array(["x"] * B), "min_distance": result.min_distance + 99.0}
-    out = record_monte_carlo(result._replace(metrics=extra), tmp_path / "rho.rrd", worst_k=1,
-                             sample=0)
+    extra = {
+        "robustness_safety": rho,
+        "contact": result.collision.copy(),
+        "label": np.array(["x"] * B),
+        "min_distance": result.min_distance + 99.0,
+    }
+    out = record_monte_carlo(
+        result._replace(metrics=extra), tmp_path / "rho.rrd", worst_k=1, sample=0
+    )
     verify(tmp_path / "rho.rrd")
     rb = read(tmp_path / "rho.rrd")
     got = col(rb.temporal["/batch/trials/robustness_safety"], "Scalars:scalars")[:, 0]
@@ -485,8 +577,8 @@ def test_monte_carlo_records_extra_metrics_and_robustness(tmp_path: Path):
     assert "/batch/trials/contact" in rb.temporal and "/batch/trials/label" not in rb.temporal
     # the contract's attribute wins over a same-named column
     np.testing.assert_array_equal(
-        col(rb.temporal["/batch/trials/min_distance"], "Scalars:scalars")[:, 0],
-        result.min_distance)
+        col(rb.temporal["/batch/trials/min_distance"], "Scalars:scalars")[:, 0], result.min_distance
+    )
     assert out.stats["robustness_safety_min"] == pytest.approx(rho.min())
     assert out.stats["safety_violations"] == np.sum(rho < 0) > 0
     stats = rb.static["/batch/stats/safety_violations"]["Scalars:scalars"][0]
@@ -517,8 +609,15 @@ def test_monte_carlo_real_small_run(tmp_path: Path):
     scenario = replace(Scenario(), simulation={"duration": 2.0})
     # the nominal controller compiles in half the time of the CBF-QP; the synthetic tests above
     # cover non-trivial QP status and slack
-    result = run_monte_carlo(scenario, trials=8, seed=0, backend="unicycle", keep_worst=3,
-                             keep_sample=1, controller="nominal")
+    result = run_monte_carlo(
+        scenario,
+        trials=8,
+        seed=0,
+        backend="unicycle",
+        keep_worst=3,
+        keep_sample=1,
+        controller="nominal",
+    )
     path = tmp_path / "real.rrd"
     out = record_monte_carlo(result, path, worst_k=2, sample=1, key=jax.random.key(0))
     verify(path)
@@ -537,23 +636,29 @@ def test_monte_carlo_real_small_run(tmp_path: Path):
     assert out.stats["collision_rate"] == pytest.approx(float(np.mean(result.collision)))
     # the new counts of the metric table, as in summary.json
     m = result.metrics
-    for stat, metric in (("safe_set_violations", "safe_set_violation"),
-                         ("speed_limit_violations", "speed_limit_violation"),
-                         ("collisions_robot_moving", "collision_robot_moving"),
-                         ("fallback_brake_steps", "fallback_brake_steps"),
-                         ("guard_steps", "guard_steps")):
+    for stat, metric in (
+        ("safe_set_violations", "safe_set_violation"),
+        ("speed_limit_violations", "speed_limit_violation"),
+        ("collisions_robot_moving", "collision_robot_moving"),
+        ("fallback_brake_steps", "fallback_brake_steps"),
+        ("guard_steps", "guard_steps"),
+    ):
         assert out.stats[stat] == int(np.sum(m[metric])), stat
     assert out.stats["safe_set_violation_depth_max"] == pytest.approx(
-        float(np.max(m["safe_set_violation_depth"])))
+        float(np.max(m["safe_set_violation_depth"]))
+    )
     lo, hi = summarize(result)["safe_set_violation_rate_ci95"]
-    assert (out.stats["safe_set_violation_rate_ci95_lo"],
-            out.stats["safe_set_violation_rate_ci95_hi"]) == pytest.approx((lo, hi))
+    assert (
+        out.stats["safe_set_violation_rate_ci95_lo"],
+        out.stats["safe_set_violation_rate_ci95_hi"],
+    ) == pytest.approx((lo, hi))
     # The scene comes from the run's scenario.
     walls = rb.static["/world/scene/walls"]
     assert walls["Boxes3D:labels"] == ["y_min", "y_max", "x_min", "x_max"]
     safety = np.asarray(rb.static[f"/{out.worst[0].world}/human/safety"]["LineStrips3D:strips"][0])
-    np.testing.assert_allclose(np.linalg.norm(safety[:, :2], axis=1), scenario.safe_distance,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        np.linalg.norm(safety[:, :2], axis=1), scenario.safe_distance, atol=1e-6
+    )
     # One trial of the result on its own, through record_trial(result, ...).
     single = record_trial(result, 0, tmp_path / "one.rrd")
     check_trial_values(read(tmp_path / "one.rrd"), traj, 0, single.world, single.metrics)
@@ -626,7 +731,7 @@ def _listening(pid: int) -> set[tuple[str, int]]:
             addr, port = f[1].split(":")
             raw = bytes.fromhex(addr)
             if v6:
-                ip = ":".join(raw[i:i + 4][::-1].hex() for i in range(0, 16, 4))
+                ip = ":".join(raw[i : i + 4][::-1].hex() for i in range(0, 16, 4))
             else:
                 ip = ".".join(str(b) for b in raw[::-1])
             out.add((ip, int(port, 16)))
@@ -645,14 +750,30 @@ def _children(pid: int) -> list[int]:
 def test_view_web_serves_on_loopback_only(tmp_path: Path):
     path = tmp_path / "served.rrd"
     record_trial(synthetic_trajectories(K=1, T=20), 0, path, scene=SCENE)
-    code = ("import argparse, sys; from cbfkit_mj.hsr.recording import cli as rc; "
-            "p = argparse.ArgumentParser(); rc.register(p.add_subparsers()); "
-            "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))")
+    code = (
+        "import argparse, sys; from cbfkit_mj.hsr.recording import cli as rc; "
+        "p = argparse.ArgumentParser(); rc.register(p.add_subparsers()); "
+        "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))"
+    )
     env = {**os.environ, "DISPLAY": "", "WAYLAND_DISPLAY": ""}
     proc = subprocess.Popen(
-        [sys.executable, "-c", code, "view", str(path), "--web", "--web-port", "0",
-         "--grpc-port", "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        start_new_session=True)
+        [
+            sys.executable,
+            "-c",
+            code,
+            "view",
+            str(path),
+            "--web",
+            "--web-port",
+            "0",
+            "--grpc-port",
+            "0",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         sockets: set[tuple[str, int]] = set()
         deadline = time.monotonic() + 60

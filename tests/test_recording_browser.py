@@ -39,8 +39,13 @@ pytestmark = [
 ]
 
 
-SCENE = Scene(corridor=(-1.0, 6.0, -1.2, 1.3), goal=(5.0, 0.2), goal_tolerance=0.15,
-              human_radius=0.25, safe_distance=0.55)
+SCENE = Scene(
+    corridor=(-1.0, 6.0, -1.2, 1.3),
+    goal=(5.0, 0.2),
+    goal_tolerance=0.15,
+    human_radius=0.25,
+    safe_distance=0.55,
+)
 
 
 class _Trajectories(NamedTuple):
@@ -66,8 +71,20 @@ def _trajectories(T: int, dt: float = 0.1) -> _Trajectories:
     est = np.concatenate([human, np.broadcast_to([-0.1, 0.15], (1, T, 2))], -1)
     dist = np.linalg.norm(robot[..., :2] + [0.11, 0.0] - human, axis=-1)
     u = np.stack([0 * t, 0.1 * np.sin(t)], -1)[None]
-    return _Trajectories(t, robot, human, est, u, u + 0.1, (dist**2 - 0.3)[..., None], ["h_ff"],
-                         (dist < 1).astype(int), np.maximum(0, 1 - dist), dist, np.array([0]))
+    return _Trajectories(
+        t,
+        robot,
+        human,
+        est,
+        u,
+        u + 0.1,
+        (dist**2 - 0.3)[..., None],
+        ["h_ff"],
+        (dist < 1).astype(int),
+        np.maximum(0, 1 - dist),
+        dist,
+        np.array([0]),
+    )
 
 
 class _WebSocket:
@@ -79,9 +96,12 @@ class _WebSocket:
         self.sock = socket.create_connection((host, int(port)), timeout=timeout)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall(
-            (f"GET /{path} HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\n"
-             f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-             "Sec-WebSocket-Version: 13\r\n\r\n").encode())
+            (
+                f"GET /{path} HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\n"
+                f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                "Sec-WebSocket-Version: 13\r\n\r\n"
+            ).encode()
+        )
         buf = b""
         while b"\r\n\r\n" not in buf:
             chunk = self.sock.recv(4096)
@@ -112,7 +132,7 @@ class _WebSocket:
             head = struct.pack(">BBH", 0x81, 0x80 | 126, n)
         else:
             head = struct.pack(">BBQ", 0x81, 0x80 | 127, n)
-        body = (np.frombuffer(data, np.uint8) ^ np.resize(np.frombuffer(mask, np.uint8), n))
+        body = np.frombuffer(data, np.uint8) ^ np.resize(np.frombuffer(mask, np.uint8), n)
         self.sock.sendall(head + mask + body.tobytes())
 
     def _recv(self) -> str:
@@ -176,12 +196,22 @@ def _orange_pixels(rgb: np.ndarray) -> int:
 
 def _chromium_flags(profile: str) -> list[str]:
     return [
-        str(CHROMIUM), "--headless=new", "--no-sandbox", "--no-first-run",
-        "--no-default-browser-check", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--metrics-recording-only",
-        "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0",
-        f"--user-data-dir={profile}", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-        "--ignore-gpu-blocklist", "--window-size=1280,800",
+        str(CHROMIUM),
+        "--headless=new",
+        "--no-sandbox",
+        "--no-first-run",
+        "--no-default-browser-check",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--metrics-recording-only",
+        "--remote-debugging-address=127.0.0.1",
+        "--remote-debugging-port=0",
+        f"--user-data-dir={profile}",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist",
+        "--window-size=1280,800",
         # No network: every host name but loopback fails to resolve.
         "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
         "about:blank",
@@ -194,23 +224,36 @@ def test_web_viewer_draws_the_recording(tmp_path: Path):
     path = tmp_path / "browser.rrd"
     record_trial(_trajectories(T=60), 0, path, scene=SCENE)
     web_port, grpc_port = _free_port(), _free_port()
-    env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path / "cfg"),
-           "XDG_DATA_HOME": str(tmp_path / "data")}
+    env = {
+        **os.environ,
+        "XDG_CONFIG_HOME": str(tmp_path / "cfg"),
+        "XDG_DATA_HOME": str(tmp_path / "data"),
+    }
     exe = recording_cli.rerun_executable()
-    subprocess.run([exe, "analytics", "disable"], env=env, capture_output=True, check=True,
-                   timeout=60)
+    subprocess.run(
+        [exe, "analytics", "disable"], env=env, capture_output=True, check=True, timeout=60
+    )
     server = subprocess.Popen(
-        recording_cli.viewer_command(path, web=True, web_port=web_port, grpc_port=grpc_port,
-                                     executable=exe),
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        recording_cli.viewer_command(
+            path, web=True, web_port=web_port, grpc_port=grpc_port, executable=exe
+        ),
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     profile = tempfile.mkdtemp(dir=tmp_path)
     chrome = None
     ws = None
     try:
         _wait_port(web_port, server)
         _wait_port(grpc_port, server)
-        chrome = subprocess.Popen(_chromium_flags(profile), stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL, start_new_session=True)
+        chrome = subprocess.Popen(
+            _chromium_flags(profile),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         active = Path(profile) / "DevToolsActivePort"
         deadline = time.monotonic() + 60
         while not (active.exists() and active.read_text().strip()):
@@ -237,8 +280,9 @@ def test_web_viewer_draws_the_recording(tmp_path: Path):
         Image.fromarray(rgb).save(tmp_path / "viewer.png")
         colours = np.unique(rgb.reshape(-1, 3), axis=0).shape[0]
         assert rgb.std() > 20 and colours > 1000, f"blank screenshot ({colours} colours)"
-        assert orange >= 1000, (f"the human is not drawn ({orange} orange pixels); see "
-                                f"{tmp_path / 'viewer.png'}")
+        assert orange >= 1000, (
+            f"the human is not drawn ({orange} orange pixels); see {tmp_path / 'viewer.png'}"
+        )
     finally:
         if ws is not None:
             ws.close()

@@ -48,8 +48,9 @@ def test_paper_listing_4_runs_as_written():
 
 def test_step_convention_matches_hand_loop():
     """x[k] is the state after step k; u[k], z[k], data[k] are those used during step k."""
-    x, u, z, p, dkeys, dvals = simulator.execute(X0, 0.01, 5, DYN, integration.forward_euler,
-                                                 CTRL, sensors.perfect, estimators.naive)
+    x, u, z, p, dkeys, dvals = simulator.execute(
+        X0, 0.01, 5, DYN, integration.forward_euler, CTRL, sensors.perfect, estimators.naive
+    )
     xk = X0.astype(np.float32)
     for k in range(5):
         uk, data = CTRL(0.0, jnp.asarray(xk))
@@ -66,8 +67,16 @@ def test_time_argument_is_k_dt():
         return jnp.zeros(1, x.dtype), {"t": t}
 
     dyn = lambda x: (jnp.zeros(1, x.dtype), jnp.ones((1, 1), x.dtype))
-    *_, dkeys, dvals = simulator.execute(np.zeros(1), 0.25, 4, dyn, integration.forward_euler,
-                                         ctrl, sensors.perfect, estimators.naive)
+    *_, dkeys, dvals = simulator.execute(
+        np.zeros(1),
+        0.25,
+        4,
+        dyn,
+        integration.forward_euler,
+        ctrl,
+        sensors.perfect,
+        estimators.naive,
+    )
     np.testing.assert_allclose(dvals[0], [0.0, 0.25, 0.5, 0.75])
 
 
@@ -83,22 +92,23 @@ def test_second_execute_does_not_recompile():
         return CTRL(t, x)
 
     args = (dyn, integration.runge_kutta_4, ctrl, NOISY, estimators.naive)
-    a = simulator.execute(X0, 0.01, 50, *args, perturbation=PERT, sigma=SIGMA,
-                          key=jax.random.PRNGKey(0))
+    a = simulator.execute(
+        X0, 0.01, 50, *args, perturbation=PERT, sigma=SIGMA, key=jax.random.PRNGKey(0)
+    )
     after_first = dict(traces)
     assert after_first["dyn"] > 0
     before = simulator.cache_info()
     # new values of x0, dt, sigma and key: traced arguments, no new trace
-    b = simulator.execute(X0 + 0.1, 0.02, 50, *args, perturbation=PERT, sigma=SIGMA * 2,
-                          key=jax.random.PRNGKey(1))
+    b = simulator.execute(
+        X0 + 0.1, 0.02, 50, *args, perturbation=PERT, sigma=SIGMA * 2, key=jax.random.PRNGKey(1)
+    )
     assert traces == after_first
     assert simulator.cache_info()["hits"] == before["hits"] + 1
     assert not np.allclose(a[0], b[0])
     # Monte Carlo: one trace for the first call, none for the second
     simulator.monte_carlo(np.tile(X0, (3, 1)), 0.01, 50, *args, perturbation=PERT, sigma=SIGMA)
     after_mc = dict(traces)
-    simulator.monte_carlo(np.tile(X0, (3, 1)) + 1, 0.01, 50, *args, perturbation=PERT,
-                          sigma=SIGMA)
+    simulator.monte_carlo(np.tile(X0, (3, 1)) + 1, 0.01, 50, *args, perturbation=PERT, sigma=SIGMA)
     assert traces == after_mc
     # a static argument (num_steps) does compile again
     simulator.execute(X0, 0.01, 51, *args, perturbation=PERT, sigma=SIGMA)
@@ -142,12 +152,30 @@ def test_same_key_same_result_and_keys_matter():
 
 def test_diffusion_requires_a_stochastic_integrator():
     diff = lambda x: jnp.zeros((4, 2), x.dtype).at[0, 0].set(0.1).at[1, 1].set(0.1)
-    x, *_ = simulator.execute(X0, 0.01, 20, DYN, integration.euler_maruyama, CTRL,
-                              sensors.perfect, estimators.naive, diffusion=diff)
+    x, *_ = simulator.execute(
+        X0,
+        0.01,
+        20,
+        DYN,
+        integration.euler_maruyama,
+        CTRL,
+        sensors.perfect,
+        estimators.naive,
+        diffusion=diff,
+    )
     assert np.all(np.isfinite(x))
     with pytest.raises(ValueError, match="euler_maruyama"):
-        simulator.execute(X0, 0.01, 20, DYN, integration.forward_euler, CTRL, sensors.perfect,
-                          estimators.naive, diffusion=diff)
+        simulator.execute(
+            X0,
+            0.01,
+            20,
+            DYN,
+            integration.forward_euler,
+            CTRL,
+            sensors.perfect,
+            estimators.naive,
+            diffusion=diff,
+        )
 
 
 def test_array_only_integrator_is_supported():
@@ -158,24 +186,40 @@ def test_array_only_integrator_is_supported():
         calls.append(type(xdot))
         return x + xdot * dt
 
-    a = simulator.execute(X0, 0.01, 30, DYN, euler_arrays, CTRL, sensors.perfect,
-                          estimators.naive)
-    b = simulator.execute(X0, 0.01, 30, DYN, integration.forward_euler, CTRL, sensors.perfect,
-                          estimators.naive)
+    a = simulator.execute(X0, 0.01, 30, DYN, euler_arrays, CTRL, sensors.perfect, estimators.naive)
+    b = simulator.execute(
+        X0, 0.01, 30, DYN, integration.forward_euler, CTRL, sensors.perfect, estimators.naive
+    )
     np.testing.assert_allclose(a[0], b[0], rtol=1e-6)
 
 
 def test_progress_bar_runs():
-    x, *_ = simulator.monte_carlo(np.tile(X0, (4, 1)), 0.01, 10, DYN,
-                                  integration.forward_euler, CTRL, sensors.perfect,
-                                  estimators.naive, chunk_size=2, progress=True)
+    x, *_ = simulator.monte_carlo(
+        np.tile(X0, (4, 1)),
+        0.01,
+        10,
+        DYN,
+        integration.forward_euler,
+        CTRL,
+        sensors.perfect,
+        estimators.naive,
+        chunk_size=2,
+        progress=True,
+    )
     assert x.shape == (4, 10, 4)
 
 
 # ----------------------------------------------------------------------------- bad input
 
-BASE = dict(dt=0.01, num_steps=10, dynamics=DYN, integrator=integration.forward_euler,
-            controller=CTRL, sensor=sensors.perfect, estimator=estimators.naive)
+BASE = dict(
+    dt=0.01,
+    num_steps=10,
+    dynamics=DYN,
+    integrator=integration.forward_euler,
+    controller=CTRL,
+    sensor=sensors.perfect,
+    estimator=estimators.naive,
+)
 
 
 @pytest.mark.parametrize(
@@ -220,23 +264,40 @@ def test_varying_data_dict_is_an_error():
         return u, data
 
     with pytest.raises(ValueError, match="same keys and leaf shapes at every call"):
-        simulator.execute(X0, 0.01, 10, DYN, integration.forward_euler, ctrl, sensors.perfect,
-                          estimators.naive)
+        simulator.execute(
+            X0, 0.01, 10, DYN, integration.forward_euler, ctrl, sensors.perfect, estimators.naive
+        )
 
 
 @pytest.mark.parametrize(
     "run,x0,match",
     [
-        ("execute", np.zeros(3), r"^x0 must have shape \(4,\) to match dynamics \(f \(4,\), "
-         r"g \(4, 2\)\), got \(3,\)$"),
+        (
+            "execute",
+            np.zeros(3),
+            r"^x0 must have shape \(4,\) to match dynamics \(f \(4,\), "
+            r"g \(4, 2\)\), got \(3,\)$",
+        ),
         ("execute", np.zeros(5), r"^x0 must have shape \(4,\) to match dynamics .*, got \(5,\)$"),
-        ("execute", np.zeros((1, 4)), r"^x0 must have shape \(4,\) to match dynamics .*, "
-         r"got \(1, 4\); for a batch of initial states use monte_carlo$"),
+        (
+            "execute",
+            np.zeros((1, 4)),
+            r"^x0 must have shape \(4,\) to match dynamics .*, "
+            r"got \(1, 4\); for a batch of initial states use monte_carlo$",
+        ),
         ("execute", np.zeros(()), r"^x0 must have shape \(4,\) .*, got \(\)$"),
-        ("monte_carlo", np.zeros((2, 3)), r"^x0s must have shape \(B, 4\) to match dynamics "
-         r"\(f \(4,\), g \(4, 2\)\), got \(2, 3\)$"),
-        ("monte_carlo", np.zeros(4), r"^x0s must have shape \(B, 4\) .*, got \(4,\); for one "
-         r"initial state use execute"),
+        (
+            "monte_carlo",
+            np.zeros((2, 3)),
+            r"^x0s must have shape \(B, 4\) to match dynamics "
+            r"\(f \(4,\), g \(4, 2\)\), got \(2, 3\)$",
+        ),
+        (
+            "monte_carlo",
+            np.zeros(4),
+            r"^x0s must have shape \(B, 4\) .*, got \(4,\); for one "
+            r"initial state use execute",
+        ),
         ("monte_carlo", np.zeros((2, 1, 4)), r"^x0s must have shape \(B, 4\) .*, got \(2, 1, 4\)$"),
     ],
 )
@@ -263,14 +324,23 @@ def test_wrong_state_shape_of_a_model_that_cannot_tell_its_size():
         return jnp.zeros(2), {}
 
     kw = dict(BASE, dynamics=strict, controller=ctrl)
-    with pytest.raises(ValueError, match=r"x0 must have shape \(n,\) \(one state vector\), "
-                                         r"got \(1, 3\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"x0 must have shape \(n,\) \(one state vector\), "
+        r"got \(1, 3\)",
+    ):
         simulator.execute(np.zeros((1, 3)), **kw)
-    with pytest.raises(ValueError, match=r"from x0 of shape \(3,\); does x0 have the model's "
-                                         r"state size\? ValueError: needs two states"):
+    with pytest.raises(
+        ValueError,
+        match=r"from x0 of shape \(3,\); does x0 have the model's "
+        r"state size\? ValueError: needs two states",
+    ):
         simulator.execute(np.zeros(3), **kw)
-    with pytest.raises(ValueError, match=r"x0s must have shape \(B, n\) \(one row per trial\), "
-                                         r"got \(3,\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"x0s must have shape \(B, n\) \(one row per trial\), "
+        r"got \(3,\)",
+    ):
         simulator.monte_carlo(np.zeros(3), **kw)
 
 
@@ -281,8 +351,9 @@ def test_monte_carlo_bad_input():
     with pytest.raises(ValueError, match="x0s must be finite"):
         simulator.monte_carlo(np.full((2, 4), np.nan), **kw)
     with pytest.raises(ValueError, match=r"one key per trial \(3\), got 2"):
-        simulator.monte_carlo(np.tile(X0, (3, 1)), keys=jax.random.split(jax.random.PRNGKey(0),
-                                                                          2), **kw)
+        simulator.monte_carlo(
+            np.tile(X0, (3, 1)), keys=jax.random.split(jax.random.PRNGKey(0), 2), **kw
+        )
     with pytest.raises(ValueError, match="chunk_size must be an integer >= 1, got 0"):
         simulator.monte_carlo(np.tile(X0, (3, 1)), chunk_size=0, **kw)
     with pytest.raises(ValueError, match="dt must be > 0"):
@@ -291,10 +362,12 @@ def test_monte_carlo_bad_input():
 
 def test_float64_when_enabled_locally():
     with jax.enable_x64(True):
-        x, u, z, p, _, dvals = simulator.execute(X0, 0.01, 5, DYN, integration.forward_euler,
-                                                 CTRL, sensors.perfect, estimators.naive)
+        x, u, z, p, _, dvals = simulator.execute(
+            X0, 0.01, 5, DYN, integration.forward_euler, CTRL, sensors.perfect, estimators.naive
+        )
     assert x.dtype == np.float64 and u.dtype == np.float64 and p.dtype == np.float64
-    x32, *_ = simulator.execute(X0, 0.01, 5, DYN, integration.forward_euler, CTRL,
-                                sensors.perfect, estimators.naive)
+    x32, *_ = simulator.execute(
+        X0, 0.01, 5, DYN, integration.forward_euler, CTRL, sensors.perfect, estimators.naive
+    )
     assert x32.dtype == np.float32
     np.testing.assert_allclose(x, x32, rtol=1e-5)

@@ -26,8 +26,9 @@ def _rtamt_robustness(phi, signals, names):
 
 def _random_formula(rng, depth, names):
     if depth == 0 or rng.random() < 0.25:
-        return stl.Predicate(str(rng.choice(names)), str(rng.choice([">=", "<="])),
-                             float(rng.normal()))
+        return stl.Predicate(
+            str(rng.choice(names)), str(rng.choice([">=", "<="])), float(rng.normal())
+        )
     kind = rng.integers(6)
     a = int(rng.integers(0, 4))
     b = a + int(rng.integers(0, 6))
@@ -35,17 +36,20 @@ def _random_formula(rng, depth, names):
     if kind == 0:
         return stl.Not(_random_formula(rng, depth - 1, names))
     if kind == 1:
-        return stl.And((_random_formula(rng, depth - 1, names),
-                        _random_formula(rng, depth - 1, names)))
+        return stl.And(
+            (_random_formula(rng, depth - 1, names), _random_formula(rng, depth - 1, names))
+        )
     if kind == 2:
-        return stl.Or((_random_formula(rng, depth - 1, names),
-                       _random_formula(rng, depth - 1, names)))
+        return stl.Or(
+            (_random_formula(rng, depth - 1, names), _random_formula(rng, depth - 1, names))
+        )
     if kind == 3:
         return stl.Always(_random_formula(rng, depth - 1, names), iv)
     if kind == 4:
         return stl.Eventually(_random_formula(rng, depth - 1, names), iv)
-    return stl.Until(_random_formula(rng, depth - 1, names),
-                     _random_formula(rng, depth - 1, names), iv)
+    return stl.Until(
+        _random_formula(rng, depth - 1, names), _random_formula(rng, depth - 1, names), iv
+    )
 
 
 # Two trace lengths only: eager JAX compiles each primitive once per shape, so few lengths keep
@@ -79,7 +83,7 @@ def _brute(op, x, a, b):
     """``op`` over ``x[t+a .. t+b]`` cut at the end of the trace (NumPy reference)."""
     T = len(x)
     fill = np.inf if op is np.min else -np.inf
-    return np.array([op(x[t + a:min(T, t + b + 1)]) if t + a < T else fill for t in range(T)])
+    return np.array([op(x[t + a : min(T, t + b + 1)]) if t + a < T else fill for t in range(T)])
 
 
 def _brute_until(p, q, a, b):
@@ -104,10 +108,8 @@ def test_wide_windows_match_brute_force_and_rtamt():
         for a, b in ((0, 40), (3, 99), (17, 33), (5, 300)):
             iv = (float(a), float(b))
             np.testing.assert_array_equal(rho(stl.Always(P, iv), sig), _brute(np.min, p, a, b))
-            np.testing.assert_array_equal(rho(stl.Eventually(Q, iv), sig),
-                                          _brute(np.max, q, a, b))
-            np.testing.assert_array_equal(rho(stl.Until(P, Q, iv), sig),
-                                          _brute_until(p, q, a, b))
+            np.testing.assert_array_equal(rho(stl.Eventually(Q, iv), sig), _brute(np.max, q, a, b))
+            np.testing.assert_array_equal(rho(stl.Until(P, Q, iv), sig), _brute_until(p, q, a, b))
         phi = stl.And((stl.Always(P, (2.0, 70.0)), stl.Until(P, Q, (1.0, 45.0))))
         ref = _rtamt_robustness(phi, {"p": p, "q": q}, ["p", "q"])
         ours = np.asarray(rho(phi, sig))

@@ -81,8 +81,13 @@ def test_kinematic_bicycle_closed_form(lr):
         f, g = _fg(dyn, x)
         v, th, de = x[2], x[3], x[4]
         beta = np.arctan(lr / L * np.tan(de))
-        want = [v * np.cos(th + beta), v * np.sin(th + beta), 0.0,
-                v * np.cos(beta) * np.tan(de) / L, 0.0]
+        want = [
+            v * np.cos(th + beta),
+            v * np.sin(th + beta),
+            0.0,
+            v * np.cos(beta) * np.tan(de) / L,
+            0.0,
+        ]
         np.testing.assert_allclose(f, want, atol=1e-5)
         gw = np.zeros((5, 2))
         gw[2, 0] = gw[4, 1] = 1.0
@@ -105,8 +110,9 @@ def test_van_der_pol_closed_form():
     dyn = van_der_pol.van_der_pol(mu)
     for x in _states(2, 3.0):
         f, g = _fg(dyn, x)
-        np.testing.assert_allclose(f, [x[1], mu * (1 - x[0] ** 2) * x[1] - x[0]], rtol=1e-5,
-                                   atol=1e-5)
+        np.testing.assert_allclose(
+            f, [x[1], mu * (1 - x[0] ** 2) * x[1] - x[0]], rtol=1e-5, atol=1e-5
+        )
         np.testing.assert_array_equal(g, [[0.0], [1.0]])
     a, b = van_der_pol.linearization(mu)
     jac = np.asarray(jax.jacfwd(lambda x: dyn(x)[0])(jnp.zeros(2)))
@@ -149,14 +155,30 @@ def _rk4_rollout(dyn, x0, u, dt, steps):
 def test_flows_match_integration():
     with jax.enable_x64(True):
         cases = [
-            (unicycle.kinematic_unicycle(), unicycle.kinematic_flow,
-             np.array([0.3, -0.2, 0.7]), np.array([0.8, -1.3])),
-            (omnidirectional.omnidirectional(), omnidirectional.flow,
-             np.array([0.3, -0.2, 0.7]), np.array([0.5, -0.4, 0.9])),
-            (double_integrator.double_integrator(2), double_integrator.flow,
-             np.array([0.3, -0.2, 1.0, 0.5]), np.array([0.4, -0.6])),
-            (single_integrator.single_integrator(2), single_integrator.flow,
-             np.array([0.3, -0.2]), np.array([0.4, -0.6])),
+            (
+                unicycle.kinematic_unicycle(),
+                unicycle.kinematic_flow,
+                np.array([0.3, -0.2, 0.7]),
+                np.array([0.8, -1.3]),
+            ),
+            (
+                omnidirectional.omnidirectional(),
+                omnidirectional.flow,
+                np.array([0.3, -0.2, 0.7]),
+                np.array([0.5, -0.4, 0.9]),
+            ),
+            (
+                double_integrator.double_integrator(2),
+                double_integrator.flow,
+                np.array([0.3, -0.2, 1.0, 0.5]),
+                np.array([0.4, -0.6]),
+            ),
+            (
+                single_integrator.single_integrator(2),
+                single_integrator.flow,
+                np.array([0.3, -0.2]),
+                np.array([0.4, -0.6]),
+            ),
         ]
         for dyn, flow, x0, u in cases:
             x0j, uj = jnp.asarray(x0), jnp.asarray(u)
@@ -169,7 +191,9 @@ def test_flows_match_integration():
         # omega -> 0 limit is the straight line
         np.testing.assert_allclose(
             unicycle.kinematic_flow(jnp.asarray([0.0, 0.0, 0.5]), jnp.asarray([1.0, 0.0]), 2.0),
-            [2 * np.cos(0.5), 2 * np.sin(0.5), 0.5], atol=1e-12)
+            [2 * np.cos(0.5), 2 * np.sin(0.5), 0.5],
+            atol=1e-12,
+        )
 
 
 def test_van_der_pol_closed_loop_is_linear():
@@ -200,27 +224,67 @@ def test_van_der_pol_closed_loop_is_linear():
 @pytest.mark.parametrize(
     "name,dyn,ctrl,x0,goal,steps",
     [
-        ("single", single_integrator.plant(2), single_integrator.goal_controller([1.0, -1.0]),
-         [0.0, 0.0], [1.0, -1.0], 800),
-        ("double", double_integrator.plant(2),
-         double_integrator.goal_controller([1.0, -1.0], kp=1.0, kd=2.0),
-         [0.0, 0.0, 0.0, 0.0], [1.0, -1.0], 1500),
-        ("kin_unicycle", unicycle.kinematic_unicycle(),
-         unicycle.kinematic_goal_controller(1.0, -1.0), [0.0, 0.0, 2.0], [1.0, -1.0], 1500),
-        ("dyn_unicycle", unicycle.dynamic_unicycle(),
-         unicycle.dynamic_goal_controller(kp=1.0, xg=-2.0, yg=-2.0),
-         [2.0, 2.0, 0.0, -3 * np.pi / 4], [-2.0, -2.0], 1500),
-        ("bicycle", bicycle.kinematic_bicycle(1.0), bicycle.goal_controller(3.0, 2.0),
-         [0.0, 0.0, 0.0, 0.0, 0.0], [3.0, 2.0], 1500),
-        ("omni", omnidirectional.omnidirectional(),
-         omnidirectional.goal_controller(1.0, -1.0, 0.5), [0.0, 0.0, 2.0], [1.0, -1.0], 1500),
+        (
+            "single",
+            single_integrator.plant(2),
+            single_integrator.goal_controller([1.0, -1.0]),
+            [0.0, 0.0],
+            [1.0, -1.0],
+            800,
+        ),
+        (
+            "double",
+            double_integrator.plant(2),
+            double_integrator.goal_controller([1.0, -1.0], kp=1.0, kd=2.0),
+            [0.0, 0.0, 0.0, 0.0],
+            [1.0, -1.0],
+            1500,
+        ),
+        (
+            "kin_unicycle",
+            unicycle.kinematic_unicycle(),
+            unicycle.kinematic_goal_controller(1.0, -1.0),
+            [0.0, 0.0, 2.0],
+            [1.0, -1.0],
+            1500,
+        ),
+        (
+            "dyn_unicycle",
+            unicycle.dynamic_unicycle(),
+            unicycle.dynamic_goal_controller(kp=1.0, xg=-2.0, yg=-2.0),
+            [2.0, 2.0, 0.0, -3 * np.pi / 4],
+            [-2.0, -2.0],
+            1500,
+        ),
+        (
+            "bicycle",
+            bicycle.kinematic_bicycle(1.0),
+            bicycle.goal_controller(3.0, 2.0),
+            [0.0, 0.0, 0.0, 0.0, 0.0],
+            [3.0, 2.0],
+            1500,
+        ),
+        (
+            "omni",
+            omnidirectional.omnidirectional(),
+            omnidirectional.goal_controller(1.0, -1.0, 0.5),
+            [0.0, 0.0, 2.0],
+            [1.0, -1.0],
+            1500,
+        ),
     ],
 )
 def test_goal_controllers_reach_goal(name, dyn, ctrl, x0, goal, steps):
     x, u, z, p, dkeys, dvals = sim.execute(
-        x0=np.asarray(x0), dt=0.01, num_steps=steps, dynamics=dyn,
-        integrator=integration.forward_euler, controller=ctrl, sensor=sensors.perfect,
-        estimator=estimators.naive)
+        x0=np.asarray(x0),
+        dt=0.01,
+        num_steps=steps,
+        dynamics=dyn,
+        integrator=integration.forward_euler,
+        controller=ctrl,
+        sensor=sensors.perfect,
+        estimator=estimators.naive,
+    )
     assert np.all(np.isfinite(x))
     d = dvals[dkeys.index("distance")]
     assert d[-1] < 0.1 * d[0], (name, d[0], d[-1])
@@ -229,15 +293,29 @@ def test_goal_controllers_reach_goal(name, dyn, ctrl, x0, goal, steps):
 
 def test_van_der_pol_controller_stabilises():
     mu = 1.0
-    x, *_ , dkeys, dvals = sim.execute(
-        np.array([2.0, 0.0]), 0.01, 1000, van_der_pol.van_der_pol(mu),
-        integration.runge_kutta_4, van_der_pol.stabilizing_controller(mu), sensors.perfect,
-        estimators.naive)
+    x, *_, dkeys, dvals = sim.execute(
+        np.array([2.0, 0.0]),
+        0.01,
+        1000,
+        van_der_pol.van_der_pol(mu),
+        integration.runge_kutta_4,
+        van_der_pol.stabilizing_controller(mu),
+        sensors.perfect,
+        estimators.naive,
+    )
     assert np.linalg.norm(x[-1]) < 1e-2
     # without control the oscillator approaches its limit cycle (amplitude ~ 2)
     zero = lambda t, x: (jnp.zeros(1, x.dtype), {})
-    x_free, *_ = sim.execute(np.array([0.1, 0.0]), 0.01, 3000, van_der_pol.van_der_pol(mu),
-                             integration.runge_kutta_4, zero, sensors.perfect, estimators.naive)
+    x_free, *_ = sim.execute(
+        np.array([0.1, 0.0]),
+        0.01,
+        3000,
+        van_der_pol.van_der_pol(mu),
+        integration.runge_kutta_4,
+        zero,
+        sensors.perfect,
+        estimators.naive,
+    )
     assert 1.9 < np.abs(x_free[-1000:, 0]).max() < 2.1
 
 
@@ -283,8 +361,9 @@ def test_partial_observation_noise_statistics():
     R = np.array([[0.04, 0.01], [0.01, 0.09]])
     model = models.partial_observation(unicycle.dynamic_unicycle(), C, R)
     x = jnp.asarray([1.0, 2.0, 0.5, 0.1])
-    ys = np.asarray(jax.vmap(lambda k: model.observe(x, k))(
-        jax.random.split(jax.random.PRNGKey(0), 20000)))
+    ys = np.asarray(
+        jax.vmap(lambda k: model.observe(x, k))(jax.random.split(jax.random.PRNGKey(0), 20000))
+    )
     np.testing.assert_allclose(ys.mean(0), [1.0, 2.0], atol=0.01)
     np.testing.assert_allclose(np.cov(ys.T), R, atol=0.004)
     with pytest.raises(ValueError, match="R"):

@@ -41,7 +41,7 @@ def test_radii_and_quantiles_are_the_closed_forms():
     for p in (0.5, 0.05, 1e-3):
         assert chi_radius(p, 2) == pytest.approx(math.sqrt(2 * math.log(1 / p)), rel=1e-12)
         assert chi_tail(chi_radius(p, 2), 2) == pytest.approx(p, rel=1e-10)
-        assert chi_tail(1.7, 2) == pytest.approx(math.exp(-1.7**2 / 2), rel=1e-12)
+        assert chi_tail(1.7, 2) == pytest.approx(math.exp(-(1.7**2) / 2), rel=1e-12)
         # one dimension: |z| > r is two normal tails
         assert chi_radius(p, 1) == pytest.approx(gaussian_quantile(p / 2), rel=1e-10)
         assert gaussian_quantile(p) == pytest.approx(stats.norm.ppf(1 - p), rel=1e-12)
@@ -111,7 +111,8 @@ def test_risk_bounded_gives_probability_p_for_a_gaussian_error():
     shift = float(ht(0.0, x0, jnp.asarray(cov))) / float(a @ a)
     xhat = -shift * a
     assert float(ht(0.0, jnp.asarray(xhat, jnp.float32), jnp.asarray(cov))) == pytest.approx(
-        0.0, abs=1e-5)
+        0.0, abs=1e-5
+    )
     n = 200_000
     e = jax.random.multivariate_normal(jax.random.key(0), jnp.zeros(3), jnp.asarray(cov), (n,))
     frac = float(jnp.mean((xhat + e) @ a + 1.0 < 0))
@@ -132,8 +133,10 @@ def test_tube_minimum_is_the_minimum_over_a_fine_grid():
     radius = rng.uniform(0.3, 0.8, n)
     growth = rng.uniform(0.0, 0.4, n)
     growth[100:600] = 0.0  # the plain future-focused case
-    tau, val = (np.asarray(a) for a in f(jnp.asarray(r0), jnp.asarray(w), T, jnp.asarray(radius),
-                                           jnp.asarray(growth)))
+    tau, val = (
+        np.asarray(a)
+        for a in f(jnp.asarray(r0), jnp.asarray(w), T, jnp.asarray(radius), jnp.asarray(growth))
+    )
     grid = np.linspace(0.0, T, 30001)
     r = r0[:, None, :] + grid[None, :, None] * w[:, None, :]
     obj = np.sum(r * r, -1) - (radius[:, None] + grid[None] * growth[:, None]) ** 2
@@ -149,7 +152,8 @@ def test_tube_with_zero_radii_is_the_future_focused_barrier():
     x = jnp.asarray(rng.normal(size=(500, 8)), jnp.float32)
     hf = jax.vmap(future_focused(3.0, 0.565, offset=0.11), in_axes=(None, 0))(0.0, x)
     ht = jax.vmap(future_focused_tube(3.0, 0.565, offset=0.11), in_axes=(None, 0, None, None))(
-        0.0, x, 0.0, 0.0)
+        0.0, x, 0.0, 0.0
+    )
     np.testing.assert_allclose(np.asarray(ht), np.asarray(hf), rtol=1e-6, atol=1e-6)
 
 
@@ -198,12 +202,17 @@ def test_scheduled_covariance_is_the_filter_covariance():
     sched = HC.kalman_schedule(dt, s, q, sv, 50)
     rng = np.random.default_rng(5)
     z, c = HC.cv_kalman_prior(jnp.asarray([1.0, 2.0]), s, sv)
-    np.testing.assert_allclose(np.asarray(HC.scheduled_covariance(sched, 0, jnp.float32)),
-                               np.asarray(c), rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(HC.scheduled_covariance(sched, 0, jnp.float32)), np.asarray(c), rtol=1e-6
+    )
     for k in range(1, 51):
         z, c = HC.cv_kalman_update(z, c, jnp.asarray(rng.normal(size=2)), dt, s, q)
-        np.testing.assert_allclose(np.asarray(HC.scheduled_covariance(sched, k, jnp.float32)),
-                                   np.asarray(c), rtol=2e-3, atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(HC.scheduled_covariance(sched, k, jnp.float32)),
+            np.asarray(c),
+            rtol=2e-3,
+            atol=1e-9,
+        )
 
 
 @pytest.mark.parametrize("kind", ["cbf", "robust_cbf", "risk_cbf"])
@@ -229,9 +238,11 @@ def test_a_person_inside_the_safe_distance_is_never_approached(kind):
     fwd = np.cos(ang - th)  # forward motion's component toward the person
     np.testing.assert_array_equal(toward, np.sign(fwd).astype(np.float32))
     v = x[:, 2]
-    v_cmd = np.asarray(jax.vmap(lambda vr, vv, a, tw: HC.speed_command(
-        vr, vv, a, 0.01, s.robot.v_max, toward=tw))(jnp.asarray(v), jnp.asarray(v),
-                                                      u[:, 0], data["toward"]))
+    v_cmd = np.asarray(
+        jax.vmap(lambda vr, vv, a, tw: HC.speed_command(vr, vv, a, 0.01, s.robot.v_max, toward=tw))(
+            jnp.asarray(v), jnp.asarray(v), u[:, 0], data["toward"]
+        )
+    )
     approach = v_cmd * fwd
     assert np.all(approach <= np.maximum(v * fwd, 0.0) + 1e-7)  # never gains speed toward
     at_rest = v == 0.0
@@ -244,8 +255,7 @@ def test_a_person_inside_the_safe_distance_is_never_approached(kind):
 def test_an_infeasible_qp_brakes_within_the_limits():
     s = Scenario()
     x8 = jnp.asarray([0.0, 0.0, 0.2, 0.0, 3.0, 0.0, 0.0, 0.0])
-    u, toward, fb = HC.passive_safety(s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True),
-                                      0.01)
+    u, toward, fb = HC.passive_safety(s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01)
     np.testing.assert_allclose(np.asarray(u), [-s.robot.a_max, 0.3])
     assert int(fb) == HC.FALLBACK_BRAKE and float(toward) == 0.0
     x8 = x8.at[2].set(0.002)

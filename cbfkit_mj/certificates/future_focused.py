@@ -85,13 +85,14 @@ def relative_motion(x: Array, offset: float = 0.0) -> tuple[Array, Array]:
     ``w: (2,)`` [m/s] (robot velocity ``v e`` minus agent velocity).
     """
     e = jnp.stack([jnp.cos(x[THETA]), jnp.sin(x[THETA])])
-    r0 = x[X:Y + 1] + offset * e - x[XH:YH + 1]
-    w = x[V] * e - x[VXH:VYH + 1]
+    r0 = x[X : Y + 1] + offset * e - x[XH : YH + 1]
+    w = x[V] * e - x[VXH : VYH + 1]
     return r0, w
 
 
-def tube_minimum(r0: Array, w: Array, horizon: float, radius: Array | float,
-                 growth: Array | float = 0.0) -> tuple[Array, Array]:
+def tube_minimum(
+    r0: Array, w: Array, horizon: float, radius: Array | float, growth: Array | float = 0.0
+) -> tuple[Array, Array]:
     """Minimum over ``tau in [0, T]`` of ``|r0 + tau w|^2 - (radius + tau growth)^2``.
 
     ``r0, w (2,)`` relative position [m] and velocity [m/s]; ``radius`` [m] and ``growth``
@@ -113,8 +114,9 @@ def tube_minimum(r0: Array, w: Array, horizon: float, radius: Array | float,
     end = c + horizon * (b + horizon * a)
     v_vertex = jnp.where(vertex_ok, c - b * b / (4.0 * a_safe), jnp.inf)
     value = jnp.minimum(jnp.minimum(c, end), v_vertex)
-    tau = jnp.where(vertex_ok & (v_vertex <= jnp.minimum(c, end)), tau_v,
-                    jnp.where(end < c, horizon, 0.0))
+    tau = jnp.where(
+        vertex_ok & (v_vertex <= jnp.minimum(c, end)), tau_v, jnp.where(end < c, horizon, 0.0)
+    )
     return tau, value
 
 
@@ -146,8 +148,9 @@ def future_focused(horizon: float, safe_distance: float, offset: float = 0.0) ->
     return h_ff
 
 
-def future_focused_tube(horizon: float, safe_distance: float, offset: float = 0.0
-                        ) -> Callable[[Array, Array, Array, Array], Array]:
+def future_focused_tube(
+    horizon: float, safe_distance: float, offset: float = 0.0
+) -> Callable[[Array, Array, Array, Array], Array]:
     """Measurement-robust future-focused CBF for an agent known only up to its estimate.
 
     If the agent's true position and velocity differ from the estimates in ``x8[4:8]`` by at
@@ -200,11 +203,13 @@ def corridor_hr(
     m = _nonneg("margin", margin)
     d = _nonneg("offset", offset)
     if hi_x - lo_x <= 2 * m:
-        raise ValueError(f"xmax - xmin must exceed 2*margin, got xmin={xmin!r}, xmax={xmax!r}, "
-                         f"margin={margin!r}")
+        raise ValueError(
+            f"xmax - xmin must exceed 2*margin, got xmin={xmin!r}, xmax={xmax!r}, margin={margin!r}"
+        )
     if hi_y - lo_y <= 2 * m:
-        raise ValueError(f"ymax - ymin must exceed 2*margin, got ymin={ymin!r}, ymax={ymax!r}, "
-                         f"margin={margin!r}")
+        raise ValueError(
+            f"ymax - ymin must exceed 2*margin, got ymin={ymin!r}, ymax={ymax!r}, margin={margin!r}"
+        )
 
     def _centre(x: Array) -> tuple[Array, Array, Array, Array]:
         c, s = jnp.cos(x[THETA]), jnp.sin(x[THETA])

@@ -124,9 +124,9 @@ def error_radius(cov: Array, indices: Sequence[int], k: float | Array) -> Array:
     return k * jnp.sqrt(jnp.maximum(lam, 0.0))
 
 
-def measurement_robust(h: Callable[[Array, Array], Array], k: float,
-                       indices: Sequence[int] | None = None
-                       ) -> Callable[[Array, Array, Array], Array]:
+def measurement_robust(
+    h: Callable[[Array, Array], Array], k: float, indices: Sequence[int] | None = None
+) -> Callable[[Array, Array, Array], Array]:
     """The tightened barrier (MR) of the module docstring.
 
     ``h(t, x (n,)) -> ()``; ``k >= 0`` the sigma bound; ``indices`` the estimated entries of
@@ -146,9 +146,9 @@ def measurement_robust(h: Callable[[Array, Array], Array], k: float,
     return h_robust
 
 
-def risk_bounded(h: Callable[[Array, Array], Array], p: float,
-                 indices: Sequence[int] | None = None
-                 ) -> Callable[[Array, Array, Array], Array]:
+def risk_bounded(
+    h: Callable[[Array, Array], Array], p: float, indices: Sequence[int] | None = None
+) -> Callable[[Array, Array, Array], Array]:
     """:func:`measurement_robust` with ``k = Phi^{-1}(1 - p)``: for affine ``h`` and a Gaussian
     estimation error of covariance ``cov``, ``htilde(xhat) >= 0`` gives
     ``P(h(x) < 0 | xhat) <= p``."""

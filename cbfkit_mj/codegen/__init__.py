@@ -8,5 +8,11 @@ from ._expressions import CONSTANTS, FUNCTIONS, CodegenError
 from ._load import load_model
 from .generate_model import build_sources, generate_model
 
-__all__ = ["CONSTANTS", "FUNCTIONS", "CodegenError", "build_sources", "generate_model",
-           "load_model"]
+__all__ = [
+    "CONSTANTS",
+    "FUNCTIONS",
+    "CodegenError",
+    "build_sources",
+    "generate_model",
+    "load_model",
+]

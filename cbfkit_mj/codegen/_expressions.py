@@ -33,9 +33,16 @@ class CodegenError(ValueError):
     ``None``) and ``end_col``.
     """
 
-    def __init__(self, field: str, reason: str, expression: str | None = None,
-                 lineno: int | None = None, col: int | None = None,
-                 end_col: int | None = None, hint: str | None = None):
+    def __init__(
+        self,
+        field: str,
+        reason: str,
+        expression: str | None = None,
+        lineno: int | None = None,
+        col: int | None = None,
+        end_col: int | None = None,
+        hint: str | None = None,
+    ):
         self.field = field
         self.reason = reason
         self.expression = expression
@@ -64,45 +71,102 @@ class CodegenError(ValueError):
 
 # name -> (jax.numpy attribute path, min args, max args or None for any)
 FUNCTIONS: dict[str, tuple[str, int, int | None]] = {
-    "sin": ("sin", 1, 1), "cos": ("cos", 1, 1), "tan": ("tan", 1, 1),
-    "arcsin": ("arcsin", 1, 1), "arccos": ("arccos", 1, 1), "arctan": ("arctan", 1, 1),
-    "asin": ("arcsin", 1, 1), "acos": ("arccos", 1, 1), "atan": ("arctan", 1, 1),
-    "arctan2": ("arctan2", 2, 2), "atan2": ("arctan2", 2, 2),
-    "sinh": ("sinh", 1, 1), "cosh": ("cosh", 1, 1), "tanh": ("tanh", 1, 1),
-    "arcsinh": ("arcsinh", 1, 1), "arccosh": ("arccosh", 1, 1), "arctanh": ("arctanh", 1, 1),
-    "exp": ("exp", 1, 1), "expm1": ("expm1", 1, 1), "log": ("log", 1, 1),
-    "log1p": ("log1p", 1, 1), "log2": ("log2", 1, 1), "log10": ("log10", 1, 1),
-    "sqrt": ("sqrt", 1, 1), "cbrt": ("cbrt", 1, 1), "square": ("square", 1, 1),
-    "abs": ("abs", 1, 1), "absolute": ("abs", 1, 1), "sign": ("sign", 1, 1),
-    "floor": ("floor", 1, 1), "ceil": ("ceil", 1, 1),
-    "minimum": ("minimum", 2, 2), "maximum": ("maximum", 2, 2),
-    "min": ("minimum", 2, 2), "max": ("maximum", 2, 2),
-    "clip": ("clip", 3, 3), "where": ("where", 3, 3),
-    "hypot": ("hypot", 2, 2), "power": ("power", 2, 2), "pow": ("power", 2, 2),
-    "mod": ("mod", 2, 2), "logaddexp": ("logaddexp", 2, 2), "sinc": ("sinc", 1, 1),
-    "deg2rad": ("deg2rad", 1, 1), "rad2deg": ("rad2deg", 1, 1),
+    "sin": ("sin", 1, 1),
+    "cos": ("cos", 1, 1),
+    "tan": ("tan", 1, 1),
+    "arcsin": ("arcsin", 1, 1),
+    "arccos": ("arccos", 1, 1),
+    "arctan": ("arctan", 1, 1),
+    "asin": ("arcsin", 1, 1),
+    "acos": ("arccos", 1, 1),
+    "atan": ("arctan", 1, 1),
+    "arctan2": ("arctan2", 2, 2),
+    "atan2": ("arctan2", 2, 2),
+    "sinh": ("sinh", 1, 1),
+    "cosh": ("cosh", 1, 1),
+    "tanh": ("tanh", 1, 1),
+    "arcsinh": ("arcsinh", 1, 1),
+    "arccosh": ("arccosh", 1, 1),
+    "arctanh": ("arctanh", 1, 1),
+    "exp": ("exp", 1, 1),
+    "expm1": ("expm1", 1, 1),
+    "log": ("log", 1, 1),
+    "log1p": ("log1p", 1, 1),
+    "log2": ("log2", 1, 1),
+    "log10": ("log10", 1, 1),
+    "sqrt": ("sqrt", 1, 1),
+    "cbrt": ("cbrt", 1, 1),
+    "square": ("square", 1, 1),
+    "abs": ("abs", 1, 1),
+    "absolute": ("abs", 1, 1),
+    "sign": ("sign", 1, 1),
+    "floor": ("floor", 1, 1),
+    "ceil": ("ceil", 1, 1),
+    "minimum": ("minimum", 2, 2),
+    "maximum": ("maximum", 2, 2),
+    "min": ("minimum", 2, 2),
+    "max": ("maximum", 2, 2),
+    "clip": ("clip", 3, 3),
+    "where": ("where", 3, 3),
+    "hypot": ("hypot", 2, 2),
+    "power": ("power", 2, 2),
+    "pow": ("power", 2, 2),
+    "mod": ("mod", 2, 2),
+    "logaddexp": ("logaddexp", 2, 2),
+    "sinc": ("sinc", 1, 1),
+    "deg2rad": ("deg2rad", 1, 1),
+    "rad2deg": ("rad2deg", 1, 1),
     "heaviside": ("heaviside", 2, 2),
-    "logical_and": ("logical_and", 2, 2), "logical_or": ("logical_or", 2, 2),
+    "logical_and": ("logical_and", 2, 2),
+    "logical_or": ("logical_or", 2, 2),
     "logical_not": ("logical_not", 1, 1),
-    "norm": ("linalg.norm", 1, 1), "dot": ("dot", 2, 2), "sum": ("sum", 1, 1),
+    "norm": ("linalg.norm", 1, 1),
+    "dot": ("dot", 2, 2),
+    "sum": ("sum", 1, 1),
     "array": ("array", 1, 1),
 }
 
 CONSTANTS: dict[str, str] = {"pi": "pi", "e": "e", "inf": "inf"}
 
 # Prefixes a user may write in front of a function (``np.sin``): stripped before lookup.
-_MODULE_PREFIXES = ("jax.numpy.linalg.", "jnp.linalg.", "np.linalg.", "numpy.linalg.",
-                    "jax.numpy.", "jnp.", "np.", "numpy.", "math.")
+_MODULE_PREFIXES = (
+    "jax.numpy.linalg.",
+    "jnp.linalg.",
+    "np.linalg.",
+    "numpy.linalg.",
+    "jax.numpy.",
+    "jnp.",
+    "np.",
+    "numpy.",
+    "math.",
+)
 
 _BINOPS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.FloorDiv, ast.Mod, ast.Pow, ast.MatMult)
 _UNARY = (ast.USub, ast.UAdd)
 _COMPARE = (ast.Lt, ast.LtE, ast.Gt, ast.GtE, ast.Eq, ast.NotEq)
 
 # Names the generated code uses itself; a parameter may not take them.
-RESERVED = frozenset({
-    "x", "t", "jnp", "dtype", "f", "g", "u_nom", "h", "dynamics", "controller", "Array",
-    "Certificate", "Controller", "Dynamics", "certificate_package", "STATE_DIM", "CONTROL_DIM",
-})
+RESERVED = frozenset(
+    {
+        "x",
+        "t",
+        "jnp",
+        "dtype",
+        "f",
+        "g",
+        "u_nom",
+        "h",
+        "dynamics",
+        "controller",
+        "Array",
+        "Certificate",
+        "Controller",
+        "Dynamics",
+        "certificate_package",
+        "STATE_DIM",
+        "CONTROL_DIM",
+    }
+)
 
 PARAM_TYPES = ("float", "int", "Array")
 
@@ -171,8 +235,14 @@ def _jnp(path: str) -> ast.expr:
 class _Checker:
     """Walks one parsed expression; raises CodegenError at the first forbidden node."""
 
-    def __init__(self, field_name: str, text: str, n_states: int | None,
-                 params: dict[str, Param], allow_t: bool):
+    def __init__(
+        self,
+        field_name: str,
+        text: str,
+        n_states: int | None,
+        params: dict[str, Param],
+        allow_t: bool,
+    ):
         self.field = field_name
         self.text = text
         self.n = n_states
@@ -194,9 +264,14 @@ class _Checker:
         if self.allow_t:
             names.append("t")
         names += list(self.params)
-        return ("names allowed here: " + ", ".join(names)
-                + "; functions: " + ", ".join(sorted(FUNCTIONS))
-                + "; constants: " + ", ".join(sorted(CONSTANTS)))
+        return (
+            "names allowed here: "
+            + ", ".join(names)
+            + "; functions: "
+            + ", ".join(sorted(FUNCTIONS))
+            + "; constants: "
+            + ", ".join(sorted(CONSTANTS))
+        )
 
     def visit(self, node: ast.expr, in_call: bool = False) -> ast.expr:
         if isinstance(node, ast.Constant):
@@ -209,8 +284,8 @@ class _Checker:
             name = _qualified(node)
             if name is not None:
                 for prefix in _MODULE_PREFIXES:
-                    if name.startswith(prefix) and name[len(prefix):] in CONSTANTS:
-                        return _jnp(CONSTANTS[name[len(prefix):]])
+                    if name.startswith(prefix) and name[len(prefix) :] in CONSTANTS:
+                        return _jnp(CONSTANTS[name[len(prefix) :]])
             raise self.fail(node, f"unknown name {ast.unparse(node)!r}", self.known_names())
         if isinstance(node, ast.Subscript):
             return self.visit_subscript(node)
@@ -220,32 +295,47 @@ class _Checker:
             return ast.BinOp(left=self.visit(node.left), op=node.op, right=self.visit(node.right))
         if isinstance(node, ast.UnaryOp):
             if not isinstance(node.op, _UNARY):
-                raise self.fail(node, f"operator {type(node.op).__name__} is not supported",
-                                "use logical_not(...) for a traced 'not'")
+                raise self.fail(
+                    node,
+                    f"operator {type(node.op).__name__} is not supported",
+                    "use logical_not(...) for a traced 'not'",
+                )
             return ast.UnaryOp(op=node.op, operand=self.visit(node.operand))
         if isinstance(node, ast.Compare):
             if len(node.ops) != 1 or not isinstance(node.ops[0], _COMPARE):
-                raise self.fail(node, "only single comparisons (<, <=, >, >=, ==, !=) are "
-                                      "supported", "combine them with logical_and(...)")
-            return ast.Compare(left=self.visit(node.left), ops=node.ops,
-                               comparators=[self.visit(node.comparators[0])])
+                raise self.fail(
+                    node,
+                    "only single comparisons (<, <=, >, >=, ==, !=) are supported",
+                    "combine them with logical_and(...)",
+                )
+            return ast.Compare(
+                left=self.visit(node.left),
+                ops=node.ops,
+                comparators=[self.visit(node.comparators[0])],
+            )
         if isinstance(node, ast.Call):
             return self.visit_call(node)
         if isinstance(node, ast.List | ast.Tuple):
             if not in_call:
-                raise self.fail(node, "a list is only allowed as a function argument "
-                                      "(e.g. norm([a, b])) or as the whole expression")
+                raise self.fail(
+                    node,
+                    "a list is only allowed as a function argument "
+                    "(e.g. norm([a, b])) or as the whole expression",
+                )
             elts = [self.visit(e, in_call=True) for e in node.elts]
             if not elts:
                 raise self.fail(node, "empty list")
-            return ast.Call(func=_jnp("array"), args=[ast.List(elts=elts, ctx=ast.Load())],
-                            keywords=[])
+            return ast.Call(
+                func=_jnp("array"), args=[ast.List(elts=elts, ctx=ast.Load())], keywords=[]
+            )
         if isinstance(node, ast.BoolOp):
-            raise self.fail(node, "'and' / 'or' cannot be traced by JAX",
-                            "use logical_and(...) / logical_or(...)")
+            raise self.fail(
+                node,
+                "'and' / 'or' cannot be traced by JAX",
+                "use logical_and(...) / logical_or(...)",
+            )
         if isinstance(node, ast.IfExp):
-            raise self.fail(node, "'a if c else b' cannot be traced by JAX",
-                            "use where(c, a, b)")
+            raise self.fail(node, "'a if c else b' cannot be traced by JAX", "use where(c, a, b)")
         raise self.fail(node, f"{type(node).__name__} expressions are not supported")
 
     def visit_name(self, node: ast.Name) -> ast.expr:
@@ -268,14 +358,16 @@ class _Checker:
 
     def visit_subscript(self, node: ast.Subscript) -> ast.expr:
         base = node.value
-        if not isinstance(base, ast.Name) or not (base.id == "x" or (
-                base.id in self.params and self.params[base.id].type == "Array")):
+        if not isinstance(base, ast.Name) or not (
+            base.id == "x" or (base.id in self.params and self.params[base.id].type == "Array")
+        ):
             raise self.fail(node, "only the state x (or an Array parameter) may be indexed")
         index = node.slice
         value = _literal_int(index)
         if value is None:
-            raise self.fail(index, f"index of {base.id} must be a literal integer, got "
-                                   f"{ast.unparse(index)!r}")
+            raise self.fail(
+                index, f"index of {base.id} must be a literal integer, got {ast.unparse(index)!r}"
+            )
         if base.id == "x":
             size = self.n
             label = "state index"
@@ -287,8 +379,11 @@ class _Checker:
         if value < 0 or (size is not None and value >= size):
             allowed = f"0..{size - 1}" if size is not None else ">= 0"
             raise self.fail(node, f"{label} {value} is out of range (allowed {allowed})")
-        return ast.Subscript(value=ast.Name(id=base.id, ctx=ast.Load()),
-                             slice=ast.Constant(value=value), ctx=ast.Load())
+        return ast.Subscript(
+            value=ast.Name(id=base.id, ctx=ast.Load()),
+            slice=ast.Constant(value=value),
+            ctx=ast.Load(),
+        )
 
     def visit_call(self, node: ast.Call) -> ast.expr:
         name = _qualified(node.func)
@@ -296,7 +391,7 @@ class _Checker:
         if name is not None:
             for prefix in _MODULE_PREFIXES:
                 if name.startswith(prefix):
-                    short = name[len(prefix):]
+                    short = name[len(prefix) :]
                     break
         if short not in FUNCTIONS:
             shown = name if name is not None else ast.unparse(node.func)
@@ -320,15 +415,23 @@ def _literal_int(node: ast.expr) -> int | None:
     sign = 1
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
         sign, node = -1, node.operand
-    if isinstance(node, ast.Constant) and isinstance(node.value, int) and not isinstance(
-            node.value, bool):
+    if (
+        isinstance(node, ast.Constant)
+        and isinstance(node.value, int)
+        and not isinstance(node.value, bool)
+    ):
         return sign * node.value
     return None
 
 
-def parse_expression(field_name: str, text: Any, n_states: int | None,
-                     params: dict[str, Param], allow_t: bool,
-                     allow_list: bool = False) -> ParsedExpression:
+def parse_expression(
+    field_name: str,
+    text: Any,
+    n_states: int | None,
+    params: dict[str, Param],
+    allow_t: bool,
+    allow_list: bool = False,
+) -> ParsedExpression:
     """Parse and check one expression string; return it translated to ``jax.numpy``.
 
     ``n_states``: the state dimension for the index check (``None`` = unknown yet).
@@ -345,8 +448,9 @@ def parse_expression(field_name: str, text: Any, n_states: int | None,
     except SyntaxError as exc:
         col = exc.offset if exc.offset is not None else 1
         end = exc.end_offset if exc.end_offset and exc.end_lineno == exc.lineno else None
-        raise CodegenError(field_name, f"syntax error: {exc.msg}", source, exc.lineno or 1,
-                           col, end) from None
+        raise CodegenError(
+            field_name, f"syntax error: {exc.msg}", source, exc.lineno or 1, col, end
+        ) from None
     checker = _Checker(field_name, source, n_states, params, allow_t)
     components: tuple[ast.expr, ...] | None = None
     if isinstance(tree, ast.List | ast.Tuple) and allow_list:
@@ -360,8 +464,15 @@ def parse_expression(field_name: str, text: Any, n_states: int | None,
             raise checker.fail(tree, "expected a scalar expression, got a list")
         translated = checker.visit(tree)
         spans = (_span(tree),)
-    return ParsedExpression(source, ast.unparse(tree), translated, components, spans,
-                            frozenset(checker.used), checker.uses_t)
+    return ParsedExpression(
+        source,
+        ast.unparse(tree),
+        translated,
+        components,
+        spans,
+        frozenset(checker.used),
+        checker.uses_t,
+    )
 
 
 def _span(node: ast.expr) -> tuple[int, int, int | None]:
@@ -373,24 +484,30 @@ def _span(node: ast.expr) -> tuple[int, int, int | None]:
 def parse_param(field_name: str, key: Any, value: Any) -> Param:
     """Parse a ``"name: type"`` key and its default value into a :class:`Param`."""
     if not isinstance(key, str):
-        raise CodegenError(field_name, f"parameter keys must be strings like 'kp: float', "
-                                       f"got {key!r}")
+        raise CodegenError(
+            field_name, f"parameter keys must be strings like 'kp: float', got {key!r}"
+        )
     name, sep, type_ = key.partition(":")
     name, type_ = name.strip(), type_.strip()
     if not name.isidentifier() or keyword.iskeyword(name):
-        raise CodegenError(field_name, f"parameter name {name!r} (from key {key!r}) is not a "
-                                       "valid identifier")
+        raise CodegenError(
+            field_name, f"parameter name {name!r} (from key {key!r}) is not a valid identifier"
+        )
     if name in RESERVED or name in FUNCTIONS or name in CONSTANTS or name.startswith("__"):
-        raise CodegenError(field_name, f"parameter name {name!r} is reserved (it names the "
-                                       "state, time, a function or the generated code's own "
-                                       "variables)")
+        raise CodegenError(
+            field_name,
+            f"parameter name {name!r} is reserved (it names the "
+            "state, time, a function or the generated code's own "
+            "variables)",
+        )
     if not sep:
         type_ = "Array" if isinstance(value, list | tuple) else "float"
     aliases = {"jax.Array": "Array", "jnp.ndarray": "Array", "ndarray": "Array"}
     type_ = aliases.get(type_, type_)
     if type_ not in PARAM_TYPES:
-        raise CodegenError(field_name, f"parameter {name!r} has type {type_!r}; supported "
-                                       f"types are {PARAM_TYPES}")
+        raise CodegenError(
+            field_name, f"parameter {name!r} has type {type_!r}; supported types are {PARAM_TYPES}"
+        )
     return Param(name, type_, _check_default(field_name, name, type_, value))
 
 
@@ -399,18 +516,20 @@ def _check_default(field_name: str, name: str, type_: str, value: Any) -> Any:
         return None
     if type_ == "int":
         if isinstance(value, bool) or not isinstance(value, int):
-            raise CodegenError(field_name, f"parameter {name!r} is an int, got default "
-                                           f"{value!r}")
+            raise CodegenError(field_name, f"parameter {name!r} is an int, got default {value!r}")
         return int(value)
     if type_ == "float":
         try:
             number = float(value)
         except (TypeError, ValueError):
             number = None
-        if isinstance(value, bool) or number is None or number != number or number in (
-                float("inf"), float("-inf")):
-            raise CodegenError(field_name, f"parameter {name!r} is a float, got default "
-                                           f"{value!r}")
+        if (
+            isinstance(value, bool)
+            or number is None
+            or number != number
+            or number in (float("inf"), float("-inf"))
+        ):
+            raise CodegenError(field_name, f"parameter {name!r} is a float, got default {value!r}")
         return number
 
     def to_tuple(v: Any) -> Any:
@@ -419,8 +538,9 @@ def _check_default(field_name: str, name: str, type_: str, value: Any) -> Any:
         if isinstance(v, list | tuple):
             return tuple(to_tuple(e) for e in v)
         if isinstance(v, bool) or not isinstance(v, int | float) or v != v:
-            raise CodegenError(field_name, f"parameter {name!r} is an Array of numbers, got "
-                                           f"default {value!r}")
+            raise CodegenError(
+                field_name, f"parameter {name!r} is an Array of numbers, got default {value!r}"
+            )
         return float(v)
 
     out = to_tuple(value)

@@ -15,13 +15,24 @@ WIDTH = 100
 # Python operator precedence, higher binds tighter.
 _OR, _AND, _NOT, _CMP, _ARITH, _TERM, _FACTOR, _POWER, _ATOM = range(9)
 _BINOP_PREC = {
-    ast.Add: _ARITH, ast.Sub: _ARITH,
-    ast.Mult: _TERM, ast.Div: _TERM, ast.FloorDiv: _TERM, ast.Mod: _TERM, ast.MatMult: _TERM,
+    ast.Add: _ARITH,
+    ast.Sub: _ARITH,
+    ast.Mult: _TERM,
+    ast.Div: _TERM,
+    ast.FloorDiv: _TERM,
+    ast.Mod: _TERM,
+    ast.MatMult: _TERM,
     ast.Pow: _POWER,
 }
 _OP_TEXT = {
-    ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.FloorDiv: "//", ast.Mod: "%",
-    ast.MatMult: "@", ast.Pow: "**",
+    ast.Add: "+",
+    ast.Sub: "-",
+    ast.Mult: "*",
+    ast.Div: "/",
+    ast.FloorDiv: "//",
+    ast.Mod: "%",
+    ast.MatMult: "@",
+    ast.Pow: "**",
 }
 
 
@@ -58,7 +69,7 @@ def _flatten(node: ast.BinOp) -> tuple[list[ast.expr], list[str]]:
     operands: list[ast.expr] = []
     ops: list[str] = []
     current: ast.expr = node
-    while (isinstance(current, ast.BinOp) and _BINOP_PREC[type(current.op)] == prec):
+    while isinstance(current, ast.BinOp) and _BINOP_PREC[type(current.op)] == prec:
         operands.append(current.right)
         ops.append(_OP_TEXT[type(current.op)])
         current = current.left
@@ -66,8 +77,15 @@ def _flatten(node: ast.BinOp) -> tuple[list[ast.expr], list[str]]:
     return operands[::-1], ops[::-1]
 
 
-def _operand(child: ast.expr, parent_prec: int, right: bool, pow_parent: bool,
-             col: int, indent: int, tail: int) -> str:
+def _operand(
+    child: ast.expr,
+    parent_prec: int,
+    right: bool,
+    pow_parent: bool,
+    col: int,
+    indent: int,
+    tail: int,
+) -> str:
     if not _needs_parens(child, parent_prec, right, pow_parent):
         return emit(child, col, indent, tail, in_brackets=True)
     flat = ast.unparse(child)
@@ -103,19 +121,38 @@ def emit(node: ast.expr, col: int, indent: int, tail: int = 0, in_brackets: bool
         else:
             prec = _CMP
             operands = [node.left, node.comparators[0]]
-            ops = [ast.unparse(ast.Compare(left=ast.Name("a"), ops=node.ops,
-                                           comparators=[ast.Name("b")]))[2:-2]]
+            ops = [
+                ast.unparse(
+                    ast.Compare(left=ast.Name("a"), ops=node.ops, comparators=[ast.Name("b")])
+                )[2:-2]
+            ]
         pow_parent = prec == _POWER
         if in_brackets:
             start_col, cont = col, indent
         else:
             start_col, cont = indent + 4, indent + 4
-        parts = [_operand(operands[0], prec, False, pow_parent, start_col, cont,
-                          0 if len(operands) > 1 else tail)]
+        parts = [
+            _operand(
+                operands[0],
+                prec,
+                False,
+                pow_parent,
+                start_col,
+                cont,
+                0 if len(operands) > 1 else tail,
+            )
+        ]
         for i, (op, operand) in enumerate(zip(ops, operands[1:], strict=True)):
             last = i == len(ops) - 1
-            text = _operand(operand, prec, True, pow_parent, cont + len(op) + 1, cont,
-                            tail if (last and in_brackets) else 0)
+            text = _operand(
+                operand,
+                prec,
+                True,
+                pow_parent,
+                cont + len(op) + 1,
+                cont,
+                tail if (last and in_brackets) else 0,
+            )
             parts.append(" " * cont + op + " " + text)
         joined = "\n".join(parts)
         if in_brackets:

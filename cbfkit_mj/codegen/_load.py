@@ -23,17 +23,21 @@ def load_model(directory: str | os.PathLike[str], model_name: str) -> ModuleType
     folder = Path(directory) / model_name
     init = folder / "__init__.py"
     if not init.is_file() or MARKER not in init.read_text(encoding="utf-8")[:400]:
-        raise ValueError(f"directory/model_name must be a package written by generate_model, "
-                         f"got {str(folder)!r}")
+        raise ValueError(
+            f"directory/model_name must be a package written by generate_model, got {str(folder)!r}"
+        )
     existing = sys.modules.get(model_name)
     if existing is not None and MARKER not in (existing.__doc__ or ""):
-        raise ValueError(f"model_name {model_name!r} is already imported as a different module "
-                         f"({getattr(existing, '__file__', None)!r})")
+        raise ValueError(
+            f"model_name {model_name!r} is already imported as a different module "
+            f"({getattr(existing, '__file__', None)!r})"
+        )
     for name in [n for n in sys.modules if n == model_name or n.startswith(model_name + ".")]:
         del sys.modules[name]
     importlib.invalidate_caches()
-    spec = importlib.util.spec_from_file_location(model_name, init,
-                                                  submodule_search_locations=[str(folder)])
+    spec = importlib.util.spec_from_file_location(
+        model_name, init, submodule_search_locations=[str(folder)]
+    )
     if spec is None or spec.loader is None:  # pragma: no cover - spec_from_file_location on .py
         raise ValueError(f"cannot import {str(folder)!r}")
     module = importlib.util.module_from_spec(spec)

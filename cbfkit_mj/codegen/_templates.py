@@ -45,8 +45,14 @@ class ModelSpec:
 def _wrap_doc(text: str, indent: int, hanging: int = 4) -> str:
     """Wrap one paragraph of a docstring at the line limit."""
     pad = " " * indent
-    return textwrap.fill(text, width=96, initial_indent=pad, subsequent_indent=pad + " " * hanging,
-                         break_long_words=False, break_on_hyphens=False)
+    return textwrap.fill(
+        text,
+        width=96,
+        initial_indent=pad,
+        subsequent_indent=pad + " " * hanging,
+        break_long_words=False,
+        break_on_hyphens=False,
+    )
 
 
 def _signature_parts(params: Sequence[Param]) -> list[str]:
@@ -73,8 +79,10 @@ def _def_line(name: str, params: Sequence[Param], returns: str) -> str:
     one = f"def {name}({', '.join(parts)}) -> {returns}:" + (_NOQA if any(ambiguous) else "")
     if len(one) <= 100:
         return one
-    body = "".join(f"    {part},{_NOQA if flag else ''}\n"
-                   for part, flag in zip(parts, [False, *ambiguous], strict=True))
+    body = "".join(
+        f"    {part},{_NOQA if flag else ''}\n"
+        for part, flag in zip(parts, [False, *ambiguous], strict=True)
+    )
     return f"def {name}(\n{body}) -> {returns}:"
 
 
@@ -96,9 +104,12 @@ def _docstring(summary: str, params: Sequence[Param]) -> str:
 
 
 def _array_conversions(params: Sequence[Param]) -> str:
-    return "".join(f"    {p.name} = jnp.asarray({p.name}, dtype=float)"
-                   f"{_NOQA if p.name in _AMBIGUOUS else ''}\n"
-                   for p in params if p.type == "Array")
+    return "".join(
+        f"    {p.name} = jnp.asarray({p.name}, dtype=float)"
+        f"{_NOQA if p.name in _AMBIGUOUS else ''}\n"
+        for p in params
+        if p.type == "Array"
+    )
 
 
 def _assign(name: str, tree: ast.expr, indent: int) -> str:
@@ -133,8 +144,9 @@ def plant_source(spec: ModelSpec) -> str:
     text += "from cbfkit_mj.types import Array, Dynamics\n\n"
     text += f"STATE_DIM = {spec.n}\nCONTROL_DIM = {spec.m}\n\n\n"
     text += _def_line("plant", spec.dynamics_params, "Dynamics") + "\n"
-    text += _docstring(f"Return ``dynamics(x) -> (f ({spec.n},), g ({spec.n}, {spec.m}))``.",
-                       spec.dynamics_params)
+    text += _docstring(
+        f"Return ``dynamics(x) -> (f ({spec.n},), g ({spec.n}, {spec.m}))``.", spec.dynamics_params
+    )
     text += _array_conversions(spec.dynamics_params)
     text += "\n    def dynamics(x: Array) -> tuple[Array, Array]:\n"
     text += "        x = jnp.asarray(x)\n"
@@ -165,26 +177,28 @@ def controller_source(spec: ModelSpec, index: int) -> str:
     text += "\nimport jax.numpy as jnp\n"
     text += "from cbfkit_mj.types import Array, Controller\n\n\n"
     text += _def_line(name, params, "Controller") + "\n"
-    text += _docstring(f'Return ``controller(t, x) -> (u ({spec.m},), {{"u_nom": u}})``; '
-                       f'``x: ({spec.n},)``.', params)
+    text += _docstring(
+        f'Return ``controller(t, x) -> (u ({spec.m},), {{"u_nom": u}})``; ``x: ({spec.n},)``.',
+        params,
+    )
     text += _array_conversions(params)
     text += "\n    def controller(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:\n"
     text += "        x = jnp.asarray(x)\n"
     text += f"        dtype = {_DTYPE}\n"
-    tree = expr.tree if expr.components is not None else ast.List(elts=[expr.tree],
-                                                                  ctx=ast.Load())
+    tree = expr.tree if expr.components is not None else ast.List(elts=[expr.tree], ctx=ast.Load())
     text += _array_assign("u_nom", tree, 8)
     text += '        return u_nom, {"u_nom": u_nom}\n\n    return controller\n'
     return text
 
 
 def zero_controller_source(spec: ModelSpec) -> str:
-    text = _header(f"Zero controller of the generated model ``{spec.name}`` "
-                   "(no nominal controller was given).")
+    text = _header(
+        f"Zero controller of the generated model ``{spec.name}`` (no nominal controller was given)."
+    )
     text += "\nimport jax.numpy as jnp\n"
     text += "from cbfkit_mj.types import Array, Controller\n\n\n"
     text += "def zero_controller() -> Controller:\n"
-    text += (f'    """Return ``controller(t, x) -> (zeros ({spec.m},), {{"u_nom": u}})``."""\n\n')
+    text += f'    """Return ``controller(t, x) -> (zeros ({spec.m},), {{"u_nom": u}})``."""\n\n'
     text += "    def controller(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:\n"
     text += f"        u_nom = jnp.zeros(({spec.m},), dtype={_DTYPE})\n"
     text += '        return u_nom, {"u_nom": u_nom}\n\n    return controller\n'
@@ -207,8 +221,7 @@ def certificate_source(spec: ModelSpec, kind: str, index: int) -> str:
     text += "from cbfkit_mj.types import Array, Certificate\n\n"
     text += f"STATE_DIM = {spec.n}\n\n\n"
     text += _def_line(kind, cert.params, "Certificate") + "\n"
-    text += _docstring(f"Return ``h(t, x) -> ()``; ``t: ()`` [s], ``x: ({spec.n},)``.",
-                       cert.params)
+    text += _docstring(f"Return ``h(t, x) -> ()``; ``t: ()`` [s], ``x: ({spec.n},)``.", cert.params)
     text += _array_conversions(cert.params)
     text += "\n    def h(t: Array, x: Array) -> Array:\n"
     text += "        x = jnp.asarray(x)\n"
@@ -235,8 +248,9 @@ def _from_import(module: str, names: Sequence[str]) -> str:
 def package_sources(spec: ModelSpec) -> dict[str, str]:
     """Relative path -> file contents for the whole package."""
     files: dict[str, str] = {}
-    ctrl_names = ([f"controller_{i + 1}" for i in range(len(spec.controllers))]
-                  or ["zero_controller"])
+    ctrl_names = [f"controller_{i + 1}" for i in range(len(spec.controllers))] or [
+        "zero_controller"
+    ]
     details = [
         f"States: {spec.n}; inputs: {spec.m}; nominal controllers: {', '.join(ctrl_names)}; "
         f"barrier functions: {len(spec.barriers)}; Lyapunov functions: {len(spec.lyapunovs)}.",
@@ -261,23 +275,28 @@ def package_sources(spec: ModelSpec) -> dict[str, str]:
         files["controllers/zero_controller.py"] = zero_controller_source(spec)
 
     subpackages = []
-    for kind, folder, stem, certs in (("cbf", "barrier_functions", "barrier", spec.barriers),
-                                      ("clf", "lyapunov_functions", "lyapunov", spec.lyapunovs)):
+    for kind, folder, stem, certs in (
+        ("cbf", "barrier_functions", "barrier", spec.barriers),
+        ("clf", "lyapunov_functions", "lyapunov", spec.lyapunovs),
+    ):
         if not certs:
             continue
         subpackages.append(folder)
         modules = [f"{stem}_{i + 1}" for i in range(len(certs))]
         packages = [f"{kind}{i + 1}_package" for i in range(len(certs))]
-        init = _header(f"{folder.replace('_', ' ').capitalize()} of the generated model "
-                       f"``{spec.name}``.") + "\n"
+        init = (
+            _header(
+                f"{folder.replace('_', ' ').capitalize()} of the generated model ``{spec.name}``."
+            )
+            + "\n"
+        )
         init += _from_import(".", modules)
         for module, package in zip(modules, packages, strict=True):
             init += f"from .{module} import {package}\n"
         init += "\n" + _all(modules + packages)
         files[f"certificate_functions/{folder}/__init__.py"] = init
         for i, module in enumerate(modules):
-            files[f"certificate_functions/{folder}/{module}.py"] = certificate_source(spec, kind,
-                                                                                     i)
+            files[f"certificate_functions/{folder}/{module}.py"] = certificate_source(spec, kind, i)
     cert_init = _header(f"Certificate functions of the generated model ``{spec.name}``.")
     if subpackages:
         cert_init += "\n" + _from_import(".", subpackages) + "\n" + _all(subpackages)

@@ -75,8 +75,9 @@ def _params(field_name: str, group: Any) -> tuple[Param, ...]:
     return out
 
 
-def _group_list(params: Mapping[str, Any], key: str, count: int,
-                shared_ok: bool) -> list[tuple[Param, ...]]:
+def _group_list(
+    params: Mapping[str, Any], key: str, count: int, shared_ok: bool
+) -> list[tuple[Param, ...]]:
     """params[key] as one parameter tuple per expression (``count`` of them)."""
     group = params.get(key)
     if group is None:
@@ -84,18 +85,21 @@ def _group_list(params: Mapping[str, Any], key: str, count: int,
     if isinstance(group, Mapping):
         if count == 1 or shared_ok:
             return [_params(f"params[{key!r}]", group)] * count
-        raise CodegenError(f"params[{key!r}]", f"expected a list of {count} dicts (one per "
-                                               f"expression), got one dict")
+        raise CodegenError(
+            f"params[{key!r}]",
+            f"expected a list of {count} dicts (one per expression), got one dict",
+        )
     if isinstance(group, Sequence) and not isinstance(group, str):
         if len(group) != count:
-            raise CodegenError(f"params[{key!r}]", f"expected {count} dict(s), one per "
-                                                   f"expression, got {len(group)}")
+            raise CodegenError(
+                f"params[{key!r}]",
+                f"expected {count} dict(s), one per expression, got {len(group)}",
+            )
         return [_params(f"params[{key!r}][{i}]", g) for i, g in enumerate(group)]
     raise CodegenError(f"params[{key!r}]", f"expected a dict or a list of dicts, got {group!r}")
 
 
-def _shape_check(field_name: str, expr: ParsedExpression, n: int,
-                 params: Sequence[Param]) -> None:
+def _shape_check(field_name: str, expr: ParsedExpression, n: int, params: Sequence[Param]) -> None:
     """Trace every component with abstract inputs; each must be a scalar.
 
     Catches what the name check cannot: shape mismatches (``dot([1, 2], x)`` with 4 states),
@@ -117,26 +121,41 @@ def _shape_check(field_name: str, expr: ParsedExpression, n: int,
             return eval(code, {"jnp": jnp}, {"t": t, "x": x, **kw})
 
         try:
-            out = jax.eval_shape(fn, jax.ShapeDtypeStruct((), jnp.float32),
-                                 jax.ShapeDtypeStruct((n,), jnp.float32), specs)
+            out = jax.eval_shape(
+                fn,
+                jax.ShapeDtypeStruct((), jnp.float32),
+                jax.ShapeDtypeStruct((n,), jnp.float32),
+                specs,
+            )
         except Exception as exc:  # any tracing failure is a bad expression
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             where = None if expr.components is None and index == 0 else index
-            raise expr.error(field_name, f"cannot be evaluated with x of shape ({n},): "
-                                         f"{type(exc).__name__}: {first}", where) from None
+            raise expr.error(
+                field_name,
+                f"cannot be evaluated with x of shape ({n},): {type(exc).__name__}: {first}",
+                where,
+            ) from None
         if getattr(out, "shape", None) != ():
             where = index if expr.components is not None else None
             what = "each entry" if expr.components is not None else "the expression"
-            raise expr.error(field_name, f"{what} must be a scalar, got shape {out.shape}",
-                             where)
+            raise expr.error(field_name, f"{what} must be a scalar, got shape {out.shape}", where)
 
 
-def build_spec(model_name: str, drift_dynamics: Any, control_matrix: Any, barrier_funcs: Any,
-               nominal_controller: Any, params: Mapping[str, Any] | None,
-               lyapunov_funcs: Any = None) -> ModelSpec:
+def build_spec(
+    model_name: str,
+    drift_dynamics: Any,
+    control_matrix: Any,
+    barrier_funcs: Any,
+    nominal_controller: Any,
+    params: Mapping[str, Any] | None,
+    lyapunov_funcs: Any = None,
+) -> ModelSpec:
     """Check every input of :func:`generate_model` and return the model spec (writes nothing)."""
-    if not isinstance(model_name, str) or not model_name.isidentifier() or keyword.iskeyword(
-            model_name):
+    if (
+        not isinstance(model_name, str)
+        or not model_name.isidentifier()
+        or keyword.iskeyword(model_name)
+    ):
         raise CodegenError("model_name", f"must be a valid Python identifier, got {model_name!r}")
     params = {} if params is None else params
     if not isinstance(params, Mapping):
@@ -150,25 +169,30 @@ def build_spec(model_name: str, drift_dynamics: Any, control_matrix: Any, barrie
 
     # Drift: a list of n strings, or one string holding a list.
     if isinstance(drift_dynamics, str):
-        drift = parse_expression("drift_dynamics", drift_dynamics, None, dyn_map, False,
-                                 allow_list=True)
+        drift = parse_expression(
+            "drift_dynamics", drift_dynamics, None, dyn_map, False, allow_list=True
+        )
         if drift.components is None:
-            raise CodegenError("drift_dynamics", "a single string must be a list "
-                                                 "'[f0, f1, ...]'", drift.text)
+            raise CodegenError(
+                "drift_dynamics", "a single string must be a list '[f0, f1, ...]'", drift.text
+            )
     else:
         items = _as_list("drift_dynamics", drift_dynamics)
         if not items:
             raise CodegenError("drift_dynamics", "needs at least one entry (one per state)")
-        parsed = [parse_expression(f"drift_dynamics[{i}]", s, len(items), dyn_map, False)
-                  for i, s in enumerate(items)]
+        parsed = [
+            parse_expression(f"drift_dynamics[{i}]", s, len(items), dyn_map, False)
+            for i, s in enumerate(items)
+        ]
         for i, p in enumerate(parsed):
             _shape_check(f"drift_dynamics[{i}]", p, len(items), dynamics_params)
         drift = _join(parsed)
     n = len(drift.components or ())
     # Re-check the indices now that n is known (the single-string form parsed with n unknown).
     if isinstance(drift_dynamics, str):
-        drift = parse_expression("drift_dynamics", drift_dynamics, n, dyn_map, False,
-                                 allow_list=True)
+        drift = parse_expression(
+            "drift_dynamics", drift_dynamics, n, dyn_map, False, allow_list=True
+        )
         _shape_check("drift_dynamics", drift, n, dynamics_params)
 
     # Control matrix: n row strings "[g_i0, ..., g_im]", or one string "[[...], ...]".
@@ -179,18 +203,26 @@ def build_spec(model_name: str, drift_dynamics: Any, control_matrix: Any, barrie
         except SyntaxError:
             parse_expression("control_matrix", control_matrix, n, dyn_map, False)  # raises
             raise  # pragma: no cover - parse_expression raised already
-        if not isinstance(tree, ast.List | ast.Tuple) or not tree.elts or not all(
-                isinstance(e, ast.List | ast.Tuple) for e in tree.elts):
-            raise CodegenError("control_matrix", "a single string must be a nested list "
-                                                 "'[[g00, g01], [g10, g11], ...]'", source)
+        if (
+            not isinstance(tree, ast.List | ast.Tuple)
+            or not tree.elts
+            or not all(isinstance(e, ast.List | ast.Tuple) for e in tree.elts)
+        ):
+            raise CodegenError(
+                "control_matrix",
+                "a single string must be a nested list '[[g00, g01], [g10, g11], ...]'",
+                source,
+            )
         row_texts = [ast.get_source_segment(source, e) or ast.unparse(e) for e in tree.elts]
         row_fields = [f"control_matrix (row {i})" for i in range(len(row_texts))]
     else:
         row_texts = _as_list("control_matrix", control_matrix)
         row_fields = [f"control_matrix[{i}]" for i in range(len(row_texts))]
     if len(row_texts) != n:
-        raise CodegenError("control_matrix", f"has {len(row_texts)} rows, but drift_dynamics "
-                                             f"has {n} entries (one row per state)")
+        raise CodegenError(
+            "control_matrix",
+            f"has {len(row_texts)} rows, but drift_dynamics has {n} entries (one row per state)",
+        )
     rows = []
     for fld, text in zip(row_fields, row_texts, strict=True):
         row = parse_expression(fld, text, n, dyn_map, False, allow_list=True)
@@ -200,8 +232,12 @@ def build_spec(model_name: str, drift_dynamics: Any, control_matrix: Any, barrie
     m = len(rows[0][1].components or ())
     for fld, row in rows:
         if len(row.components or ()) != m:
-            raise CodegenError(fld, f"has {len(row.components or ())} columns, but row 0 has "
-                                    f"{m} (one column per input)", row.text)
+            raise CodegenError(
+                fld,
+                f"has {len(row.components or ())} columns, but row 0 has "
+                f"{m} (one column per input)",
+                row.text,
+            )
     control = tuple(row for _, row in rows)
 
     for fld, row in rows:
@@ -213,14 +249,20 @@ def build_spec(model_name: str, drift_dynamics: Any, control_matrix: Any, barrie
         texts = _as_list("nominal_controller", nominal_controller)
         groups = _group_list(params, "controller", len(texts), shared_ok=True)
         for i, (text, group) in enumerate(zip(texts, groups, strict=True)):
-            fld = "nominal_controller" if isinstance(nominal_controller, str) else (
-                f"nominal_controller[{i}]")
+            fld = (
+                "nominal_controller"
+                if isinstance(nominal_controller, str)
+                else (f"nominal_controller[{i}]")
+            )
             pmap = {p.name: p for p in group}
             expr = parse_expression(fld, text, n, pmap, True, allow_list=True)
             size = len(expr.components) if expr.components is not None else 1
             if size != m:
-                raise CodegenError(fld, f"gives {size} input(s), but the control matrix has "
-                                        f"{m} column(s)", expr.text)
+                raise CodegenError(
+                    fld,
+                    f"gives {size} input(s), but the control matrix has {m} column(s)",
+                    expr.text,
+                )
             _shape_check(fld, expr, n, group)
             controllers.append((expr, group))
     elif "controller" in params:
@@ -243,8 +285,9 @@ def build_spec(model_name: str, drift_dynamics: Any, control_matrix: Any, barrie
 
     barriers = certificates(barrier_funcs, "barrier_funcs", "cbf")
     lyapunovs = certificates(lyapunov_funcs, "lyapunov_funcs", "clf")
-    return ModelSpec(model_name, n, m, drift, control, dynamics_params, tuple(controllers),
-                     barriers, lyapunovs)
+    return ModelSpec(
+        model_name, n, m, drift, control, dynamics_params, tuple(controllers), barriers, lyapunovs
+    )
 
 
 def _join(parsed: list[ParsedExpression]) -> ParsedExpression:
@@ -252,20 +295,35 @@ def _join(parsed: list[ParsedExpression]) -> ParsedExpression:
     trees = tuple(p.tree for p in parsed)
     normalized = "[" + ", ".join(p.normalized for p in parsed) + "]"
     return ParsedExpression(
-        text=normalized, normalized=normalized,
-        tree=ast.List(elts=list(trees), ctx=ast.Load()), components=trees,
+        text=normalized,
+        normalized=normalized,
+        tree=ast.List(elts=list(trees), ctx=ast.Load()),
+        components=trees,
         spans=tuple((1, 1, None) for _ in parsed),
         params_used=frozenset().union(*(p.params_used for p in parsed)),
         uses_t=any(p.uses_t for p in parsed),
     )
 
 
-def build_sources(model_name: str, drift_dynamics: Any, control_matrix: Any, barrier_funcs: Any,
-                  nominal_controller: Any, params: Mapping[str, Any] | None = None,
-                  lyapunov_funcs: Any = None) -> dict[str, str]:
+def build_sources(
+    model_name: str,
+    drift_dynamics: Any,
+    control_matrix: Any,
+    barrier_funcs: Any,
+    nominal_controller: Any,
+    params: Mapping[str, Any] | None = None,
+    lyapunov_funcs: Any = None,
+) -> dict[str, str]:
     """The files :func:`generate_model` would write: relative path -> contents (no I/O)."""
-    spec = build_spec(model_name, drift_dynamics, control_matrix, barrier_funcs,
-                      nominal_controller, params, lyapunov_funcs)
+    spec = build_spec(
+        model_name,
+        drift_dynamics,
+        control_matrix,
+        barrier_funcs,
+        nominal_controller,
+        params,
+        lyapunov_funcs,
+    )
     return package_sources(spec)
 
 
@@ -278,10 +336,18 @@ def _is_generated(folder: Path) -> bool:
     return MARKER in head
 
 
-def generate_model(directory: str | os.PathLike[str], model_name: str, drift_dynamics: Any,
-                   control_matrix: Any, barrier_funcs: Any = None, nominal_controller: Any = None,
-                   params: Mapping[str, Any] | None = None, lyapunov_funcs: Any = None,
-                   *, overwrite: bool = True) -> Path:
+def generate_model(
+    directory: str | os.PathLike[str],
+    model_name: str,
+    drift_dynamics: Any,
+    control_matrix: Any,
+    barrier_funcs: Any = None,
+    nominal_controller: Any = None,
+    params: Mapping[str, Any] | None = None,
+    lyapunov_funcs: Any = None,
+    *,
+    overwrite: bool = True,
+) -> Path:
     """Write the model package ``directory/model_name`` and return its path.
 
     Args:
@@ -314,14 +380,22 @@ def generate_model(directory: str | os.PathLike[str], model_name: str, drift_dyn
             non-scalar entry; the message shows the expression and the position.
         FileExistsError: the target exists and was not generated, or ``overwrite`` is False.
     """
-    files = build_sources(model_name, drift_dynamics, control_matrix, barrier_funcs,
-                          nominal_controller, params, lyapunov_funcs)
+    files = build_sources(
+        model_name,
+        drift_dynamics,
+        control_matrix,
+        barrier_funcs,
+        nominal_controller,
+        params,
+        lyapunov_funcs,
+    )
     parent = Path(directory)
     target = parent / model_name
     if target.exists() or target.is_symlink():
         if not target.is_dir() or not _is_generated(target):
-            raise FileExistsError(f"{target} exists and was not written by generate_model; "
-                                  "refusing to replace it")
+            raise FileExistsError(
+                f"{target} exists and was not written by generate_model; refusing to replace it"
+            )
         if not overwrite:
             raise FileExistsError(f"{target} exists (pass overwrite=True to replace it)")
     parent.mkdir(parents=True, exist_ok=True)

@@ -238,15 +238,20 @@ def build_qp_controller(
         z, st = solve_qp(hc, qc, a_mat, b_vec, lb, ub, backend=backend)
         # never return NaN: non-finite data (state, nominal, rows) or an unusable solve falls
         # back to the clipped nominal (zero where that is not finite), flagged INVALID_INPUT
-        invalid = ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(u0))
-                    & jnp.all(jnp.isfinite(a_mat)) & jnp.all(jnp.isfinite(b_vec)))
+        invalid = ~(
+            jnp.all(jnp.isfinite(x))
+            & jnp.all(jnp.isfinite(u0))
+            & jnp.all(jnp.isfinite(a_mat))
+            & jnp.all(jnp.isfinite(b_vec))
+        )
         bad = invalid | ~jnp.all(jnp.isfinite(z))
         u_safe = jnp.where(jnp.isfinite(u0), jnp.clip(u0, lb[:m], ub[:m]), 0.0)
         u = jnp.where(bad, u_safe, z[:m])
         slack = z[m] if use_slack else jnp.zeros((), dtype)
         slack = jnp.where(bad, jnp.zeros((), dtype), slack)
-        status = jnp.where(invalid, jnp.int32(INVALID_INPUT),
-                           jnp.where(bad, jnp.int32(INFEASIBLE), st.status)).astype(jnp.int32)
+        status = jnp.where(
+            invalid, jnp.int32(INVALID_INPUT), jnp.where(bad, jnp.int32(INFEASIBLE), st.status)
+        ).astype(jnp.int32)
         data = {
             "u_nom": u0,
             "h": br.value,

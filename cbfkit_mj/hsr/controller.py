@@ -101,12 +101,20 @@ def unicycle_step(robot: Array, u: Array, dt: float, v_max: float) -> Array:
     within the step)."""
     x, y, v, th = robot[..., 0], robot[..., 1], robot[..., 2], robot[..., 3]
     v_next = jnp.clip(v + u[..., 0] * dt, -v_max, v_max)
-    return jnp.stack([x + dt * v * jnp.cos(th), y + dt * v * jnp.sin(th), v_next,
-                      th + dt * u[..., 1]], axis=-1)
+    return jnp.stack(
+        [x + dt * v * jnp.cos(th), y + dt * v * jnp.sin(th), v_next, th + dt * u[..., 1]], axis=-1
+    )
 
 
-def speed_command(v_ref: Array, v: Array, a: Array, dt: float, v_max: float,
-                  band: float = C.SPEED_COMMAND_BAND, toward: Array | float = 0.0) -> Array:
+def speed_command(
+    v_ref: Array,
+    v: Array,
+    a: Array,
+    dt: float,
+    v_max: float,
+    band: float = C.SPEED_COMMAND_BAND,
+    toward: Array | float = 0.0,
+) -> Array:
     """Forward-speed target ``(...)`` [m/s] for the wheel servos that realises the acceleration
     ``a (...)`` [m/s^2] of the dynamic unicycle.
 
@@ -171,8 +179,9 @@ def lqr_gain(scenario: Scenario) -> np.ndarray:
     vr = scenario.robot.v_max
     A = np.array([[0, 0, 1, 0], [0, 0, 0, vr], [0, 0, 0, 0], [0, 0, 0, 0]], dtype=float)
     B = np.array([[0, 0], [0, d], [1, 0], [0, 1]], dtype=float)
-    K, _ = controllers_lqr_gain(A, B, np.diag(scenario.controller.lqr_q),
-                                np.diag(scenario.controller.lqr_r))
+    K, _ = controllers_lqr_gain(
+        A, B, np.diag(scenario.controller.lqr_q), np.diag(scenario.controller.lqr_r)
+    )
     return K
 
 
@@ -226,8 +235,14 @@ def barrier_functions(scenario: Scenario) -> tuple[Callable[[Array, Array], Arra
     ``h_ff``); the corridor and speed barriers read ``x12[:4]``."""
     c, k = scenario.corridor, scenario.controller
     tube = future_focused_tube(k.horizon, scenario.safe_distance, offset=C.BASE_OFFSET)
-    h_r = corridor_hr(c.xmin, c.xmax, c.ymin, c.ymax, margin=C.BASE_RADIUS + k.corridor_margin,
-                      offset=C.BASE_OFFSET)
+    h_r = corridor_hr(
+        c.xmin,
+        c.xmax,
+        c.ymin,
+        c.ymax,
+        margin=C.BASE_RADIUS + k.corridor_margin,
+        offset=C.BASE_OFFSET,
+    )
     h_v = speed_limit(scenario.robot.v_max, index=2)
 
     def h_ff(t: Array, x: Array) -> Array:
@@ -288,8 +303,9 @@ def control_limits(scenario: Scenario) -> np.ndarray:
     return np.array([scenario.robot.a_max, scenario.robot.omega_max])
 
 
-def passive_safety(scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeasible: Array,
-                   dt: float) -> tuple[Array, Array, Array]:
+def passive_safety(
+    scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeasible: Array, dt: float
+) -> tuple[Array, Array, Array]:
     """The safety supervisor after the QP: ``-> (u (2,), toward (), fallback ())``.
 
     - An infeasible QP (no input meets every condition) brakes toward a stop at up to
@@ -326,16 +342,21 @@ def passive_safety(scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeas
     omega = jnp.where(inside & (omega * (e_perp @ n) > 0), 0.0, omega)
     out = jnp.stack([a, omega]).astype(u.dtype)
     changed = jnp.any(jnp.abs(out - u) > 1e-9)
-    fallback = jnp.where(infeasible, FALLBACK_BRAKE,
-                         jnp.where(inside & changed, FALLBACK_GUARD, FALLBACK_NONE))
+    fallback = jnp.where(
+        infeasible, FALLBACK_BRAKE, jnp.where(inside & changed, FALLBACK_GUARD, FALLBACK_NONE)
+    )
     return out, toward, fallback.astype(jnp.int32)
 
 
 ControllerFn = Callable[[Array, Array, Array], tuple[Array, dict[str, Array]]]
 
 
-def make_controller(scenario: Scenario, kind: str | None = None, dt: float | None = None,
-                    external_nominal: bool = False) -> ControllerFn:
+def make_controller(
+    scenario: Scenario,
+    kind: str | None = None,
+    dt: float | None = None,
+    external_nominal: bool = False,
+) -> ControllerFn:
     """``controller(t, x8 (8,), cov (4, 4)) -> (u (2,) [m/s^2, rad/s], data)``.
 
     With ``external_nominal=True`` the nominal input is an argument instead of the LQR:
@@ -381,7 +402,7 @@ def make_controller(scenario: Scenario, kind: str | None = None, dt: float | Non
 
     def nominal_input(t: Array, x12: Array) -> tuple[Array, dict[str, Array]]:
         if external_nominal:
-            return x12[STATE_DIM + 2:], {}
+            return x12[STATE_DIM + 2 :], {}
         return lqr(t, x12)
 
     def with_nominal(fn: Callable[..., Any]) -> ControllerFn:
@@ -391,8 +412,9 @@ def make_controller(scenario: Scenario, kind: str | None = None, dt: float | Non
 
     if kind == "nominal":
 
-        def nominal_only(t: Array, x: Array, cov: Array, u_nom: Array | None
-                         ) -> tuple[Array, dict[str, Array]]:
+        def nominal_only(
+            t: Array, x: Array, cov: Array, u_nom: Array | None
+        ) -> tuple[Array, dict[str, Array]]:
             x12, tube = augment(x, cov, u_nom)
             u0, _ = nominal_input(t, x12)
             u = jnp.clip(u0, -lim.astype(x.dtype), lim.astype(x.dtype))
@@ -404,22 +426,36 @@ def make_controller(scenario: Scenario, kind: str | None = None, dt: float | Non
             zero_i = jnp.zeros((), jnp.int32)
             zero_f = jnp.zeros((), x.dtype)
             h = jnp.stack([f(t, x12) for f in funcs])
-            return u, {"u_nom": u0, "h": h, "status": zero_i, "slack": zero_f,
-                       "iterations": zero_i, "residual": zero_f, "violation": jnp.zeros_like(h),
-                       "tube": tube, "toward": zero_f, "fallback": zero_i}
+            return u, {
+                "u_nom": u0,
+                "h": h,
+                "status": zero_i,
+                "slack": zero_f,
+                "iterations": zero_i,
+                "residual": zero_f,
+                "violation": jnp.zeros_like(h),
+                "tube": tube,
+                "toward": zero_f,
+                "fallback": zero_i,
+            }
 
         return with_nominal(nominal_only)
 
     def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
         """The CBF-QP's rows, unchanged (zero shifts), handed out for diagnostics."""
         del t, x, f, g
-        return (jnp.zeros_like(br.value), jnp.zeros_like(lr.value),
-                {"row_rhs": br.lf + br.cond, "row_lg": br.lg})
+        return (
+            jnp.zeros_like(br.value),
+            jnp.zeros_like(lr.value),
+            {"row_rhs": br.lf + br.cond, "row_lg": br.lg},
+        )
 
     def dynamics12(x: Array) -> tuple[Array, Array]:
         f, g = joint_dynamics()(x[:STATE_DIM])
-        return (jnp.concatenate([f, jnp.zeros(4, f.dtype)]),
-                jnp.concatenate([g, jnp.zeros((4, 2), g.dtype)], axis=0))
+        return (
+            jnp.concatenate([f, jnp.zeros(4, f.dtype)]),
+            jnp.concatenate([g, jnp.zeros((4, 2), g.dtype)], axis=0),
+        )
 
     qp = build_qp_controller(
         control_limits=limits,
@@ -430,13 +466,13 @@ def make_controller(scenario: Scenario, kind: str | None = None, dt: float | Non
         tighten=expose_rows,
     )
 
-    def cbf(t: Array, x: Array, cov: Array, u_nom: Array | None
-            ) -> tuple[Array, dict[str, Array]]:
+    def cbf(t: Array, x: Array, cov: Array, u_nom: Array | None) -> tuple[Array, dict[str, Array]]:
         x12, tube = augment(x, cov, u_nom)
         u_qp, data = qp(t, x12)
         infeasible = data["status"] == INFEASIBLE
-        u, toward, fallback = passive_safety(scenario, x12[:STATE_DIM], tube[0], u_qp,
-                                             infeasible, dt)
+        u, toward, fallback = passive_safety(
+            scenario, x12[:STATE_DIM], tube[0], u_qp, infeasible, dt
+        )
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
         # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u
         keep["violation"] = -(data["row_rhs"] + data["row_lg"] @ u)

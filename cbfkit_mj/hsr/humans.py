@@ -44,8 +44,9 @@ class HumanPath(NamedTuple):
 
 def human_position(path: HumanPath, t: jax.Array) -> jax.Array:
     """Position ``(2,)`` [m] at time ``t`` [s] (held before the first and after the last time)."""
-    return jnp.stack([jnp.interp(t, path.times, path.points[:, 0]),
-                      jnp.interp(t, path.times, path.points[:, 1])])
+    return jnp.stack(
+        [jnp.interp(t, path.times, path.points[:, 0]), jnp.interp(t, path.times, path.points[:, 1])]
+    )
 
 
 def human_velocity(path: HumanPath, t: jax.Array) -> jax.Array:
@@ -95,15 +96,17 @@ def _line_extent(scenario: Scenario) -> tuple[float, float]:
     corners = np.array([[c.xmin, c.ymin], [c.xmin, c.ymax], [c.xmax, c.ymin], [c.xmax, c.ymax]])
     gx, gy = scenario.goal.position
     return float(np.hypot(gx - start[0], gy - start[1])), float(
-        np.max(np.abs((corners - start) @ n_hat)))
+        np.max(np.abs((corners - start) @ n_hat))
+    )
 
 
 def _uniform(key: jax.Array, bounds: tuple[float, float], shape: tuple[int, ...] = ()) -> jax.Array:
     return jax.random.uniform(key, shape, minval=bounds[0], maxval=bounds[1])
 
 
-def sample_human(key: jax.Array, scenario: Scenario, robot_start: jax.Array | None = None
-                 ) -> HumanPath:
+def sample_human(
+    key: jax.Array, scenario: Scenario, robot_start: jax.Array | None = None
+) -> HumanPath:
     """Draw one human path for ``scenario`` from ``key``.
 
     ``robot_start: (2,)`` [m], the robot centre's actual start (after jitter), which the careless

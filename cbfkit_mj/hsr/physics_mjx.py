@@ -41,8 +41,9 @@ def _import_mjx() -> Any:
         with contextlib.redirect_stdout(out):
             from mujoco import mjx as module
     finally:
-        rest = [line for line in out.getvalue().splitlines(keepends=True)
-                if not _NO_WARP.match(line)]
+        rest = [
+            line for line in out.getvalue().splitlines(keepends=True) if not _NO_WARP.match(line)
+        ]
         if rest:
             sys.stdout.write("".join(rest))
     return module
@@ -108,8 +109,10 @@ def mjx_env(model: HSRModel) -> MJXEnv:
 
     def step(state: MJXState, wheel_targets: jax.Array, human_xy: jax.Array) -> MJXState:
         d = state.data
-        d = d.replace(ctrl=jnp.asarray(wheel_targets, dtype),
-                      mocap_pos=d.mocap_pos.at[0, :2].set(jnp.asarray(human_xy, dtype)))
+        d = d.replace(
+            ctrl=jnp.asarray(wheel_targets, dtype),
+            mocap_pos=d.mocap_pos.at[0, :2].set(jnp.asarray(human_xy, dtype)),
+        )
         d = jax.lax.fori_loop(0, n_sub, lambda _, d: mjx.step(mx, d), d)
         # pair: the engine's distance of the last physics step (its collision pass runs before
         # its integration, with the human already in place), as the C backend's sensor

@@ -107,8 +107,10 @@ class MujocoStepper:
         """``|centre - human| < BASE_RADIUS + human_radius`` ``(size,)`` of the current rows."""
         robot = self.robot()
         th = robot[:, 3]
-        gap = np.hypot(robot[:, 0] + C.BASE_OFFSET * np.cos(th) - self._human[:, 0],
-                       robot[:, 1] + C.BASE_OFFSET * np.sin(th) - self._human[:, 1])
+        gap = np.hypot(
+            robot[:, 0] + C.BASE_OFFSET * np.cos(th) - self._human[:, 0],
+            robot[:, 1] + C.BASE_OFFSET * np.sin(th) - self._human[:, 1],
+        )
         return gap < self._touch
 
     def load(self, state: MujocoState) -> None:
@@ -129,7 +131,8 @@ class MujocoStepper:
             self._warned, self._per_sim = warned, per_sim
             raise PhysicsError(
                 f"MuJoCo warnings in {raised.size} of {self.size} simulations (first: "
-                f"{raised[:5]}); the state diverged or overflowed: reduce the timestep")
+                f"{raised[:5]}); the state diverged or overflowed: reduce the timestep"
+            )
         if self._sensor is not None:
             # sensors of the last physics step (computed before its integration, with the
             # human already in place), as MJX's contact distances

@@ -45,8 +45,9 @@ class HumanEstimator(NamedTuple):
     step: Callable[..., tuple[Array, Array]]
 
 
-def cv_kalman_update(z: Array, c: Array, y: Array, dt: Array | float, position_std: float,
-                     accel_noise: float) -> tuple[Array, Array]:
+def cv_kalman_update(
+    z: Array, c: Array, y: Array, dt: Array | float, position_std: float, accel_noise: float
+) -> tuple[Array, Array]:
     """One period of the constant-velocity Kalman filter: predict over ``dt`` [s], then update
     with the position measurement ``y (2,)`` [m].
 
@@ -80,8 +81,9 @@ def cv_kalman_update(z: Array, c: Array, y: Array, dt: Array | float, position_s
     return zn.astype(dtype), cn.astype(dtype)
 
 
-def cv_kalman_prior(y: Array, position_std: float, initial_velocity_std: float
-                    ) -> tuple[Array, Array]:
+def cv_kalman_prior(
+    y: Array, position_std: float, initial_velocity_std: float
+) -> tuple[Array, Array]:
     """The filter's start from the first measurement ``y (2,)``: ``z = [y, 0, 0]`` with
     covariance ``diag(s^2, s^2, sv^2, sv^2)``. The zero velocity is a guess, and the covariance
     says so: the robust controller kinds read the covariance, so the prior can neither hide a
@@ -89,12 +91,15 @@ def cv_kalman_prior(y: Array, position_std: float, initial_velocity_std: float
     s2 = max(float(position_std), 1e-3) ** 2
     sv2 = float(initial_velocity_std) ** 2
     y = jnp.asarray(y)
-    return (jnp.concatenate([y, jnp.zeros(2, dtype=y.dtype)]),
-            jnp.diag(jnp.asarray([s2, s2, sv2, sv2], y.dtype)))
+    return (
+        jnp.concatenate([y, jnp.zeros(2, dtype=y.dtype)]),
+        jnp.diag(jnp.asarray([s2, s2, sv2, sv2], y.dtype)),
+    )
 
 
-def constant_velocity_kalman(dt: float, position_std: float, accel_noise: float,
-                             initial_velocity_std: float) -> HumanEstimator:
+def constant_velocity_kalman(
+    dt: float, position_std: float, accel_noise: float, initial_velocity_std: float
+) -> HumanEstimator:
     """The constant-velocity Kalman filter at a fixed period ``dt`` [s] as a template
     estimator: ``init`` is :func:`cv_kalman_prior`, ``step`` one :func:`cv_kalman_update`."""
 
@@ -126,8 +131,9 @@ class KalmanSchedule(NamedTuple):
     dt: float
 
 
-def kalman_schedule(dt: float, position_std: float, accel_noise: float,
-                    initial_velocity_std: float, n_updates: int) -> KalmanSchedule:
+def kalman_schedule(
+    dt: float, position_std: float, accel_noise: float, initial_velocity_std: float, n_updates: int
+) -> KalmanSchedule:
     """The :class:`KalmanSchedule` of :func:`constant_velocity_kalman` (same arguments) for
     updates ``1 .. n_updates``, computed in float64 on the host (the per-axis 2 x 2 Riccati
     recursion ``Pp = F P F' + Q``, ``k = Pp H' / (H Pp H' + s^2)``, ``P = (I - k H) Pp``)."""

@@ -113,8 +113,10 @@ def _layout(m: int, k: int, has_lb: bool, has_ub: bool) -> _Layout:
     def as_sets(sets, s):
         return np.asarray(sets, np.int32).reshape(len(sets), s)
 
-    qp = tuple(as_sets([c for c in itertools.combinations(range(n_rows), s) if box_ok(c)], s)
-               for s in range(1, m + 1))
+    qp = tuple(
+        as_sets([c for c in itertools.combinations(range(n_rows), s) if box_ok(c)], s)
+        for s in range(1, m + 1)
+    )
     pairs = as_sets(list(itertools.combinations(range(k), 2)), 2)
     pair_row = {(int(i), int(j)): n_rows + n for n, (i, j) in enumerate(pairs)}
     lp: dict[int, list] = {s: [] for s in range(1, m + 1)}
@@ -126,8 +128,9 @@ def _layout(m: int, k: int, has_lb: bool, has_ub: bool) -> _Layout:
                     for fixes in itertools.combinations(box, n_box):
                         if box_ok(fixes):
                             lp[n_diff + n_box].append(diff + fixes)
-    return _Layout(n_rows, coord, sign, pairs, qp,
-                   tuple(as_sets(lp[s], s) for s in range(1, m + 1)))
+    return _Layout(
+        n_rows, coord, sign, pairs, qp, tuple(as_sets(lp[s], s) for s in range(1, m + 1))
+    )
 
 
 def candidate_count(m: int, k: int, has_lb: bool = True, has_ub: bool = True) -> int:
@@ -195,10 +198,12 @@ def _problem(P, q, G, h, lb, ub, lay: _Layout) -> _Problem:
     i, j = lay.pairs[:, 0], lay.pairs[:, 1]
     cols = []
     for c in range(m):
-        box = np.array([s if cc == c else 0.0
-                        for cc, s in zip(lay.box_coord, lay.box_sign, strict=True)])
-        box = jnp.broadcast_to(jnp.asarray(box, dtype).reshape((-1,) + (1,) * len(bs)),
-                               (len(box), *bs))
+        box = np.array(
+            [s if cc == c else 0.0 for cc, s in zip(lay.box_coord, lay.box_sign, strict=True)]
+        )
+        box = jnp.broadcast_to(
+            jnp.asarray(box, dtype).reshape((-1,) + (1,) * len(bs)), (len(box), *bs)
+        )
         cols.append(jnp.concatenate([G[:, c], box, G[i, c] - G[j, c]], axis=0))
     rhs = [h] + ([ub] if ub is not None else []) + ([-lb] if lb is not None else [])
     b = jnp.concatenate([*rhs, h[i] - h[j]], axis=0)
@@ -253,8 +258,7 @@ def _points(pr: _Problem, idx: np.ndarray, eps: float):
         det = _dot(rows[0], c[0])
         ok = ok & (jnp.abs(det) > TOL_SINGULAR * eps * norms[0] * norms[1] * norms[2])
         det = jnp.where(ok, det, 1.0)
-        u = tuple((c[0][j] * bs[0] + c[1][j] * bs[1] + c[2][j] * bs[2]) / det
-                  for j in range(3))
+        u = tuple((c[0][j] * bs[0] + c[1][j] * bs[1] + c[2][j] * bs[2]) / det for j in range(3))
         g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
         nus = tuple(-_dot(ci, g) / det for ci in c)
     else:  # s == 2, m == 3: a line
@@ -280,9 +284,13 @@ def _points(pr: _Problem, idx: np.ndarray, eps: float):
 
 def _dual_ok(pr: _Problem, u, nus, norms, eps: float) -> Array:
     au = [jnp.abs(x) for x in u]
-    g_scale = functools.reduce(jnp.maximum, [
-        _dot([jnp.abs(p) for p in row], au) + jnp.abs(qi) for row, qi in zip(pr.P, pr.q,
-                                                                            strict=True)])
+    g_scale = functools.reduce(
+        jnp.maximum,
+        [
+            _dot([jnp.abs(p) for p in row], au) + jnp.abs(qi)
+            for row, qi in zip(pr.P, pr.q, strict=True)
+        ],
+    )
     tol = -TOL_DUAL * eps * g_scale
     return _all([nu * n >= tol for nu, n in zip(nus, norms, strict=True)])
 
@@ -314,12 +322,14 @@ def _solve_t(P, q, G, h, lb, ub):
         n_qp, n_lp = len(lay.qp_sets[s - 1]), len(lay.lp_sets[s - 1])
         if n_qp + n_lp == 0:
             continue
-        u, nus, ok, norms = _points(pr, np.concatenate([lay.qp_sets[s - 1],
-                                                        lay.lp_sets[s - 1]]), eps)
+        u, nus, ok, norms = _points(
+            pr, np.concatenate([lay.qp_sets[s - 1], lay.lp_sets[s - 1]]), eps
+        )
         if n_qp:
             head = lambda xs: tuple(x[:n_qp] for x in xs)  # noqa: B023
-            qp.append((head(u), s < m, ok[:n_qp],
-                       _dual_ok(pr, head(u), head(nus), head(norms), eps)))
+            qp.append(
+                (head(u), s < m, ok[:n_qp], _dual_ok(pr, head(u), head(nus), head(norms), eps))
+            )
         if n_lp:
             lp.append((tuple(x[n_qp:] for x in u), s < m, ok[n_qp:], None))
     u0_abs = _sum([jnp.abs(x) for x in pr.u0])
@@ -334,8 +344,9 @@ def _solve_t(P, q, G, h, lb, ub):
         violation in distance units, v_r / max_j |a_rj| (0 if none)."""
         U = tuple(jnp.concatenate([c[0][j] for c in cands], axis=0) for j in range(m))
         valid = jnp.concatenate([c[2] for c in cands], axis=0)
-        u_abs = jnp.concatenate([_sum([jnp.abs(x) for x in c[0]]) + (u0_abs if c[1] else 0.0)
-                                 for c in cands], axis=0)
+        u_abs = jnp.concatenate(
+            [_sum([jnp.abs(x) for x in c[0]]) + (u0_abs if c[1] else 0.0) for c in cands], axis=0
+        )
         out = {"U": U, "valid": valid}
         g_ok, box_ok, f, viol = valid, valid, None, jnp.zeros((), dtype)
         for r in range(k):
@@ -359,7 +370,8 @@ def _solve_t(P, q, G, h, lb, ub):
         if is_qp:
             out["g_ok"], out["viol"] = g_ok, viol
             out["dual_ok"] = jnp.concatenate(
-                [jnp.ones((1, *bs), bool)] + [c[3] for c in cands[1:]], axis=0)
+                [jnp.ones((1, *bs), bool)] + [c[3] for c in cands[1:]], axis=0
+            )
         du = tuple(x - y for x, y in zip(U, pr.u0, strict=True))
         out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
         return out
@@ -374,10 +386,10 @@ def _solve_t(P, q, G, h, lb, ub):
     key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), qpb["cost"], inf)
     if k and lp:
         lpb = block(lp, False)
-        U = tuple(jnp.concatenate([x, y], axis=0)
-                  for x, y in zip(qpb["U"], lpb["U"], strict=True))
-        cat = {n: jnp.concatenate([qpb[n], lpb[n]], axis=0)
-               for n in ("box_ok", "f", "f_scale", "cost")}
+        U = tuple(jnp.concatenate([x, y], axis=0) for x, y in zip(qpb["U"], lpb["U"], strict=True))
+        cat = {
+            n: jnp.concatenate([qpb[n], lpb[n]], axis=0) for n in ("box_ok", "f", "f_scale", "cost")
+        }
         key_qp = jnp.concatenate([key_qp, jnp.full(lpb["cost"].shape, inf)], axis=0)
     else:
         U, cat = qpb["U"], qpb
@@ -413,10 +425,12 @@ def _solve_t(P, q, G, h, lb, ub):
 # --------------------------------------------------------------------------- vmap and autodiff
 def _plain(has_lb: bool, has_ub: bool):
     """``(P, q, G, h, *box) -> (u, infeasible, residual)`` for one problem."""
+
     def fn(P, q, G, h, *box):
         lb = box[0] if has_lb else None
         ub = box[-1] if has_ub else None
         return _solve_t(P, q, G, h, lb, ub)
+
     return fn
 
 
@@ -433,15 +447,18 @@ def _kernel(has_lb: bool, has_ub: bool):
     def _rule(axis_size, in_batched, *args):
         # one (F, B) array holding every input, batch last: a real copy, so that XLA does not
         # turn the transposes into layouts that every later loop would read with strides
-        flat = [jnp.moveaxis(a, 0, -1).reshape(-1, axis_size) if bat else
-                jnp.broadcast_to(a.reshape(-1, 1), (a.size, axis_size))
-                for a, bat in zip(args, in_batched, strict=True)]
+        flat = [
+            jnp.moveaxis(a, 0, -1).reshape(-1, axis_size)
+            if bat
+            else jnp.broadcast_to(a.reshape(-1, 1), (a.size, axis_size))
+            for a, bat in zip(args, in_batched, strict=True)
+        ]
         packed = jax.lax.optimization_barrier(jnp.concatenate(flat, axis=0))
         moved, start = [], 0
         for a, bat in zip(args, in_batched, strict=True):
             shape = a.shape[1:] if bat else a.shape
             size = int(np.prod(shape))
-            moved.append(packed[start:start + size].reshape(*shape, axis_size))
+            moved.append(packed[start : start + size].reshape(*shape, axis_size))
             start += size
         u, infeasible, res = plain(*moved)
         return (jnp.moveaxis(u, -1, 0), infeasible, res), (True, True, True)
@@ -461,21 +478,24 @@ def _solve(P, q, G, h, lb, ub) -> tuple[Array, Array, Array, int]:
     if m > MAX_VARIABLES:
         raise ValueError(
             f"backend 'exact' handles m <= {MAX_VARIABLES} decision variables, got m={m}; "
-            "use backend='qpax' or 'osqp'")
+            "use backend='qpax' or 'osqp'"
+        )
     box = [b for b in (lb, ub) if b is not None]
     u, infeasible, res = _kernel(lb is not None, ub is not None)(P, q, G, h, *box)
     return u, infeasible, res, candidate_count(m, k, lb is not None, ub is not None)
 
 
-def least_violation(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
-                    ub: Array | None = None) -> Array:
+def least_violation(
+    P: Array, q: Array, G: Array, h: Array, lb: Array | None = None, ub: Array | None = None
+) -> Array:
     """The fallback: the box-feasible ``u (m,)`` minimising ``max_i (G u - h)_i``, ties broken by
     the cost ``1/2 u'Pu + q'u``; ``m <= 3``. Equals the QP solution where the QP is feasible."""
     return _solve(P, q, G, h, lb, ub)[0]
 
 
-def solve_exact(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
-                ub: Array | None = None) -> tuple[Array, QPStatus]:
+def solve_exact(
+    P: Array, q: Array, G: Array, h: Array, lb: Array | None = None, ub: Array | None = None
+) -> tuple[Array, QPStatus]:
     """Exact QP solve by active-set enumeration; see the module docstring.
 
     Args: ``P (m, m)`` positive definite (symmetrised), ``q (m,)``, ``G (k, m)``, ``h (k,)``,

@@ -29,8 +29,9 @@ from cbfkit_mj.qp.status import INACCURATE, INFEASIBLE, SOLVED, QPStatus, constr
 RawSolver = Callable[..., tuple[Array, Array]]  # (P, q, G, h, lb, ub) -> (u, iterations)
 
 
-def feasibility_tolerance(G: Array, h: Array, lb: Array | None, ub: Array | None,
-                          rel_tol: float) -> Array:
+def feasibility_tolerance(
+    G: Array, h: Array, lb: Array | None, ub: Array | None, rel_tol: float
+) -> Array:
     """``rel_tol * (1 + largest finite |h|, |lb|, |ub|, and |G| row sum)``: scale of the rows."""
     parts = [jnp.zeros((), G.dtype)]
     if G.shape[0]:
@@ -55,8 +56,13 @@ def _elastic(raw: RawSolver, P, q, G, h, lb, ub) -> Array:
     rho = 1e4 * (1.0 + jnp.max(jnp.abs(P)) + jnp.max(jnp.abs(q)))
     Pa = jnp.zeros((m + 1, m + 1), dtype).at[:m, :m].set(P).at[m, m].set(1.0)
     qa = jnp.concatenate([q, rho[None]])
-    Ga = jnp.concatenate([jnp.concatenate([G, -jnp.ones((k, 1), dtype)], 1),
-                          jnp.zeros((1, m + 1), dtype).at[0, m].set(-1.0)], 0)
+    Ga = jnp.concatenate(
+        [
+            jnp.concatenate([G, -jnp.ones((k, 1), dtype)], 1),
+            jnp.zeros((1, m + 1), dtype).at[0, m].set(-1.0),
+        ],
+        0,
+    )
     ha = jnp.concatenate([h, jnp.zeros((1,), dtype)])
     inf = jnp.full((1,), jnp.inf, dtype)
     lba = None if lb is None else jnp.concatenate([lb, -inf])
@@ -75,8 +81,19 @@ def least_violation_point(raw: RawSolver, P, q, G, h, lb, ub) -> Array:
     return _clip(jnp.where(jnp.isfinite(u), u, 0.0), lb, ub)
 
 
-def finish(raw: RawSolver, u: Array, iterations: Array, P, q, G, h, lb, ub,
-           rel_tol: float, optimal: Array | None = None) -> tuple[Array, QPStatus]:
+def finish(
+    raw: RawSolver,
+    u: Array,
+    iterations: Array,
+    P,
+    q,
+    G,
+    h,
+    lb,
+    ub,
+    rel_tol: float,
+    optimal: Array | None = None,
+) -> tuple[Array, QPStatus]:
     """Turn a raw iterate ``u (m,)`` into ``(u, QPStatus)`` by the rules of the module docstring;
     ``optimal ()`` bool (or None: not checked) is the backend's own optimality certificate."""
     u = _clip(jnp.where(jnp.isfinite(u), u, 0.0), lb, ub)
@@ -93,5 +110,8 @@ def finish(raw: RawSolver, u: Array, iterations: Array, P, q, G, h, lb, ub,
     u_out, infeasible = jax.lax.cond(ok, lambda: (u, jnp.bool_(False)), fallback)
     solved = SOLVED if optimal is None else jnp.where(optimal, SOLVED, INACCURATE)
     status = jnp.where(ok, solved, jnp.where(infeasible, INFEASIBLE, INACCURATE))
-    return u_out, QPStatus(status.astype(jnp.int32), jnp.asarray(iterations, jnp.int32),
-                           constraint_violation(u_out, G, h, lb, ub))
+    return u_out, QPStatus(
+        status.astype(jnp.int32),
+        jnp.asarray(iterations, jnp.int32),
+        constraint_violation(u_out, G, h, lb, ub),
+    )

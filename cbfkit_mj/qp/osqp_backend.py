@@ -25,8 +25,7 @@ def _jaxopt():
     try:
         return importlib.import_module("jaxopt")
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "backend 'osqp' needs jaxopt: pip install 'cbfkit-mj[osqp]'") from exc
+        raise ImportError("backend 'osqp' needs jaxopt: pip install 'cbfkit-mj[osqp]'") from exc
 
 
 def _raw(P, q, G, h, lb, ub, *, tol: float, maxiter: int) -> tuple[Array, Array]:
@@ -49,9 +48,17 @@ def _raw(P, q, G, h, lb, ub, *, tol: float, maxiter: int) -> tuple[Array, Array]
     return sol.params.primal, sol.state.iter_num
 
 
-def solve_osqp(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
-               ub: Array | None = None, *, tol: float = 1e-3,
-               maxiter: int = 4000) -> tuple[Array, QPStatus]:
+def solve_osqp(
+    P: Array,
+    q: Array,
+    G: Array,
+    h: Array,
+    lb: Array | None = None,
+    ub: Array | None = None,
+    *,
+    tol: float = 1e-3,
+    maxiter: int = 4000,
+) -> tuple[Array, QPStatus]:
     """Solve the QP with jaxopt's OSQP (shapes as :func:`cbfkit_mj.qp.solve_qp`).
 
     ``tol``: OSQP's absolute stopping tolerance; ``maxiter``: ADMM iteration cap.

@@ -51,7 +51,8 @@ def _run(P, q, G, h, lb, ub, *, solver_tol: float, max_iter: int):
     A_eq = jnp.zeros((0, m), dtype)
     b_eq = jnp.zeros((0,), dtype)
     x, s, z, _y, _converged, iters = qpax.solve_qp(
-        P, q, A_eq, b_eq, A_ineq, b_ineq, solver_tol=solver_tol, max_iter=max_iter)
+        P, q, A_eq, b_eq, A_ineq, b_ineq, solver_tol=solver_tol, max_iter=max_iter
+    )
     # qpax drops rows with infinite bounds; their slacks are infinite and multipliers 0
     gap = jnp.sum(jnp.where(jnp.isfinite(s), s * z, 0.0))
     cost = 0.5 * x @ (P @ x) + q @ x
@@ -63,9 +64,17 @@ def _raw(P, q, G, h, lb, ub, *, solver_tol: float, max_iter: int) -> tuple[Array
     return x, iters
 
 
-def solve_qpax(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
-               ub: Array | None = None, *, solver_tol: float | None = None,
-               max_iter: int = 100) -> tuple[Array, QPStatus]:
+def solve_qpax(
+    P: Array,
+    q: Array,
+    G: Array,
+    h: Array,
+    lb: Array | None = None,
+    ub: Array | None = None,
+    *,
+    solver_tol: float | None = None,
+    max_iter: int = 100,
+) -> tuple[Array, QPStatus]:
     """Solve the QP with qpax (shapes as :func:`cbfkit_mj.qp.solve_qp`).
 
     ``solver_tol``: KKT residual tolerance (default ``1e-5`` float32, ``1e-9`` float64);

@@ -35,8 +35,15 @@ def _as_float(*arrays):
     return tuple(None if a is None else jnp.asarray(a, dtype) for a in arrays)
 
 
-def solve_qp(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
-             ub: Array | None = None, backend: str = "exact") -> tuple[Array, QPStatus]:
+def solve_qp(
+    P: Array,
+    q: Array,
+    G: Array,
+    h: Array,
+    lb: Array | None = None,
+    ub: Array | None = None,
+    backend: str = "exact",
+) -> tuple[Array, QPStatus]:
     """Solve ``min 1/2 u'Pu + q'u  s.t.  G u <= h,  lb <= u <= ub``.
 
     Args:
@@ -72,8 +79,15 @@ def solve_qp(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
     return solve_osqp(P, q, G, h, lb, ub)
 
 
-def solve_qp_batched(P: Array, q: Array, G: Array, h: Array, lb: Array | None = None,
-                     ub: Array | None = None, backend: str = "exact") -> tuple[Array, QPStatus]:
+def solve_qp_batched(
+    P: Array,
+    q: Array,
+    G: Array,
+    h: Array,
+    lb: Array | None = None,
+    ub: Array | None = None,
+    backend: str = "exact",
+) -> tuple[Array, QPStatus]:
     """``jax.vmap`` of :func:`solve_qp` over a leading batch axis ``B`` of every array given.
 
     Shapes: ``P (B, m, m)``, ``q (B, m)``, ``G (B, k, m)``, ``h (B, k)``, ``lb, ub (B, m)``;

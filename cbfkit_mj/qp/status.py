@@ -43,8 +43,7 @@ class QPStatus(NamedTuple):
     residual: Array
 
 
-def constraint_violation(u: Array, G: Array, h: Array, lb: Array | None,
-                         ub: Array | None) -> Array:
+def constraint_violation(u: Array, G: Array, h: Array, lb: Array | None, ub: Array | None) -> Array:
     """Largest violation ``max(0, G u - h, lb - u, u - ub)`` of ``u (m,)``; returns ``()``."""
     parts = [jnp.zeros((), u.dtype)]
     if G.shape[0]:

@@ -44,4 +44,5 @@ def validate_qp(P: Any, q: Any, G: Any, h: Any, lb: Any = None, ub: Any = None) 
     eig = np.linalg.eigvalsh(0.5 * (P_ + P_.T))
     if eig[0] <= 1e-12 * max(abs(eig[-1]), np.finfo(float).tiny):
         raise ValueError(
-            f"P must be positive definite, got smallest eigenvalue {eig[0]:.3g} of P={P_}")
+            f"P must be positive definite, got smallest eigenvalue {eig[0]:.3g} of P={P_}"
+        )

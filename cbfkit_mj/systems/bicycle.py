@@ -26,8 +26,9 @@ from cbfkit_mj.systems._common import wrap_angle
 Array = jax.Array
 
 
-def kinematic_bicycle(wheelbase: float = 1.0,
-                      lr: float = 0.0) -> Callable[[Array], tuple[Array, Array]]:
+def kinematic_bicycle(
+    wheelbase: float = 1.0, lr: float = 0.0
+) -> Callable[[Array], tuple[Array, Array]]:
     """``dynamics(x (5,)) -> (f (5,), g (5, 2))``; ``wheelbase`` [m] > 0, ``0 <= lr <=
     wheelbase`` [m] (distance of the reference point ahead of the rear axle)."""
     L = _validate.positive("wheelbase", wheelbase)
@@ -39,8 +40,15 @@ def kinematic_bicycle(wheelbase: float = 1.0,
         v, th, de = x[2], x[3], x[4]
         beta = jnp.arctan(lr * jnp.tan(de) / L)
         z = jnp.zeros_like(v)
-        f = jnp.stack([v * jnp.cos(th + beta), v * jnp.sin(th + beta), z,
-                       v * jnp.cos(beta) * jnp.tan(de) / L, z])
+        f = jnp.stack(
+            [
+                v * jnp.cos(th + beta),
+                v * jnp.sin(th + beta),
+                z,
+                v * jnp.cos(beta) * jnp.tan(de) / L,
+                z,
+            ]
+        )
         g = jnp.zeros((5, 2), x.dtype).at[2, 0].set(1.0).at[4, 1].set(1.0)
         return f, g
 
@@ -52,8 +60,14 @@ def plant(wheelbase: float = 1.0, lr: float = 0.0) -> Callable[[Array], tuple[Ar
     return kinematic_bicycle(wheelbase, lr)
 
 
-def goal_controller(xg: float = 0.0, yg: float = 0.0, kv: float = 1.0, kh: float = 1.5,
-                    ks: float = 5.0, delta_max: float = 0.6) -> Callable:
+def goal_controller(
+    xg: float = 0.0,
+    yg: float = 0.0,
+    kv: float = 1.0,
+    kh: float = 1.5,
+    ks: float = 5.0,
+    delta_max: float = 0.6,
+) -> Callable:
     """Goal-reaching law ``controller(t, x (5,)) -> (u (2,), data)``::
 
         e          = wrap(atan2(yg - py, xg - px) - theta)    heading error [rad]

@@ -31,8 +31,9 @@ def plant(dim: int = 2) -> Callable[[Array], tuple[Array, Array]]:
     return double_integrator(dim)
 
 
-def goal_controller(goal: object, kp: float = 1.0, kd: float = 2.0,
-                    a_max: float | None = None) -> Callable:
+def goal_controller(
+    goal: object, kp: float = 1.0, kd: float = 2.0, a_max: float | None = None
+) -> Callable:
     """PD law ``u = kp (goal - p) - kd v`` [m/s^2] (critically damped for ``kd = 2 sqrt(kp)``),
     clipped to ``a_max`` per component if given. ``data = {"distance": ||goal - p||}``."""
     gl = _validate.as_array("goal", goal, (None,))

@@ -35,8 +35,14 @@ def plant() -> Callable[[Array], tuple[Array, Array]]:
     return omnidirectional()
 
 
-def goal_controller(xg: float = 0.0, yg: float = 0.0, thg: float = 0.0, k: float = 1.0,
-                    kw: float = 1.0, v_max: float | None = None) -> Callable:
+def goal_controller(
+    xg: float = 0.0,
+    yg: float = 0.0,
+    thg: float = 0.0,
+    k: float = 1.0,
+    kw: float = 1.0,
+    v_max: float | None = None,
+) -> Callable:
     """World-frame proportional law rotated into the body frame::
 
         v_world = k [xg - px, yg - py]   (norm clipped to v_max if given)

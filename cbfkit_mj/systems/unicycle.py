@@ -58,8 +58,9 @@ def plant(**params: float) -> Callable[[Array], tuple[Array, Array]]:
 accel_unicycle = dynamic_unicycle
 
 
-def kinematic_goal_controller(xg: float = 0.0, yg: float = 0.0, kv: float = 1.0,
-                              kw: float = 2.0, v_max: float | None = None) -> Callable:
+def kinematic_goal_controller(
+    xg: float = 0.0, yg: float = 0.0, kv: float = 1.0, kw: float = 2.0, v_max: float | None = None
+) -> Callable:
     """Goal-reaching law for the kinematic unicycle ``controller(t, x (3,)) -> (u (2,), data)``.
 
     ``v = kv * d * cos(e)``, ``omega = kw * e``, with ``d`` the distance to the goal [m] and

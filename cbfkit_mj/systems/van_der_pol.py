@@ -70,5 +70,4 @@ def closed_loop_matrix(k1: float = 1.0, k2: float = 2.0) -> np.ndarray:
     return np.array([[0.0, 1.0], [-float(k1), -float(k2)]])
 
 
-__all__ = ["van_der_pol", "plant", "stabilizing_controller", "linearization",
-           "closed_loop_matrix"]
+__all__ = ["van_der_pol", "plant", "stabilizing_controller", "linearization", "closed_loop_matrix"]
