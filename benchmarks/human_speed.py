@@ -318,8 +318,9 @@ def render_markdown(report: dict[str, Any], figure: str) -> str:
         "",
         "- *collision*: base and human touched (centre distance below "
         f"{s['collision_distance']:.3f} m, or MuJoCo contact) at some step;",
-        "- *robot moving*: a collision at a step with the robot's speed above 0.02 m/s (the "
-        "robot's fault, as opposed to a stopped robot being walked into);",
+        "- *robot moving*: a contact that began while the robot moved at more than 0.02 m/s "
+        "(its speed at the step before the contact: the robot's fault, as opposed to a "
+        "stopped robot being walked into and pushed);",
         "- *safe-set violation*: the true centre distance went below the CBF's safe distance "
         f"R = {s['safe_distance']:.3f} m at some step;",
         "- *time to goal*: the mean over the trials that reached the goal. Intervals are 95 % "

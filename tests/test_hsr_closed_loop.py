@@ -16,8 +16,10 @@ from cbfkit_mj.certificates.future_focused import (
     future_focused,
     relative_motion,
 )
+from cbfkit_mj.hsr import commands as HCMD
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import controller as HC
+from cbfkit_mj.hsr import tracking as HT
 from cbfkit_mj.hsr.closed_loop import segment_length, simulate, trial_init, trial_keys
 from cbfkit_mj.hsr.montecarlo import (
     METRIC_NAMES,
@@ -142,7 +144,7 @@ def test_kalman_filter_matches_the_textbook_equations():
     rng = np.random.default_rng(2)
     ys = np.cumsum(rng.normal(size=(50, 2)) * 0.02, axis=0)
     with jax.enable_x64(True):
-        est = HC.constant_velocity_kalman(dt, s, q, sv)
+        est = HT.constant_velocity_kalman(dt, s, q, sv)
         z, c = est.init(jnp.asarray(ys[0]))
         F = np.kron(np.array([[1, dt], [0, 1]]), np.eye(2))
         Q = q * np.kron(np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), np.eye(2))
@@ -159,8 +161,8 @@ def test_kalman_filter_matches_the_textbook_equations():
 
 
 def test_kalman_filter_recovers_a_constant_velocity():
-    est = HC.constant_velocity_kalman(0.02, 0.03, 0.02, 0.5)
-    sensor = HC.human_sensor(0.03)
+    est = HT.constant_velocity_kalman(0.02, 0.03, 0.02, 0.5)
+    sensor = HT.human_sensor(0.03)
     v = jnp.array([0.4, -0.3])
     key = jax.random.key(0)
 
@@ -183,10 +185,10 @@ def test_scheduled_kalman_matches_the_covariance_filter():
     rng = np.random.default_rng(4)
     ys = np.cumsum(rng.normal(size=(400, 2)) * 0.01, axis=0)
     with jax.enable_x64(True):
-        est = HC.constant_velocity_kalman(dt, s, q, sv)
-        sched = HC.kalman_schedule(dt, s, q, sv, 300)  # beyond 300 updates: the last gain
+        est = HT.constant_velocity_kalman(dt, s, q, sv)
+        sched = HT.kalman_schedule(dt, s, q, sv, 300)  # beyond 300 updates: the last gain
         step = jax.jit(est.step)
-        update = jax.jit(lambda k, y, z: HC.scheduled_kalman_update(sched, k, y, z))
+        update = jax.jit(lambda k, y, z: HT.scheduled_kalman_update(sched, k, y, z))
         z, c = est.init(jnp.asarray(ys[0]))
         z2 = z
         for k in range(1, ys.shape[0]):
@@ -200,20 +202,20 @@ def test_scheduled_kalman_matches_the_covariance_filter():
     Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     P = solve_discrete_are(F.T, np.array([[1.0], [0.0]]), Q, np.array([[s**2]]))
     steady = P[:, 0] / (P[0, 0] + s**2)
-    np.testing.assert_allclose(HC.kalman_schedule(dt, s, q, sv, 3000).gains[-1], steady, rtol=1e-6)
+    np.testing.assert_allclose(HT.kalman_schedule(dt, s, q, sv, 3000).gains[-1], steady, rtol=1e-6)
 
 
 def test_speed_command_integrates_the_acceleration_within_a_band():
     dt, v_max = 0.01, 0.222
     # the target integrates a from the last target, not from the measured speed
-    assert float(HC.speed_command(0.10, 0.095, 0.5, dt, v_max)) == pytest.approx(0.105)
+    assert float(HCMD.speed_command(0.10, 0.095, 0.5, dt, v_max)) == pytest.approx(0.105)
     # held within the band of the measured speed (a blocked base does not wind up) ...
     band = C.SPEED_COMMAND_BAND
-    assert float(HC.speed_command(0.20, 0.0, 0.5, dt, v_max)) == pytest.approx(band)
-    assert float(HC.speed_command(-0.2, 0.0, -0.5, dt, v_max)) == pytest.approx(-band)
+    assert float(HCMD.speed_command(0.20, 0.0, 0.5, dt, v_max)) == pytest.approx(band)
+    assert float(HCMD.speed_command(-0.2, 0.0, -0.5, dt, v_max)) == pytest.approx(-band)
     # ... and within the top speed
-    assert float(HC.speed_command(0.221, 0.221, 0.5, dt, v_max)) == pytest.approx(v_max)
-    assert float(HC.speed_command(-0.221, -0.221, -0.5, dt, v_max)) == pytest.approx(-v_max)
+    assert float(HCMD.speed_command(0.221, 0.221, 0.5, dt, v_max)) == pytest.approx(v_max)
+    assert float(HCMD.speed_command(-0.221, -0.221, -0.5, dt, v_max)) == pytest.approx(-v_max)
 
 
 def test_mujoco_base_realises_the_commanded_acceleration():
@@ -237,7 +239,7 @@ def test_mujoco_base_realises_the_commanded_acceleration():
         for _ in range(30):
             v = b.observe(s)[0][:, 2]
             v_ref = (
-                np.asarray(HC.speed_command(v_ref, v, accel, dt, 0.222), float)
+                np.asarray(HCMD.speed_command(v_ref, v, accel, dt, 0.222), float)
                 if name == "integrated"
                 else v + accel * dt
             )
@@ -274,8 +276,8 @@ def test_cbf_qp_keeps_every_barrier_row_and_the_box(kind):
     x[:, 4] = x[:, 0] + rng.uniform(0.5, 3.0, n)
     x[:, 5] = rng.uniform(-2.0, 2.0, n)
     x[:, 6:8] = rng.normal(size=(n, 2)) * 0.3
-    sched = HC.kalman_schedule(s.simulation.dt, 0.03, 0.02, 0.5, 200)
-    cov = HC.scheduled_covariance(sched, 200)  # the settled filter
+    sched = HT.kalman_schedule(s.simulation.dt, 0.03, 0.02, 0.5, 200)
+    cov = HT.scheduled_covariance(sched, 200)  # the settled filter
     u, data = ctrl(0.0, jnp.asarray(x), cov)
     u, status = np.asarray(u), np.asarray(data["status"])
     tube = np.asarray(data["tube"])

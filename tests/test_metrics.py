@@ -13,7 +13,8 @@ import pytest
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import metrics as M
 from cbfkit_mj.hsr import totals as T
-from cbfkit_mj.hsr.controller import BARRIER_NAMES, FALLBACK_BRAKE, FALLBACK_GUARD
+from cbfkit_mj.hsr.commands import FALLBACK_BRAKE, FALLBACK_GUARD
+from cbfkit_mj.hsr.controller import BARRIER_NAMES
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
 S = Scenario()

@@ -214,11 +214,11 @@ def test_robot_state_is_the_axle_midpoint_in_the_world():
 
 
 def test_human_filter_equals_the_scenario_kalman_filter():
-    """Same recursion as cbfkit_mj.hsr.controller.constant_velocity_kalman at a fixed period."""
+    """Same recursion as cbfkit_mj.hsr.tracking.constant_velocity_kalman at a fixed period."""
     import jax
     import jax.numpy as jnp
 
-    from cbfkit_mj.hsr.controller import constant_velocity_kalman
+    from cbfkit_mj.hsr.tracking import constant_velocity_kalman
 
     dt, s, q, sv = 0.02, 0.03, 0.5, 0.5
     est = constant_velocity_kalman(dt, s, q, sv)
@@ -239,7 +239,7 @@ def test_update_human_track_equals_cv_kalman_update_on_uneven_stamps():
     """The bridge's track is cv_kalman_prior + cv_kalman_update with dt from the stamps."""
     import jax.numpy as jnp
 
-    from cbfkit_mj.hsr.controller import cv_kalman_prior, cv_kalman_update
+    from cbfkit_mj.hsr.tracking import cv_kalman_prior, cv_kalman_update
 
     s, q, sv = 0.03, 0.02, 0.5
     filt = HumanFilter(s, q, sv)
@@ -286,7 +286,7 @@ def test_velocity_command_is_speed_command_and_turn_command():
     """v_cmd integrates a from the last target (not the measured speed) within the band around
     the measured speed; omega is slew limited; the bridge's own limits clamp both."""
     from cbfkit_mj.hsr import constants as hc
-    from cbfkit_mj.hsr.controller import speed_command, turn_command
+    from cbfkit_mj.hsr.commands import speed_command, turn_command
 
     band = hc.SPEED_COMMAND_BAND
     dt, lim = 0.05, (-0.2, 0.2, 1.0, 4.0)

@@ -25,7 +25,9 @@ from cbfkit_mj.certificates.uncertainty import (
     measurement_robust,
     risk_bounded,
 )
+from cbfkit_mj.hsr import commands as HCMD
 from cbfkit_mj.hsr import controller as HC
+from cbfkit_mj.hsr import tracking as HT
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
 
@@ -199,16 +201,16 @@ def test_sigma_multipliers_of_the_kinds():
 
 def test_scheduled_covariance_is_the_filter_covariance():
     dt, s, q, sv = 0.01, 0.03, 0.02, 0.5
-    sched = HC.kalman_schedule(dt, s, q, sv, 50)
+    sched = HT.kalman_schedule(dt, s, q, sv, 50)
     rng = np.random.default_rng(5)
-    z, c = HC.cv_kalman_prior(jnp.asarray([1.0, 2.0]), s, sv)
+    z, c = HT.cv_kalman_prior(jnp.asarray([1.0, 2.0]), s, sv)
     np.testing.assert_allclose(
-        np.asarray(HC.scheduled_covariance(sched, 0, jnp.float32)), np.asarray(c), rtol=1e-6
+        np.asarray(HT.scheduled_covariance(sched, 0, jnp.float32)), np.asarray(c), rtol=1e-6
     )
     for k in range(1, 51):
-        z, c = HC.cv_kalman_update(z, c, jnp.asarray(rng.normal(size=2)), dt, s, q)
+        z, c = HT.cv_kalman_update(z, c, jnp.asarray(rng.normal(size=2)), dt, s, q)
         np.testing.assert_allclose(
-            np.asarray(HC.scheduled_covariance(sched, k, jnp.float32)),
+            np.asarray(HT.scheduled_covariance(sched, k, jnp.float32)),
             np.asarray(c),
             rtol=2e-3,
             atol=1e-9,
@@ -232,16 +234,16 @@ def test_a_person_inside_the_safe_distance_is_never_approached(kind):
     ang = rng.uniform(-np.pi, np.pi, n)
     dist = rng.uniform(0.47, s.safe_distance - 1e-3, n)
     x[:, 4:6] = centre + dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
-    cov = HC.scheduled_covariance(HC.kalman_schedule(0.01, 0.03, 0.02, 0.5, 300), 300)
+    cov = HT.scheduled_covariance(HT.kalman_schedule(0.01, 0.03, 0.02, 0.5, 300), 300)
     u, data = ctrl(0.0, jnp.asarray(x), cov)
     toward = np.asarray(data["toward"])
     fwd = np.cos(ang - th)  # forward motion's component toward the person
     np.testing.assert_array_equal(toward, np.sign(fwd).astype(np.float32))
     v = x[:, 2]
     v_cmd = np.asarray(
-        jax.vmap(lambda vr, vv, a, tw: HC.speed_command(vr, vv, a, 0.01, s.robot.v_max, toward=tw))(
-            jnp.asarray(v), jnp.asarray(v), u[:, 0], data["toward"]
-        )
+        jax.vmap(
+            lambda vr, vv, a, tw: HCMD.speed_command(vr, vv, a, 0.01, s.robot.v_max, toward=tw)
+        )(jnp.asarray(v), jnp.asarray(v), u[:, 0], data["toward"])
     )
     approach = v_cmd * fwd
     assert np.all(approach <= np.maximum(v * fwd, 0.0) + 1e-7)  # never gains speed toward
@@ -255,17 +257,19 @@ def test_a_person_inside_the_safe_distance_is_never_approached(kind):
 def test_an_infeasible_qp_brakes_within_the_limits():
     s = Scenario()
     x8 = jnp.asarray([0.0, 0.0, 0.2, 0.0, 3.0, 0.0, 0.0, 0.0])
-    u, toward, fb = HC.passive_safety(s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01)
+    u, toward, fb = HCMD.passive_safety(
+        s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01
+    )
     np.testing.assert_allclose(np.asarray(u), [-s.robot.a_max, 0.3])
     assert int(fb) == HC.FALLBACK_BRAKE and float(toward) == 0.0
     x8 = x8.at[2].set(0.002)
-    u, _, _ = HC.passive_safety(s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01)
+    u, _, _ = HCMD.passive_safety(s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01)
     assert float(u[0]) == pytest.approx(-0.2)  # exactly to a stop in one period
-    u, _, fb = HC.passive_safety(s, x8, 0.0, jnp.asarray([0.1, 0.3]), jnp.asarray(False), 0.01)
+    u, _, fb = HCMD.passive_safety(s, x8, 0.0, jnp.asarray([0.1, 0.3]), jnp.asarray(False), 0.01)
     np.testing.assert_allclose(np.asarray(u), [0.1, 0.3])
     assert int(fb) == HC.FALLBACK_NONE
 
 
 def test_turn_command_slews_the_yaw_rate():
-    w = HC.turn_command(jnp.asarray([0.0, 0.5, -1.0]), jnp.asarray([1.0, 0.51, 1.0]), 0.01, 4.0)
+    w = HCMD.turn_command(jnp.asarray([0.0, 0.5, -1.0]), jnp.asarray([1.0, 0.51, 1.0]), 0.01, 4.0)
     np.testing.assert_allclose(np.asarray(w), [0.04, 0.51, -0.96], rtol=1e-6)

@@ -46,7 +46,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ._expressions import CodegenError, Param, ParsedExpression, parse_expression, parse_param
+from ._expressions import CodegenError, Param, ParsedExpression, parse_expression
+from ._params import parse_param
 from ._templates import MARKER, Certificate, ModelSpec, package_sources
 
 __all__ = ["CodegenError", "generate_model", "build_sources"]

@@ -13,7 +13,7 @@ One interface, three plants (``BACKENDS``):
 
 The QP's ``[a, omega]`` becomes a speed target ``v_cmd = speed_command(v_ref, v, a, dt, v_max)``
 (the last target plus ``a dt``, held within a band of the measured speed ``v`` and within
-``+-v_max``; see :func:`~cbfkit_mj.hsr.controller.speed_command`), a yaw-rate target
+``+-v_max``; see :func:`~cbfkit_mj.hsr.commands.speed_command`), a yaw-rate target
 ``w_cmd = turn_command(w_ref, omega, dt, yaw_accel_max)`` (slew-limited: a yaw-rate step makes
 the physical base overshoot its top speed) and, for the physics backends, wheel-speed targets
 ``physics.unicycle_to_wheels(v_cmd, w_cmd)``.

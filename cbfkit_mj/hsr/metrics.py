@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.controller import FALLBACK_BRAKE, FALLBACK_GUARD
+from cbfkit_mj.hsr.commands import FALLBACK_BRAKE, FALLBACK_GUARD
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.qp.status import INACCURATE, INFEASIBLE
 

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cbfkit_mj.hsr.controller import unicycle_step
+from cbfkit_mj.hsr.commands import unicycle_step
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array

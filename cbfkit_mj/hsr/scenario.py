@@ -105,7 +105,7 @@ class Robot:
     """Start pose of the base centre ``(x, y, theta)`` [m, m, rad], uniform jitter half-widths,
     and the control limits ``v_max`` [m/s], ``a_max`` [m/s^2], ``omega_max`` [rad/s],
     ``yaw_accel_max`` [rad/s^2] (the slew of the yaw-rate target, see
-    :func:`cbfkit_mj.hsr.controller.turn_command`)."""
+    :func:`cbfkit_mj.hsr.commands.turn_command`)."""
 
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)

@@ -14,21 +14,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.controller import (
-    KalmanSchedule,
-    human_sensor,
-    kalman_schedule,
-    make_controller,
-    scheduled_covariance,
-    scheduled_kalman_update,
-    speed_command,
-    turn_command,
-)
+from cbfkit_mj.hsr.commands import speed_command, turn_command
+from cbfkit_mj.hsr.controller import make_controller
 from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
 from cbfkit_mj.hsr.metrics import TrialMetrics
 from cbfkit_mj.hsr.metrics import metrics0 as _metrics0
 from cbfkit_mj.hsr.metrics import update_metrics as _update_metrics
 from cbfkit_mj.hsr.scenario import Scenario
+from cbfkit_mj.hsr.tracking import (
+    KalmanSchedule,
+    human_sensor,
+    kalman_schedule,
+    scheduled_covariance,
+    scheduled_kalman_update,
+)
 
 Array = jax.Array
 
@@ -110,17 +109,17 @@ def _make_loop(
     """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
 
     The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
-    and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.controller.speed_command`,
-    :func:`~cbfkit_mj.hsr.controller.turn_command`) and the metrics (``carry[2]``). The Kalman
+    and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.commands.speed_command`,
+    :func:`~cbfkit_mj.hsr.commands.turn_command`) and the metrics (``carry[2]``). The Kalman
     filter runs on gains precomputed for the scenario's period
-    (:func:`~cbfkit_mj.hsr.controller.kalman_schedule`): the covariance does not depend on the
+    (:func:`~cbfkit_mj.hsr.tracking.kalman_schedule`): the covariance does not depend on the
     measurements, so it is not carried.
 
     With ``noise_levels`` (increasing stds [m]) the sensor noise std is a traced per-trial
     value instead of ``scenario.sensor.position_noise``: ``ctrl_init(init, noise_std ())``
     takes it, and the carry gains a fourth element (the std and its place among the levels).
     The sensor uses the std itself; the Kalman gains and covariances are those of
-    :func:`~cbfkit_mj.hsr.controller.kalman_schedule` at every level (computed on the host, as
+    :func:`~cbfkit_mj.hsr.tracking.kalman_schedule` at every level (computed on the host, as
     the untraced loop computes them), interpolated linearly between neighbouring levels in the
     form ``(1 - w) a + w b``. At a level (``noise_std`` equal to ``float32(level)``) the weight
     is exactly 0 or 1, so every step is the untraced loop's for ``sensor.position_noise =

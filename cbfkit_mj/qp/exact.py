@@ -66,6 +66,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from cbfkit_mj.qp._tuple_algebra import _all, _cross, _dot, _inverse, _matvec, _sum
 from cbfkit_mj.qp.status import INFEASIBLE, SOLVED, QPStatus
 
 MAX_VARIABLES = 3
@@ -137,42 +138,6 @@ def candidate_count(m: int, k: int, has_lb: bool = True, has_ub: bool = True) ->
     """Number of candidate points (QP active sets plus fallback flats) the exact solver
     examines for ``m`` inputs and ``k`` rows: its ``iterations``, fixed at trace time."""
     return _layout(m, k, has_lb, has_ub).n_candidates
-
-
-# --------------------------------------------------------------------------- elementwise algebra
-# Vectors are tuples of m arrays; matrices are nested tuples of arrays. Every array has the
-# shape (*batch) (per-problem data) or (C, *batch) (one entry per candidate).
-def _sum(xs):
-    return functools.reduce(lambda s, t: s + t, xs)
-
-
-def _dot(x, y):
-    return _sum([a * b for a, b in zip(x, y, strict=True)])
-
-
-def _cross(x, y):
-    return (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
-
-
-def _matvec(M, x):
-    return tuple(_dot(row, x) for row in M)
-
-
-def _all(xs):
-    return functools.reduce(jnp.logical_and, xs)
-
-
-def _inverse(P):
-    """Inverse of a symmetric ``m x m`` matrix (nested tuples), ``m <= 3``, by the adjugate."""
-    m = len(P)
-    if m == 1:
-        return ((1.0 / P[0][0],),)
-    if m == 2:
-        det = P[0][0] * P[1][1] - P[0][1] * P[1][0]
-        return ((P[1][1] / det, -P[0][1] / det), (-P[1][0] / det, P[0][0] / det))
-    c = (_cross(P[1], P[2]), _cross(P[2], P[0]), _cross(P[0], P[1]))
-    det = _dot(P[0], c[0])
-    return tuple(tuple(c[j][i] / det for j in range(3)) for i in range(3))
 
 
 class _Problem(NamedTuple):

@@ -8,11 +8,11 @@ when a function here is first called.
   of a kind in :data:`cbfkit_mj.hsr.scenario.CONTROLLER_KINDS` as a bridge control law
   ``law(t, x8, cov, u_nom, goal) -> (u, data)`` (NumPy in, NumPy out).
 - :func:`update_human_track` (:func:`human_prior`, :func:`human_update`): the constant-velocity
-  Kalman filter of :func:`cbfkit_mj.hsr.controller.cv_kalman_prior` /
-  :func:`~cbfkit_mj.hsr.controller.cv_kalman_update` on the host, with the period taken from the
+  Kalman filter of :func:`cbfkit_mj.hsr.tracking.cv_kalman_prior` /
+  :func:`~cbfkit_mj.hsr.tracking.cv_kalman_update` on the host, with the period taken from the
   pose stamps (traced: one compile per noise setting, not per message).
-- :func:`velocity_command` (:func:`command`): :func:`cbfkit_mj.hsr.controller.speed_command`
-  and :func:`~cbfkit_mj.hsr.controller.turn_command` of one control step, within the bridge's
+- :func:`velocity_command` (:func:`command`): :func:`cbfkit_mj.hsr.commands.speed_command`
+  and :func:`~cbfkit_mj.hsr.commands.turn_command` of one control step, within the bridge's
   limits; :func:`nominal_from_twist`.
 """
 
@@ -158,8 +158,8 @@ def _centre(x8: np.ndarray, offset: float) -> tuple[float, float, float]:
 def human_prior(
     y: np.ndarray, position_std: float, velocity_std: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`cbfkit_mj.hsr.controller.cv_kalman_prior` of the first fix ``y (2,)``, as NumPy."""
-    from cbfkit_mj.hsr.controller import cv_kalman_prior
+    """:func:`cbfkit_mj.hsr.tracking.cv_kalman_prior` of the first fix ``y (2,)``, as NumPy."""
+    from cbfkit_mj.hsr.tracking import cv_kalman_prior
 
     z, c = cv_kalman_prior(np.asarray(y, dtype=float), float(position_std), float(velocity_std))
     return np.asarray(z, dtype=float), np.asarray(c, dtype=float)
@@ -169,7 +169,7 @@ def human_prior(
 def _kalman_update(position_std: float, accel_noise: float) -> Callable[..., Any]:
     import jax
 
-    from cbfkit_mj.hsr.controller import cv_kalman_update
+    from cbfkit_mj.hsr.tracking import cv_kalman_update
 
     def update(z: Any, c: Any, y: Any, dt: Any) -> Any:
         return cv_kalman_update(z, c, y, dt, position_std, accel_noise)
@@ -185,7 +185,7 @@ def human_update(
     position_std: float,
     accel_noise: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`cbfkit_mj.hsr.controller.cv_kalman_update` over ``dt`` [s] (traced) with the fix
+    """:func:`cbfkit_mj.hsr.tracking.cv_kalman_update` over ``dt`` [s] (traced) with the fix
     ``y (2,)``; NumPy in, NumPy out."""
     fn = _kalman_update(float(position_std), float(accel_noise))
     zn, cn = fn(
@@ -221,9 +221,9 @@ def update_human_track(
 ) -> HumanTrack:
     """Fold one position fix ``(x, y)`` taken at ``stamp`` [s] into the track.
 
-    The first fix is :func:`cbfkit_mj.hsr.controller.cv_kalman_prior` (``z = [x, y, 0, 0]``,
+    The first fix is :func:`cbfkit_mj.hsr.tracking.cv_kalman_prior` (``z = [x, y, 0, 0]``,
     ``cov = diag(s^2, s^2, sv^2, sv^2)``); later ones are one
-    :func:`cbfkit_mj.hsr.controller.cv_kalman_update` over ``dt = stamp - track.stamp``
+    :func:`cbfkit_mj.hsr.tracking.cv_kalman_update` over ``dt = stamp - track.stamp``
     (motion capture does not arrive on the control clock). ``stamp`` must increase.
     """
     meas = np.array([x, y], dtype=float)
@@ -244,7 +244,7 @@ def update_human_track(
 def _command(dt: float, v_max: float, yaw_accel_max: float) -> Callable[..., Any]:
     import jax
 
-    from cbfkit_mj.hsr.controller import speed_command, turn_command
+    from cbfkit_mj.hsr.commands import speed_command, turn_command
 
     def shape(v_ref: Any, v: Any, a: Any, omega_ref: Any, omega: Any, toward: Any) -> Any:
         return (

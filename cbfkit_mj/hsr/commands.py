@@ -1,0 +1,145 @@
+"""What the HSR base is told: the supervisor after the QP and the shaping of its commands.
+
+- :func:`passive_safety`: an infeasible QP brakes toward a stop; a person seen inside the safe
+  distance is never approached (``FALLBACK_*`` name the branch taken).
+- :func:`speed_command`, :func:`turn_command`: the speed and yaw-rate targets a
+  velocity-commanded base receives for the dynamic unicycle's ``[a, omega]``.
+- :func:`unicycle_step`: the dynamic unicycle plant itself (the ``"unicycle"`` backend).
+
+The same functions run in the batched loop and on the ROS bridge.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.scenario import Scenario
+
+Array = jax.Array
+
+#: ``data["fallback"]``: the QP's solution was applied / the QP was infeasible and the base
+#: brakes / a person is seen inside the safe distance and the input was limited to not approach
+FALLBACK_NONE, FALLBACK_BRAKE, FALLBACK_GUARD = 0, 1, 2
+
+
+def passive_safety(
+    scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeasible: Array, dt: float
+) -> tuple[Array, Array, Array]:
+    """The safety supervisor after the QP: ``-> (u (2,), toward (), fallback ())``.
+
+    - An infeasible QP (no input meets every condition) brakes toward a stop at up to
+      ``a_max`` (``a = clip(-v / dt, -a_max, a_max)``), keeping the QP fallback's ``omega``: a
+      base that cannot keep its barrier stops (passive safety) instead of trading the speed
+      limit or the walls away; the speed target stays within ``+-v_max``
+      (:func:`speed_command`).
+    - When the estimated centre distance is inside the tube radius ``R + eps_p`` (the person
+      may be inside the safe distance), the input is limited so that the base's centre does not
+      approach: with ``n`` the unit vector from the centre to the person, forward motion
+      approaches when ``e(theta).n > 0`` (then ``toward = +1`` and ``a <= clip(-v/dt)``: brake
+      or back away), backward motion when ``< 0`` (``toward = -1``); the turn rate is zeroed
+      where ``omega d (e_perp.n) > 0`` (turning swings the centre, ``d`` ahead of the axle,
+      toward the person). :func:`speed_command` applies ``toward`` to the speed target. This
+      is the explicit treatment of ``h_ff``'s non-smooth point at ``v = 0``: there
+      ``dh_ff/dv`` jumps between ``0`` (backing away) and ``2 T r0.e`` (driving on), the QP row
+      loses its input and its fallback is arbitrary; the supervisor never is.
+    """
+    a_max = scenario.robot.a_max
+    v, th = x8[2], x8[3]
+    e = jnp.stack([jnp.cos(th), jnp.sin(th)])
+    e_perp = jnp.stack([-jnp.sin(th), jnp.cos(th)])
+    to_person = x8[4:6] - (x8[:2] + C.BASE_OFFSET * e)
+    dist = jnp.linalg.norm(to_person)
+    n = to_person / jnp.maximum(dist, 1e-9)
+    brake = jnp.clip(-v / dt, -a_max, a_max)
+    a = jnp.where(infeasible, brake, u[0])
+    omega = u[1]
+    inside = dist < scenario.safe_distance + eps_p
+    c_fwd = e @ n
+    toward = jnp.where(inside, jnp.sign(c_fwd), 0.0).astype(x8.dtype)
+    a_guard = jnp.where(c_fwd > 0, jnp.minimum(a, brake), jnp.maximum(a, brake))
+    a = jnp.where(inside, a_guard, a)
+    omega = jnp.where(inside & (omega * (e_perp @ n) > 0), 0.0, omega)
+    out = jnp.stack([a, omega]).astype(u.dtype)
+    changed = jnp.any(jnp.abs(out - u) > 1e-9)
+    fallback = jnp.where(
+        infeasible, FALLBACK_BRAKE, jnp.where(inside & changed, FALLBACK_GUARD, FALLBACK_NONE)
+    )
+    return out, toward, fallback.astype(jnp.int32)
+
+
+def unicycle_step(robot: Array, u: Array, dt: float, v_max: float) -> Array:
+    """One Euler step of the dynamic unicycle ``robot (..., 4)`` under ``u (..., 2) = [a, omega]``,
+    the speed saturated at ``|v| <= v_max`` (the speed target of :func:`speed_command` reached
+    within the step)."""
+    x, y, v, th = robot[..., 0], robot[..., 1], robot[..., 2], robot[..., 3]
+    v_next = jnp.clip(v + u[..., 0] * dt, -v_max, v_max)
+    return jnp.stack(
+        [x + dt * v * jnp.cos(th), y + dt * v * jnp.sin(th), v_next, th + dt * u[..., 1]], axis=-1
+    )
+
+
+def speed_command(
+    v_ref: Array,
+    v: Array,
+    a: Array,
+    dt: float,
+    v_max: float,
+    band: float = C.SPEED_COMMAND_BAND,
+    toward: Array | float = 0.0,
+) -> Array:
+    """Forward-speed target ``(...)`` [m/s] for the wheel servos that realises the acceleration
+    ``a (...)`` [m/s^2] of the dynamic unicycle.
+
+    The target integrates ``a`` from the previous target ``v_ref (...)`` [m/s] (the speed
+    reference of a velocity-commanded base), held within ``band`` [m/s] of the measured speed
+    ``v (...)`` (no wind-up when the base is blocked or pushed) and within ``+-v_max``::
+
+        v_cmd = clip(clip(v_ref + a dt, v - band, v + band), -v_max, v_max)
+
+    Anchoring the target to the measured speed instead (``v_cmd = v + a dt``) asks a servo of
+    time constant ``tau`` for only ``a dt`` more speed per step, which it realises as an
+    acceleration of about ``a (1 - exp(-dt / tau))``: measured 68-72 % of ``a`` for the MuJoCo
+    HSR at ``dt = 0.01 s`` (``tau`` ~ 12 ms), a slower braking than the CBF assumes. With the
+    integrated reference the base realises 99.8 % of ``a``, lagging by ``tau`` (a few
+    millimetres at top speed). For
+    an ideal plant (``v`` reaches ``v_cmd`` within the step, the ``"unicycle"`` backend) both
+    are the same: ``v_ref = v``.
+
+    ``toward`` (``()``, from the controller's ``data["toward"]``) keeps a person the controller
+    sees inside the safe distance from being approached: ``+1`` (forward motion is toward the
+    person) caps the target at ``max(v, 0)``, ``-1`` (backward motion is) floors it at
+    ``min(v, 0)``: the base may brake, stand or move away, never gain speed toward the person,
+    and a base at rest is never commanded toward them. ``0``: no cap.
+    """
+    lo = v - band
+    hi = v + band
+    cmd = jnp.clip(jnp.clip(v_ref + a * dt, lo, hi), -v_max, v_max)
+    cmd = jnp.where(toward > 0, jnp.minimum(cmd, jnp.maximum(v, 0.0)), cmd)
+    return jnp.where(toward < 0, jnp.maximum(cmd, jnp.minimum(v, 0.0)), cmd)
+
+
+def turn_command(omega_ref: Array, omega: Array, dt: float, yaw_accel_max: float) -> Array:
+    """Yaw-rate target ``(...)`` [rad/s]: the controller's ``omega (...)`` reached from the last
+    target ``omega_ref (...)`` at no more than ``yaw_accel_max`` [rad/s^2]::
+
+        omega_cmd = clip(omega, omega_ref - yaw_accel_max dt, omega_ref + yaw_accel_max dt)
+
+    A step in the yaw-rate target jerks the drive wheels, and the base's forward speed
+    overshoots: measured on the MuJoCo HSR at top speed, a step of 1 rad/s gives +15 % over
+    ``v_max`` (2 rad/s: +29 %), a ramp at 4 rad/s^2 +0.3 %, at 8 rad/s^2 +5 %.
+    """
+    step = yaw_accel_max * dt
+    return jnp.clip(omega, omega_ref - step, omega_ref + step)
+
+
+__all__ = [
+    "FALLBACK_BRAKE",
+    "FALLBACK_GUARD",
+    "FALLBACK_NONE",
+    "passive_safety",
+    "speed_command",
+    "turn_command",
+    "unicycle_step",
+]
