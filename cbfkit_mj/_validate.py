@@ -53,6 +53,25 @@ def shape_text(shape: tuple[int | str | None, ...]) -> str:
     return "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
 
 
+def finite(name: str, value: Any) -> float:
+    """Check ``value`` is a finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from exc
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return v
+
+
+def nonnegative(name: str, value: Any) -> float:
+    """Check ``value`` is a finite number >= 0."""
+    v = finite(name, value)
+    if v < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
 def positive(name: str, value: Any) -> float:
     """Check ``value`` is a finite number > 0."""
     try:

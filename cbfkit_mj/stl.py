@@ -259,28 +259,6 @@ def signal_names(phi: Formula) -> frozenset[str]:
     raise ValueError(f"phi must be an STL formula, got {phi!r}")
 
 
-def hsr_requirements(safe_distance: float, goal_tolerance: float, goal_time: float) -> dict:
-    """The HSR mission requirements over the signals ``distance`` [m] (robot-human centre
-    distance), ``corridor_margin`` [m] (signed distance of the footprint inside the corridor)
-    and ``goal_distance`` [m].
-
-    Returns ``{name: Formula}``: ``safety`` (always distance >= safe_distance), ``corridor``
-    (always inside the corridor), ``reach`` (eventually within ``goal_time`` s at the goal), and
-    ``mission`` (all three).
-    """
-    safety = Always(Predicate("distance", ">=", float(safe_distance)))
-    corridor = Always(Predicate("corridor_margin", ">=", 0.0))
-    reach = Eventually(
-        Predicate("goal_distance", "<=", float(goal_tolerance)), (0.0, float(goal_time))
-    )
-    return {
-        "safety": safety,
-        "corridor": corridor,
-        "reach": reach,
-        "mission": And((safety, corridor, reach)),
-    }
-
-
 __all__ = [
     "Predicate",
     "Not",
@@ -293,5 +271,4 @@ __all__ = [
     "robustness",
     "to_rtamt",
     "signal_names",
-    "hsr_requirements",
 ]

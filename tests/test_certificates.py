@@ -16,7 +16,6 @@ from cbfkit_mj.certificates import (
     certificate_package,
     circle_obstacle,
     concatenate_certificates,
-    corridor_hr,
     cubic_class_k,
     ellipse_obstacle,
     exponential_barrier,
@@ -159,7 +158,6 @@ def test_future_focused_names_are_reexported():
     h = future_focused(2.0, 0.5)
     x = jnp.array([0.0, 0.0, 0.2, 0.0, 3.0, 0.0, -0.2, 0.0])
     assert float(h(0.0, x)) < 3.0**2  # closing in: the minimum over the horizon is smaller
-    assert len(corridor_hr(-1.0, 1.0, -1.0, 1.0)) == 4
 
 
 # ---------------------------------------------------------------- conditions

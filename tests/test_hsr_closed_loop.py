@@ -12,7 +12,6 @@ import pytest
 
 from cbfkit_mj.certificates.future_focused import (
     closest_approach,
-    corridor_hr,
     future_focused,
     relative_motion,
 )
@@ -20,6 +19,7 @@ from cbfkit_mj.hsr import commands as HCMD
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import controller as HC
 from cbfkit_mj.hsr import tracking as HT
+from cbfkit_mj.hsr.barriers import corridor_hr
 from cbfkit_mj.hsr.closed_loop import segment_length, simulate, trial_init, trial_keys
 from cbfkit_mj.hsr.montecarlo import (
     METRIC_NAMES,

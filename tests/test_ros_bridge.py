@@ -348,11 +348,15 @@ def test_fixed_scene_closed_form_best_effort_pose_and_watchdog(tmp_path, ros_env
             w_want = min(max(cur[9], prev[13] - slew), prev[13] + slew)
             assert cur[12] == pytest.approx(v_want, abs=1e-6)
             assert cur[13] == pytest.approx(w_want, abs=1e-6)
-        cmd = probe.cmd[-1]
-        assert any(
-            abs(cmd.linear.x - r[12]) < 1e-12 and abs(cmd.angular.z - r[13]) < 1e-12
-            for r in rows[-5:]
+        # the commands on the wire are the diagnosed targets (the two topics are received
+        # independently, so match the last commands against every diagnosed row)
+        cmds = probe.cmd[-10:]
+        assert cmds and any(
+            abs(c.linear.x - r[12]) < 1e-12 and abs(c.angular.z - r[13]) < 1e-12
+            for c in cmds
+            for r in rows
         )
+        cmd = cmds[-1]
         assert cmd.linear.y == pytest.approx(params.axle_offset * cmd.angular.z, abs=1e-9)
         oks = [s for _, s in probe.status if s.split()[0] == core.OK]
         assert oks and all("qp=solved fallback=none" in s for s in oks), oks[-3:]

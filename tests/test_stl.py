@@ -131,7 +131,13 @@ def test_closed_forms():
 
 
 def test_batched_and_differentiable():
-    phi = stl.hsr_requirements(0.5, 0.1, 2.0)["mission"]
+    phi = stl.And(
+        (
+            stl.Always(stl.Predicate("distance", ">=", 0.5)),
+            stl.Always(stl.Predicate("corridor_margin", ">=", 0.0)),
+            stl.Eventually(stl.Predicate("goal_distance", "<=", 0.1), (0.0, 2.0)),
+        )
+    )
     key = jax.random.PRNGKey(0)
     B, T = 8, 50
     sig = {

@@ -1,6 +1,6 @@
 """Certificates: barrier and Lyapunov functions ``h(t, x)`` packaged with their autodiff
 derivatives and class-K conditions, a library of barriers and Lyapunov functions, relative-degree
-rectification, the paper's future-focused and corridor CBFs of the HSR experiment, and
+rectification, the paper's future-focused CBF, and
 estimation-aware barriers (:mod:`cbfkit_mj.certificates.uncertainty`) that hold for the true
 state when only an estimate and its covariance are known."""
 
@@ -26,7 +26,6 @@ from cbfkit_mj.certificates.conditions import (
     zeroing_barrier,
 )
 from cbfkit_mj.certificates.future_focused import (
-    corridor_hr,
     future_focused,
     future_focused_tube,
     tube_minimum,
@@ -81,7 +80,6 @@ __all__ = [
     "future_focused",
     "future_focused_tube",
     "tube_minimum",
-    "corridor_hr",
     "measurement_robust",
     "risk_bounded",
     "ellipsoid_margin",

@@ -1,4 +1,4 @@
-"""Future-focused and corridor CBFs of the CBFkit paper's HSR experiment.
+"""The future-focused CBF of the CBFkit paper, and its measurement-robust tube version.
 
 Both factories return certificate functions ``h(t, x) -> ()`` over the *joint* state
 
@@ -30,52 +30,21 @@ and ``dD^2/dtau = 0`` at an interior minimiser, so by Danskin's theorem the valu
 piece is written in closed form, so automatic differentiation gives the exact gradient everywhere
 (and the exact Hessian inside each piece). The paper writes the safe distance as ``(2R)^2`` for two
 agents of radius ``R``; here ``R`` is the full centre-to-centre safe distance.
-
-Corridor CBFs (paper, ``h_r1..h_r4``)
--------------------------------------
-With the body centre ``c = (cx, cy)`` and its velocity ``v e`` (the ``d omega`` term of the centre's
-velocity is left out, as in the paper, so that each function has relative degree one in ``a``)::
-
-    h_r1 = v cos(theta) + cx - (xmin + margin)
-    h_r2 = (xmax - margin) - cx - v cos(theta)
-    h_r3 = v sin(theta) + cy - (ymin + margin)
-    h_r4 = (ymax - margin) - cy - v sin(theta)
-
-``h_r1 >= 0`` reads ``dcx/dt >= -(cx - xmin')``: with ``alpha(h) = h`` the wall distance can
-shrink at most exponentially, so it never reaches zero.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import jax.numpy as jnp
 
-from cbfkit_mj._validate import positive
+from cbfkit_mj._validate import nonnegative, positive
 
 Array = jnp.ndarray
 CertificateFn = Callable[[Array, Array], Array]
 
 #: Index layout of the joint state ``x8``.
 X, Y, V, THETA, XH, YH, VXH, VYH = range(8)
-
-
-def _finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from exc
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return v
-
-
-def _nonneg(name: str, value: float) -> float:
-    v = _finite(name, value)
-    if v < 0:
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
-    return v
 
 
 def relative_motion(x: Array, offset: float = 0.0) -> tuple[Array, Array]:
@@ -138,7 +107,7 @@ def future_focused(horizon: float, safe_distance: float, offset: float = 0.0) ->
     """
     T = positive("horizon", horizon)
     R = positive("safe_distance", safe_distance)
-    d = _nonneg("offset", offset)
+    d = nonnegative("offset", offset)
 
     def h_ff(t: Array, x: Array) -> Array:
         del t
@@ -174,7 +143,7 @@ def future_focused_tube(
     """
     T = positive("horizon", horizon)
     R = positive("safe_distance", safe_distance)
-    d = _nonneg("offset", offset)
+    d = nonnegative("offset", offset)
 
     def h_tube(t: Array, x: Array, eps_p: Array, eps_v: Array) -> Array:
         del t
@@ -184,59 +153,8 @@ def future_focused_tube(
     return h_tube
 
 
-def corridor_hr(
-    xmin: float,
-    xmax: float,
-    ymin: float,
-    ymax: float,
-    margin: float = 0.0,
-    offset: float = 0.0,
-) -> tuple[CertificateFn, CertificateFn, CertificateFn, CertificateFn]:
-    """The paper's corridor CBFs ``(h_r1, h_r2, h_r3, h_r4)`` of ``[xmin, xmax] x [ymin, ymax]``.
-
-    ``margin`` >= 0 [m] shrinks the box on every side (the robot's radius, so the whole body stays
-    inside); ``offset`` >= 0 [m] is the centre offset ``d``. Each returned function is
-    ``h(t: (), x: (n >= 4,)) -> ()`` [m]; only ``x[:4]`` is read.
-    """
-    lo_x, hi_x = _finite("xmin", xmin), _finite("xmax", xmax)
-    lo_y, hi_y = _finite("ymin", ymin), _finite("ymax", ymax)
-    m = _nonneg("margin", margin)
-    d = _nonneg("offset", offset)
-    if hi_x - lo_x <= 2 * m:
-        raise ValueError(
-            f"xmax - xmin must exceed 2*margin, got xmin={xmin!r}, xmax={xmax!r}, margin={margin!r}"
-        )
-    if hi_y - lo_y <= 2 * m:
-        raise ValueError(
-            f"ymax - ymin must exceed 2*margin, got ymin={ymin!r}, ymax={ymax!r}, margin={margin!r}"
-        )
-
-    def _centre(x: Array) -> tuple[Array, Array, Array, Array]:
-        c, s = jnp.cos(x[THETA]), jnp.sin(x[THETA])
-        return x[X] + d * c, x[Y] + d * s, x[V] * c, x[V] * s
-
-    def h_r1(t: Array, x: Array) -> Array:
-        cx, _, vx, _ = _centre(x)
-        return vx + cx - (lo_x + m)
-
-    def h_r2(t: Array, x: Array) -> Array:
-        cx, _, vx, _ = _centre(x)
-        return (hi_x - m) - cx - vx
-
-    def h_r3(t: Array, x: Array) -> Array:
-        _, cy, _, vy = _centre(x)
-        return vy + cy - (lo_y + m)
-
-    def h_r4(t: Array, x: Array) -> Array:
-        _, cy, _, vy = _centre(x)
-        return (hi_y - m) - cy - vy
-
-    return h_r1, h_r2, h_r3, h_r4
-
-
 __all__ = [
     "closest_approach",
-    "corridor_hr",
     "future_focused",
     "future_focused_tube",
     "relative_motion",

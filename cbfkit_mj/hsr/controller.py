@@ -54,11 +54,12 @@ from cbfkit_mj.certificates import (
     linear_class_k,
 )
 from cbfkit_mj.certificates.barriers import speed_limit
-from cbfkit_mj.certificates.future_focused import corridor_hr, future_focused_tube
+from cbfkit_mj.certificates.future_focused import future_focused_tube
 from cbfkit_mj.certificates.uncertainty import chi_radius, error_radius
 from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller
 from cbfkit_mj.controllers.nominal import lqr_gain as controllers_lqr_gain
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.barriers import corridor_hr
 from cbfkit_mj.hsr.commands import (  # noqa: F401  (the supervisor's codes, part of data)
     FALLBACK_BRAKE,
     FALLBACK_GUARD,

@@ -10,7 +10,7 @@ sample per control step (row ``k`` at ``t = k dt``, the same rows as a
   ``min(cx - r - xmin, xmax - cx - r, cy - r - ymin, ymax - cy - r)`` (negative: a wall is hit);
 - ``goal_distance`` [m]: distance of the base centre from the goal.
 
-:func:`requirements` writes the mission over them with :func:`cbfkit_mj.stl.hsr_requirements`
+:func:`requirements` writes the mission over them with :func:`mission_formulas`
 (``safety``, ``corridor``, ``reach``, ``mission``), with thresholds taken from the scenario: by
 default the safety threshold is the *collision* distance (sum of the radii), so ``safety``
 robustness ``< 0`` exactly when the closed loop's ``collision`` metric is set (on the unicycle
@@ -93,6 +93,28 @@ def safety_distance(scenario: Scenario, threshold: str | float = "collision") ->
     return v
 
 
+def mission_formulas(safe_distance: float, goal_tolerance: float, goal_time: float) -> dict:
+    """The HSR mission requirements over the signals ``distance`` [m] (robot-human centre
+    distance), ``corridor_margin`` [m] (signed distance of the footprint inside the corridor)
+    and ``goal_distance`` [m].
+
+    Returns ``{name: Formula}``: ``safety`` (always distance >= safe_distance), ``corridor``
+    (always inside the corridor), ``reach`` (eventually within ``goal_time`` s at the goal), and
+    ``mission`` (all three).
+    """
+    safety = stl.Always(stl.Predicate("distance", ">=", float(safe_distance)))
+    corridor = stl.Always(stl.Predicate("corridor_margin", ">=", 0.0))
+    reach = stl.Eventually(
+        stl.Predicate("goal_distance", "<=", float(goal_tolerance)), (0.0, float(goal_time))
+    )
+    return {
+        "safety": safety,
+        "corridor": corridor,
+        "reach": reach,
+        "mission": stl.And((safety, corridor, reach)),
+    }
+
+
 def requirements(
     scenario: Scenario, safety: str | float = "collision", goal_time: float | None = None
 ) -> dict[str, stl.Formula]:
@@ -106,7 +128,7 @@ def requirements(
     T = scenario.simulation.duration if goal_time is None else float(goal_time)
     if not (math.isfinite(T) and T > 0):
         raise ValueError(f"goal_time must be a number > 0, got {goal_time!r}")
-    return stl.hsr_requirements(d, scenario.goal.tolerance, T)
+    return mission_formulas(d, scenario.goal.tolerance, T)
 
 
 @functools.partial(jax.jit, static_argnames=("phi", "dt"))
@@ -199,6 +221,7 @@ def trial_robustness(
 
 
 __all__ = [
+    "mission_formulas",
     "METRIC_PREFIX",
     "REQUIREMENTS",
     "SAFETY_THRESHOLDS",
