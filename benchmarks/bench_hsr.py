@@ -180,7 +180,8 @@ def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> di
 
 def montecarlo(scenario, trials: int, backends: list[str], seed: int = 0) -> dict:
     """The must-show: ``trials`` trials with the CBF-QP and with the nominal LQR alone."""
-    from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.results import summarize
 
     out = {}
     for backend in backends:

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from cbfkit_mj._paths import DEFAULT_SCENARIO
-from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
+from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+from cbfkit_mj.hsr.results import summarize
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, load_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"

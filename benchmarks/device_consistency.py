@@ -24,7 +24,8 @@ import jax
 import numpy as np
 
 from cbfkit_mj._paths import DEFAULT_SCENARIO
-from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, run_monte_carlo
+from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+from cbfkit_mj.hsr.results import METRIC_NAMES
 from cbfkit_mj.hsr.scenario import load_scenario, replace
 
 DISCRETE = ("collision", "goal_reached", "corridor_violation")

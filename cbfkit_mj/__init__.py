@@ -90,6 +90,8 @@ _LAZY = {
     "load_scenario": ("cbfkit_mj.hsr.scenario", "load_scenario"),
     "simulate_hsr": ("cbfkit_mj.hsr.closed_loop", "simulate"),
     "run_monte_carlo": ("cbfkit_mj.hsr.montecarlo", "run_monte_carlo"),
+    "MonteCarloResult": ("cbfkit_mj.hsr.results", "MonteCarloResult"),
+    "summarize": ("cbfkit_mj.hsr.results", "summarize"),
     "record_trial": ("cbfkit_mj.hsr.recording", "record_trial"),
     "record_monte_carlo": ("cbfkit_mj.hsr.recording", "record_monte_carlo"),
 }

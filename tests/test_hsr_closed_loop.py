@@ -21,12 +21,8 @@ from cbfkit_mj.hsr import controller as HC
 from cbfkit_mj.hsr import tracking as HT
 from cbfkit_mj.hsr.barriers import corridor_hr
 from cbfkit_mj.hsr.closed_loop import segment_length, simulate, trial_init, trial_keys
-from cbfkit_mj.hsr.montecarlo import (
-    METRIC_NAMES,
-    explain_infeasible,
-    run_monte_carlo,
-    summarize,
-)
+from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+from cbfkit_mj.hsr.results import METRIC_NAMES, explain_infeasible, summarize
 from cbfkit_mj.hsr.scenario import Scenario, replace
 
 # A short, dense version of the default scenario: the human crosses the robot's path between

@@ -207,8 +207,8 @@ def test_summarize_and_streaming_summary_agree_key_for_key():
     """One compiled program (unicycle, CBF-QP, 8 trials of 0.6 s in which the human crosses at
     once): the per-trial metrics through montecarlo.summarize, and the on-device totals through
     the streaming summary, give the same summary."""
-    from cbfkit_mj.hsr import streaming
-    from cbfkit_mj.hsr.montecarlo import ROBUSTNESS_NAMES, summarize
+    from cbfkit_mj.hsr import results, streaming
+    from cbfkit_mj.hsr.results import ROBUSTNESS_NAMES, summarize
 
     s = replace(
         S,
@@ -224,10 +224,10 @@ def test_summarize_and_streaming_summary_agree_key_for_key():
     b = totals.summary()
     timing = {"wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s"}
     extra = {"chunk_size", "n_devices", "trajectory_wall_s", "peak_device_bytes"}
-    assert set(b) - timing - extra == set(streaming.TOTALS_SUMMARY_KEYS)
-    assert set(a) - timing == set(streaming.TOTALS_SUMMARY_KEYS)  # no robustness: no trajectories
+    assert set(b) - timing - extra == set(results.TOTALS_SUMMARY_KEYS)
+    assert set(a) - timing == set(results.TOTALS_SUMMARY_KEYS)  # no robustness: no trajectories
     assert not set(ROBUSTNESS_NAMES) & set(kept.metrics)
-    for key in streaming.TOTALS_SUMMARY_KEYS:
+    for key in results.TOTALS_SUMMARY_KEYS:
         x, y = a[key], b[key]
         assert type(y) is type(x), key
         if isinstance(x, float | list):  # float32 sums on the device, float64 on the host

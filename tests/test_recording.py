@@ -603,7 +603,8 @@ def test_monte_carlo_sample_is_a_function_of_the_key(tmp_path: Path):
 
 
 def test_monte_carlo_real_small_run(tmp_path: Path):
-    from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.results import summarize
     from cbfkit_mj.hsr.scenario import Scenario, replace
 
     scenario = replace(Scenario(), simulation={"duration": 2.0})

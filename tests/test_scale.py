@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from cbfkit_mj._paths import DEFAULT_SCENARIO
-from cbfkit_mj.hsr import sharding, streaming
-from cbfkit_mj.hsr.montecarlo import METRIC_NAMES
+from cbfkit_mj.hsr import results, sharding, streaming
+from cbfkit_mj.hsr.results import METRIC_NAMES
 from cbfkit_mj.hsr.scenario import load_scenario, replace
 
 TRIALS, CHUNK, DEVICES, WORST, SAMPLE = 48, 12, 4, 3, 1
@@ -39,10 +39,10 @@ _WORKER = textwrap.dedent(f"""
     from concurrent.futures import ThreadPoolExecutor
     import numpy as np
     import jax
-    from cbfkit_mj.hsr import sharding, streaming
+    from cbfkit_mj.hsr import results, sharding, streaming
     from cbfkit_mj._paths import DEFAULT_SCENARIO
     from cbfkit_mj.hsr import closed_loop as cl
-    from cbfkit_mj.hsr.montecarlo import METRIC_NAMES
+    from cbfkit_mj.hsr.results import METRIC_NAMES
     from cbfkit_mj.hsr.scenario import load_scenario, replace
 
     out = sys.argv[1]
@@ -87,7 +87,7 @@ _WORKER = textwrap.dedent(f"""
     info = {{
         "totals_summary_vs_mc": {{k: [st_sum.get(k), v] for k, v in mc_sum.items()
                                  if k not in skip and k in st_sum}},
-        "totals_summary_missing": sorted(set(streaming.TOTALS_SUMMARY_KEYS) - set(st_sum)),
+        "totals_summary_missing": sorted(set(results.TOTALS_SUMMARY_KEYS) - set(st_sum)),
         "kept_summary_vs_mc": {{k: [s1_sum.get(k), v] for k, v in mc_sum.items()
                                if k not in skip}},
         "devices": len(jax.devices()),
@@ -211,7 +211,7 @@ def test_streaming_summary_equals_monte_carlo_summary(run4):
         same(got, want, key)
     assert info["totals_summary_missing"] == []
     shared = info["totals_summary_vs_mc"]
-    assert set(streaming.TOTALS_SUMMARY_KEYS) <= set(shared)
+    assert set(results.TOTALS_SUMMARY_KEYS) <= set(shared)
     for key, (got, want) in shared.items():
         same(got, want, key)
 
@@ -289,7 +289,7 @@ def test_totals_come_from_the_metric_table():
         "fallback_brake_steps",
         "guard_steps",
     ):
-        assert key in streaming.TOTALS_SUMMARY_KEYS
+        assert key in results.TOTALS_SUMMARY_KEYS
     assert streaming.select_kept is T.select_kept
 
 

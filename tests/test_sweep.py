@@ -19,7 +19,8 @@ from cbfkit_mj import cli
 from cbfkit_mj._paths import DEFAULT_SCENARIO
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import sweep, totals
-from cbfkit_mj.hsr.montecarlo import METRIC_NAMES, run_monte_carlo
+from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+from cbfkit_mj.hsr.results import METRIC_NAMES
 from cbfkit_mj.hsr.scenario import ScenarioError, load_scenario, replace
 
 TRIALS, SEED = 16, 5

@@ -218,7 +218,8 @@ def _execute(
     out = _out_dir(args.out)
     rerun = _check_rerun(args.rerun)
     from cbfkit_mj.hsr.figures import write_figures
-    from cbfkit_mj.hsr.montecarlo import metrics_table, run_monte_carlo, summarize
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.results import metrics_table, summarize
 
     show = not (args.no_progress or args.quiet)
     try:

@@ -32,7 +32,7 @@ from matplotlib.patches import Circle, Rectangle
 from matplotlib.ticker import MaxNLocator
 
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.montecarlo import MonteCarloResult
+from cbfkit_mj.hsr.results import MonteCarloResult
 from cbfkit_mj.hsr.totals import wilson_interval, worst_first
 
 FOOTPRINT_PERIOD = 0.25  # s between footprint circles (the paper's figure)

@@ -22,7 +22,6 @@ the chunk sizes differ).
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import jax
@@ -36,7 +35,7 @@ from cbfkit_mj.hsr import metrics as M
 from cbfkit_mj.hsr import totals as T
 from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
 from cbfkit_mj.hsr.metrics import METRIC_NAMES
-from cbfkit_mj.hsr.montecarlo import MonteCarloResult, Trajectories
+from cbfkit_mj.hsr.results import StreamingResult, Trajectories
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.hsr.sharding import (
     BACKENDS,
@@ -62,139 +61,7 @@ Array = jax.Array
 # never reached); and the cross-metric totals of cbfkit_mj.hsr.metrics.DERIVED.
 SPECIAL_TOTALS = tuple(d.name for d in M.DERIVED)
 
-# summary keys computed from the totals alone (keep_metrics=False), equal to summarize's: all of
-# them but the STL robustness statistics (they need the trajectories) and the timings
-TOTALS_SUMMARY_KEYS = (
-    "scenario",
-    "backend",
-    "controller",
-    "seed",
-    "trials",
-    "first_trial",
-    "steps_per_trial",
-    "dt",
-    "collision_distance",
-    "safe_distance",
-    *M.SUMMARY_KEYS,
-    "qp_infeasible_explanation",
-)
-
-
 # --- streaming ---------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StreamingResult:
-    """A streamed Monte Carlo run.
-
-    ``totals``: the run's totals (see :func:`total_kind`; reduced on the devices; Python
-    numbers).
-    ``metrics``: per-trial NumPy arrays (``(trials,)`` each, :data:`METRIC_NAMES`) when kept,
-    else ``None``. ``trajectories``: the kept trials (worst + sample). ``chunk_size`` trials per
-    compiled chunk (a multiple of ``n_devices``), ``chunk_wall_s`` [s] per chunk (the first
-    includes compilation), ``trajectory_wall_s`` [s] of re-running the kept trials, ``wall_s`` [s]
-    of the whole run and ``env_steps_per_s`` = trials x steps / (``wall_s`` -
-    ``trajectory_wall_s``), compilation included;
-    ``peak_device_bytes`` the largest ``peak_bytes_in_use`` the devices report (``None`` where
-    they report none, as on CPU).
-    """
-
-    scenario: Scenario
-    backend: str
-    controller: str
-    seed: int
-    trials: int
-    first_trial: int
-    totals: dict[str, Any]
-    metrics: dict[str, np.ndarray] | None
-    trajectories: Trajectories
-    chunk_size: int
-    n_devices: int
-    wall_s: float
-    env_steps_per_s: float
-    chunk_wall_s: list[float] = field(default_factory=list)
-    trajectory_wall_s: float = 0.0
-    peak_device_bytes: int | None = None
-
-    @property
-    def num_steps(self) -> int:
-        return self.scenario.simulation.num_steps
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-ready summary with the keys of :func:`cbfkit_mj.hsr.montecarlo.summarize`
-        (computed from the on-device totals) plus the streaming figures."""
-        return summarize_streaming(self)
-
-    def to_monte_carlo(self) -> MonteCarloResult:
-        """The same run as a :class:`~cbfkit_mj.hsr.montecarlo.MonteCarloResult` (needs
-        ``keep_metrics=True``), e.g. for :func:`cbfkit_mj.hsr.figures.write_figures`."""
-        if self.metrics is None:
-            raise ValueError(
-                "to_monte_carlo needs the per-trial metrics: run with keep_metrics=True"
-            )
-        m = self.metrics
-        return MonteCarloResult(
-            collision=m["collision"],
-            goal_reached=m["goal_reached"],
-            min_distance=m["min_distance"],
-            corridor_violation=m["corridor_violation"],
-            qp_infeasible_steps=m["qp_infeasible_steps"],
-            time_to_goal=m["time_to_goal"],
-            metrics=m,
-            trajectories=self.trajectories,
-            scenario=self.scenario,
-            backend=self.backend,
-            controller=self.controller,
-            seed=self.seed,
-            wall_s=self.wall_s,
-            env_steps_per_s=self.env_steps_per_s,
-            chunk_wall_s=list(self.chunk_wall_s),
-            first_trial=self.first_trial,
-        )
-
-
-def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
-    """A JSON-ready summary: the keys of :func:`cbfkit_mj.hsr.montecarlo.summarize` plus the
-    streaming figures (``chunk_size``, ``n_devices``, ``trajectory_wall_s``,
-    ``peak_device_bytes``).
-
-    With the per-trial metrics kept it *is* ``summarize`` of :meth:`StreamingResult.
-    to_monte_carlo` (timings replaced by the streaming run's). Without them it is
-    :func:`~cbfkit_mj.hsr.montecarlo.summary_from_totals` of the on-device totals (the keys of
-    :data:`TOTALS_SUMMARY_KEYS`: every key of ``summarize`` but the STL robustness statistics,
-    which need the trajectories), with the same values: both derive from the metric table
-    :data:`cbfkit_mj.hsr.metrics.METRICS`.
-    """
-    from cbfkit_mj.hsr.montecarlo import summarize, summary_from_totals
-
-    streaming = {
-        "wall_s": float(result.wall_s),
-        "env_steps_per_s": float(result.env_steps_per_s),
-        "chunk_wall_s": [float(w) for w in result.chunk_wall_s],
-        "chunk_size": result.chunk_size,
-        "n_devices": result.n_devices,
-        "trajectory_wall_s": float(result.trajectory_wall_s),
-        "peak_device_bytes": result.peak_device_bytes,
-    }
-    steady = result.chunk_wall_s[1:]
-    if steady:
-        streaming["steady_env_steps_per_s"] = float(
-            result.chunk_size * result.num_steps * len(steady) / sum(steady)
-        )
-    if result.metrics is not None:
-        out = summarize(result.to_monte_carlo())
-        out.pop("steady_env_steps_per_s", None)
-    else:
-        out = summary_from_totals(
-            result.totals,
-            result.scenario,
-            result.backend,
-            result.controller,
-            result.seed,
-            result.first_trial,
-        )
-    out.update(streaming)
-    return out
 
 
 def _merge_totals(acc: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, Any]:
@@ -480,8 +347,5 @@ def _empty_trajectories(scenario: Scenario, t: np.ndarray) -> Trajectories:
 
 __all__ = [
     "SPECIAL_TOTALS",
-    "TOTALS_SUMMARY_KEYS",
-    "StreamingResult",
     "run_streaming",
-    "summarize_streaming",
 ]

@@ -134,7 +134,8 @@ def run_cell(
     scenario = cell_scenario(parse_scenario(scenario_dict), cell)
     kind = scenario.controller.kind if controller is None else controller
     if backend == "mujoco":
-        from cbfkit_mj.hsr.montecarlo import run_monte_carlo, summarize
+        from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+        from cbfkit_mj.hsr.results import summarize
 
         result = run_monte_carlo(
             scenario,
