@@ -72,6 +72,17 @@ def nonnegative(name: str, value: Any) -> float:
     return v
 
 
+def probability(name: str, value: Any) -> float:
+    """Check ``value`` is a probability in the open interval (0, 1)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a probability in (0, 1), got {value!r}") from exc
+    if not (0.0 < v < 1.0):
+        raise ValueError(f"{name} must be a probability in (0, 1), got {value!r}")
+    return v
+
+
 def positive(name: str, value: Any) -> float:
     """Check ``value`` is a finite number > 0."""
     try:

@@ -51,7 +51,7 @@ def test_radii_and_quantiles_are_the_closed_forms():
         chi_radius(1.5)
     with pytest.raises(ValueError, match="dim must be an integer"):
         chi_tail(1.0, 0)
-    with pytest.raises(ValueError, match="k must be a finite number"):
+    with pytest.raises(ValueError, match="k must be >= 0, got -1.0"):
         measurement_robust(lambda t, x: x[0], -1.0)
 
 

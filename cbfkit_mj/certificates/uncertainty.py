@@ -50,39 +50,21 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import special, stats
 
+from cbfkit_mj._validate import nonnegative, probability
+
 Array = jax.Array
-
-
-def _probability(name: str, p: float) -> float:
-    try:
-        v = float(p)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a probability in (0, 1), got {p!r}") from exc
-    if not (0.0 < v < 1.0):
-        raise ValueError(f"{name} must be a probability in (0, 1), got {p!r}")
-    return v
-
-
-def _nonneg(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}") from exc
-    if not math.isfinite(v) or v < 0:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-    return v
 
 
 def gaussian_quantile(p: float) -> float:
     """``k = Phi^{-1}(1 - p)``: a standard normal exceeds ``k`` with probability ``p``."""
-    return float(-special.ndtri(_probability("p", p)))
+    return float(-special.ndtri(probability("p", p)))
 
 
 def chi_tail(r: float, dim: int = 2) -> float:
     """``P(|z| > r)`` for ``z ~ N(0, I_dim)``: ``P(chi2_dim > r^2)`` (``exp(-r^2/2)`` at 2)."""
     if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
         raise ValueError(f"dim must be an integer >= 1, got {dim!r}")
-    return float(stats.chi2.sf(_nonneg("r", r) ** 2, dim))
+    return float(stats.chi2.sf(nonnegative("r", r) ** 2, dim))
 
 
 def chi_radius(p: float, dim: int = 2) -> float:
@@ -90,7 +72,7 @@ def chi_radius(p: float, dim: int = 2) -> float:
     :func:`chi_tail`; ``sqrt(2 ln(1/p))`` at ``dim = 2``)."""
     if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
         raise ValueError(f"dim must be an integer >= 1, got {dim!r}")
-    return float(math.sqrt(stats.chi2.isf(_probability("p", p), dim)))
+    return float(math.sqrt(stats.chi2.isf(probability("p", p), dim)))
 
 
 def ellipsoid_margin(grad: Array, cov: Array, k: float | Array) -> Array:
@@ -133,7 +115,7 @@ def measurement_robust(
     ``x`` (default all) that ``cov`` describes. Returns ``htilde(t, xhat (n,), cov (m, m))``
     with ``m = len(indices)``: ``h(t, xhat) - k sqrt(g_b' cov g_b)``, ``g_b = dh/dx[indices]``.
     """
-    kk = _nonneg("k", k)
+    kk = nonnegative("k", k)
     idx = None if indices is None else np.asarray(indices, dtype=int)
     grad = jax.grad(h, argnums=1)
 

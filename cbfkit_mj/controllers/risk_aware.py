@@ -90,7 +90,7 @@ def _rho_inverse(p: float) -> float:
 def risk_margin(p_bound: float, horizon: float, eta: float) -> float:
     """Margin ``Delta = eta sqrt(T) rho^{-1}(p)`` [units of h] giving failure probability ``<= p``
     over ``T = horizon`` [s] (see the module docstring); ``eta`` [h / sqrt(s)]."""
-    p = _check_probability("p_bound", p_bound)
+    p = _validate.probability("p_bound", p_bound)
     T = _validate.positive("horizon", horizon)
     e = _validate.positive("eta", eta)
     return e * math.sqrt(T) * _rho_inverse(p)
@@ -102,16 +102,6 @@ def failure_bound(margin: float, horizon: float, eta: float) -> float:
     T = _validate.positive("horizon", horizon)
     e = _validate.positive("eta", eta)
     return sup_abs_brownian_tail(d / (e * math.sqrt(T)))
-
-
-def _check_probability(name: str, p: Any) -> float:
-    try:
-        v = float(p)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a probability in (0, 1), got {p!r}") from exc
-    if not (0.0 < v < 1.0):
-        raise ValueError(f"{name} must be a probability in (0, 1), got {p!r}")
-    return v
 
 
 def _diffusion(sigma: Any) -> Callable[[Array], Array]:
@@ -174,9 +164,9 @@ def risk_aware_cbf_qp_controller(
         raise ValueError("barriers must hold at least one certificate for a risk-aware controller")
     T = _validate.positive("horizon", horizon)
     if np.isscalar(p_bound) or np.ndim(p_bound) == 0:
-        p_each = np.full((k,), _check_probability("p_bound", p_bound) / k)
+        p_each = np.full((k,), _validate.probability("p_bound", p_bound) / k)
     else:
-        p_each = _per_barrier("p_bound", p_bound, k, _check_probability)
+        p_each = _per_barrier("p_bound", p_bound, k, _validate.probability)
         if p_each.sum() >= 1.0:
             raise ValueError(f"p_bound must sum to < 1, got {p_each.tolist()}")
     etas = _per_barrier("eta", eta, k, _validate.positive)

@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from cbfkit_mj.hsr.closed_loop import BACKENDS, StepRecord, simulate, trial_keys
-from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
+from cbfkit_mj.hsr.controller import CONTROLLER_KINDS
 from cbfkit_mj.hsr.metrics import METRIC_NAMES
 from cbfkit_mj.hsr.requirements import (
     robustness_metrics,
@@ -149,30 +149,9 @@ def run_monte_carlo(
         for name in (*METRIC_NAMES, *ROBUSTNESS_NAMES)
     }
     assert kept_rec is not None
-    traj = Trajectories(
-        t=np.arange(n_steps) * scenario.simulation.dt,
-        robot=kept_rec.robot,
-        human=kept_rec.human,
-        human_est=kept_rec.human_est,
-        measurement=kept_rec.measurement,
-        u=kept_rec.u,
-        u_nom=kept_rec.u_nom,
-        h=kept_rec.h,
-        h_names=list(BARRIER_NAMES),
-        status=kept_rec.status,
-        slack=kept_rec.slack,
-        distance=kept_rec.distance,
-        contact=kept_rec.contact,
-        trial_index=kept_idx,
-    )
-    return MonteCarloResult(
-        collision=all_metrics["collision"],
-        goal_reached=all_metrics["goal_reached"],
-        min_distance=all_metrics["min_distance"],
-        corridor_violation=all_metrics["corridor_violation"],
-        qp_infeasible_steps=all_metrics["qp_infeasible_steps"],
-        time_to_goal=all_metrics["time_to_goal"],
-        metrics=all_metrics,
+    traj = Trajectories.from_record(np.arange(n_steps) * scenario.simulation.dt, kept_rec, kept_idx)
+    return MonteCarloResult.from_metrics(
+        all_metrics,
         trajectories=traj,
         scenario=scenario,
         backend=backend,

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from cbfkit_mj.hsr import metrics as M
+from cbfkit_mj.hsr.controller import BARRIER_NAMES
 from cbfkit_mj.hsr.metrics import EARLY_S, METRIC_NAMES
 from cbfkit_mj.hsr.requirements import METRIC_PREFIX, REQUIREMENTS, robustness_summary
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
@@ -56,6 +57,27 @@ class Trajectories:
 
     def __len__(self) -> int:
         return int(self.trial_index.shape[0])
+
+    @classmethod
+    def from_record(cls, t: np.ndarray, record: Any, trial_index: Any) -> Trajectories:
+        """The kept trials of a recorded rollout: ``record`` a NumPy
+        :class:`~cbfkit_mj.hsr.trial_loop.StepRecord` ``(K, T, ...)``, ``trial_index (K,)``."""
+        return cls(
+            t=t,
+            robot=record.robot,
+            human=record.human,
+            human_est=record.human_est,
+            measurement=record.measurement,
+            u=record.u,
+            u_nom=record.u_nom,
+            h=record.h,
+            h_names=list(BARRIER_NAMES),
+            status=record.status,
+            slack=record.slack,
+            distance=record.distance,
+            contact=record.contact,
+            trial_index=np.asarray(trial_index, np.int64),
+        )
 
 
 @dataclass(frozen=True)
@@ -100,6 +122,21 @@ class MonteCarloResult:
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary (see :func:`summarize`)."""
         return summarize(self)
+
+    @classmethod
+    def from_metrics(cls, metrics: dict[str, np.ndarray], **fields: Any) -> MonteCarloResult:
+        """The result of per-trial ``metrics`` (``{name: (B,)}``), the named metric fields
+        taken from them; ``fields`` the others (``trajectories``, ``scenario``, ``backend``,
+        ``controller``, ``seed``, ``wall_s``, ``env_steps_per_s``, ...)."""
+        named = (
+            "collision",
+            "goal_reached",
+            "min_distance",
+            "corridor_violation",
+            "qp_infeasible_steps",
+            "time_to_goal",
+        )
+        return cls(**{n: metrics[n] for n in named}, metrics=metrics, **fields)
 
 
 def summary_head(
@@ -319,15 +356,8 @@ class StreamingResult:
             raise ValueError(
                 "to_monte_carlo needs the per-trial metrics: run with keep_metrics=True"
             )
-        m = self.metrics
-        return MonteCarloResult(
-            collision=m["collision"],
-            goal_reached=m["goal_reached"],
-            min_distance=m["min_distance"],
-            corridor_violation=m["corridor_violation"],
-            qp_infeasible_steps=m["qp_infeasible_steps"],
-            time_to_goal=m["time_to_goal"],
-            metrics=m,
+        return MonteCarloResult.from_metrics(
+            self.metrics,
             trajectories=self.trajectories,
             scenario=self.scenario,
             backend=self.backend,

@@ -305,23 +305,7 @@ def _kept_trajectories(
         )
     else:
         roll = cl.simulate(scenario, keys, backend, controller, record=True, nthread=nthread)
-    r = roll.record
-    return Trajectories(
-        t=t,
-        robot=r.robot,
-        human=r.human,
-        human_est=r.human_est,
-        measurement=r.measurement,
-        u=r.u,
-        u_nom=r.u_nom,
-        h=r.h,
-        h_names=list(BARRIER_NAMES),
-        status=r.status,
-        slack=r.slack,
-        distance=r.distance,
-        contact=r.contact,
-        trial_index=np.asarray(index, np.int64),
-    )
+    return Trajectories.from_record(t, roll.record, index)
 
 
 def _empty_trajectories(scenario: Scenario, t: np.ndarray) -> Trajectories:
