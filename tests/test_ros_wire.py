@@ -2,7 +2,7 @@
 
 Reference serializers: ``rosbags`` (pure-Python ROS 2 CDR, Jazzy message set) byte for byte,
 and rclpy's own ``serialize_message`` (Fast CDR, run in a subprocess) on every byte that is not
-alignment padding (Fast DDS leaves padding uninitialised, see NOTES.md).
+alignment padding (Fast DDS leaves padding bytes uninitialised: compare values, not padding).
 """
 
 from __future__ import annotations

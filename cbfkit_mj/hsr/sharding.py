@@ -16,7 +16,7 @@ are computed and dropped). Trial ``i`` is a pure function of its key, so the sha
 CPU matrix kernels split their work by the threads a device gets). Against one device running
 the whole batch at once the results agree to float32 rounding (~1e-7 m on the unicycle plant:
 XLA vectorises a program differently for different batch sizes), and up to MJX's float32
-batch effects (~1e-5 m, see NOTES) on MJX.
+batch effects (~1e-5 m, measured between batch sizes) on MJX.
 **Memory** (:func:`chunk_size_for_budget`): how many trials a chunk may hold on each device,
 from XLA's own memory analysis of the compiled program (:func:`program_bytes`).
 """
