@@ -45,7 +45,7 @@ import numpy as np
 from cbfkit_mj._paths import DEFAULT_SCENARIO
 from cbfkit_mj.hsr.closed_loop import _host_programs, hsr_model, simulate, trial_keys
 from cbfkit_mj.hsr.controller import make_controller
-from cbfkit_mj.hsr.scenario import load_scenario, replace
+from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, load_scenario, replace
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", default="mujoco,mjx,unicycle")
     p.add_argument("--batches", default="1,64,1024")
     p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
-    p.add_argument("--controller", default="cbf", choices=("cbf", "nominal"))
+    p.add_argument("--controller", default="cbf", choices=CONTROLLER_KINDS)
     p.add_argument("--out", default=str(RESULTS / "hsr.json"))
     p.add_argument(
         "--montecarlo",
