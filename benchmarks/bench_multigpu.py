@@ -31,7 +31,7 @@ For each batch size ``b`` per GPU (``--per-gpu``):
 NVLink multicast stays off (``NCCL_NVLS_ENABLE=0`` and friends are forced before JAX starts:
 the device notes say a program using it can take the host's GPUs out of service).
 
-Usage (the lead runs it on a machine with several GPUs)::
+Usage (on a machine with several GPUs)::
 
     python benchmarks/bench_multigpu.py --out benchmarks/results/multigpu.json
     python benchmarks/bench_multigpu.py --per-gpu 4096 --duration 10 --out ...   # shorter
