@@ -45,8 +45,6 @@ def _row(kind: str, result, summary: dict) -> dict:
     below = int(summary["safe_set_violations"])
     below_1mm = int(np.sum(m["min_distance"] < R - 1e-3))
     lo, hi = summary["safe_set_violation_rate_ci95"]
-    reached = m["goal_reached"]
-    ttg = m["time_to_goal"][reached]
     return {
         "controller": kind,
         "trials": n,
@@ -57,13 +55,13 @@ def _row(kind: str, result, summary: dict) -> dict:
         "safe_set_violation_rate_ci95": [lo, hi],
         "safe_set_violation_depth_max": float(summary["safe_set_violation_depth_max"]),
         "trials_below_R_minus_1mm": below_1mm,
-        "min_distance": float(m["min_distance"].min()),
+        "min_distance": float(summary["min_distance"]),
         "speed_limit_violations": int(summary["speed_limit_violations"]),
-        "max_speed": float(m["max_speed"].max()),
-        "goal_reached_rate": float(reached.mean()),
-        "time_to_goal_mean": float(ttg.mean()) if ttg.size else None,
-        "qp_infeasible_steps": int(np.sum(m["qp_infeasible_steps"])),
-        "qp_infeasible_trials": int(np.sum(m["qp_infeasible_steps"] > 0)),
+        "max_speed": float(summary["max_speed"]),
+        "goal_reached_rate": float(summary["goal_reached_rate"]),
+        "time_to_goal_mean": summary["time_to_goal_mean"],
+        "qp_infeasible_steps": int(summary["qp_infeasible_steps"]),
+        "qp_infeasible_trials": int(summary["qp_infeasible_trials"]),
         "qp_infeasible_first_t_min": summary.get("qp_infeasible_first_t_min"),
         "guard_steps": summary.get("guard_steps"),
         "wall_s": float(result.wall_s),

@@ -13,7 +13,7 @@ import argparse
 import importlib
 import sys
 
-from cbfkit_mj.cli.args import UsageError
+from cbfkit_mj.cli.args import UsageError, dispatch
 
 # (module, feature) in the order the subcommands are listed in --help.
 COMMAND_MODULES = (
@@ -47,14 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except UsageError as exc:
-        print(f"cbfkit-mj: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("cbfkit-mj: interrupted", file=sys.stderr)
-        return 130
+    return dispatch(args)
 
 
 __all__ = ["COMMAND_MODULES", "UsageError", "build_parser", "main"]

@@ -9,6 +9,7 @@ the one tuple that defines them (:data:`cbfkit_mj.hsr.closed_loop.BACKENDS`,
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -82,7 +83,21 @@ def add_controller_argument(
     p.add_argument(flag, choices=controller_choices(), **kwargs)
 
 
+def dispatch(args: argparse.Namespace) -> int:
+    """Run a parsed subcommand (``args.func(args)``) as the command line does: its exit code; a
+    :class:`UsageError` prints ``cbfkit-mj: error: ...`` and gives 2, an interrupt 130."""
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"cbfkit-mj: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cbfkit-mj: interrupted", file=sys.stderr)
+        return 130
+
+
 __all__ = [
+    "dispatch",
     "DEFAULT_SCENARIO_NAME",
     "UsageError",
     "add_backend_argument",

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
@@ -49,7 +50,7 @@ def passive_safety(
     v, th = x8[2], x8[3]
     e = jnp.stack([jnp.cos(th), jnp.sin(th)])
     e_perp = jnp.stack([-jnp.sin(th), jnp.cos(th)])
-    to_person = x8[4:6] - (x8[:2] + C.BASE_OFFSET * e)
+    to_person = x8[4:6] - base_centre(x8)
     dist = jnp.linalg.norm(to_person)
     n = to_person / jnp.maximum(dist, 1e-9)
     brake = jnp.clip(-v / dt, -a_max, a_max)

@@ -66,6 +66,7 @@ from cbfkit_mj.hsr.commands import (  # noqa: F401  (the supervisor's codes, par
     FALLBACK_NONE,
     passive_safety,
 )
+from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
 from cbfkit_mj.qp import INFEASIBLE
 
@@ -141,8 +142,7 @@ def lqr_nominal(scenario: Scenario) -> Callable[[Array, Array], tuple[Array, dic
     def nominal(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:
         del t
         th = x[3]
-        centre = x[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
-        err = centre - goal
+        err = base_centre(x) - goal
         s = jnp.clip(err @ t_hat, -s_max, s_max)
         lat = jnp.clip(err @ n_hat, -l_max, l_max)
         psi = jnp.arctan2(jnp.sin(th - heading), jnp.cos(th - heading))

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.commands import FALLBACK_BRAKE, FALLBACK_GUARD
+from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.qp.status import INACCURATE, INFEASIBLE
 
@@ -56,7 +57,7 @@ class StepSignals(NamedTuple):
     outside); ``speed`` [m/s] ``|v|``; ``status`` QP status; ``h (nb,)`` barrier values and
     ``violation (nb,)`` their conditions' shortfall at the applied input (order of
     ``BARRIER_NAMES``); ``fallback`` int32 the supervisor's branch (``FALLBACK_*`` of
-    :mod:`cbfkit_mj.hsr.controller`); ``safe_distance`` ``R`` [m] and ``v_max`` [m/s] of the
+    :mod:`cbfkit_mj.hsr.commands`); ``safe_distance`` ``R`` [m] and ``v_max`` [m/s] of the
     scenario; ``prev_speed`` [m/s] and ``prev_touch`` the speed and the touch flag of the
     previous step (0 and False at the first), so that a collision is judged by the robot's
     speed *before* the contact (a person walking into a standing base pushes it: the speed
@@ -384,8 +385,7 @@ def step_signals(
     flag, ``data`` the controller's dict (``status``, ``h``, ``violation``, ``fallback``; a
     missing ``fallback`` counts as ``FALLBACK_NONE``), ``prev_speed``/``prev_touch`` the previous
     step's (the carry's ``final_speed`` / ``final_touch``)."""
-    th = robot[3]
-    centre = robot[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
+    centre = base_centre(robot)
     dist = jnp.linalg.norm(centre - human)
     goal = jnp.linalg.norm(centre - jnp.asarray(scenario.goal.position)) <= scenario.goal.tolerance
     c = scenario.corridor

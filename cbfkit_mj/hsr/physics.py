@@ -45,6 +45,7 @@ import numpy as np
 
 from cbfkit_mj import _validate
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.geometry import base_centre
 
 Array = Any  # jax.Array or np.ndarray
 
@@ -235,13 +236,6 @@ def wheels_to_unicycle(wheels: Array) -> tuple[jnp.ndarray, jnp.ndarray]:
     wheels = jnp.asarray(wheels)
     wl, wr = wheels[..., 0], wheels[..., 1]
     return 0.5 * C.WHEEL_RADIUS * (wl + wr), C.WHEEL_RADIUS * (wr - wl) / C.WHEEL_TRACK
-
-
-def base_centre(robot: Array) -> jnp.ndarray:
-    """Base centre ``(..., 2)`` [m] of robot states ``(..., 4)`` ``[x, y, v, theta]``."""
-    robot = jnp.asarray(robot)
-    th = robot[..., 3]
-    return robot[..., :2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1)
 
 
 def centre_distance(robot: Array, human_xy: Array) -> jnp.ndarray:

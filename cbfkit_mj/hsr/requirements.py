@@ -36,6 +36,7 @@ import numpy as np
 
 from cbfkit_mj import stl
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
@@ -43,13 +44,6 @@ Array = jax.Array
 SIGNAL_NAMES = ("distance", "corridor_margin", "goal_distance")
 REQUIREMENTS = ("safety", "corridor", "reach", "mission")
 SAFETY_THRESHOLDS = ("collision", "cbf")
-
-
-def base_centre(robot: Array) -> Array:
-    """Base centre ``(..., 2)`` [m] of robot states ``(..., 4)`` ``[x, y, v, theta]`` of the axle
-    midpoint (``p + d (cos theta, sin theta)``, ``d = constants.BASE_OFFSET``)."""
-    th = robot[..., 3]
-    return robot[..., :2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)], axis=-1)
 
 
 def signals(scenario: Scenario, robot: Array, human: Array) -> dict[str, Array]:
@@ -226,7 +220,6 @@ __all__ = [
     "REQUIREMENTS",
     "SAFETY_THRESHOLDS",
     "SIGNAL_NAMES",
-    "base_centre",
     "record_robustness",
     "requirements",
     "robustness_batch",

@@ -269,21 +269,14 @@ def _simrobot(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m cbfkit_mj.ros.cli {bridge,simrobot} ...``: the two ROS commands alone (the
     same as ``cbfkit-mj bridge`` / ``cbfkit-mj simrobot``)."""
-    from cbfkit_mj.cli.args import UsageError
+    from cbfkit_mj.cli.args import dispatch
 
     parser = argparse.ArgumentParser(prog="cbfkit-mj")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     register(sub)
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except UsageError as exc:
-        print(f"cbfkit-mj: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("cbfkit-mj: interrupted", file=sys.stderr)
-        return 130
+    return dispatch(args)
 
 
 if __name__ == "__main__":  # pragma: no cover

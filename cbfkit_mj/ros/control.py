@@ -267,7 +267,7 @@ def command(
     yaw_accel_max: float,
 ) -> tuple[float, float]:
     """``(speed_command(v_ref, v, a, dt, v_max, toward=toward), turn_command(omega_ref, omega,
-    dt, yaw_accel_max))`` [m/s, rad/s] of :mod:`cbfkit_mj.hsr.controller` (float32)."""
+    dt, yaw_accel_max))`` [m/s, rad/s] of :mod:`cbfkit_mj.hsr.commands` (float32)."""
     fn = _command(float(dt), float(v_max), float(yaw_accel_max))
     args = (v_ref, v, a, omega_ref, omega, toward)
     v_cmd, omega_cmd = fn(*(np.float32(x) for x in args))
@@ -290,7 +290,7 @@ def velocity_command(
 
     ``v_cmd = clip(speed_command(v_ref, v, a, dt, max(|v_min|, |v_max|), toward), v_min,
     v_max)`` and ``omega_cmd = turn_command(omega_ref, clip(omega, +-omega_max), dt,
-    yaw_accel_max)`` (:mod:`cbfkit_mj.hsr.controller`). ``v`` is the measured speed, ``v_ref``
+    yaw_accel_max)`` (:mod:`cbfkit_mj.hsr.commands`). ``v`` is the measured speed, ``v_ref``
     and ``omega_ref`` the last targets; ``toward`` the controller's ``data["toward"]``. With
     ``v_min <= 0 <= v_max`` (the params insist) the clamp keeps what ``toward`` guarantees: no
     speed gained toward a person inside the safe distance.

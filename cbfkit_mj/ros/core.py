@@ -14,7 +14,7 @@ re-exported here.
 - Command (:func:`velocity_command`): the speed target integrates ``a`` from the last target,
   ``v_cmd = speed_command(v_ref, v, a, dt, v_max, toward)``, and the yaw-rate target is slew
   limited, ``omega_cmd = turn_command(omega_ref, omega, dt, yaw_accel_max)``
-  (:mod:`cbfkit_mj.hsr.controller`); ``dt = 1 / rate_hz``. After a stop (watchdog, controller
+  (:mod:`cbfkit_mj.hsr.commands`); ``dt = 1 / rate_hz``. After a stop (watchdog, controller
   error) and at the first step the targets restart from the measured speed and zero.
 - Fallback (``data["fallback"]`` of the controller): :data:`FALLBACK_BRAKE` (infeasible QP,
   braking toward a stop), :data:`FALLBACK_GUARD` (a person seen inside the safe distance: the

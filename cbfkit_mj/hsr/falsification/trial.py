@@ -22,8 +22,8 @@ import numpy as np
 
 from cbfkit_mj import stl
 from cbfkit_mj._validate import one_of
-from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.falsification.space import NOISE, SearchSpace, _scenario_at, search_space
+from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.requirements import requirements, signals
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
 
@@ -168,8 +168,7 @@ def _side_program(scenario: Scenario) -> Callable:
 
     def side(key: Array) -> Array:
         init = trial_init(key, probe)
-        th = init.robot0[3]
-        centre = init.robot0[:2] + C.BASE_OFFSET * jnp.stack([jnp.cos(th), jnp.sin(th)])
+        centre = base_centre(init.robot0)
         return jnp.where((init.path.points[0] - centre) @ n_hat.astype(centre.dtype) >= 0, 1, -1)
 
     return jax.jit(jax.vmap(side))
