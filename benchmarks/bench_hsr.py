@@ -79,7 +79,7 @@ def _rates(clock: _Clock, env_steps: int) -> dict:
 
 def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
     """The physics backend alone (constant wheel targets, a static human)."""
-    from cbfkit_mj.hsr.backends import make_backend
+    from cbfkit_mj.hsr.plants import make_plant
 
     robot0 = np.tile([0.0, 0.0, 0.0, 0.0], (batch, 1))
     human0 = np.tile([3.0, 3.0], (batch, 1))
@@ -88,7 +88,7 @@ def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
         from cbfkit_mj.hsr.physics_mujoco import MujocoStepper
 
         stepper = MujocoStepper(hsr_model(scenario), batch)
-        stepper.load(make_backend("mujoco", hsr_model(scenario)).reset(robot0, human0))
+        stepper.load(make_plant("mujoco", model=hsr_model(scenario)).reset(robot0, human0))
         stepper.step(wheels, human0)
         with _Clock() as clock:
             for _ in range(steps):

@@ -5,7 +5,7 @@ step, as the default scenario; ``--timestep`` / ``--substeps`` change them) in a
 wide to reach, every robot driving a steady arc with constant wheel targets, the mocap human
 walking a straight line (its pose set before every physics step). No controller.
 
-- ``mujoco``: ``Backend.step`` in a Python loop, one ``mujoco.batch.Batch`` rollout per control
+- ``mujoco``: ``Plant.step`` in a Python loop, one ``mujoco.batch.Batch`` rollout per control
   step on ``--nthread`` threads (0: all CPUs).
 - ``mjx``: the GPU path, one ``jit(lax.scan(vmap(step)))`` over ``--scan`` control steps per call
   (what a fused closed loop runs); its compile time is reported separately.
@@ -56,9 +56,9 @@ def _inputs(b: int, steps: int, dt: float):
 
 def bench_mujoco(model, b: int, steps: int, nthread: int) -> dict:
     from cbfkit_mj.hsr import physics as P
-    from cbfkit_mj.hsr.backends import make_backend
+    from cbfkit_mj.hsr.plants import make_plant
 
-    backend = make_backend("mujoco", model, nthread=nthread)
+    backend = make_plant("mujoco", model=model, nthread=nthread)
     robot0, human0, v, omega, path = _inputs(b, steps + 1, model.control_dt)
     wheels = np.asarray(P.unicycle_to_wheels(v, omega), dtype=np.float64)
     state = backend.reset(robot0, human0)

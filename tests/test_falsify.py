@@ -488,7 +488,7 @@ def test_falsifier_trial_equals_simulate_for_a_robust_kind_and_a_traced_noise_le
 
 
 def test_traced_noise_loop_places_the_std_among_the_levels():
-    loop = CL._make_loop(BRIEF, "nominal", noise_levels=(0.01, 0.03, 0.05))
+    loop = CL.controller_side(BRIEF, "nominal", noise_levels=(0.01, 0.03, 0.05))
     init = CL.trial_init(jax.random.key(0), BRIEF)
     for std, i, w in (
         (0.01, 0, 0.0),
@@ -506,9 +506,9 @@ def test_traced_noise_loop_places_the_std_among_the_levels():
     with pytest.raises(ValueError, match="noise_std"):
         loop.ctrl_init(init)
     with pytest.raises(ValueError, match="noise_std"):
-        CL._make_loop(BRIEF, "nominal").ctrl_init(init, jnp.float32(0.02))
+        CL.controller_side(BRIEF, "nominal").ctrl_init(init, jnp.float32(0.02))
     with pytest.raises(ValueError, match="noise_levels"):
-        CL._make_loop(BRIEF, "nominal", noise_levels=(0.03, 0.01))
+        CL.controller_side(BRIEF, "nominal", noise_levels=(0.03, 0.01))
 
 
 # --- behaviour ranges and the command line -----------------------------------------------------

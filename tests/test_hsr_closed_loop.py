@@ -219,10 +219,10 @@ def test_mujoco_base_realises_the_commanded_acceleration():
     a t by about the servo's time constant (~12 ms), where the target v + a dt (anchored at the
     measured speed) gives only a fraction of a."""
     from cbfkit_mj.hsr import physics as P
-    from cbfkit_mj.hsr.backends import make_backend
+    from cbfkit_mj.hsr.plants import make_plant
 
     model = P.build_model()
-    b = make_backend("mujoco", model, nthread=1)
+    b = make_plant("mujoco", model=model, nthread=1)
     dt = b.dt
     accel = np.array([0.4, -0.5])  # from rest forward; braking from 0.2 m/s
     robot0 = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.2, 0.0]])

@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import physics as P
-from cbfkit_mj.hsr.backends import make_backend
 from cbfkit_mj.hsr.physics_mujoco import state_slices
+from cbfkit_mj.hsr.plants import make_plant
 
 SECONDS = 4.0
 FAR = np.array([5.5, 1.2])  # inside the corridor, away from every trial's robot
@@ -112,14 +112,14 @@ def model():
 def runs(model):
     steps = int(round(SECONDS / model.control_dt))
     robot0, human0, wheels, paths, labels = _trials(model.control_dt, steps)
-    mj = make_backend("mujoco", model, nthread=1)
+    mj = make_plant("mujoco", model=model, nthread=1)
     sl = state_slices(model.mj_model)
     out = {
         "mujoco": _run(
             mj, steps, robot0, human0, wheels, paths, lambda s: s.rows[:, sl["qvel"]][:, 6:8]
         )
     }
-    mx = make_backend("mjx", model)
+    mx = make_plant("mjx", model=model)
     out["mjx"] = _run(
         mx,
         steps,
@@ -205,7 +205,7 @@ def test_build_model_edits_the_scene_per_scenario():
 def test_walls_stop_the_robot():
     # a corridor ending 0.5 m ahead: driving at full speed, the base stops at the wall plane
     hm = P.build_model(corridor=(-1.0, 0.5, -1.0, 1.0))
-    b = make_backend("mujoco", hm, nthread=1)
+    b = make_plant("mujoco", model=hm, nthread=1)
     s = b.reset(np.zeros((1, 4)), np.array([[-0.8, 0.9]]))
     w = np.asarray(P.unicycle_to_wheels(np.array([0.222]), np.array([0.0])))
     for _ in range(int(4.0 / b.dt)):
@@ -232,18 +232,18 @@ def test_build_model_rejects_bad_options(kwargs, field):
         P.build_model(**kwargs)
 
 
-def test_make_backend_rejects_bad_arguments(model):
+def test_make_plant_rejects_bad_arguments(model):
     with pytest.raises(ValueError, match="name"):
-        make_backend("bullet", model)
+        make_plant("bullet", model=model)
     with pytest.raises(ValueError, match="nthread"):
-        make_backend("mujoco", model, nthread=-1)
-    b = make_backend("mujoco", model, nthread=1)
+        make_plant("mujoco", model=model, nthread=-1)
+    b = make_plant("mujoco", model=model, nthread=1)
     with pytest.raises(ValueError, match="robot0"):
         b.reset(np.zeros((2, 3)), np.zeros((2, 2)))
     with pytest.raises(ValueError, match="human0"):
         b.reset(np.zeros((2, 4)), np.zeros((3, 2)))
     s = b.reset(np.zeros((2, 4)), np.ones((2, 2)))
-    with pytest.raises(ValueError, match="wheel_targets"):
+    with pytest.raises(ValueError, match="command"):
         b.step(s, np.zeros((2, 3)), np.ones((2, 2)))
     with pytest.raises(ValueError, match="human_xy"):
         b.step(s, np.zeros((2, 2)), np.full((2, 2), np.nan))
@@ -367,7 +367,7 @@ def test_contact_detected_when_overlapping_and_not_otherwise(runs, name):
 
 def test_distance_mode_uses_the_centre_test_and_the_human_is_a_ghost():
     hm = P.build_model(human_contact="distance")
-    b = make_backend("mujoco", hm, nthread=1)
+    b = make_plant("mujoco", model=hm, nthread=1)
     dists = np.array([TOUCH - 0.01, TOUCH + 0.01, 0.1])
     human = np.stack([C.BASE_OFFSET + dists, np.zeros(3)], axis=-1)
     s = b.reset(np.zeros((3, 4)), human)
@@ -381,7 +381,7 @@ def test_distance_mode_uses_the_centre_test_and_the_human_is_a_ghost():
 
 def test_reset_with_speed_starts_rolling(model):
     # a robot reset at v keeps v when its wheels are commanded to v / r: no start-up jerk
-    b = make_backend("mujoco", model, nthread=1)
+    b = make_plant("mujoco", model=model, nthread=1)
     robot0 = np.array([[0.0, 0.0, 0.2, 0.7], [1.0, 0.5, -0.1, -2.0]])
     s = b.reset(robot0, np.full((2, 2), 5.0))
     w = np.asarray(P.unicycle_to_wheels(robot0[:, 2], np.zeros(2)))
@@ -399,7 +399,7 @@ def test_reset_with_speed_starts_rolling(model):
 
 
 def test_mujoco_state_is_a_value(model):
-    b = make_backend("mujoco", model, nthread=1)
+    b = make_plant("mujoco", model=model, nthread=1)
     s0 = b.reset(np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0]]), np.full((2, 2), 3.0))
     rows = s0.rows.copy()
     w = np.array([[4.0, 5.0], [-2.0, 2.0]])
@@ -421,7 +421,7 @@ def test_stepper_steps_in_place_as_the_backend(model, tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)  # MuJoCo logs its warnings to ./MUJOCO_LOG.TXT
 
-    b = make_backend("mujoco", model, nthread=1)
+    b = make_plant("mujoco", model=model, nthread=1)
     robot0 = np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0], [2.0, 0.2, 0.0, 0.0]])
     human = np.array([[3.0, 3.0], [4.0, 0.0], [2.0 + C.BASE_OFFSET + TOUCH - 0.02, 0.2]])
     w = np.array([[4.0, 5.0], [-2.0, 2.0], [0.0, 0.0]])
@@ -496,3 +496,78 @@ def test_mjx_import_keeps_other_output(monkeypatch, capsys):
     monkeypatch.setattr(builtins, "__import__", noisy_import)
     assert pm._import_mjx() is importlib.import_module("mujoco.mjx")
     assert capsys.readouterr().out == "Failed to import warp: CUDA driver too old\n"
+
+
+# --- the one plant interface ---------------------------------------------------------------------
+
+
+def test_unicycle_plant_step_is_the_euler_step_of_its_command():
+    """``make_plant("unicycle")``: one step of ``[v_cmd, omega]`` is the closed-form Euler step
+    (position by the old speed, speed to ``v_cmd`` within ``v_max``, heading by ``omega dt``)."""
+    from cbfkit_mj.hsr.plants import make_plant
+    from cbfkit_mj.hsr.scenario import Scenario
+
+    sc = Scenario()
+    plant = make_plant("unicycle", sc)
+    dt, v_max = sc.simulation.dt, sc.robot.v_max
+    robot0 = np.array([[1.0, -0.5, 0.1, 0.3], [0.0, 0.0, 0.2, -1.0]], np.float32)
+    human = np.array([[3.0, 1.0], [2.0, 2.0]], np.float32)
+    cmd = plant.actuate(jnp.array([0.15, 5.0]), jnp.array([0.5, -0.2]))
+    s = plant.step(plant.reset(robot0, human), cmd, human + 0.1)
+    robot, contact = (np.asarray(a) for a in plant.observe(s))
+    want = np.stack(
+        [
+            robot0[:, 0] + dt * robot0[:, 2] * np.cos(robot0[:, 3]),
+            robot0[:, 1] + dt * robot0[:, 2] * np.sin(robot0[:, 3]),
+            [0.15, v_max],
+            robot0[:, 3] + dt * np.array([0.5, -0.2]),
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(robot, want, rtol=1e-6, atol=1e-6)
+    assert not contact.any()
+    np.testing.assert_allclose(np.asarray(plant.human(s)), human + 0.1, rtol=1e-6)
+
+
+def test_fused_plant_batched_functions_are_the_per_trial_ones_mapped():
+    """``plant.trial`` (what the loop fuses into its scan) and the batched functions give the
+    same states (MJX's batched functions are ``jit(vmap(...))`` of its per-trial ones by
+    construction; its engine is compared with MuJoCo C above)."""
+    from cbfkit_mj.hsr.plants import make_plant
+
+    plant = make_plant("unicycle")
+    assert plant.fused and plant.trial is not None
+    robot0 = jnp.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0]], jnp.float32)
+    human = jnp.full((2, 2), 3.0, jnp.float32)
+    cmd = plant.actuate(jnp.array([0.2, 0.1]), jnp.array([0.3, -0.4]))
+    batched = plant.observe(plant.step(plant.reset(robot0, human), cmd, human))[0]
+    for i in range(2):
+        s = plant.trial.step(plant.trial.reset(robot0[i], human[i]), cmd[i], human[i])
+        np.testing.assert_allclose(
+            np.asarray(plant.trial.observe(s)[0]), np.asarray(batched[i]), rtol=1e-5, atol=1e-6
+        )
+
+
+def test_make_plant_names_the_bad_field():
+    from cbfkit_mj.hsr.plants import make_plant
+
+    with pytest.raises(ValueError, match="name"):
+        make_plant("bullet")
+    with pytest.raises(ValueError, match="nthread"):
+        make_plant("mjx", nthread=2)
+    with pytest.raises(ValueError, match="scenario"):
+        make_plant("unicycle", scenario="hsr_corridor")
+    plant = make_plant("unicycle")
+    assert plant.name == "unicycle" and plant.model is None and plant.fused
+    with pytest.raises(ValueError, match="command"):
+        plant.step(
+            plant.reset(np.zeros((2, 4)), np.ones((2, 2))), np.zeros((2, 3)), np.ones((2, 2))
+        )
+    mj = make_plant("mujoco", nthread=1)
+    assert mj.name == "mujoco" and not mj.fused and mj.dt == pytest.approx(_default_dt())
+
+
+def _default_dt() -> float:
+    from cbfkit_mj.hsr.scenario import Scenario
+
+    return Scenario().simulation.dt

@@ -55,24 +55,23 @@ from cbfkit_mj.hsr.controller import (
 )
 from cbfkit_mj.hsr.humans import human_position
 from cbfkit_mj.hsr.metrics import TrialMetrics
-from cbfkit_mj.hsr.plants import hsr_model
-from cbfkit_mj.hsr.plants import mjx_plant as _mjx_plant
-from cbfkit_mj.hsr.plants import mujoco_backend as _mujoco_backend
+from cbfkit_mj.hsr.physics import PLANTS, Plant
+from cbfkit_mj.hsr.plants import hsr_model, scenario_plant
 from cbfkit_mj.hsr.plants import steppers as _steppers
-from cbfkit_mj.hsr.plants import unicycle_plant as _unicycle_plant
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.hsr.trial_loop import (
+    ControllerSide,
     Rollout,
     StepRecord,
     TrialInit,
-    _make_loop,
+    controller_side,
     trial_init,
     trial_keys,
 )
 
 Array = jax.Array
 
-BACKENDS = ("mujoco", "mjx", "unicycle")
+BACKENDS = PLANTS
 #: the MuJoCo loop overlaps two half batches from this batch size on (measured on 2 cores: at
 #: 64 trials one lane is 1.3x faster, at 256 two lanes are 1.4-1.9x faster, at 128 a tie)
 PIPELINE_MIN_BATCH = 256
@@ -91,6 +90,27 @@ def segment_length(num_steps: int, target: int = 250) -> int:
     return num_steps
 
 
+def fused_start(plant: Plant, loop: ControllerSide, init: TrialInit, ctrl: Any) -> Any:
+    """The scan carry ``(plant state, controller carry)`` of one trial at ``t = 0`` on a fused
+    plant (``plant.trial``)."""
+    return plant.trial.reset(init.robot0, human_position(init.path, jnp.zeros(()))), ctrl
+
+
+def fused_step(
+    plant: Plant, loop: ControllerSide, init: TrialInit, k: Array, carry: Any
+) -> tuple[Any, StepRecord]:
+    """Control step ``k`` of one trial on a fused plant: observe the true robot, run the
+    controller side, step the plant with the command. Returns the new carry and the step's
+    :class:`StepRecord`. The MuJoCo C loop (:func:`_run_mujoco`) runs the same controller side
+    between host steps."""
+    state, ctrl = carry
+    robot, contact = plant.trial.observe(state)
+    robot = robot.astype(init.robot0.dtype)
+    ctrl, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, ctrl)
+    state = plant.trial.step(state, plant.actuate(v_cmd, omega), h_next)
+    return (state, ctrl), rec
+
+
 @functools.lru_cache(maxsize=32)
 def _fused_programs(
     scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int
@@ -98,22 +118,17 @@ def _fused_programs(
     """``jit(vmap(...))`` programs of the ``unicycle`` and ``mjx`` plants: ``start(keys (B,)) ->
     (inits, carry)`` and ``segment(inits, carry, k0) -> (carry, records | None)``, which advances
     every trial by ``seg_len`` steps in one ``lax.scan``; one compiled program per batch size."""
-    loop = _make_loop(scenario, kind)
-    plant = _unicycle_plant(scenario) if backend == "unicycle" else _mjx_plant(scenario)
+    loop = controller_side(scenario, kind)
+    plant = scenario_plant(scenario, backend)
 
     def start(key: Array) -> tuple[TrialInit, Any]:
         init = loop.init(key)
-        human0 = human_position(init.path, jnp.zeros(()))
-        return init, (plant.reset(init.robot0, human0), loop.ctrl_init(init))
+        return init, fused_start(plant, loop, init, loop.ctrl_init(init))
 
     def segment(init: TrialInit, carry: Any, k0: Array) -> tuple[Any, StepRecord | None]:
         def body(carry: Any, k: Array) -> tuple[Any, StepRecord | None]:
-            state, ctrl = carry
-            robot, contact = plant.observe(state)
-            robot = robot.astype(init.robot0.dtype)
-            ctrl, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, ctrl)
-            state = plant.step(state, v_cmd, omega, h_next)
-            return (state, ctrl), (rec if record else None)
+            carry, rec = fused_step(plant, loop, init, k, carry)
+            return carry, (rec if record else None)
 
         return jax.lax.scan(body, carry, k0 + jnp.arange(seg_len, dtype=jnp.int32))
 
@@ -156,9 +171,8 @@ def _host_programs(scenario: Scenario, kind: str, record: bool = True) -> tuple[
     ``inputs (B, 4)`` float32 the wheel targets [rad/s] and the human's next position [m] side
     by side (one output array: one transfer), ``record`` a :class:`StepRecord` (``None`` unless
     ``record``)."""
-    from cbfkit_mj.hsr.physics import unicycle_to_wheels
-
-    loop = _make_loop(scenario, kind)
+    loop = controller_side(scenario, kind)
+    plant = scenario_plant(scenario, "mujoco")
 
     def start(key: Array) -> tuple[TrialInit, Any, Array, Array]:
         init = loop.init(key)
@@ -166,7 +180,7 @@ def _host_programs(scenario: Scenario, kind: str, record: bool = True) -> tuple[
 
     def control(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any) -> Any:
         carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
-        inputs = jnp.concatenate([unicycle_to_wheels(v_cmd, omega), h_next])
+        inputs = jnp.concatenate([plant.actuate(v_cmd, omega), h_next])
         return carry, inputs, (rec if record else None)
 
     return jax.jit(jax.vmap(start)), jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0)))
@@ -190,7 +204,7 @@ def _run_mujoco(
     batch's rows (NumPy views), dispatch the jitted controller, and write its ``(B, 4)`` output
     (wheel targets, next human position) into the rows before ``Batch.step``."""
     vstart, vcontrol = _host_programs(scenario, kind, bool(record))
-    backend = _mujoco_backend(scenario, nthread)
+    plant = scenario_plant(scenario, "mujoco", nthread)
     n_steps = scenario.simulation.num_steps
     every = segment_length(n_steps)
     size = keys.shape[0] // lanes
@@ -202,7 +216,7 @@ def _run_mujoco(
         dtype = robot0.dtype
         inits.append(init)
         carries.append(carry)
-        stepper.load(backend.reset(np.asarray(robot0, np.float64), np.asarray(human0, np.float64)))
+        stepper.load(plant.reset(np.asarray(robot0, np.float64), np.asarray(human0, np.float64)))
     recs: list[list[StepRecord]] = [[] for _ in range(lanes)]
 
     def dispatch(i: int, k: int) -> Any:
@@ -311,6 +325,8 @@ __all__ = [
     "StepRecord",
     "TrialInit",
     "TrialMetrics",
+    "fused_start",
+    "fused_step",
     "hsr_model",
     "segment_length",
     "simulate",

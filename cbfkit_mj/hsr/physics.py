@@ -1,17 +1,25 @@
-"""HSR physics: the scene builder, the unicycle abstraction and one interface over two backends.
+"""HSR physics: the scene builder, the unicycle abstraction and the one plant interface.
 
 ``build_model(...)`` compiles the shipped ``hsr/scene.xml`` (package data) with a scenario's
 corridor, human radius and timestep (``mujoco.MjSpec`` edits) into an :class:`HSRModel`.
-:func:`cbfkit_mj.hsr.backends.make_backend` (``"mjx" | "mujoco"``) returns a :class:`Backend`
-whose functions all work on a whole batch of ``B`` robots:
+:func:`cbfkit_mj.hsr.plants.make_plant` (one of :data:`PLANTS`: ``"mujoco"``, ``"mjx"``,
+``"unicycle"``) returns a :class:`Plant` whose functions all work on a whole batch of ``B``
+robots:
 
 - ``reset(robot0 (B, 4), human0 (B, 2)) -> state``
-- ``step(state, wheel_targets (B, 2) [rad/s], human_xy (B, 2) [m]) -> state``: one control step of
-  ``model.n_substeps`` physics steps. The wheel targets and the mocap human's position are held
-  over the step (zero-order hold: the human is at ``human_xy`` for every physics step of it; pass
-  the human's position at the end of the control step).
+- ``actuate(v_cmd (B,), omega (B,)) -> command (B, 2)``: what the plant is driven with, for the
+  base's speed target [m/s] and yaw-rate target [rad/s] (pure JAX: wheel-speed targets [rad/s]
+  for the two physics engines, ``[v_cmd, omega]`` for the unicycle);
+- ``step(state, command (B, 2), human_xy (B, 2) [m]) -> state``: one control step (for the
+  engines, ``model.n_substeps`` physics steps). The command and the mocap human's position are
+  held over the step (zero-order hold: the human is at ``human_xy`` for every physics step of
+  it; pass the human's position at the end of the control step).
 - ``observe(state) -> (robot (B, 4), contact (B,) bool)``
-- ``human(state) -> (B, 2)``: the mocap human's position.
+- ``human(state) -> (B, 2)``: the human's position.
+
+``plant.trial`` holds the same functions for one trial (no batch axis) where the plant is pure
+JAX (``"mjx"``, ``"unicycle"``; ``None`` for MuJoCo C): the closed loop fuses them with the
+controller in one ``lax.scan``, and the falsifier differentiates through them.
 
 ``robot = [x, y, v, theta]`` [m, m, m/s, rad] is the drive-axle midpoint (a true unicycle point):
 ``v`` is its forward speed, ``theta`` the heading; the base centre is
@@ -28,8 +36,12 @@ whose functions all work on a whole batch of ``B`` robots:
   ``contact`` is the centre-distance test ``|c - h| < BASE_RADIUS + human_radius`` at the end of
   the step. For the vertical capsule and the base sphere both tests measure the same distance.
 
-The MJX backend's functions are pure JAX (``jit``/``vmap``/``lax.scan``-able, float32); the MuJoCo
-backend's state is NumPy (float64) and runs on ``mujoco.batch.Batch`` threads.
+The unicycle plant has no contact physics: its ``contact`` is always False (the metrics count
+its collisions by the centre-distance test).
+
+The MJX and unicycle plants are pure JAX (``jit``/``vmap``/``lax.scan``-able, float32); the
+MuJoCo plant's state is NumPy (float64), stepped on ``mujoco.batch.Batch`` threads. Every plant
+is functional: ``step`` returns a new state and leaves the old one valid.
 """
 
 from __future__ import annotations
@@ -49,7 +61,12 @@ from cbfkit_mj.hsr.geometry import base_centre
 
 Array = Any  # jax.Array or np.ndarray
 
-BACKENDS = ("mjx", "mujoco")
+#: the plants of the closed loop (``--backend``)
+PLANTS = ("mujoco", "mjx", "unicycle")
+#: the plants that are pure JAX (fused with the controller in one compiled scan)
+FUSED_PLANTS = ("unicycle", "mjx")
+#: the plants with contact physics (an :class:`HSRModel`)
+ENGINES = ("mujoco", "mjx")
 HUMAN_CONTACT_MODES = ("pair", "distance")
 DISTANCE_SENSOR = "base_human_distance"
 
@@ -324,20 +341,35 @@ def check_batch(robot0: Any, human0: Any) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------------------
 
 
-class Backend(NamedTuple):
-    """One physics interface over the ``"mjx"`` and ``"mujoco"`` engines (see module docstring).
+class TrialPlant(NamedTuple):
+    """The functions of one trial of a pure-JAX plant (no batch axis): ``reset(robot0 (4,),
+    human0 (2,))``, ``step(state, command (2,), human_xy (2,))``, ``observe(state) -> (robot
+    (4,), contact ())``, ``human(state) -> (2,)``; the batched :class:`Plant` is their
+    ``jit(vmap(...))``."""
 
-    ``reset(robot0 (B, 4), human0 (B, 2)) -> state``;
-    ``step(state, wheel_targets (B, 2) [rad/s], human_xy (B, 2) [m]) -> state`` (one control
-    step, ``model.control_dt`` seconds); ``observe(state) -> (robot (B, 4), contact (B,) bool)``;
-    ``human(state) -> (B, 2)`` mocap position. ``name`` is the engine, ``model`` the
-    :class:`HSRModel`, ``dt`` the control step [s].
-    """
-
-    name: str
-    model: HSRModel
-    dt: float
     reset: Callable[[Array, Array], Any]
     step: Callable[[Any, Array, Array], Any]
     observe: Callable[[Any], tuple[Array, Array]]
     human: Callable[[Any], Array]
+
+
+class Plant(NamedTuple):
+    """One plant interface over :data:`PLANTS` (see module docstring): ``name``, ``dt`` the
+    control step [s], ``model`` the :class:`HSRModel` (``None`` for the unicycle), the batched
+    ``reset`` / ``actuate`` / ``step`` / ``observe`` / ``human``, and ``trial`` (a
+    :class:`TrialPlant` for the pure-JAX plants, ``None`` for MuJoCo C)."""
+
+    name: str
+    dt: float
+    model: HSRModel | None
+    reset: Callable[[Array, Array], Any]
+    actuate: Callable[[Array, Array], Array]
+    step: Callable[[Any, Array, Array], Any]
+    observe: Callable[[Any], tuple[Array, Array]]
+    human: Callable[[Any], Array]
+    trial: TrialPlant | None
+
+    @property
+    def fused(self) -> bool:
+        """Pure JAX: the loop fuses this plant with the controller in one compiled scan."""
+        return self.trial is not None

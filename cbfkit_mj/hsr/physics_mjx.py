@@ -1,9 +1,10 @@
-"""MJX (JAX) backend of the HSR physics: pure functions, float32, the GPU path.
+"""MJX (JAX) plant of the HSR physics: pure functions, float32, the GPU path.
 
-:func:`mjx_env` returns the functions of one environment (no batch axis) for users who fuse their
-own ``jit(vmap(lax.scan(...)))`` with a controller; :func:`make_mjx_backend` returns their
-``jit(vmap(...))`` over a leading batch axis as a :class:`~cbfkit_mj.hsr.physics.Backend`.
-See :mod:`cbfkit_mj.hsr.physics` for the semantics of ``reset`` / ``step`` / ``observe``.
+:func:`mjx_env` returns the functions of one environment (no batch axis, a
+:class:`~cbfkit_mj.hsr.physics.TrialPlant`) for users who fuse their own
+``jit(vmap(lax.scan(...)))`` with a controller; :func:`mjx_plant` returns the
+:class:`~cbfkit_mj.hsr.physics.Plant`: their ``jit(vmap(...))`` over a leading batch axis, with
+the per-trial functions as ``plant.trial``. See :mod:`cbfkit_mj.hsr.physics` for the semantics.
 """
 
 from __future__ import annotations
@@ -20,12 +21,14 @@ import mujoco
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.physics import (
-    Backend,
     HSRModel,
+    Plant,
+    TrialPlant,
     base_centre,
     check_shapes,
     initial_qpos_qvel,
     robot_from_qpos_qvel,
+    unicycle_to_wheels,
 )
 
 #: what ``mujoco.mjx`` prints on import when the optional NVIDIA Warp package is not installed
@@ -60,20 +63,9 @@ class MJXState(NamedTuple):
     contact: jax.Array
 
 
-class MJXEnv(NamedTuple):
-    """Unbatched functions of one environment: ``reset(robot0 (4,), human0 (2,)) -> MJXState``,
-    ``step(state, wheel_targets (2,), human_xy (2,)) -> MJXState`` (one control step),
-    ``observe(state) -> (robot (4,), contact ())``, ``human(state) -> (2,)``."""
-
-    reset: Any
-    step: Any
-    observe: Any
-    human: Any
-    mjx_model: mjx.Model
-
-
-def mjx_env(model: HSRModel) -> MJXEnv:
-    """Pure-JAX functions of one HSR environment on ``model`` (float32)."""
+def mjx_env(model: HSRModel) -> TrialPlant:
+    """Pure-JAX functions of one HSR environment on ``model`` (float32, no batch axis):
+    ``step(state, wheel_targets (2,) [rad/s], human_xy (2,) [m])``."""
     m = model.mjx_source
     mx = mjx.put_model(m, impl="jax")
     template = mjx.make_data(mx, impl="jax")
@@ -124,11 +116,11 @@ def mjx_env(model: HSRModel) -> MJXEnv:
     def human(state: MJXState) -> jax.Array:
         return state.data.mocap_pos[0, :2]
 
-    return MJXEnv(reset=reset, step=step, observe=observe, human=human, mjx_model=mx)
+    return TrialPlant(reset=reset, step=step, observe=observe, human=human)
 
 
-def make_mjx_backend(model: HSRModel) -> Backend:
-    """The MJX :class:`~cbfkit_mj.hsr.physics.Backend`: ``jit(vmap(...))`` of :func:`mjx_env`.
+def mjx_plant(model: HSRModel) -> Plant:
+    """The MJX :class:`~cbfkit_mj.hsr.physics.Plant`: ``jit(vmap(...))`` of :func:`mjx_env`.
 
     Each new batch size compiles once (``reset`` and ``step`` separately); inside a caller's
     ``jit`` the functions are inlined.
@@ -141,16 +133,18 @@ def make_mjx_backend(model: HSRModel) -> Backend:
         check_shapes(robot0=robot0, human0=human0)
         return batched_reset(robot0, human0)
 
-    def step(state: MJXState, wheel_targets: jax.Array, human_xy: jax.Array) -> MJXState:
-        check_shapes(wheel_targets=wheel_targets, human_xy=human_xy)
-        return batched_step(state, wheel_targets, human_xy)
+    def step(state: MJXState, command: jax.Array, human_xy: jax.Array) -> MJXState:
+        check_shapes(command=command, human_xy=human_xy)
+        return batched_step(state, command, human_xy)
 
-    return Backend(
+    return Plant(
         name="mjx",
-        model=model,
         dt=model.control_dt,
+        model=model,
         reset=reset,
+        actuate=unicycle_to_wheels,
         step=step,
         observe=jax.jit(jax.vmap(env.observe)),
         human=jax.jit(jax.vmap(env.human)),
+        trial=env,
     )

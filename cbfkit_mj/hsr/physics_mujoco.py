@@ -1,4 +1,4 @@
-"""MuJoCo C backend of the HSR physics: NumPy state, batched on ``mujoco.batch.Batch`` threads.
+"""MuJoCo C plant of the HSR physics: NumPy state, batched on ``mujoco.batch.Batch`` threads.
 
 The state is a :class:`MujocoState` of plain arrays (the ``mjSTATE_INTEGRATION`` rows of the
 batch, so a step continues exactly where it left off, warm start included); ``step`` copies the
@@ -21,11 +21,12 @@ from cbfkit_mj import _validate
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.physics import (
     DISTANCE_SENSOR,
-    Backend,
     HSRModel,
+    Plant,
     check_batch,
     initial_qpos_qvel,
     robot_from_qpos_qvel,
+    unicycle_to_wheels,
 )
 
 _SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -71,9 +72,9 @@ class MujocoStepper:
     ``load(state)`` copies a :class:`MujocoState` in; ``step(wheel_targets (size, 2),
     human_xy (size, 2))`` writes the inputs into the rows and advances one control step
     (``model.n_substeps`` physics steps); ``observe() -> (robot (size, 4), contact (size,))``
-    as :func:`~cbfkit_mj.hsr.physics.Backend` ``observe``; ``state()`` a copy of the current
+    as :class:`~cbfkit_mj.hsr.physics.Plant` ``observe``; ``state()`` a copy of the current
     :class:`MujocoState`. Raises :class:`PhysicsError` from ``step`` when the engine warns.
-    The :func:`make_mujoco_backend` functions are built on it, so both give the same numbers.
+    The :func:`mujoco_plant` functions are built on it, so both give the same numbers.
     """
 
     def __init__(self, model: HSRModel, size: int, nthread: int = 0):
@@ -147,8 +148,9 @@ class MujocoStepper:
         return MujocoState(self.rows.copy(), self.contact.copy())
 
 
-def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
-    """The MuJoCo C :class:`~cbfkit_mj.hsr.physics.Backend` on ``model``.
+def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
+    """The MuJoCo C :class:`~cbfkit_mj.hsr.physics.Plant` on ``model`` (command: wheel-speed
+    targets [rad/s]; ``plant.trial`` is ``None``: the engine steps whole batches on the host).
 
     ``nthread``: threads of each ``mujoco.batch.Batch``, the calling thread included (default 0:
     all CPUs; 1: the calling thread only). Raises :class:`PhysicsError` from ``step`` when the
@@ -192,9 +194,9 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
         centre = robot[:, :2] + C.BASE_OFFSET * np.stack([np.cos(th), np.sin(th)], axis=-1)
         return MujocoState(rows, np.linalg.norm(centre - h, axis=-1) < touch)
 
-    def step(state: MujocoState, wheel_targets, human_xy) -> MujocoState:
+    def step(state: MujocoState, command, human_xy) -> MujocoState:
         size = state.rows.shape[0]
-        u = _validate.as_array("wheel_targets", wheel_targets, shape=(size, 2))
+        u = _validate.as_array("command", command, shape=(size, 2))
         goal = _validate.as_array("human_xy", human_xy, shape=(size, 2))
         stepper = get_stepper(size)
         stepper.load(state)
@@ -207,12 +209,14 @@ def make_mujoco_backend(model: HSRModel, nthread: int | None = None) -> Backend:
     def human(state: MujocoState) -> np.ndarray:
         return human_of(state.rows).copy()
 
-    return Backend(
+    return Plant(
         name="mujoco",
-        model=model,
         dt=model.control_dt,
+        model=model,
         reset=reset,
+        actuate=unicycle_to_wheels,
         step=step,
         observe=observe,
         human=human,
+        trial=None,
     )

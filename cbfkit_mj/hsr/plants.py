@@ -1,57 +1,92 @@
-"""The plants of the HSR closed loop (:mod:`cbfkit_mj.hsr.closed_loop`).
+"""The plants of the HSR closed loop: :func:`make_plant` over :data:`~cbfkit_mj.hsr.physics.PLANTS`.
 
-- fused in the scan (per-trial pure functions ``reset``, ``step``, ``observe``): the unicycle
-  abstraction (:func:`unicycle_plant`) and MJX (:func:`mjx_plant`);
-- on the host: MuJoCo C steppers (:func:`steppers`) and backend (:func:`mujoco_backend`);
-- :func:`hsr_model`: the compiled MuJoCo scene of a scenario, cached.
+- ``"mujoco"``: MuJoCo C (:func:`~cbfkit_mj.hsr.physics_mujoco.mujoco_plant`), NumPy, batched on
+  ``mujoco.batch.Batch`` threads; the closed loop steps it in place through :func:`steppers`
+  (the same engine and numbers, without the copies of a functional step);
+- ``"mjx"``: MJX (:func:`~cbfkit_mj.hsr.physics_mjx.mjx_plant`), pure JAX;
+- ``"unicycle"``: the dynamic unicycle abstraction (:func:`unicycle_plant`), pure JAX, no
+  contact physics.
+
+:func:`scenario_plant` is the cached plant of a scenario and :func:`hsr_model` its compiled
+MuJoCo scene. Every plant has the interface of :class:`~cbfkit_mj.hsr.physics.Plant`.
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
+from cbfkit_mj import _validate
 from cbfkit_mj.hsr.commands import unicycle_step
+from cbfkit_mj.hsr.physics import (
+    ENGINES,
+    PLANTS,
+    HSRModel,
+    Plant,
+    TrialPlant,
+    build_model,
+    check_shapes,
+)
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
 
 
-# --- the fused (scan) backends: per-trial pure functions -----------------------------
+def unicycle_plant(dt: float, v_max: float) -> Plant:
+    """The dynamic unicycle ``[x, y, v, theta]`` as a plant: the command is ``[v_cmd, omega]``
+    (the speed target [m/s], reached within the step of ``dt`` [s] as the acceleration
+    ``(v_cmd - v) / dt``, and the yaw rate [rad/s]), integrated by forward Euler with
+    ``|v| <= v_max`` [m/s] (:func:`~cbfkit_mj.hsr.commands.unicycle_step`). Its state is the
+    robot itself; ``contact`` is always False."""
+    _validate.positive("dt", dt)
+    _validate.positive("v_max", v_max)
 
+    def reset(robot0: Array, human0: Array) -> tuple[Array, Array]:
+        return robot0, jnp.asarray(human0, robot0.dtype)
 
-class Plant(NamedTuple):
-    reset: Callable[[Array, Array], Any]
-    step: Callable[[Any, Array, Array, Array], Any]  # (state, v_cmd, omega, human_xy)
-    observe: Callable[[Any], tuple[Array, Array]]
+    def step(state: tuple[Array, Array], command: Array, human_xy: Array) -> tuple[Array, Array]:
+        robot = state[0]
+        a = (command[0] - robot[2]) / dt
+        robot = unicycle_step(robot, jnp.stack([a, command[1]]), dt, v_max)
+        return robot, jnp.asarray(human_xy, robot.dtype)
 
+    def observe(state: tuple[Array, Array]) -> tuple[Array, Array]:
+        return state[0], jnp.zeros((), bool)
 
-def unicycle_plant(scenario: Scenario) -> Plant:
-    dt, v_max = scenario.simulation.dt, scenario.robot.v_max
+    def human(state: tuple[Array, Array]) -> Array:
+        return state[1]
 
-    def reset(robot0: Array, human0: Array) -> Array:
-        return robot0
+    trial = TrialPlant(reset=reset, step=step, observe=observe, human=human)
+    batched_reset, batched_step = jax.jit(jax.vmap(reset)), jax.jit(jax.vmap(step))
 
-    def step(robot: Array, v_cmd: Array, omega: Array, human_xy: Array) -> Array:
-        a = (v_cmd - robot[2]) / dt
-        return unicycle_step(robot, jnp.stack([a, omega]), dt, v_max)
+    def reset_batch(robot0: Array, human0: Array) -> Any:
+        check_shapes(robot0=robot0, human0=human0)
+        return batched_reset(jnp.asarray(robot0), jnp.asarray(human0))
 
-    def observe(robot: Array) -> tuple[Array, Array]:
-        return robot, jnp.zeros((), bool)
+    def step_batch(state: Any, command: Array, human_xy: Array) -> Any:
+        check_shapes(command=command, human_xy=human_xy)
+        return batched_step(state, command, human_xy)
 
-    return Plant(reset, step, observe)
+    return Plant(
+        name="unicycle",
+        dt=float(dt),
+        model=None,
+        reset=reset_batch,
+        actuate=lambda v_cmd, omega: jnp.stack([v_cmd, omega], axis=-1),
+        step=step_batch,
+        observe=jax.jit(jax.vmap(observe)),
+        human=jax.jit(jax.vmap(human)),
+        trial=trial,
+    )
 
 
 @functools.lru_cache(maxsize=8)
-def hsr_model(scenario: Scenario) -> Any:
+def hsr_model(scenario: Scenario) -> HSRModel:
     """The compiled MuJoCo scene of ``scenario`` (walls at its corridor, its human radius and
     timestep), cached per scenario."""
-    from cbfkit_mj.hsr.physics import build_model
-
     c = scenario.corridor
     return build_model(
         corridor=(c.xmin, c.xmax, c.ymin, c.ymax),
@@ -61,25 +96,57 @@ def hsr_model(scenario: Scenario) -> Any:
     )
 
 
-def mjx_plant(scenario: Scenario) -> Plant:
-    from cbfkit_mj.hsr.physics import unicycle_to_wheels
-    from cbfkit_mj.hsr.physics_mjx import mjx_env
+def make_plant(
+    name: str,
+    scenario: Scenario | None = None,
+    model: HSRModel | None = None,
+    nthread: int | None = None,
+) -> Plant:
+    """The ``name`` plant (one of :data:`~cbfkit_mj.hsr.physics.PLANTS`).
 
-    env = mjx_env(hsr_model(scenario))
+    Args:
+        name: ``"mujoco"``, ``"mjx"`` or ``"unicycle"``.
+        scenario: the scenario whose scene (:func:`hsr_model`) the engines build, and whose
+            ``dt`` and ``v_max`` the unicycle takes (default: ``Scenario()``).
+        model: an :class:`~cbfkit_mj.hsr.physics.HSRModel` (from ``build_model``) for the
+            engines, instead of the scenario's scene.
+        nthread: ``"mujoco"`` only: threads of each ``mujoco.batch.Batch``, the calling thread
+            included (default: all CPUs; 1: the calling thread only).
+    """
+    _validate.one_of("name", name, PLANTS)
+    if nthread is not None and name != "mujoco":
+        raise ValueError(f"nthread applies to the mujoco plant only, got nthread={nthread!r}")
+    if model is not None and not isinstance(model, HSRModel):
+        raise ValueError(f"model must be an HSRModel (from build_model), got {type(model)!r}")
+    if scenario is not None and not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if name == "unicycle":
+        if model is not None:
+            raise ValueError("model applies to the mujoco and mjx plants, not the unicycle")
+        scenario = Scenario() if scenario is None else scenario
+        return unicycle_plant(scenario.simulation.dt, scenario.robot.v_max)
+    if model is None:
+        model = hsr_model(Scenario() if scenario is None else scenario)
+    assert name in ENGINES
+    if name == "mjx":
+        from cbfkit_mj.hsr.physics_mjx import mjx_plant
 
-    def step(state: Any, v_cmd: Array, omega: Array, human_xy: Array) -> Any:
-        return env.step(state, unicycle_to_wheels(v_cmd, omega), human_xy)
+        return mjx_plant(model)
+    from cbfkit_mj.hsr.physics_mujoco import mujoco_plant
 
-    return Plant(env.reset, step, env.observe)
+    return mujoco_plant(model, nthread)
 
 
-# --- the host backend (MuJoCo C) -------------------------------------------------------------
+@functools.lru_cache(maxsize=16)
+def scenario_plant(scenario: Scenario, name: str, nthread: int | None = None) -> Plant:
+    """:func:`make_plant` of ``scenario``, cached (the closed loop's plants)."""
+    return make_plant(name, scenario, nthread=nthread)
 
 
 @functools.lru_cache(maxsize=8)
 def steppers(scenario: Scenario, nthread: int | None, size: int, lanes: int) -> tuple[Any, ...]:
-    """``lanes`` in-place MuJoCo steppers of ``size`` simulations each (cached: a Batch costs
-    more to make than a short run)."""
+    """``lanes`` in-place MuJoCo steppers of ``size`` simulations each: the closed loop's host
+    path for the ``"mujoco"`` plant (cached: a Batch costs more to make than a short run)."""
     from cbfkit_mj.hsr.physics_mujoco import MujocoStepper
 
     return tuple(
@@ -88,12 +155,12 @@ def steppers(scenario: Scenario, nthread: int | None, size: int, lanes: int) -> 
     )
 
 
-@functools.lru_cache(maxsize=4)
-def mujoco_backend(scenario: Scenario, nthread: int | None) -> Any:
-    from cbfkit_mj.hsr.backends import make_backend
-
-    opts = {} if nthread is None else {"nthread": nthread}
-    return make_backend("mujoco", hsr_model(scenario), **opts)
-
-
-__all__ = ["Plant", "hsr_model", "mjx_plant", "mujoco_backend", "steppers", "unicycle_plant"]
+__all__ = [
+    "Plant",
+    "TrialPlant",
+    "hsr_model",
+    "make_plant",
+    "scenario_plant",
+    "steppers",
+    "unicycle_plant",
+]

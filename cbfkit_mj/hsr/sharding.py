@@ -39,12 +39,13 @@ from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import closed_loop as cl
 from cbfkit_mj.hsr import totals as T
 from cbfkit_mj.hsr.controller import CONTROLLER_KINDS
+from cbfkit_mj.hsr.physics import FUSED_PLANTS
 from cbfkit_mj.hsr.scenario import Scenario
 
 Array = jax.Array
 
 AXIS = "trials"
-FUSED_BACKENDS = ("unicycle", "mjx")
+FUSED_BACKENDS = FUSED_PLANTS
 BACKENDS = cl.BACKENDS
 _INT32_MAX = 2**31 - 1
 

@@ -1,6 +1,6 @@
 """One trial of the HSR closed loop, before any plant: its keys (:func:`trial_keys`), its
 initial state and human path (:func:`trial_init`), and the per-step controller side
-(``_make_loop``: sensor -> Kalman filter -> CBF-QP -> supervisor -> speed and turn commands ->
+(``controller_side``: sensor -> Kalman filter -> CBF-QP -> supervisor -> speed and turn commands ->
 metrics), which :mod:`cbfkit_mj.hsr.closed_loop` drives with each plant.
 """
 
@@ -94,8 +94,11 @@ def trial_init(key: Array, scenario: Scenario) -> TrialInit:
     return TrialInit(robot0, path, k_sensor)
 
 
-class _Loop(NamedTuple):
-    """The per-trial pieces of the loop (unbatched pure functions)."""
+class ControllerSide(NamedTuple):
+    """The per-trial controller side of the loop (unbatched pure functions): ``init(key) ->
+    TrialInit``; ``ctrl_init(init[, noise_std]) -> carry``; ``ctrl_step(init, k, robot (4,),
+    contact (), carry) -> (carry, v_cmd (), omega (), human_next (2,), StepRecord)``; ``dt``
+    the control step [s]."""
 
     init: Callable[[Array], TrialInit]
     ctrl_init: Callable[[TrialInit], Any]
@@ -103,9 +106,9 @@ class _Loop(NamedTuple):
     dt: float
 
 
-def _make_loop(
+def controller_side(
     scenario: Scenario, kind: str, noise_levels: tuple[float, ...] | None = None
-) -> _Loop:
+) -> ControllerSide:
     """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
 
     The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
@@ -242,7 +245,15 @@ def _make_loop(
         )
         return ((z_new, jnp.stack([v_cmd, w_cmd]), metrics, *carry[3:]), v_cmd, w_cmd, h_next, rec)
 
-    return _Loop(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
+    return ControllerSide(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 
 
-__all__ = ["TrialInit", "StepRecord", "Rollout", "trial_keys", "trial_init"]
+__all__ = [
+    "ControllerSide",
+    "Rollout",
+    "StepRecord",
+    "TrialInit",
+    "controller_side",
+    "trial_init",
+    "trial_keys",
+]

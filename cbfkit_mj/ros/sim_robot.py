@@ -59,8 +59,8 @@ class SimRobot:
     ):
         import jax
 
-        from cbfkit_mj.hsr.backends import make_backend
         from cbfkit_mj.hsr.closed_loop import hsr_model, trial_init, trial_keys
+        from cbfkit_mj.hsr.plants import make_plant
 
         self.transport, self.params, self.scenario = transport, params, scenario
         self.dt = scenario.simulation.dt
@@ -73,7 +73,7 @@ class SimRobot:
         std = scenario.sensor.position_noise if human_noise is None else float(human_noise)
         ks = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(init.sensor_key, k), (2,)))
         self.noise = std * np.asarray(ks(np.arange(self.n_steps + 1)), dtype=float)
-        self.backend = make_backend("mujoco", hsr_model(scenario), nthread=1)
+        self.backend = make_plant("mujoco", model=hsr_model(scenario), nthread=1)
         from cbfkit_mj.hsr.physics import unicycle_to_wheels
 
         self._wheels = jax.jit(unicycle_to_wheels)

@@ -39,12 +39,12 @@ human touch; after that, contact amplifies the differences (a few millimetres). 
 (violated or not) reproduced in every case we ran.
 
 A candidate's trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate` itself (its
-trial init, its controller side ``closed_loop._make_loop`` and its plant, driven by one
+trial init, its controller side ``closed_loop.controller_side`` and its plant, driven by one
 ``lax.scan`` with the behaviour parameters as traced values), so the search evaluates what
 ``cbfkit-mj run`` replays, for every controller kind. A searched noise level is a traced value of
-the same loop (``_make_loop(..., noise_levels=...)``: the sensor's std, and the Kalman gains and
-covariances of ``run``'s schedule at that level); the test suite checks such trials against
-:func:`~cbfkit_mj.hsr.closed_loop.simulate` (equal to float32 rounding).
+the same loop (``controller_side(..., noise_levels=...)``: the sensor's std, and the Kalman
+gains and covariances of ``run``'s schedule at that level); the test suite checks such trials
+against :func:`~cbfkit_mj.hsr.closed_loop.simulate` (equal to float32 rounding).
 
 The package: :mod:`~cbfkit_mj.hsr.falsification.space` (the behaviour space),
 :mod:`~cbfkit_mj.hsr.falsification.trial` (one candidate's trial),

@@ -3,7 +3,7 @@
 A candidate is a unit-cube point ``u`` of a :class:`~cbfkit_mj.hsr.falsification.space.SearchSpace`
 and a trial seed. Its trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate`
 itself: the trial init of the scenario with the searched human ranges collapsed to the
-candidate's values, the controller side ``closed_loop._make_loop`` (the noise std a traced
+candidate's values, the controller side ``closed_loop.controller_side`` (the noise std a traced
 value when it is searched) and the plant, stepped in one ``lax.scan``. :func:`_programs`
 compiles its robustness (and gradients) batched over candidates.
 """
@@ -24,12 +24,13 @@ from cbfkit_mj import stl
 from cbfkit_mj._validate import one_of
 from cbfkit_mj.hsr.falsification.space import NOISE, SearchSpace, _scenario_at, search_space
 from cbfkit_mj.hsr.geometry import base_centre
+from cbfkit_mj.hsr.physics import FUSED_PLANTS
 from cbfkit_mj.hsr.requirements import requirements, signals
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
 
 Array = jax.Array
 
-SEARCH_BACKENDS = ("unicycle", "mjx")
+SEARCH_BACKENDS = FUSED_PLANTS
 #: the controllers a search can test (``scenario.controller.kind`` by default)
 CONTROLLERS = CONTROLLER_KINDS
 #: ``--compare``: every controller kind, the nominal baseline first
@@ -50,33 +51,27 @@ def _trial_function(
 
     The trial is the closed loop of :func:`cbfkit_mj.hsr.closed_loop.simulate` itself: its
     trial init (with the searched human ranges collapsed to the candidate's values), its
-    controller side (``closed_loop._make_loop``, with the noise std a traced value on the
+    controller side (``closed_loop.controller_side``, with the noise std a traced value on the
     levels of :meth:`SearchSpace.noise_grid` when the noise is searched) and its plant, stepped
     as the fused backends step them."""
     from cbfkit_mj.hsr import closed_loop as CL
-    from cbfkit_mj.hsr.humans import human_position
-    from cbfkit_mj.hsr.plants import mjx_plant, unicycle_plant
+    from cbfkit_mj.hsr.plants import scenario_plant
 
     n_steps = scenario.simulation.num_steps
-    plant = unicycle_plant(scenario) if backend == "unicycle" else mjx_plant(scenario)
+    plant = scenario_plant(scenario, backend)
     i_noise = space.names.index(NOISE) if NOISE in space.names else None
     levels = None if i_noise is None else tuple(float(v) for v in space.noise_grid())
-    loop = CL._make_loop(scenario, kind, noise_levels=levels)
+    loop = CL.controller_side(scenario, kind, noise_levels=levels)
 
     def run(u: Array, key: Array) -> tuple[dict[str, Array], dict[str, Array]]:
         theta = space.to_physical(u)
         init = CL.trial_init(key, _scenario_at(scenario, space, theta))
         ctrl0 = loop.ctrl_init(init) if i_noise is None else loop.ctrl_init(init, theta[i_noise])
-        human0 = human_position(init.path, jnp.zeros(()))
-        carry0 = (plant.reset(init.robot0, human0), ctrl0)
+        carry0 = CL.fused_start(plant, loop, init, ctrl0)
 
         def body(carry: Any, k: Array) -> tuple[Any, tuple[Array, Array]]:
-            state, ctrl = carry
-            robot, contact = plant.observe(state)
-            robot = robot.astype(init.robot0.dtype)
-            ctrl, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, ctrl)
-            state = plant.step(state, v_cmd, omega, h_next)
-            return (state, ctrl), (rec.robot, rec.human)
+            carry, rec = CL.fused_step(plant, loop, init, k, carry)
+            return carry, (rec.robot, rec.human)
 
         (_, ctrl), (robots, humans) = jax.lax.scan(
             body, carry0, jnp.arange(n_steps, dtype=jnp.int32)
