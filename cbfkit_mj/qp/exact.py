@@ -272,7 +272,6 @@ def _solve_t(P, q, G, h, lb, ub):
     eps = float(jnp.finfo(dtype).eps)
     lay = _layout(m, k, lb is not None, ub is not None)
     pr = _problem(P, q, G, h, lb, ub, lay)
-    n_cand = lay.n_candidates
 
     # candidates: u0 and the QP active sets (block "qp"), then the fallback flats (block "lp"),
     # each family as (u, from_u0, ok, dual_ok). Candidates on flats of fewer than m rows are
@@ -282,21 +281,19 @@ def _solve_t(P, q, G, h, lb, ub):
     tol = TOL_PRIMAL * eps
     inf = jnp.asarray(jnp.inf, dtype)
     qp = [(tuple(x[None] for x in pr.u0), True, jnp.ones((1, *bs), bool), None)]
-    lp = []
     for s in range(1, m + 1):
-        n_qp, n_lp = len(lay.qp_sets[s - 1]), len(lay.lp_sets[s - 1])
-        if n_qp + n_lp == 0:
-            continue
-        u, nus, ok, norms = _points(
-            pr, np.concatenate([lay.qp_sets[s - 1], lay.lp_sets[s - 1]]), eps
-        )
-        if n_qp:
-            head = lambda xs: tuple(x[:n_qp] for x in xs)  # noqa: B023
-            qp.append(
-                (head(u), s < m, ok[:n_qp], _dual_ok(pr, head(u), head(nus), head(norms), eps))
-            )
-        if n_lp:
-            lp.append((tuple(x[n_qp:] for x in u), s < m, ok[n_qp:], None))
+        if len(lay.qp_sets[s - 1]):
+            u, nus, ok, norms = _points(pr, lay.qp_sets[s - 1], eps)
+            qp.append((u, s < m, ok, _dual_ok(pr, u, nus, norms, eps)))
+
+    def lp_candidates():
+        lp = []
+        for s in range(1, m + 1):
+            if len(lay.lp_sets[s - 1]):
+                u, _, ok, _ = _points(pr, lay.lp_sets[s - 1], eps)
+                lp.append((u, s < m, ok, None))
+        return lp
+
     u0_abs = _sum([jnp.abs(x) for x in pr.u0])
 
     def block(cands, is_qp: bool):
@@ -341,6 +338,21 @@ def _solve_t(P, q, G, h, lb, ub):
         out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
         return out
 
+    def pick_first(U, key):
+        """The candidate of least key (the first of them), by two plain reductions (faster than
+        argmin), clipped to the box."""
+        n = key.shape[0]
+        kmin = jnp.min(key, axis=0)
+        iota = jnp.arange(n).reshape((n,) + (1,) * len(bs))
+        pick = iota == jnp.min(jnp.where(key == kmin, iota, n), axis=0)
+        found = jnp.isfinite(kmin)  # False only for an empty box
+        u = [jnp.where(found, jnp.sum(jnp.where(pick, x, 0.0), axis=0), 0.0) for x in U]
+        if lb is not None:
+            u = [jnp.maximum(x, lb[j]) for j, x in enumerate(u)]
+        if ub is not None:
+            u = [jnp.minimum(x, ub[j]) for j, x in enumerate(u)]
+        return u
+
     qpb = block(qp, True)
     primal = qpb["box_ok"] & qpb["g_ok"]
     feasible = jnp.any(primal, axis=0)
@@ -349,32 +361,37 @@ def _solve_t(P, q, G, h, lb, ub):
     # than the tolerance yet more than rounding: keep the least violating, then the cheapest
     least = kkt & (qpb["viol"] <= jnp.min(jnp.where(kkt, qpb["viol"], inf), axis=0))
     key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), qpb["cost"], inf)
-    if k and lp:
-        lpb = block(lp, False)
-        U = tuple(jnp.concatenate([x, y], axis=0) for x, y in zip(qpb["U"], lpb["U"], strict=True))
-        cat = {
-            n: jnp.concatenate([qpb[n], lpb[n]], axis=0) for n in ("box_ok", "f", "f_scale", "cost")
-        }
-        key_qp = jnp.concatenate([key_qp, jnp.full(lpb["cost"].shape, inf)], axis=0)
-    else:
-        U, cat = qpb["U"], qpb
-    if k:
+
+    def with_fallback(_):
+        """Every candidate: the QP's where feasible, the fallback's face where not."""
+        lp = lp_candidates()
+        if lp:
+            lpb = block(lp, False)
+            U = tuple(
+                jnp.concatenate([x, y], axis=0) for x, y in zip(qpb["U"], lpb["U"], strict=True)
+            )
+            cat = {
+                n: jnp.concatenate([qpb[n], lpb[n]], axis=0)
+                for n in ("box_ok", "f", "f_scale", "cost")
+            }
+            kq = jnp.concatenate([key_qp, jnp.full(lpb["cost"].shape, inf)], axis=0)
+        else:
+            U, cat, kq = qpb["U"], qpb, key_qp
         t_star = jnp.min(jnp.where(cat["box_ok"], cat["f"], inf), axis=0)
         face = cat["box_ok"] & (cat["f"] - t_star <= tol * cat["f_scale"])
-        key = jnp.where(feasible, key_qp, jnp.where(face, cat["cost"], inf))
+        return jnp.stack(pick_first(U, jnp.where(feasible, kq, jnp.where(face, cat["cost"], inf))))
+
+    def qp_only(_):
+        """Every problem feasible: the fallback candidates would all have an infinite key."""
+        return jnp.stack(pick_first(qpb["U"], key_qp))
+
+    if k:
+        # the fallback's candidates (most of the work) only where some problem is infeasible:
+        # one scalar predicate for the whole batch (the batch axes are trailing here), so a
+        # feasible batch skips them; the answer is the same either way
+        u = list(jax.lax.cond(jnp.all(feasible), qp_only, with_fallback, None))
     else:
-        key = key_qp
-    # the first candidate of least key, by two plain reductions (faster than argmin)
-    kmin = jnp.min(key, axis=0)
-    iota = jnp.arange(n_cand).reshape((n_cand,) + (1,) * len(bs))
-    first = jnp.min(jnp.where(key == kmin, iota, n_cand), axis=0)
-    pick = iota == first
-    found = jnp.isfinite(kmin)  # False only for an empty box
-    u = [jnp.where(found, jnp.sum(jnp.where(pick, x, 0.0), axis=0), 0.0) for x in U]
-    if lb is not None:
-        u = [jnp.maximum(x, lb[j]) for j, x in enumerate(u)]
-    if ub is not None:
-        u = [jnp.minimum(x, ub[j]) for j, x in enumerate(u)]
+        u = list(qp_only(None))
     # residual: max(0, G u - h, lb - u, u - ub), as cbfkit_mj.qp.status.constraint_violation
     res = jnp.zeros(bs, dtype)
     for r in range(k):
