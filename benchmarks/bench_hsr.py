@@ -23,6 +23,8 @@ Usage::
     python benchmarks/bench_hsr.py --backends mjx --batches 1024,4096,16384,65536 \\
         --out benchmarks/results/hsr_gpu.json                   # on a GPU
     python benchmarks/bench_hsr.py --montecarlo                 # + the 1024-trial must-show
+    python benchmarks/bench_hsr.py --backends mujoco --batches 1024 --startup
+                                      # + first and second process to their first step
 
 Writes ``benchmarks/results/hsr.json`` (or ``--out``); with ``--montecarlo`` also
 ``benchmarks/results/hsr_montecarlo.json``: the summaries of ``--mc-trials`` trials of the default
@@ -113,10 +115,11 @@ def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
     return _rates(clock, batch * steps)
 
 
-def _control_only(scenario, batch: int, steps: int) -> dict:
-    """The per-step program of the MuJoCo loop (sensor, Kalman filter, CBF-QP, metrics) on the
-    trials' initial states, ``steps`` calls in a row (each waits for the last)."""
-    vstart, vcontrol = _host_programs(scenario, "cbf", False)
+def control_only(scenario, batch: int, steps: int, controller: str) -> dict:
+    """The per-step program of the MuJoCo loop (sensor, Kalman filter, controller of kind
+    ``controller``, metrics) on the trials' initial states, ``steps`` calls in a row (each
+    waits for the last)."""
+    vstart, vcontrol = _host_programs(scenario, controller, False)
     init, carry, robot0, _ = vstart(trial_keys(0, batch))
     robot = np.asarray(robot0)
     contact = np.zeros(batch, bool)
@@ -173,7 +176,7 @@ def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> di
         out["physics_only_env_steps_per_s"] = phys["env_steps_per_s"]
         out["closed_loop_over_physics_only"] = out["env_steps_per_s"] / phys["env_steps_per_s"]
     if backend == "mujoco":
-        out["control_only"] = _control_only(sc, batch, min(sc.simulation.num_steps, 100))
+        out["control_only"] = control_only(sc, batch, min(sc.simulation.num_steps, 100), controller)
         out["control_only_env_steps_per_s"] = out["control_only"]["env_steps_per_s"]
     return out
 
@@ -202,6 +205,43 @@ def montecarlo(scenario, trials: int, backends: list[str], seed: int = 0) -> dic
     return out
 
 
+def startup(trials: int, backend: str, runs: int = 2) -> dict:
+    """Seconds from launching ``cbfkit-mj montecarlo --trials N`` to its first simulated step
+    (``timing.json``'s ``first_step_unix``: everything has compiled), for ``runs`` fresh
+    processes in a row sharing one new compilation cache: the first compiles and fills it, the
+    later ones load from it. Also the same with ``--no-cache`` (every process compiles)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    out: dict = {"trials": trials, "backend": backend}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, CBFKIT_MJ_CACHE_DIR=str(Path(tmp) / "cache"))
+        for label, extra in (("cached", []), ("no_cache", ["--no-cache"])):
+            rows = []
+            for i in range(runs if label == "cached" else 1):
+                run_dir = Path(tmp) / f"{label}{i}"
+                cmd = [sys.executable, "-m", "cbfkit_mj.cli", "montecarlo", "--trials",
+                       str(trials), "--backend", backend, "--quiet", "--no-progress",
+                       "--out", str(run_dir), *extra]  # fmt: skip
+                load0 = _load()
+                t0 = time.time()
+                subprocess.run(cmd, check=True, env=env)
+                timing = json.loads((run_dir / "timing.json").read_text())
+                rows.append(
+                    {
+                        "first_step_s": timing["first_step_unix"] - t0,
+                        "process_s": time.time() - t0,
+                        "loadavg_1min": [load0, _load()],
+                    }
+                )
+            out[label] = rows
+    first, second = out["cached"][0]["first_step_s"], out["cached"][-1]["first_step_s"]
+    out["first_over_second_process"] = first / second
+    out["command"] = f"cbfkit-mj montecarlo --trials {trials} --backend {backend} (twice)"
+    return out
+
+
 def _machine() -> dict:
     import mujoco
 
@@ -222,7 +262,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", default="mujoco,mjx,unicycle")
     p.add_argument("--batches", default="1,64,1024")
     p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
-    p.add_argument("--controller", default="cbf", choices=CONTROLLER_KINDS)
+    p.add_argument(
+        "--controller", default=None, choices=CONTROLLER_KINDS, help="default: the scenario's"
+    )
+    p.add_argument(
+        "--startup",
+        action="store_true",
+        help="also time a first and a second cbfkit-mj montecarlo process to their first step",
+    )
     p.add_argument("--out", default=str(RESULTS / "hsr.json"))
     p.add_argument(
         "--montecarlo",
@@ -233,12 +280,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mc-backends", default="mujoco,unicycle")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
+    controller = scenario.controller.kind if args.controller is None else args.controller
     backends = [b for b in args.backends.split(",") if b]
     batches = [int(b) for b in args.batches.split(",") if b]
     rows = []
     for backend in backends:
         for batch in batches:
-            row = bench(backend, scenario, batch, args.steps, args.controller)
+            row = bench(backend, scenario, batch, args.steps, controller)
             print(
                 json.dumps(
                     {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}
@@ -258,6 +306,9 @@ def main(argv: list[str] | None = None) -> int:
         "controller_only": ctrl,
         "controller_only_env_steps_per_s": {b: r["env_steps_per_s"] for b, r in ctrl.items()},
     }
+    if args.startup:
+        result["startup"] = startup(1024, backends[0] if backends else "mujoco")
+        print(json.dumps(result["startup"]), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")

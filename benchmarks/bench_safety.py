@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_hsr import control_only
 
 from cbfkit_mj._paths import DEFAULT_SCENARIO
 from cbfkit_mj.hsr.montecarlo import run_monte_carlo
@@ -34,7 +35,7 @@ from cbfkit_mj.hsr.results import summarize
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, load_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
-KINDS = ("nominal", "cbf", "robust_cbf", "risk_cbf")
+KINDS = ("nominal", "cbf", "robust_cbf", "risk_cbf", "mppi_cbf")
 
 
 def _row(kind: str, result, summary: dict) -> dict:
@@ -90,6 +91,7 @@ def table(rows: list[dict], safe_distance: float) -> str:
         "goal rate",
         "time to goal [s]",
         "infeasible QP steps (trials)",
+        "controller side [us CPU / env step]",
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
@@ -106,6 +108,7 @@ def table(rows: list[dict], safe_distance: float) -> str:
             f"{r['goal_reached_rate']:.4f}",
             r["time_to_goal_mean"],
             f"{r['qp_infeasible_steps']} ({r['qp_infeasible_trials']})",
+            r.get("control_cpu_us_per_env_step", "-"),
         ]
         lines.append("| " + " | ".join(_fmt(c) for c in cells) + " |")
     return "\n".join(lines)
@@ -144,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         row = _row(kind, result, summary)
         row["loadavg_1min"] = [load0, os.getloadavg()[0]]
         row["wall_s_total"] = time.perf_counter() - t0
+        # the controller side alone (sensor, filter, controller, metrics), batch 1024
+        ctl = control_only(scenario, 1024, 100, kind)
+        row["control_cpu_us_per_env_step"] = ctl["cpu_us_per_env_step"]
         rows.append(row)
         summaries[kind] = {k: v for k, v in summary.items() if not isinstance(v, list | dict)}
         print(json.dumps(row), flush=True)

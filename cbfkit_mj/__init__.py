@@ -33,6 +33,7 @@ _CORE = {
     "simulator": ("cbfkit_mj.simulator", None),
     "stl": ("cbfkit_mj.stl", None),
     "systems": ("cbfkit_mj.systems", None),
+    "planners": ("cbfkit_mj.planners", None),
     "certificate_package": ("cbfkit_mj.certificates", "certificate_package"),
     "concatenate_certificates": ("cbfkit_mj.certificates", "concatenate_certificates"),
     "exponential_barrier": ("cbfkit_mj.certificates", "exponential_barrier"),
@@ -77,6 +78,7 @@ _CORE = {
 _LAZY = {
     **_CORE,
     "hsr": ("cbfkit_mj.hsr", None),
+    "gym": ("cbfkit_mj.gym", None),
     "codegen": ("cbfkit_mj.codegen", None),
     "recording": ("cbfkit_mj.hsr.recording", None),
     "requirements": ("cbfkit_mj.hsr.requirements", None),

@@ -27,8 +27,9 @@ CORE = (
     "cbfkit_mj.controllers",
     "cbfkit_mj.stl",
     "cbfkit_mj.codegen",
+    "cbfkit_mj.planners",
 )
-SHELL = ("cbfkit_mj.hsr", "cbfkit_mj.ros", "cbfkit_mj.cli")
+SHELL = ("cbfkit_mj.hsr", "cbfkit_mj.ros", "cbfkit_mj.cli", "cbfkit_mj.gym")
 MAX_LINES = 500
 
 
@@ -132,6 +133,16 @@ def _in(name: str, prefixes: tuple[str, ...]) -> bool:
 def test_core_imports_no_lab_ros_or_cli(name):
     bad = sorted(d for d in _imports(name, MODULES[name]) if _in(d, SHELL))
     assert not bad, f"{name} (core) imports {bad}"
+
+
+def test_every_module_has_a_layer():
+    """A new package is placed in a layer (core or shell) before it lands."""
+    loose = sorted(
+        n
+        for n in MODULES
+        if n not in ("cbfkit_mj", "cbfkit_mj._paths") and not _in(n, CORE + SHELL)
+    )
+    assert not loose, f"modules in no layer: {loose}"
 
 
 def test_the_rules_see_real_imports():

@@ -48,7 +48,6 @@ from collections.abc import Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import special, stats
 
 from cbfkit_mj._validate import nonnegative, probability
 
@@ -57,6 +56,8 @@ Array = jax.Array
 
 def gaussian_quantile(p: float) -> float:
     """``k = Phi^{-1}(1 - p)``: a standard normal exceeds ``k`` with probability ``p``."""
+    from scipy import special  # imported on use: scipy costs a second to import
+
     return float(-special.ndtri(probability("p", p)))
 
 
@@ -64,7 +65,10 @@ def chi_tail(r: float, dim: int = 2) -> float:
     """``P(|z| > r)`` for ``z ~ N(0, I_dim)``: ``P(chi2_dim > r^2)`` (``exp(-r^2/2)`` at 2)."""
     if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
         raise ValueError(f"dim must be an integer >= 1, got {dim!r}")
-    return float(stats.chi2.sf(nonnegative("r", r) ** 2, dim))
+    from scipy import special
+
+    # the chi-square survival function: Q(dim / 2, r^2 / 2)
+    return float(special.gammaincc(dim / 2, nonnegative("r", r) ** 2 / 2))
 
 
 def chi_radius(p: float, dim: int = 2) -> float:
@@ -72,7 +76,10 @@ def chi_radius(p: float, dim: int = 2) -> float:
     :func:`chi_tail`; ``sqrt(2 ln(1/p))`` at ``dim = 2``)."""
     if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
         raise ValueError(f"dim must be an integer >= 1, got {dim!r}")
-    return float(math.sqrt(stats.chi2.isf(probability("p", p), dim)))
+    from scipy import special
+
+    # the chi-square inverse survival function: 2 Q^-1(dim / 2, p)
+    return float(math.sqrt(2 * special.gammainccinv(dim / 2, probability("p", p))))
 
 
 def ellipsoid_margin(grad: Array, cov: Array, k: float | Array) -> Array:

@@ -3,7 +3,9 @@
 Each feature module that owns a subcommand exposes ``register(subparsers)``, which adds its
 parser and sets ``func=<callable(args) -> int>``; the registry :data:`COMMAND_MODULES` names
 them. Modules are imported only when the command line is built, so ``import cbfkit_mj`` stays
-light. The subcommands take :class:`UsageError` and the shared argument types from
+light. Every subcommand takes ``--no-cache`` (:mod:`cbfkit_mj.cli.cache`: JAX's persistent
+compilation cache is on by default, so a second process does not compile again). The
+subcommands take :class:`UsageError` and the shared argument types from
 :mod:`cbfkit_mj.cli.args`, which imports none of them (no import cycle).
 """
 
@@ -41,12 +43,26 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         module.register(sub)
+    for command in sub.choices.values():
+        command.add_argument(
+            "--no-cache",
+            action="store_true",
+            help="do not use JAX's persistent compilation cache (default: on, in "
+            "$CBFKIT_MJ_CACHE_DIR or ~/.cache/cbfkit-mj/jax): every program compiles afresh",
+        )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not args.no_cache:
+        from cbfkit_mj.cli.cache import enable_compilation_cache
+
+        try:
+            enable_compilation_cache()
+        except ValueError as exc:
+            print(f"cbfkit-mj: warning: {exc}; compiling without the cache", file=sys.stderr)
     return dispatch(args)
 
 

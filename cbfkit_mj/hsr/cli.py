@@ -10,7 +10,8 @@
 ``SCENARIO`` (a TOML file or a shipped name) defaults to the shipped ``hsr_corridor``,
 ``--controller`` to its ``controller.kind``. Outputs in ``DIR``:
 ``summary.json``, ``trials.csv`` (per-trial metrics), ``scenario.json`` (the validated
-scenario), the PNG figures of :mod:`cbfkit_mj.hsr.figures`, and with ``--rerun`` a Rerun
+scenario), ``timing.json`` (when the first step ran, i.e. everything had compiled, and when the
+simulation ended), the PNG figures of :mod:`cbfkit_mj.hsr.figures`, and with ``--rerun`` a Rerun
 recording. A bad scenario or argument is a one-line error with exit code 2.
 """
 
@@ -20,6 +21,7 @@ import argparse
 import csv
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -201,6 +203,36 @@ def _progress(total: int, enabled: bool, console: Any = None):
     return _Bar()
 
 
+class _Timing:
+    """When the simulation reached its first step (everything compiled) and its end, written to
+    ``timing.json``: ``first_step_unix`` / ``done_unix`` (``time.time()``), and
+    ``first_step_s`` / ``simulate_s`` since the simulation was started [s]."""
+
+    def __init__(self) -> None:
+        self.start = time.time()
+        self.first: float | None = None
+
+    def wrap(self, advance: Any) -> Any:
+        def progress(n: int) -> None:
+            if self.first is None:
+                self.first = time.time()
+            if advance is not None:
+                advance(n)
+
+        return progress
+
+    def write(self, path: Path) -> None:
+        done = time.time()
+        first = done if self.first is None else self.first
+        record = {
+            "first_step_unix": first,
+            "done_unix": done,
+            "first_step_s": round(first - self.start, 4),
+            "simulate_s": round(done - self.start, 4),
+        }
+        path.write_text(json.dumps(record, indent=2) + "\n")
+
+
 def controller_kind(args: argparse.Namespace, scenario: Any) -> str:
     """The controller kind to run: ``--controller``, else the scenario's ``controller.kind``."""
     return scenario.controller.kind if args.controller is None else args.controller
@@ -217,11 +249,11 @@ def _execute(
     scenario = _load(args.scenario)
     out = _out_dir(args.out)
     rerun = _check_rerun(args.rerun)
-    from cbfkit_mj.hsr.figures import write_figures
     from cbfkit_mj.hsr.montecarlo import run_monte_carlo
     from cbfkit_mj.hsr.results import metrics_table, summarize
 
     show = not (args.no_progress or args.quiet)
+    timing = _Timing()
     try:
         with _progress(trials * scenario.simulation.num_steps, show) as advance:
             result = run_monte_carlo(
@@ -233,12 +265,13 @@ def _execute(
                 chunk_size=chunk,
                 keep_worst=keep_worst,
                 keep_sample=keep_sample,
-                progress=advance,
+                progress=timing.wrap(advance),
                 nthread=args.nthread,
                 first_trial=first_trial,
             )
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
+    timing.write(out / "timing.json")
     summary = summarize(result)
     summary["scenario_file"] = str(args.scenario)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -248,6 +281,8 @@ def _execute(
         w = csv.writer(f)
         w.writerow(header)
         w.writerows(rows)
+    from cbfkit_mj.hsr.figures import write_figures  # matplotlib: imported once there is a result
+
     figures = write_figures(result, out)
     if rerun is not None:
         from cbfkit_mj.hsr.recording import record_monte_carlo

@@ -58,6 +58,7 @@ from cbfkit_mj.hsr.metrics import TrialMetrics
 from cbfkit_mj.hsr.physics import PLANTS, Plant
 from cbfkit_mj.hsr.plants import hsr_model, scenario_plant
 from cbfkit_mj.hsr.plants import steppers as _steppers
+from cbfkit_mj.hsr.programs import persistent
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.hsr.trial_loop import (
     ControllerSide,
@@ -132,7 +133,11 @@ def _fused_programs(
 
         return jax.lax.scan(body, carry, k0 + jnp.arange(seg_len, dtype=jnp.int32))
 
-    return (jax.jit(jax.vmap(start)), jax.jit(jax.vmap(segment, in_axes=(0, 0, None))))
+    key = f"{scenario!r}|{backend}|{kind}|{record}|{seg_len}"
+    return (
+        persistent(jax.jit(jax.vmap(start)), "fused_start", key),
+        persistent(jax.jit(jax.vmap(segment, in_axes=(0, 0, None))), "fused_segment", key),
+    )
 
 
 def _run_fused(
@@ -183,7 +188,11 @@ def _host_programs(scenario: Scenario, kind: str, record: bool = True) -> tuple[
         inputs = jnp.concatenate([plant.actuate(v_cmd, omega), h_next])
         return carry, inputs, (rec if record else None)
 
-    return jax.jit(jax.vmap(start)), jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0)))
+    key = f"{scenario!r}|{kind}|{record}"
+    return (
+        persistent(jax.jit(jax.vmap(start)), "host_start", key),
+        persistent(jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0))), "host_control", key),
+    )
 
 
 def _run_mujoco(
@@ -241,6 +250,8 @@ def _run_mujoco(
             steppers[i].step(inputs[:, :2], inputs[:, 2:])
             if not overlap and nxt_k < n_steps:
                 pending = dispatch(nxt_i, nxt_k)
+            if progress is not None and k == 0 and i == 0:
+                progress(0)  # the first step is done: everything has compiled
         if progress is not None and (k + 1) % every == 0:
             progress(every)
     metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[c[2] for c in carries])
@@ -278,7 +289,9 @@ def simulate(
         segment_steps: steps per compiled segment of the fused backends (must divide the number
             of steps; default :func:`segment_length`; the number of steps gives one program for
             the whole trial).
-        progress: called on the host with the number of steps every trial just advanced by.
+        progress: called on the host with the number of steps every trial just advanced by
+            (on ``"mujoco"`` also with 0 once the first step is done, when everything has
+            compiled).
         pipeline: ``"mujoco"`` only: step two halves of the batch in alternation so MuJoCo and
             the controller overlap (default: for even batches of at least
             :data:`PIPELINE_MIN_BATCH` trials; below, the per-call cost of the controller

@@ -67,7 +67,7 @@ from cbfkit_mj.hsr.commands import (  # noqa: F401  (the supervisor's codes, par
     passive_safety,
 )
 from cbfkit_mj.hsr.geometry import base_centre
-from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
+from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, PLANNER_KINDS, Scenario
 from cbfkit_mj.qp import INFEASIBLE
 
 Array = jax.Array
@@ -200,7 +200,8 @@ def sigma_multiplier(scenario: Scenario, kind: str) -> float:
     """The ``k`` of the error radii ``eps = k sqrt(lambda_max(P_block))`` for ``kind``:
 
     - ``"cbf"``, ``"nominal"``: 0 (the estimate is taken for the truth);
-    - ``"robust_cbf"``: ``controller.sigma_bound`` (a bounded-error design: every error within
+    - ``"robust_cbf"`` and ``"mppi_cbf"`` (the same QP on a planned nominal):
+      ``controller.sigma_bound`` (a bounded-error design: every error within
       ``k`` standard deviations of the filter's covariance is covered);
     - ``"risk_cbf"``: ``chi_radius(p / 2, 2) = sqrt(2 ln(2 / p))`` with ``p = controller.risk``,
       so that ``P(|e_p| > eps_p) + P(|e_v| > eps_v) <= p`` for the filter's Gaussian posterior
@@ -209,7 +210,7 @@ def sigma_multiplier(scenario: Scenario, kind: str) -> float:
       the *true* ``h_ff`` is negative at that step by ``p`` (given the measurements; the
       careless human walks at constant velocity, inside the filter's model).
     """
-    if kind == "robust_cbf":
+    if kind in ("robust_cbf", "mppi_cbf"):
         return float(scenario.controller.sigma_bound)
     if kind == "risk_cbf":
         return chi_radius(scenario.controller.risk / 2.0, 2)
@@ -268,6 +269,11 @@ def make_controller(
     kind = scenario.controller.kind if kind is None else kind
     if kind not in CONTROLLER_KINDS:
         raise ValueError(f"controller kind must be one of {CONTROLLER_KINDS}, got {kind!r}")
+    if kind in PLANNER_KINDS and not external_nominal:
+        raise ValueError(
+            f"controller kind {kind!r} filters a planned nominal input: build it with "
+            "make_controller(..., external_nominal=True) and the planner of cbfkit_mj.hsr.planner"
+        )
     dt = float(scenario.simulation.dt if dt is None else dt)
     lqr = lqr_nominal(scenario)
     funcs = barrier_functions(scenario)

@@ -217,6 +217,8 @@ _QP_NAMES = {
     "cbf": "CBF-QP",
     "robust_cbf": "robust CBF-QP (h_ff on a tube of {sigma:g} standard deviations of the estimate)",
     "risk_cbf": "risk-bounded CBF-QP (h_ff on a tube of risk level p = {risk:g})",
+    "mppi_cbf": "robust CBF-QP filtering the MPPI plan (h_ff on a tube of {sigma:g} standard "
+    "deviations of the estimate)",
 }
 
 

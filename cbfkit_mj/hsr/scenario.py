@@ -36,6 +36,7 @@ from cbfkit_mj.hsr.scenario_fields import (
     _vector,
 )
 from cbfkit_mj.hsr.scenario_fields import check_consistency as _check_consistency
+from cbfkit_mj.hsr.scenario_planner import Planner
 
 # --- schema ------------------------------------------------------------------------------------
 
@@ -250,7 +251,9 @@ QP_SOLVERS = ("exact", "qpax", "osqp")
 #: controller kinds: the paper's CBF-QP on the estimate (``cbf``), tightened by a ``k``-sigma
 #: bound of the estimator's covariance (``robust_cbf``) or by the radius of risk level ``p``
 #: (``risk_cbf``), and the nominal LQR alone (``nominal``); see cbfkit_mj.hsr.controller
-CONTROLLER_KINDS = ("cbf", "robust_cbf", "risk_cbf", "nominal")
+CONTROLLER_KINDS = ("cbf", "robust_cbf", "risk_cbf", "mppi_cbf", "nominal")
+#: the kinds whose nominal input is planned (``[planner]``), not the LQR
+PLANNER_KINDS = ("mppi_cbf",)
 
 
 @dataclass(frozen=True)
@@ -339,6 +342,7 @@ class Scenario:
     sensor: Sensor = field(default_factory=Sensor)
     estimator: Estimator = field(default_factory=Estimator)
     controller: Controller = field(default_factory=Controller)
+    planner: Planner = field(default_factory=Planner)
     montecarlo: MonteCarlo = field(default_factory=MonteCarlo)
 
     @property
@@ -477,6 +481,8 @@ __all__ = [
     "Controller",
     "MonteCarlo",
     "CONTROLLER_KINDS",
+    "PLANNER_KINDS",
+    "Planner",
     "HUMAN_MODELS",
     "load_scenario",
     "parse_scenario",

@@ -20,7 +20,8 @@ from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, samp
 from cbfkit_mj.hsr.metrics import TrialMetrics
 from cbfkit_mj.hsr.metrics import metrics0 as _metrics0
 from cbfkit_mj.hsr.metrics import update_metrics as _update_metrics
-from cbfkit_mj.hsr.scenario import Scenario
+from cbfkit_mj.hsr.planner import hsr_planner, planned_nominal, planner_carry, planner_key
+from cbfkit_mj.hsr.scenario import PLANNER_KINDS, Scenario
 from cbfkit_mj.hsr.tracking import (
     KalmanSchedule,
     human_sensor,
@@ -94,6 +95,44 @@ def trial_init(key: Array, scenario: Scenario) -> TrialInit:
     return TrialInit(robot0, path, k_sensor)
 
 
+def human_estimator(scenario: Scenario) -> Callable[[TrialInit, Array, Array], Any]:
+    """``estimate(init, k, z) -> (z_k (4,), cov_k (4, 4), xh_k (2,), y_k (2,))``: the human's
+    true position ``xh_k`` at ``t = k dt``, its measurement ``y_k`` (the scenario's sensor with
+    the key ``fold_in(init.sensor_key, k)``) and the estimate ``z_k`` ``[xh, yh, vxh, vyh]``:
+    the constant-velocity Kalman filter's update of the estimate ``z (4,)`` of step ``k - 1``
+    on its precomputed schedule (``k = 0``: ``[y_0, 0, 0]``, the filter's prior), with its
+    covariance; for the ``ground_truth`` estimator the true position and velocity with a zero
+    covariance. The loop's estimator (:func:`controller_side`) and the Gymnasium environment's."""
+    dt = scenario.simulation.dt
+    est, noise = scenario.estimator, scenario.sensor.position_noise
+    sensor = human_sensor(noise)
+    schedule = kalman_schedule(
+        dt, noise, est.accel_noise, est.initial_velocity_std, scenario.simulation.num_steps
+    )
+    truth = est.kind == "ground_truth"
+
+    def estimate(init: TrialInit, k: Array, z: Array) -> tuple[Array, Array, Array, Array]:
+        dtype = z.dtype
+        t = k.astype(dtype) * dt
+        xh = human_position(init.path, t).astype(dtype)
+        y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
+        if truth:
+            return (
+                jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)]),
+                jnp.zeros((4, 4), dtype),
+                xh,
+                y,
+            )
+        z_new = jnp.where(
+            k == 0,
+            jnp.concatenate([y, jnp.zeros(2, dtype)]),
+            scheduled_kalman_update(schedule, k, y, z),
+        )
+        return z_new, scheduled_covariance(schedule, k, dtype), xh, y
+
+    return estimate
+
+
 class ControllerSide(NamedTuple):
     """The per-trial controller side of the loop (unbatched pure functions): ``init(key) ->
     TrialInit``; ``ctrl_init(init[, noise_std]) -> carry``; ``ctrl_step(init, k, robot (4,),
@@ -113,7 +152,10 @@ def controller_side(
 
     The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
     and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.commands.speed_command`,
-    :func:`~cbfkit_mj.hsr.commands.turn_command`) and the metrics (``carry[2]``). The Kalman
+    :func:`~cbfkit_mj.hsr.commands.turn_command`) and the metrics (``carry[2]``); for the
+    planner kinds (``mppi_cbf``) it ends with the planner's ``(plan, held input)``
+    (:func:`~cbfkit_mj.hsr.planner.planned_nominal`: MPPI replans every
+    ``planner.replan_every`` steps, the robust CBF-QP filters every step). The Kalman
     filter runs on gains precomputed for the scenario's period
     (:func:`~cbfkit_mj.hsr.tracking.kalman_schedule`): the covariance does not depend on the
     measurements, so it is not carried.
@@ -129,7 +171,9 @@ def controller_side(
     level``, bit for bit; between levels the filter is an interpolation of two Kalman filters.
     """
     dt = scenario.simulation.dt
-    controller = make_controller(scenario, kind)
+    planned = kind in PLANNER_KINDS
+    controller = make_controller(scenario, kind, external_nominal=planned)
+    planner = hsr_planner(scenario) if planned else None
     est = scenario.estimator
     n_steps = scenario.simulation.num_steps
     truth = est.kind == "ground_truth"
@@ -157,12 +201,6 @@ def controller_side(
             levels, tables = np.repeat(levels, 2), tables * 2
         gain_table = np.stack([s.gains for s in tables])  # (L, N, 2)
         cov_table = np.stack([s.cov for s in tables])  # (L, N + 1, 3)
-        schedule = None
-    else:
-        sensor = human_sensor(scenario.sensor.position_noise)
-        schedule = kalman_schedule(
-            dt, scenario.sensor.position_noise, est.accel_noise, est.initial_velocity_std, n_steps
-        )
 
     def noise_place(std: Array, dtype: Any) -> tuple[Array, Array, Array]:
         """``(std, i, w)``: the std as ``dtype``, and ``levels[i] <= std <= levels[i + 1]`` with
@@ -192,10 +230,15 @@ def controller_side(
         if not traced:
             if noise_std is not None:
                 raise ValueError("noise_std needs a loop made with noise_levels")
-            return carry
-        if noise_std is None:
+        elif noise_std is None:
             raise ValueError("a loop made with noise_levels needs ctrl_init(init, noise_std)")
-        return (*carry, noise_place(noise_std, dtype))
+        else:
+            carry = (*carry, noise_place(noise_std, dtype))
+        if planned:
+            carry = (*carry, planner_carry(planner, dtype))
+        return carry
+
+    estimate = None if traced else human_estimator(scenario)
 
     def ctrl_step(
         init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
@@ -204,28 +247,34 @@ def controller_side(
         z, refs, metrics = carry[:3]
         dtype = robot.dtype
         t = k.astype(dtype) * dt
-        xh = human_position(init.path, t).astype(dtype)
-        key = jax.random.fold_in(init.sensor_key, k)
-        if traced:
+        if not traced:
+            z_new, cov, xh, y = estimate(init, k, z.astype(dtype))
+        else:
+            xh = human_position(init.path, t).astype(dtype)
             noise = carry[3]
+            key = jax.random.fold_in(init.sensor_key, k)
             y = xh[:2] + noise[0] * jax.random.normal(key, (2,), dtype=dtype)
             sched = step_schedule(noise, k, dtype)
-        else:
-            y = sensor(t, xh, None, key)
-            sched = schedule
-        if truth:
-            z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
-            cov = jnp.zeros((4, 4), dtype)
-        else:
-            # first measurement: z = [y, 0] (the prior of constant_velocity_kalman)
-            z_new = jnp.where(
-                k == 0,
-                jnp.concatenate([y, jnp.zeros(2, dtype)]),
-                scheduled_kalman_update(sched, k, y, z),
-            )
-            cov = scheduled_covariance(sched, k, dtype)
+            if truth:
+                z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
+                cov = jnp.zeros((4, 4), dtype)
+            else:
+                z_new = jnp.where(
+                    k == 0,
+                    jnp.concatenate([y, jnp.zeros(2, dtype)]),
+                    scheduled_kalman_update(sched, k, y, z),
+                )
+                cov = scheduled_covariance(sched, k, dtype)
         x8 = jnp.concatenate([robot, z_new])
-        u, data = controller(t, x8, cov)
+        rest = carry[3:]
+        if planned:
+            plan_carry, u_nom = planned_nominal(
+                planner, rest[-1], k, t, x8, planner_key(init.sensor_key, k)
+            )
+            rest = (*rest[:-1], plan_carry)
+            u, data = controller(t, x8, cov, u_nom)
+        else:
+            u, data = controller(t, x8, cov)
         v_cmd = speed_command(refs[0], robot[2], u[0], dt, v_max, toward=data["toward"])
         w_cmd = turn_command(refs[1], u[1], dt, yaw_accel)
         metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data)
@@ -243,7 +292,7 @@ def controller_side(
             dist,
             contact,
         )
-        return ((z_new, jnp.stack([v_cmd, w_cmd]), metrics, *carry[3:]), v_cmd, w_cmd, h_next, rec)
+        return ((z_new, jnp.stack([v_cmd, w_cmd]), metrics, *rest), v_cmd, w_cmd, h_next, rec)
 
     return ControllerSide(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 
@@ -254,6 +303,7 @@ __all__ = [
     "StepRecord",
     "TrialInit",
     "controller_side",
+    "human_estimator",
     "trial_init",
     "trial_keys",
 ]

@@ -82,6 +82,12 @@ def make_safety_filter(
     kind = scenario.controller.kind if kind is None else kind
     if kind not in hs.CONTROLLER_KINDS:
         raise ValueError(f"controller must be one of {hs.CONTROLLER_KINDS}, got {kind!r}")
+    if kind in hs.PLANNER_KINDS:
+        raise ValueError(
+            f"controller {kind!r} plans its nominal input in the batched lab; on the bridge "
+            "use 'robust_cbf' (the same CBF-QP) with your planner's command as the nominal "
+            "(nominal 'cmd_vel')"
+        )
     dt = float(scenario.simulation.dt if dt is None else dt)
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt!r}")
