@@ -23,8 +23,8 @@ Usage::
     python benchmarks/bench_hsr.py --backends mjx --batches 1024,4096,16384,65536 \\
         --out benchmarks/results/hsr_gpu.json                   # on a GPU
     python benchmarks/bench_hsr.py --montecarlo                 # + the 1024-trial must-show
-    python benchmarks/bench_hsr.py --backends mujoco --batches 1024 --startup
-                                      # + first and second process to their first step
+    python benchmarks/bench_hsr.py --backends mujoco --batches 1024 --startup --sweep
+                  # + first and second process to their first step, a 24-cell sweep's compiles
 
 Writes ``benchmarks/results/hsr.json`` (or ``--out``); with ``--montecarlo`` also
 ``benchmarks/results/hsr_montecarlo.json``: the summaries of ``--mc-trials`` trials of the default
@@ -242,6 +242,48 @@ def startup(trials: int, backend: str, runs: int = 2) -> dict:
     return out
 
 
+def sweep_compile(trials: int, backend: str) -> dict:
+    """A ``cbfkit-mj sweep`` of the shipped 24-cell grid (``--trials`` each, fresh process, no
+    compilation cache): its wall time against one cell (compile + simulate, the first) plus the
+    simulation of the others (the median cell after the first, times their number). Cells that
+    differ only in traced numbers share one compiled program, so the ratio is near 1; a
+    recompile per cell would add the first cell's compile time to every cell."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from cbfkit_mj._paths import SCENARIOS
+
+    grid = Path(SCENARIOS) / "sweep_grid.toml"
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "cbfkit_mj.cli", "sweep", "hsr_corridor", "--grid",
+               str(grid), "--trials", str(trials), "--backend", backend, "--no-cache",
+               "--out", tmp]  # fmt: skip
+        load0 = _load()
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        total = time.perf_counter() - t0
+        rows = json.loads((Path(tmp) / "sweep.json").read_text())["rows"]
+    walls = [r["wall_s"] for r in rows]
+    first, rest = walls[0], sorted(walls[1:])
+    median = rest[len(rest) // 2] if rest else 0.0
+    budget = first + median * len(rest)
+    return {
+        "cells": len(walls),
+        "trials": trials,
+        "backend": backend,
+        "process_s": total,
+        "cells_s": sum(walls),
+        "first_cell_s": first,
+        "other_cell_median_s": median,
+        "one_cell_plus_simulation_s": budget,
+        "ratio": sum(walls) / budget,
+        "loadavg_1min": [load0, _load()],
+        "command": f"cbfkit-mj sweep hsr_corridor --grid {grid.name} --trials {trials} "
+        f"--backend {backend} --no-cache",
+    }
+
+
 def _machine() -> dict:
     import mujoco
 
@@ -264,6 +306,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
     p.add_argument(
         "--controller", default=None, choices=CONTROLLER_KINDS, help="default: the scenario's"
+    )
+    p.add_argument(
+        "--sweep",
+        action="store_true",
+        help="also time a 24-cell cbfkit-mj sweep of 16 trials against one cell plus the others",
     )
     p.add_argument(
         "--startup",
@@ -309,6 +356,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.startup:
         result["startup"] = startup(1024, backends[0] if backends else "mujoco")
         print(json.dumps(result["startup"]), flush=True)
+    if args.sweep:
+        result["sweep"] = sweep_compile(16, backends[0] if backends else "mujoco")
+        print(json.dumps(result["sweep"]), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")

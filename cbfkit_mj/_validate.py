@@ -53,8 +53,17 @@ def shape_text(shape: tuple[int | str | None, ...]) -> str:
     return "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
 
 
+def traced(value: Any) -> bool:
+    """Whether ``value`` is a JAX tracer (a value inside a compiled program, e.g. a scenario
+    field of :mod:`cbfkit_mj.hsr.scenario_params`): it has no value to check here and was
+    checked where it was made; the number validators pass it through unchanged."""
+    return any(c.__name__ == "Tracer" for c in type(value).__mro__)
+
+
 def finite(name: str, value: Any) -> float:
     """Check ``value`` is a finite number."""
+    if traced(value):
+        return value
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
@@ -67,6 +76,8 @@ def finite(name: str, value: Any) -> float:
 def nonnegative(name: str, value: Any) -> float:
     """Check ``value`` is a finite number >= 0."""
     v = finite(name, value)
+    if traced(v):
+        return v
     if v < 0:
         raise ValueError(f"{name} must be >= 0, got {value!r}")
     return v
@@ -85,6 +96,8 @@ def probability(name: str, value: Any) -> float:
 
 def positive(name: str, value: Any) -> float:
     """Check ``value`` is a finite number > 0."""
+    if traced(value):
+        return value
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:

@@ -60,6 +60,7 @@ from cbfkit_mj.hsr.plants import hsr_model, scenario_plant
 from cbfkit_mj.hsr.plants import steppers as _steppers
 from cbfkit_mj.hsr.programs import persistent
 from cbfkit_mj.hsr.scenario import Scenario
+from cbfkit_mj.hsr.scenario_params import join, split
 from cbfkit_mj.hsr.trial_loop import (
     ControllerSide,
     Rollout,
@@ -113,30 +114,51 @@ def fused_step(
 
 
 @functools.lru_cache(maxsize=32)
-def _fused_programs(
-    scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int
+def _fused_core(
+    skeleton: Scenario, backend: str, kind: str, record: bool, seg_len: int
 ) -> tuple[Callable, Callable]:
-    """``jit(vmap(...))`` programs of the ``unicycle`` and ``mjx`` plants: ``start(keys (B,)) ->
-    (inits, carry)`` and ``segment(inits, carry, k0) -> (carry, records | None)``, which advances
-    every trial by ``seg_len`` steps in one ``lax.scan``; one compiled program per batch size."""
-    loop = controller_side(scenario, kind)
-    plant = scenario_plant(scenario, backend)
+    """The compiled programs of the ``unicycle`` and ``mjx`` plants for every scenario of one
+    skeleton (:func:`~cbfkit_mj.hsr.scenario_params.split`): ``start(keys (B,), params) ->
+    (inits, carry)`` and ``segment(inits, carry, k0, params) -> (carry, records | None)``, which
+    advances every trial by ``seg_len`` steps in one ``lax.scan``; ``params`` the scenario's
+    traced numbers. One compiled program per batch size."""
+    plant = scenario_plant(skeleton, backend)
 
-    def start(key: Array) -> tuple[TrialInit, Any]:
+    def start(key: Array, params: Any) -> tuple[TrialInit, Any]:
+        loop = controller_side(join(skeleton, params), kind)
         init = loop.init(key)
         return init, fused_start(plant, loop, init, loop.ctrl_init(init))
 
-    def segment(init: TrialInit, carry: Any, k0: Array) -> tuple[Any, StepRecord | None]:
+    def segment(
+        init: TrialInit, carry: Any, k0: Array, params: Any
+    ) -> tuple[Any, StepRecord | None]:
+        loop = controller_side(join(skeleton, params), kind)
+
         def body(carry: Any, k: Array) -> tuple[Any, StepRecord | None]:
             carry, rec = fused_step(plant, loop, init, k, carry)
             return carry, (rec if record else None)
 
         return jax.lax.scan(body, carry, k0 + jnp.arange(seg_len, dtype=jnp.int32))
 
-    key = f"{scenario!r}|{backend}|{kind}|{record}|{seg_len}"
+    key = f"{skeleton!r}|{backend}|{kind}|{record}|{seg_len}"
     return (
-        persistent(jax.jit(jax.vmap(start)), "fused_start", key),
-        persistent(jax.jit(jax.vmap(segment, in_axes=(0, 0, None))), "fused_segment", key),
+        persistent(jax.jit(jax.vmap(start, in_axes=(0, None))), "fused_start", key),
+        persistent(jax.jit(jax.vmap(segment, in_axes=(0, 0, None, None))), "fused_segment", key),
+    )
+
+
+def _fused_programs(
+    scenario: Scenario, backend: str, kind: str, record: bool, seg_len: int
+) -> tuple[Callable, Callable]:
+    """``start(keys (B,)) -> (inits, carry)`` and ``segment(inits, carry, k0) -> (carry,
+    records | None)`` of ``scenario``: :func:`_fused_core` of its skeleton with its numbers
+    bound (scenarios that differ only in traced numbers share the compiled programs)."""
+    skeleton, params = split(scenario)
+    start, segment = _fused_core(skeleton, backend, kind, record, seg_len)
+    params = {k: jnp.asarray(v) for k, v in params.items()}
+    return (
+        lambda keys: start(keys, params),
+        lambda inits, carry, k0: segment(inits, carry, k0, params),
     )
 
 
@@ -170,28 +192,45 @@ def _run_fused(
 
 
 @functools.lru_cache(maxsize=32)
-def _host_programs(scenario: Scenario, kind: str, record: bool = True) -> tuple[Callable, Callable]:
-    """Jitted, vmapped pieces of the MuJoCo C loop: ``start(keys) -> (inits, carry, robot0,
-    human0)`` and ``control(inits, k, robot, contact, carry) -> (carry, inputs, record)`` with
-    ``inputs (B, 4)`` float32 the wheel targets [rad/s] and the human's next position [m] side
-    by side (one output array: one transfer), ``record`` a :class:`StepRecord` (``None`` unless
-    ``record``)."""
-    loop = controller_side(scenario, kind)
-    plant = scenario_plant(scenario, "mujoco")
+def _host_core(skeleton: Scenario, kind: str, record: bool) -> tuple[Callable, Callable]:
+    """Jitted, vmapped pieces of the MuJoCo C loop for every scenario of one skeleton:
+    ``start(keys, params) -> (inits, carry, robot0, human0)`` and ``control(inits, k, robot,
+    contact, carry, params) -> (carry, inputs, record)`` with ``inputs (B, 4)`` float32 the
+    wheel targets [rad/s] and the human's next position [m] side by side (one output array: one
+    transfer), ``record`` a :class:`StepRecord` (``None`` unless ``record``)."""
+    plant = scenario_plant(skeleton, "mujoco")
 
-    def start(key: Array) -> tuple[TrialInit, Any, Array, Array]:
+    def start(key: Array, params: Any) -> tuple[TrialInit, Any, Array, Array]:
+        loop = controller_side(join(skeleton, params), kind)
         init = loop.init(key)
         return init, loop.ctrl_init(init), init.robot0, human_position(init.path, jnp.zeros(()))
 
-    def control(init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any) -> Any:
+    def control(
+        init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any, params: Any
+    ) -> Any:
+        loop = controller_side(join(skeleton, params), kind)
         carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
         inputs = jnp.concatenate([plant.actuate(v_cmd, omega), h_next])
         return carry, inputs, (rec if record else None)
 
-    key = f"{scenario!r}|{kind}|{record}"
+    key = f"{skeleton!r}|{kind}|{record}"
     return (
-        persistent(jax.jit(jax.vmap(start)), "host_start", key),
-        persistent(jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0))), "host_control", key),
+        persistent(jax.jit(jax.vmap(start, in_axes=(0, None))), "host_start", key),
+        persistent(
+            jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0, None))), "host_control", key
+        ),
+    )
+
+
+def _host_programs(scenario: Scenario, kind: str, record: bool = True) -> tuple[Callable, Callable]:
+    """``start(keys)`` and ``control(inits, k, robot, contact, carry)`` of ``scenario``:
+    :func:`_host_core` of its skeleton with its numbers bound."""
+    skeleton, params = split(scenario)
+    start, control = _host_core(skeleton, kind, bool(record))
+    params = {k: jnp.asarray(v) for k, v in params.items()}
+    return (
+        lambda keys: start(keys, params),
+        lambda init, k, robot, contact, carry: control(init, k, robot, contact, carry, params),
     )
 
 

@@ -211,7 +211,7 @@ def sigma_multiplier(scenario: Scenario, kind: str) -> float:
       careless human walks at constant velocity, inside the filter's model).
     """
     if kind in ("robust_cbf", "mppi_cbf"):
-        return float(scenario.controller.sigma_bound)
+        return scenario.controller.sigma_bound  # a float, or traced (scenario_params)
     if kind == "risk_cbf":
         return chi_radius(scenario.controller.risk / 2.0, 2)
     return 0.0
