@@ -79,7 +79,8 @@ def test_planner_kinds_need_the_external_nominal_and_a_consistent_plan_step():
     u, data = ctrl(0.0, jnp.zeros(8), jnp.zeros((4, 4)), jnp.array([0.1, 0.0]))
     assert data["u_nom"].tolist() == pytest.approx([0.1, 0.0])
     with pytest.raises(ScenarioError, match="planner.dt"):
-        parse_scenario({"planner": {"dt": 0.05, "replan_every": 10}})
+        parse_scenario({"planner": {"dt": 0.05}})  # the plan step is replan_every steps
+    assert HP.plan_step(SHORT) == pytest.approx(10 * SHORT.simulation.dt)
     with pytest.raises(ScenarioError, match="planner.samples"):
         parse_scenario({"planner": {"samples": 0}})
 

@@ -4,7 +4,8 @@ estimated human.
 :func:`hsr_planner` builds an MPPI planner (:func:`cbfkit_mj.planners.mppi.mppi`) over the same
 model as the CBF-QP (:func:`~cbfkit_mj.hsr.controller.joint_dynamics`: the dynamic unicycle and
 the human walking on at the estimated velocity), with the scenario's ``[planner]`` settings and
-the trajectory cost (over the ``H + 1`` states of a rollout, plan step ``dt``)::
+the trajectory cost (over the ``H + 1`` states of a rollout, plan step
+``dt = replan_every * simulation.dt``)::
 
     J = goal_weight * dt * sum_j |c_j - goal|^2 + terminal_weight * |c_H - goal|^2
       + speed_weight * dt * sum_j max(0, v_max - v_j)^2
@@ -52,9 +53,15 @@ class HSRPlanner(NamedTuple):
     replan_every: int
 
 
+def plan_step(scenario: Scenario) -> float:
+    """The plan's step [s]: ``planner.replan_every`` control steps (one plan step per replan)."""
+    return scenario.planner.replan_every * scenario.simulation.dt
+
+
 def hsr_cost(scenario: Scenario) -> Callable[[Array, Array, Array], Array]:
     """The trajectory cost ``cost(t0, xs (H + 1, 8), us (H, 2)) -> ()`` of the module docstring."""
     pl = scenario.planner
+    dt = plan_step(scenario)
     goal = jnp.asarray(scenario.goal.position)
     v_max = scenario.robot.v_max
     funcs = barrier_functions(scenario)[: len(PLANNED_BARRIERS)]
@@ -67,12 +74,12 @@ def hsr_cost(scenario: Scenario) -> Callable[[Array, Array, Array], Array]:
         d2 = jnp.sum((c - goal.astype(dtype)) ** 2, axis=-1)
         slow = jnp.maximum(v_max - xs[:, 2], 0.0) ** 2
         x12 = jnp.concatenate([xs, jnp.zeros((xs.shape[0], pad), dtype)], axis=1)
-        ts = t0 + pl.dt * jnp.arange(xs.shape[0], dtype=dtype)
+        ts = t0 + dt * jnp.arange(xs.shape[0], dtype=dtype)
         h = jnp.stack([jax.vmap(f)(ts, x12) for f in funcs], axis=-1)
         return (
-            pl.goal_weight * pl.dt * jnp.sum(d2)
+            pl.goal_weight * dt * jnp.sum(d2)
             + pl.terminal_weight * d2[-1]
-            + pl.speed_weight * pl.dt * jnp.sum(slow)
+            + pl.speed_weight * dt * jnp.sum(slow)
             + pl.barrier_weight * jnp.sum(jnp.maximum(-h, 0.0) ** 2)
         )
 
@@ -87,7 +94,7 @@ def hsr_planner(scenario: Scenario) -> HSRPlanner:
         horizon=pl.horizon,
         temperature=pl.temperature,
         control_limits=tuple(float(v) for v in control_limits(scenario)),
-        dt=pl.dt,
+        dt=plan_step(scenario),
         noise_std=pl.noise,
         zero_noise_sample=True,
     )
@@ -131,6 +138,7 @@ __all__ = [
     "HSRPlanner",
     "hsr_cost",
     "hsr_planner",
+    "plan_step",
     "planned_nominal",
     "planner_carry",
     "planner_key",

@@ -139,14 +139,6 @@ def check_consistency(s: Any) -> None:
             f"must make the physics timestep simulation.dt / n_substeps <= 0.01 s "
             f"(dt = {s.simulation.dt})",
         )
-    pl, dt = s.planner, s.simulation.dt
-    if abs(pl.dt - pl.replan_every * dt) > 1e-9 * max(1.0, pl.dt):
-        raise ScenarioError(
-            "planner.dt",
-            pl.dt,
-            f"must be planner.replan_every ({pl.replan_every}) control steps of "
-            f"simulation.dt = {dt} s (the plan advances one step per replan)",
-        )
 
 
 __all__ = ["ScenarioError", "check_consistency"]

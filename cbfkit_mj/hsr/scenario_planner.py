@@ -2,8 +2,9 @@
 
 ``mppi_cbf`` plans the nominal input with MPPI (:mod:`cbfkit_mj.planners.mppi`) over the
 robot-and-human model the CBF-QP uses, replanning every ``replan_every`` control steps with a
-plan of ``horizon`` steps of ``dt`` seconds; the input is then filtered by the measurement-robust
-CBF-QP of ``robust_cbf`` (the guarantee is the QP's). See :mod:`cbfkit_mj.hsr.planner`.
+plan of ``horizon`` steps of ``replan_every`` control steps each (one plan step per replan);
+the input is then filtered by the measurement-robust CBF-QP of ``robust_cbf`` (the guarantee
+is the QP's). See :mod:`cbfkit_mj.hsr.planner`.
 """
 
 from __future__ import annotations
@@ -17,17 +18,17 @@ from cbfkit_mj.hsr.scenario_fields import ScenarioError, _int, _nonneg, _positiv
 
 @dataclass(frozen=True)
 class Planner:
-    """MPPI settings: ``samples`` K rollouts per replan, ``horizon`` H plan steps of ``dt`` [s]
-    (a look-ahead of ``H dt``), ``replan_every`` control steps between replans (``dt`` must be
-    that many control steps), ``temperature`` lambda (units of the cost), ``noise`` (2,) the
-    std of the sampled ``[a, omega]`` [m/s^2, rad/s]; the cost weights ``goal_weight`` (squared
-    distance of the base centre to the goal [1/m^2]), ``terminal_weight`` (the same at the
-    plan's end), ``speed_weight`` (squared shortfall below ``v_max`` [s^2/m^2]) and
-    ``barrier_weight`` (squared violation of the rollouts' barriers ``h_ff`` and corridor)."""
+    """MPPI settings: ``samples`` K rollouts per replan, ``horizon`` H plan steps,
+    ``replan_every`` N control steps between replans and per plan step (a plan step of
+    ``N simulation.dt`` seconds, a look-ahead of ``H N simulation.dt``), ``temperature``
+    lambda (units of the cost), ``noise`` (2,) the std of the sampled ``[a, omega]``
+    [m/s^2, rad/s]; the cost weights ``goal_weight`` (squared distance of the base centre to
+    the goal [1/m^2]), ``terminal_weight`` (the same at the plan's end), ``speed_weight``
+    (squared shortfall below ``v_max`` [s^2/m^2]) and ``barrier_weight`` (squared violation
+    of the rollouts' barriers ``h_ff`` and corridor)."""
 
     samples: int = 128
     horizon: int = 20
-    dt: float = 0.1
     replan_every: int = 10
     temperature: float = 0.1
     noise: tuple[float, float] = (0.3, 0.6)
@@ -45,7 +46,6 @@ class Planner:
         return cls(
             _int(f"{p}.samples", d.get("samples", cls.samples)),
             _int(f"{p}.horizon", d.get("horizon", cls.horizon)),
-            _positive(f"{p}.dt", d.get("dt", cls.dt)),
             _int(f"{p}.replan_every", d.get("replan_every", cls.replan_every)),
             _positive(f"{p}.temperature", d.get("temperature", cls.temperature)),
             noise,
