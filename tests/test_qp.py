@@ -587,3 +587,32 @@ def test_solve_qp_static_checks_and_dtypes():
     with jax.enable_x64(True):
         u64, _ = solve_qp(np.eye(2), np.ones(2), np.ones((1, 2)), np.ones(1))
         assert u64.dtype == jnp.float64
+
+
+@pytest.mark.parametrize("n_bad", [0, 5, 200])
+def test_exact_batched_fallback_branches_give_the_per_problem_answers(n_bad):
+    """A batch of 256 CBF-sized QPs (m = 2, 6 rows, box) of which ``n_bad`` are infeasible: the
+    batched solve (none / a gathered few / the whole batch through the fallback) equals each
+    problem solved alone, bit for bit, with the infeasible ones flagged."""
+    rng = np.random.default_rng(7)
+    n, k = 256, 6
+    G = rng.normal(size=(n, k, 2)).astype(np.float32)
+    h = rng.uniform(0.1, 1.0, size=(n, k)).astype(np.float32)
+    bad = rng.choice(n, size=n_bad, replace=False)
+    # infeasible: two opposite rows that cannot both hold (g'u <= -1 and -g'u <= -1)
+    G[bad, 1] = -G[bad, 0]
+    h[bad, 0] = h[bad, 1] = -1.0
+    P = np.tile(np.eye(2, dtype=np.float32), (n, 1, 1))
+    q = rng.normal(size=(n, 2)).astype(np.float32)
+    lim = np.array([1.0, 2.0], np.float32)
+
+    def solve(P, q, G, h):
+        return solve_qp(P, q, G, h, -lim, lim, backend="exact")
+
+    u, st = jax.jit(jax.vmap(solve))(P, q, G, h)
+    one = jax.jit(solve)
+    for i in range(n):
+        ui, si = one(P[i], q[i], G[i], h[i])
+        np.testing.assert_array_equal(np.asarray(u[i]), np.asarray(ui), err_msg=str(i))
+        assert int(st.status[i]) == int(si.status)
+    assert int(np.sum(np.asarray(st.status) == INFEASIBLE)) == n_bad

@@ -634,13 +634,24 @@ def test_resolve_from_the_scenario():
     assert resolve(BridgeParams(controller="cbf"), sc).controller == "cbf"
 
 
+def cli_parser_actions(command: str) -> list:
+    from cbfkit_mj.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    return sub.choices[command]._actions
+
+
 def test_controller_kinds_and_the_command_line_override():
     from cbfkit_mj.cli.args import controller_choices
-    from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS
+    from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, PLANNER_KINDS
     from cbfkit_mj.ros import cli
     from cbfkit_mj.ros.params import CONTROLLERS
 
-    assert CONTROLLERS == controller_choices() == CONTROLLER_KINDS  # bridge --controller
+    assert controller_choices() == CONTROLLER_KINDS
+    # bridge --controller: every kind but the planner kinds (they plan in the batched lab)
+    assert CONTROLLERS == tuple(k for k in CONTROLLER_KINDS if k not in PLANNER_KINDS)
+    bridge = next(a for a in cli_parser_actions("bridge") if a.dest == "controller")
+    assert tuple(bridge.choices) == CONTROLLERS
     p, sc = cli.load_inputs()
     assert p.controller == sc.controller.kind == "robust_cbf"  # the shipped scenario's
     assert p.dt == 0.05 and sc.simulation.dt == 0.01

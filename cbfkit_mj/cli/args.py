@@ -79,8 +79,8 @@ def add_backend_argument(
 def add_controller_argument(
     p: argparse.ArgumentParser, flag: str = "--controller", **kwargs: Any
 ) -> None:
-    """``--controller`` (or ``flag``) with choices :func:`controller_choices`."""
-    p.add_argument(flag, choices=controller_choices(), **kwargs)
+    """``--controller`` (or ``flag``) with choices :func:`controller_choices` (or ``choices``)."""
+    p.add_argument(flag, choices=kwargs.pop("choices", controller_choices()), **kwargs)
 
 
 def dispatch(args: argparse.Namespace) -> int:

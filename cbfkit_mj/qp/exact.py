@@ -66,13 +66,16 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from cbfkit_mj.qp._tuple_algebra import _all, _cross, _dot, _inverse, _matvec, _sum
+from cbfkit_mj.qp._flats import _dual_ok, _points, _Problem, _problem
+from cbfkit_mj.qp._tuple_algebra import _dot, _matvec, _sum
 from cbfkit_mj.qp.status import INFEASIBLE, SOLVED, QPStatus
 
 MAX_VARIABLES = 3
 TOL_PRIMAL = 32.0  # primal feasibility tolerance, in units of eps * row scale
-TOL_DUAL = 64.0  # dual feasibility tolerance, in units of eps * gradient scale
-TOL_SINGULAR = 4.0  # a system is singular when |det| <= TOL_SINGULAR * eps * Hadamard bound
+#: batches of at least this many problems solve their few infeasible ones (at most a
+#: 1 / COMPACT_FRACTION share) in a gathered sub-batch instead of the whole batch
+COMPACT_MIN_BATCH = 32
+COMPACT_FRACTION = 8
 
 
 # --------------------------------------------------------------------------- static structure
@@ -140,127 +143,6 @@ def candidate_count(m: int, k: int, has_lb: bool = True, has_ub: bool = True) ->
     return _layout(m, k, has_lb, has_ub).n_candidates
 
 
-class _Problem(NamedTuple):
-    P: tuple  # (m, m) symmetric part, nested tuples of (*batch) arrays
-    q: tuple  # m arrays
-    Pinv: tuple  # (m, m), symmetrised
-    u0: tuple  # m arrays: the unconstrained minimiser
-    a: tuple  # m arrays (R, *batch): column j of the row table
-    b: Array  # (R, *batch) right-hand sides, +inf on missing bounds
-    norm: Array  # (R, *batch) Euclidean norms of the rows
-
-
-def _problem(P, q, G, h, lb, ub, lay: _Layout) -> _Problem:
-    """Row table from ``P (m, m, *batch)``, ``q (m, *batch)``, ``G (k, m, *batch)``, ..."""
-    m = P.shape[0]
-    dtype = P.dtype
-    bs = P.shape[2:]
-    Ps = tuple(tuple(0.5 * (P[i, j] + P[j, i]) for j in range(m)) for i in range(m))
-    Pi = _inverse(Ps)
-    Pinv = tuple(tuple(0.5 * (Pi[i][j] + Pi[j][i]) for j in range(m)) for i in range(m))
-    qv = tuple(q[j] for j in range(m))
-    u0 = tuple(-x for x in _matvec(Pinv, qv))
-    i, j = lay.pairs[:, 0], lay.pairs[:, 1]
-    cols = []
-    for c in range(m):
-        box = np.array(
-            [s if cc == c else 0.0 for cc, s in zip(lay.box_coord, lay.box_sign, strict=True)]
-        )
-        box = jnp.broadcast_to(
-            jnp.asarray(box, dtype).reshape((-1,) + (1,) * len(bs)), (len(box), *bs)
-        )
-        cols.append(jnp.concatenate([G[:, c], box, G[i, c] - G[j, c]], axis=0))
-    rhs = [h] + ([ub] if ub is not None else []) + ([-lb] if lb is not None else [])
-    b = jnp.concatenate([*rhs, h[i] - h[j]], axis=0)
-    norm = jnp.sqrt(_sum([x * x for x in cols]))
-    return _Problem(Ps, qv, Pinv, u0, tuple(cols), b, norm)
-
-
-def _points(pr: _Problem, idx: np.ndarray, eps: float):
-    """Least-cost point on the flat ``a_r'u = b_r (r in S)`` for every set ``S`` in
-    ``idx (C, s)``: ``u`` (m arrays (C, *batch)), ``nu`` (s arrays, ``P u + q + A_S' nu = 0``),
-    ``ok`` (the system is regular, its right-hand sides finite) and the row norms."""
-    m = len(pr.q)
-    s = idx.shape[1]
-    rows = [tuple(col[idx[:, p]] for col in pr.a) for p in range(s)]
-    b_raw = [pr.b[idx[:, p]] for p in range(s)]
-    norms = [pr.norm[idx[:, p]] for p in range(s)]
-    ok = _all([jnp.isfinite(x) for x in b_raw])
-    bs = [jnp.where(jnp.isfinite(x), x, 0.0) for x in b_raw]
-    if s == m == 1:  # a vertex u = b / a: exact to one rounding (b = 0 gives u = 0)
-        a, b = rows[0][0], bs[0]
-        ok = ok & (jnp.abs(a) > 0)
-        a = jnp.where(ok, a, 1.0)
-        u = (b / a,)
-        nus = (-(pr.P[0][0] * u[0] + pr.q[0]) / a,)
-    elif s == 1:
-        a, b = rows[0], bs[0]
-        w = _matvec(pr.Pinv, a)
-        S = _dot(a, w)
-        ok = ok & (S > 0)
-        S = jnp.where(ok, S, 1.0)
-        nu = (_dot(a, pr.u0) - b) / S
-        u = tuple(pr.u0[j] - w[j] * nu for j in range(m))
-        # one step of iterative refinement of the KKT system [P a; a' 0] (u, nu) = (-q, b):
-        # u0 - w nu cancels where u0 is large, leaving an error of eps |u0| along the row; the
-        # residuals, computed at the small u, bring it down to the conditioning of the problem
-        rs = tuple(x + y + aj * nu for x, y, aj in zip(_matvec(pr.P, u), pr.q, a, strict=True))
-        y = _matvec(pr.Pinv, rs)
-        dnu = (_dot(a, u) - b - _dot(a, y)) / S
-        u = tuple(u[j] - y[j] - w[j] * dnu for j in range(m))
-        nus = (nu + dnu,)
-    elif s == m == 2:
-        (a1x, a1y), (a2x, a2y) = rows
-        b1, b2 = bs
-        det = a1x * a2y - a1y * a2x
-        ok = ok & (jnp.abs(det) > TOL_SINGULAR * eps * norms[0] * norms[1])
-        det = jnp.where(ok, det, 1.0)
-        u = ((a2y * b1 - a1y * b2) / det, (a1x * b2 - a2x * b1) / det)
-        g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
-        nus = (-(a2y * g[0] - a2x * g[1]) / det, -(a1x * g[1] - a1y * g[0]) / det)
-    elif s == m == 3:
-        c = (_cross(rows[1], rows[2]), _cross(rows[2], rows[0]), _cross(rows[0], rows[1]))
-        det = _dot(rows[0], c[0])
-        ok = ok & (jnp.abs(det) > TOL_SINGULAR * eps * norms[0] * norms[1] * norms[2])
-        det = jnp.where(ok, det, 1.0)
-        u = tuple((c[0][j] * bs[0] + c[1][j] * bs[1] + c[2][j] * bs[2]) / det for j in range(3))
-        g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
-        nus = tuple(-_dot(ci, g) / det for ci in c)
-    else:  # s == 2, m == 3: a line
-        a1, a2 = rows
-        b1, b2 = bs
-        d = _cross(a1, a2)
-        dd = _dot(d, d)
-        ok = ok & (dd > (TOL_SINGULAR * eps * norms[0] * norms[1]) ** 2)
-        dd = jnp.where(ok, dd, 1.0)
-        e1, e2 = _cross(a2, d), _cross(d, a1)  # dual basis times |d|^2
-        p0 = tuple((b1 * e1[j] + b2 * e2[j]) / dd for j in range(3))
-        g0 = tuple(x + y for x, y in zip(_matvec(pr.P, p0), pr.q, strict=True))
-        dPd = _dot(d, _matvec(pr.P, d))
-        step = -_dot(d, g0) / jnp.where(ok, dPd, 1.0)
-        u = tuple(p0[j] + step * d[j] for j in range(3))
-        g = tuple(x + y for x, y in zip(_matvec(pr.P, u), pr.q, strict=True))
-        nus = (-_dot(g, e1) / dd, -_dot(g, e2) / dd)
-    ok = ok & _all([jnp.isfinite(x) for x in (*u, *nus)])
-    u = tuple(jnp.where(ok, x, 0.0) for x in u)
-    nus = tuple(jnp.where(ok, x, 0.0) for x in nus)
-    return u, nus, ok, norms
-
-
-def _dual_ok(pr: _Problem, u, nus, norms, eps: float) -> Array:
-    au = [jnp.abs(x) for x in u]
-    g_scale = functools.reduce(
-        jnp.maximum,
-        [
-            _dot([jnp.abs(p) for p in row], au) + jnp.abs(qi)
-            for row, qi in zip(pr.P, pr.q, strict=True)
-        ],
-    )
-    tol = -TOL_DUAL * eps * g_scale
-    return _all([nu * n >= tol for nu, n in zip(nus, norms, strict=True)])
-
-
-# --------------------------------------------------------------------------- the solve
 def _solve_t(P, q, G, h, lb, ub):
     """The solve on arrays with trailing batch axes ``(*batch)`` (none for one problem):
     ``P (m, m, *batch)``, ``q (m, *batch)``, ``G (k, m, *batch)``, ``h (k, *batch)``,
@@ -286,7 +168,7 @@ def _solve_t(P, q, G, h, lb, ub):
             u, nus, ok, norms = _points(pr, lay.qp_sets[s - 1], eps)
             qp.append((u, s < m, ok, _dual_ok(pr, u, nus, norms, eps)))
 
-    def lp_candidates():
+    def lp_candidates(pr: _Problem):
         lp = []
         for s in range(1, m + 1):
             if len(lay.lp_sets[s - 1]):
@@ -294,9 +176,7 @@ def _solve_t(P, q, G, h, lb, ub):
                 lp.append((u, s < m, ok, None))
         return lp
 
-    u0_abs = _sum([jnp.abs(x) for x in pr.u0])
-
-    def block(cands, is_qp: bool):
+    def block(pr: _Problem, cands, is_qp: bool, bs: tuple[int, ...]):
         """Rows at every candidate of a block: ``U``, ``valid``, ``box_ok``, ``f = max_i (g_i'u
         - h_i)`` and ``f_scale``; for the QP block also ``g_ok``, ``viol`` and ``dual_ok``.
 
@@ -304,6 +184,7 @@ def _solve_t(P, q, G, h, lb, ub):
         s = sum_j |u_j| (+ sum_j |u0_j| where computed from u0): an upper bound of
         32 eps (|a_r|'|u| + |b_r|) that costs one multiply-add per row. ``viol`` is the largest
         violation in distance units, v_r / max_j |a_rj| (0 if none)."""
+        u0_abs = _sum([jnp.abs(x) for x in pr.u0])
         U = tuple(jnp.concatenate([c[0][j] for c in cands], axis=0) for j in range(m))
         valid = jnp.concatenate([c[2] for c in cands], axis=0)
         u_abs = jnp.concatenate(
@@ -338,9 +219,9 @@ def _solve_t(P, q, G, h, lb, ub):
         out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
         return out
 
-    def pick_first(U, key):
-        """The candidate of least key (the first of them), by two plain reductions (faster than
-        argmin), clipped to the box."""
+    def pick_first(U, key, lb, ub, bs: tuple[int, ...]) -> Array:
+        """``(m, *batch)``: the candidate of least key (the first of them), by two plain
+        reductions (faster than argmin), clipped to the box."""
         n = key.shape[0]
         kmin = jnp.min(key, axis=0)
         iota = jnp.arange(n).reshape((n,) + (1,) * len(bs))
@@ -351,22 +232,16 @@ def _solve_t(P, q, G, h, lb, ub):
             u = [jnp.maximum(x, lb[j]) for j, x in enumerate(u)]
         if ub is not None:
             u = [jnp.minimum(x, ub[j]) for j, x in enumerate(u)]
-        return u
+        return jnp.stack(u)
 
-    qpb = block(qp, True)
-    primal = qpb["box_ok"] & qpb["g_ok"]
-    feasible = jnp.any(primal, axis=0)
-    kkt = primal & qpb["dual_ok"]
-    # all KKT candidates are the optimum up to rounding, except ones that violate a row by less
-    # than the tolerance yet more than rounding: keep the least violating, then the cheapest
-    least = kkt & (qpb["viol"] <= jnp.min(jnp.where(kkt, qpb["viol"], inf), axis=0))
-    key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), qpb["cost"], inf)
-
-    def with_fallback(_):
-        """Every candidate: the QP's where feasible, the fallback's face where not."""
-        lp = lp_candidates()
+    def with_fallback(ctx) -> Array:
+        """``(m, *batch)`` from every candidate: the QP's where feasible, the fallback's face
+        where not (the right answer for every problem, feasible or not)."""
+        pr, qpb, key_qp, feasible, lb, ub = ctx
+        bs = feasible.shape
+        lp = lp_candidates(pr)
         if lp:
-            lpb = block(lp, False)
+            lpb = block(pr, lp, False, bs)
             U = tuple(
                 jnp.concatenate([x, y], axis=0) for x, y in zip(qpb["U"], lpb["U"], strict=True)
             )
@@ -379,19 +254,41 @@ def _solve_t(P, q, G, h, lb, ub):
             U, cat, kq = qpb["U"], qpb, key_qp
         t_star = jnp.min(jnp.where(cat["box_ok"], cat["f"], inf), axis=0)
         face = cat["box_ok"] & (cat["f"] - t_star <= tol * cat["f_scale"])
-        return jnp.stack(pick_first(U, jnp.where(feasible, kq, jnp.where(face, cat["cost"], inf))))
+        key = jnp.where(feasible, kq, jnp.where(face, cat["cost"], inf))
+        return pick_first(U, key, lb, ub, bs)
 
-    def qp_only(_):
-        """Every problem feasible: the fallback candidates would all have an infinite key."""
-        return jnp.stack(pick_first(qpb["U"], key_qp))
+    qpb = block(pr, qp, True, bs)
+    primal = qpb["box_ok"] & qpb["g_ok"]
+    feasible = jnp.any(primal, axis=0)
+    kkt = primal & qpb["dual_ok"]
+    # all KKT candidates are the optimum up to rounding, except ones that violate a row by less
+    # than the tolerance yet more than rounding: keep the least violating, then the cheapest
+    least = kkt & (qpb["viol"] <= jnp.min(jnp.where(kkt, qpb["viol"], inf), axis=0))
+    key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), qpb["cost"], inf)
+    # where every problem is feasible the fallback candidates all have an infinite key
+    u_qp = pick_first(qpb["U"], key_qp, lb, ub, bs)
+    ctx = (pr, qpb, key_qp, feasible, lb, ub)
+    if not k:
+        u_all = u_qp
+    elif len(bs) == 1 and bs[0] >= COMPACT_MIN_BATCH:
+        # the fallback's candidates (most of the work) only for the infeasible problems: none
+        # (the QP's answer), a few (gathered into a batch of COMPACT_FRACTION of the size,
+        # solved, scattered back; padding repeats problem 0, whose answer it rewrites
+        # unchanged) or many (the whole batch). Same answers in every branch.
+        size = max(1, bs[0] // COMPACT_FRACTION)
+        n_bad = jnp.sum(~feasible)
 
-    if k:
-        # the fallback's candidates (most of the work) only where some problem is infeasible:
-        # one scalar predicate for the whole batch (the batch axes are trailing here), so a
-        # feasible batch skips them; the answer is the same either way
-        u = list(jax.lax.cond(jnp.all(feasible), qp_only, with_fallback, None))
+        def few(_):
+            idx = jnp.nonzero(~feasible, size=size, fill_value=0)[0]
+            sub = jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), ctx)
+            return u_qp.at[:, idx].set(with_fallback(sub))
+
+        branch = jnp.where(n_bad == 0, 0, jnp.where(n_bad <= size, 1, 2))
+        u_all = jax.lax.switch(branch, [lambda _: u_qp, few, lambda _: with_fallback(ctx)], None)
     else:
-        u = list(qp_only(None))
+        # one scalar predicate (the batch axes are trailing here): a feasible batch skips them
+        u_all = jax.lax.cond(jnp.all(feasible), lambda _: u_qp, lambda _: with_fallback(ctx), None)
+    u = list(u_all)
     # residual: max(0, G u - h, lb - u, u - ub), as cbfkit_mj.qp.status.constraint_violation
     res = jnp.zeros(bs, dtype)
     for r in range(k):

@@ -14,6 +14,7 @@ from importlib import resources
 from typing import Any
 
 from cbfkit_mj.cli.args import add_controller_argument
+from cbfkit_mj.ros.params import CONTROLLERS
 
 NETWORKS = ("default", "loopback")
 
@@ -74,6 +75,7 @@ def register(subparsers: Any) -> None:
     _common(b, "default")
     add_controller_argument(
         b,
+        choices=CONTROLLERS,
         default=None,
         help="controller kind (overrides the params' controller; default: the "
         "scenario's controller.kind)",

@@ -36,8 +36,9 @@ from cbfkit_mj.ros.messages import PlanarTransform
 TRANSPORTS = ("auto", "rclpy", "dds")
 TRIGGERS = ("timer", "odometry")
 NOMINALS = ("goal", "cmd_vel")
-#: the controller kinds of :data:`cbfkit_mj.hsr.scenario.CONTROLLER_KINDS` (not imported here: the
-#: HSR package loads JAX)
+#: the controller kinds of :data:`cbfkit_mj.hsr.scenario.CONTROLLER_KINDS` the bridge runs: all
+#: but the planner kinds (``mppi_cbf`` plans in the batched lab); not imported here: the HSR
+#: package loads JAX
 CONTROLLERS = ("cbf", "robust_cbf", "risk_cbf", "nominal")
 
 
