@@ -126,7 +126,7 @@ def _load_or_export(fn: Callable, name: str, key: str, sig: str, args: tuple[Any
     try:
         exported = export.export(fn)(*args)
         blob = exported.serialize()
-    except (ValueError, TypeError, NotImplementedError):  # a pytree export cannot serialise
+    except (ValueError, TypeError, NotImplementedError, ImportError):  # cannot serialise it
         return fn
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     tmp.write_bytes(blob)
