@@ -52,7 +52,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import optimize, special
 
 from cbfkit_mj import _validate
 from cbfkit_mj.certificates.package import (
@@ -71,6 +70,8 @@ def sup_abs_brownian_tail(c: float, terms: int = 60) -> float:
     Uses the alternating image series ``1 - sum_k (-1)^k [Phi((2k+1)c) - Phi((2k-1)c)]``, which
     converges fast for every ``c`` of interest (``terms`` images on each side).
     """
+    from scipy import special  # imported on use: scipy costs a second to import
+
     c = _validate.positive("c", c)
     k = np.arange(-terms, terms + 1)
     stay = np.sum((-1.0) ** k * (special.ndtr((2 * k + 1) * c) - special.ndtr((2 * k - 1) * c)))
@@ -79,6 +80,8 @@ def sup_abs_brownian_tail(c: float, terms: int = 60) -> float:
 
 def _rho_inverse(p: float) -> float:
     """``c`` with ``rho(c) = p`` (``0 < p < 1``); ``rho`` decreases from 1 to 0."""
+    from scipy import optimize
+
     lo, hi = 1e-3, 60.0
     if sup_abs_brownian_tail(lo) < p:  # p essentially 1: any tiny margin achieves it
         return lo

@@ -46,23 +46,30 @@ per-step entity; ``trial`` (sequence, trial index) on ``batch/trials/*``.
 
 from __future__ import annotations
 
-from cbfkit_mj.hsr.recording.batch import record_monte_carlo
-from cbfkit_mj.hsr.recording.scene import (
-    APPLICATION_ID,
-    MonteCarloRecording,
-    Scene,
-    TrialRecording,
-    scene_from_scenario,
-)
-from cbfkit_mj.hsr.recording.trial import make_blueprint, record_trial
+import importlib
+from typing import Any
 
-__all__ = [
-    "APPLICATION_ID",
-    "MonteCarloRecording",
-    "Scene",
-    "TrialRecording",
-    "make_blueprint",
-    "record_monte_carlo",
-    "record_trial",
-    "scene_from_scenario",
-]
+# name -> submodule; loaded on first access, so that ``cbfkit-mj`` building its parser (which
+# imports ``cbfkit_mj.hsr.recording.cli``) does not import Rerun
+_NAMES = {
+    "record_monte_carlo": "batch",
+    "APPLICATION_ID": "scene",
+    "MonteCarloRecording": "scene",
+    "Scene": "scene",
+    "TrialRecording": "scene",
+    "scene_from_scenario": "scene",
+    "make_blueprint": "trial",
+    "record_trial": "trial",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _NAMES.get(name)
+    if module is None:
+        raise AttributeError(f"module 'cbfkit_mj.hsr.recording' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"cbfkit_mj.hsr.recording.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+__all__ = sorted(_NAMES)
