@@ -21,7 +21,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 
 from cbfkit_mj import _validate
 
@@ -102,6 +101,8 @@ def lqr_gain(A: Any, B: Any, Q: Any, R: Any) -> tuple[np.ndarray, np.ndarray]:
             f"R must be positive definite, got eigenvalues {np.linalg.eigvalsh(r).tolist()}"
         )
     try:
+        import scipy.linalg  # imported on use: scipy costs a fraction of a second to import
+
         s = scipy.linalg.solve_continuous_are(a, b, q, r)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ValueError(
