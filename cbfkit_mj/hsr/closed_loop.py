@@ -256,7 +256,7 @@ def _run_mujoco(
     n_steps = scenario.simulation.num_steps
     every = segment_length(n_steps)
     size = keys.shape[0] // lanes
-    steppers = _steppers(scenario, nthread, size, lanes)
+    steppers = _steppers(hsr_model(scenario), nthread, size, lanes)
     inits, carries = [], []
     dtype = None
     for i, stepper in enumerate(steppers):

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -373,3 +374,37 @@ class Plant(NamedTuple):
     def fused(self) -> bool:
         """Pure JAX: the loop fuses this plant with the controller in one compiled scan."""
         return self.trial is not None
+
+
+def fused_plant(
+    name: str,
+    dt: float,
+    model: HSRModel | None,
+    trial: TrialPlant,
+    actuate: Callable[[Array, Array], Array],
+) -> Plant:
+    """The :class:`Plant` of a pure-JAX plant: its batched functions are ``jit(vmap(...))`` of
+    the per-trial ``trial`` (each new batch size compiles once; inside a caller's ``jit`` they
+    are inlined), with the batched inputs checked by shape (:func:`check_shapes`)."""
+    batched_reset = jax.jit(jax.vmap(trial.reset))
+    batched_step = jax.jit(jax.vmap(trial.step))
+
+    def reset(robot0: Array, human0: Array) -> Any:
+        check_shapes(robot0=robot0, human0=human0)
+        return batched_reset(robot0, human0)
+
+    def step(state: Any, command: Array, human_xy: Array) -> Any:
+        check_shapes(command=command, human_xy=human_xy)
+        return batched_step(state, command, human_xy)
+
+    return Plant(
+        name=name,
+        dt=float(dt),
+        model=model,
+        reset=reset,
+        actuate=actuate,
+        step=step,
+        observe=jax.jit(jax.vmap(trial.observe)),
+        human=jax.jit(jax.vmap(trial.human)),
+        trial=trial,
+    )

@@ -25,7 +25,7 @@ from cbfkit_mj.hsr.physics import (
     Plant,
     TrialPlant,
     base_centre,
-    check_shapes,
+    fused_plant,
     initial_qpos_qvel,
     robot_from_qpos_qvel,
     unicycle_to_wheels,
@@ -123,28 +123,6 @@ def mjx_plant(model: HSRModel) -> Plant:
     """The MJX :class:`~cbfkit_mj.hsr.physics.Plant`: ``jit(vmap(...))`` of :func:`mjx_env`.
 
     Each new batch size compiles once (``reset`` and ``step`` separately); inside a caller's
-    ``jit`` the functions are inlined.
+    ``jit`` the functions are inlined (:func:`~cbfkit_mj.hsr.physics.fused_plant`).
     """
-    env = mjx_env(model)
-    batched_reset = jax.jit(jax.vmap(env.reset))
-    batched_step = jax.jit(jax.vmap(env.step))
-
-    def reset(robot0: jax.Array, human0: jax.Array) -> MJXState:
-        check_shapes(robot0=robot0, human0=human0)
-        return batched_reset(robot0, human0)
-
-    def step(state: MJXState, command: jax.Array, human_xy: jax.Array) -> MJXState:
-        check_shapes(command=command, human_xy=human_xy)
-        return batched_step(state, command, human_xy)
-
-    return Plant(
-        name="mjx",
-        dt=model.control_dt,
-        model=model,
-        reset=reset,
-        actuate=unicycle_to_wheels,
-        step=step,
-        observe=jax.jit(jax.vmap(env.observe)),
-        human=jax.jit(jax.vmap(env.human)),
-        trial=env,
-    )
+    return fused_plant("mjx", model.control_dt, model, mjx_env(model), unicycle_to_wheels)

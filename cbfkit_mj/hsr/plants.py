@@ -28,7 +28,7 @@ from cbfkit_mj.hsr.physics import (
     Plant,
     TrialPlant,
     build_model,
-    check_shapes,
+    fused_plant,
 )
 from cbfkit_mj.hsr.scenario import Scenario
 
@@ -59,40 +59,37 @@ def unicycle_plant(dt: float, v_max: float) -> Plant:
     def human(state: tuple[Array, Array]) -> Array:
         return state[1]
 
-    trial = TrialPlant(reset=reset, step=step, observe=observe, human=human)
-    batched_reset, batched_step = jax.jit(jax.vmap(reset)), jax.jit(jax.vmap(step))
+    return fused_plant(
+        "unicycle",
+        dt,
+        None,
+        TrialPlant(reset=reset, step=step, observe=observe, human=human),
+        lambda v_cmd, omega: jnp.stack([v_cmd, omega], axis=-1),
+    )
 
-    def reset_batch(robot0: Array, human0: Array) -> Any:
-        check_shapes(robot0=robot0, human0=human0)
-        return batched_reset(jnp.asarray(robot0), jnp.asarray(human0))
 
-    def step_batch(state: Any, command: Array, human_xy: Array) -> Any:
-        check_shapes(command=command, human_xy=human_xy)
-        return batched_step(state, command, human_xy)
-
-    return Plant(
-        name="unicycle",
-        dt=float(dt),
-        model=None,
-        reset=reset_batch,
-        actuate=lambda v_cmd, omega: jnp.stack([v_cmd, omega], axis=-1),
-        step=step_batch,
-        observe=jax.jit(jax.vmap(observe)),
-        human=jax.jit(jax.vmap(human)),
-        trial=trial,
+def hsr_model(scenario: Scenario) -> HSRModel:
+    """The compiled MuJoCo scene of ``scenario`` (walls at its corridor, its human radius and
+    timestep), cached by those fields alone: scenarios that differ elsewhere (a sweep's gains,
+    the human's speeds) share one model."""
+    c = scenario.corridor
+    return _model(
+        (c.xmin, c.xmax, c.ymin, c.ymax),
+        scenario.human.radius,
+        scenario.simulation.dt / scenario.physics.n_substeps,
+        scenario.physics.n_substeps,
     )
 
 
 @functools.lru_cache(maxsize=8)
-def hsr_model(scenario: Scenario) -> HSRModel:
-    """The compiled MuJoCo scene of ``scenario`` (walls at its corridor, its human radius and
-    timestep), cached per scenario."""
-    c = scenario.corridor
+def _model(
+    corridor: tuple[float, float, float, float],
+    human_radius: float,
+    timestep: float,
+    n_substeps: int,
+) -> HSRModel:
     return build_model(
-        corridor=(c.xmin, c.xmax, c.ymin, c.ymax),
-        human_radius=scenario.human.radius,
-        timestep=scenario.simulation.dt / scenario.physics.n_substeps,
-        n_substeps=scenario.physics.n_substeps,
+        corridor=corridor, human_radius=human_radius, timestep=timestep, n_substeps=n_substeps
     )
 
 
@@ -144,14 +141,14 @@ def scenario_plant(scenario: Scenario, name: str, nthread: int | None = None) ->
 
 
 @functools.lru_cache(maxsize=8)
-def steppers(scenario: Scenario, nthread: int | None, size: int, lanes: int) -> tuple[Any, ...]:
-    """``lanes`` in-place MuJoCo steppers of ``size`` simulations each: the closed loop's host
-    path for the ``"mujoco"`` plant (cached: a Batch costs more to make than a short run)."""
+def steppers(model: HSRModel, nthread: int | None, size: int, lanes: int) -> tuple[Any, ...]:
+    """``lanes`` in-place MuJoCo steppers of ``size`` simulations each on ``model``
+    (:func:`hsr_model`): the closed loop's host path for the ``"mujoco"`` plant (cached: a
+    Batch costs more to make than a short run)."""
     from cbfkit_mj.hsr.physics_mujoco import MujocoStepper
 
     return tuple(
-        MujocoStepper(hsr_model(scenario), size, 0 if nthread is None else nthread)
-        for _ in range(lanes)
+        MujocoStepper(model, size, 0 if nthread is None else nthread) for _ in range(lanes)
     )
 
 

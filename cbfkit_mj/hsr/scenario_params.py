@@ -46,26 +46,30 @@ def split(scenario: Scenario) -> tuple[Scenario, dict[str, np.ndarray]]:
     """``(skeleton, params)``: the scenario with every :data:`TRACED_FIELDS` entry at a fixed
     placeholder (hashable: the programs' key), and those entries' values ``{"table.field":
     float32 array ()` or `(2,)}``."""
-    params: dict[str, np.ndarray] = {}
-    tables: dict[str, dict[str, Any]] = {}
-    for table, name in TRACED_FIELDS:
-        value = getattr(getattr(scenario, table), name)
-        params[f"{table}.{name}"] = np.asarray(value, np.float32)
-        tables.setdefault(table, {})[name] = _placeholder(value)
-    changes = {t: dataclasses.replace(getattr(scenario, t), **f) for t, f in tables.items()}
-    return dataclasses.replace(scenario, **changes), params
+    values = {(t, n): getattr(getattr(scenario, t), n) for t, n in TRACED_FIELDS}
+    params = {f"{t}.{n}": np.asarray(v, np.float32) for (t, n), v in values.items()}
+    return _with_fields(scenario, {f: _placeholder(v) for f, v in values.items()}), params
 
 
 def join(skeleton: Scenario, params: dict[str, Any]) -> Scenario:
     """The skeleton with the entries of ``params`` (traced values inside a program; ranges as
     ``(lo, hi)`` pairs of scalars) put back: the scenario the program computes with."""
-    tables: dict[str, dict[str, Any]] = {}
+    values = {}
     for table, name in TRACED_FIELDS:
         v = params[f"{table}.{name}"]
         was = getattr(getattr(skeleton, table), name)
-        tables.setdefault(table, {})[name] = (v[0], v[1]) if isinstance(was, tuple) else v
-    changes = {t: dataclasses.replace(getattr(skeleton, t), **f) for t, f in tables.items()}
-    return dataclasses.replace(skeleton, **changes)
+        values[table, name] = (v[0], v[1]) if isinstance(was, tuple) else v
+    return _with_fields(skeleton, values)
+
+
+def _with_fields(scenario: Scenario, values: dict[tuple[str, str], Any]) -> Scenario:
+    """``scenario`` with the fields ``{(table, field): value}`` replaced (no validation: the
+    values may be placeholders or traced)."""
+    tables: dict[str, dict[str, Any]] = {}
+    for (table, name), value in values.items():
+        tables.setdefault(table, {})[name] = value
+    changes = {t: dataclasses.replace(getattr(scenario, t), **f) for t, f in tables.items()}
+    return dataclasses.replace(scenario, **changes)
 
 
 __all__ = ["TRACED_FIELDS", "join", "split"]

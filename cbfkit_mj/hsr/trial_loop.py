@@ -116,21 +116,34 @@ def human_estimator(scenario: Scenario) -> Callable[[TrialInit, Array, Array], A
         t = k.astype(dtype) * dt
         xh = human_position(init.path, t).astype(dtype)
         y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
-        if truth:
-            return (
-                jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)]),
-                jnp.zeros((4, 4), dtype),
-                xh,
-                y,
-            )
-        z_new = jnp.where(
-            k == 0,
-            jnp.concatenate([y, jnp.zeros(2, dtype)]),
-            scheduled_kalman_update(schedule, k, y, z),
-        )
-        return z_new, scheduled_covariance(schedule, k, dtype), xh, y
+        return (*_filter_step(init, k, t, xh, y, z, schedule, truth), xh, y)
 
     return estimate
+
+
+def _filter_step(
+    init: TrialInit,
+    k: Array,
+    t: Array,
+    xh: Array,
+    y: Array,
+    z: Array,
+    schedule: KalmanSchedule,
+    truth: bool,
+) -> tuple[Array, Array]:
+    """``(z_k (4,), cov_k (4, 4))`` from measurement ``y (2,)`` of step ``k`` and the estimate
+    ``z`` of step ``k - 1``: the scheduled Kalman update (``k = 0``: the prior ``[y, 0, 0]``),
+    or, for ground truth, the true position ``xh`` and velocity with a zero covariance."""
+    dtype = z.dtype
+    if truth:
+        vh = human_velocity(init.path, t).astype(dtype)
+        return jnp.concatenate([xh, vh]), jnp.zeros((4, 4), dtype)
+    z_new = jnp.where(
+        k == 0,
+        jnp.concatenate([y, jnp.zeros(2, dtype)]),
+        scheduled_kalman_update(schedule, k, y, z),
+    )
+    return z_new, scheduled_covariance(schedule, k, dtype)
 
 
 class ControllerSide(NamedTuple):
@@ -255,16 +268,7 @@ def controller_side(
             key = jax.random.fold_in(init.sensor_key, k)
             y = xh[:2] + noise[0] * jax.random.normal(key, (2,), dtype=dtype)
             sched = step_schedule(noise, k, dtype)
-            if truth:
-                z_new = jnp.concatenate([xh, human_velocity(init.path, t).astype(dtype)])
-                cov = jnp.zeros((4, 4), dtype)
-            else:
-                z_new = jnp.where(
-                    k == 0,
-                    jnp.concatenate([y, jnp.zeros(2, dtype)]),
-                    scheduled_kalman_update(sched, k, y, z),
-                )
-                cov = scheduled_covariance(sched, k, dtype)
+            z_new, cov = _filter_step(init, k, t, xh, y, z.astype(dtype), sched, truth)
         x8 = jnp.concatenate([robot, z_new])
         rest = carry[3:]
         if planned:
