@@ -83,9 +83,9 @@ def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
     """The physics backend alone (constant wheel targets, a static human)."""
     from cbfkit_mj.hsr.plants import make_plant
 
-    robot0 = np.tile([0.0, 0.0, 0.0, 0.0], (batch, 1))
-    human0 = np.tile([3.0, 3.0], (batch, 1))
-    wheels = np.full((batch, 2), 4.0)
+    robot0 = np.tile([0.0, 0.0, 0.0, 0.0], (batch, 1, 1))  # (batch, M = 1, 4)
+    human0 = np.tile([3.0, 3.0], (batch, 1, 1))  # (batch, H = 1, 2)
+    wheels = np.full((batch, 1, 2), 4.0)
     if backend == "mujoco":
         from cbfkit_mj.hsr.physics_mujoco import MujocoStepper
 
@@ -103,7 +103,7 @@ def _physics_only(backend: str, scenario, batch: int, steps: int) -> dict:
 
     def roll(r0, h0):
         s0 = env.reset(r0, h0)
-        w = jnp.full((2,), 4.0, s0.data.qpos.dtype)
+        w = jnp.full((1, 2), 4.0, s0.data.qpos.dtype)
         s, _ = jax.lax.scan(lambda s, _: (env.step(s, w, h0), None), s0, None, length=steps)
         return env.observe(s)[0]
 

@@ -41,6 +41,8 @@ SCENES = {  # build_model options of each scene
 
 
 def _inputs(b: int, steps: int, dt: float):
+    """One robot and one human per environment: ``robot0 (b, 1, 4)``, ``human0 (b, 1, 2)``,
+    ``v, omega (b, 1)``, the human's path ``(steps, b, 1, 2)``."""
     rng = np.random.default_rng(0)
     robot0 = np.zeros((b, 4))
     robot0[:, 1] = rng.uniform(-0.5, 0.5, b)
@@ -51,7 +53,7 @@ def _inputs(b: int, steps: int, dt: float):
     # the human walks towards -x at 0.4 m/s; positions at the end of each control step
     t = dt * (np.arange(steps) + 1.0)
     path = human0[None] + np.stack([-0.4 * t, np.zeros(steps)], axis=-1)[:, None, :]
-    return robot0, human0, v, omega, path
+    return robot0[:, None], human0[:, None], v[:, None], omega[:, None], path[:, :, None]
 
 
 def bench_mujoco(model, b: int, steps: int, nthread: int) -> dict:
@@ -83,11 +85,11 @@ def bench_mjx(model, b: int, steps: int, scan: int) -> dict:
     calls = max(1, steps // scan)
     robot0, human0, v, omega, path = _inputs(b, scan * (calls + 1), model.control_dt)
     wheels = P.unicycle_to_wheels(jnp.asarray(v, jnp.float32), jnp.asarray(omega, jnp.float32))
-    path = jnp.asarray(path, jnp.float32).reshape(calls + 1, scan, b, 2)
+    path = jnp.asarray(path, jnp.float32).reshape(calls + 1, scan, b, 1, 2)
     step = jax.vmap(env.step)
 
     @jax.jit
-    def run(state, targets, humans):  # humans (scan, B, 2)
+    def run(state, targets, humans):  # humans (scan, B, 1, 2)
         def body(s, h):
             s = step(s, targets, h)
             return s, None

@@ -73,7 +73,7 @@ def test_signals_closed_form():
     centres = np.array([[1.0, 0.5], [5.0, 0.0], [-0.7, -0.9]])
     robot = np.concatenate([centres - [C.BASE_OFFSET, 0.0], np.zeros((3, 2))], axis=1)
     human = np.array([[1.0, -0.5], [5.0, 3.0], [0.0, 0.0]])
-    s = R.signals(sc, robot[None], human[None])
+    s = R.signals(sc, robot[None, :, None], human[None, :, None])  # one robot, one person
     np.testing.assert_allclose(s["distance"][0], [1.0, 3.0, np.hypot(0.7, 0.9)], atol=1e-6)
     r = C.BASE_RADIUS
     np.testing.assert_allclose(
@@ -217,7 +217,7 @@ def test_candidate_sides_match_the_trial_paths():
     seeds = np.arange(40)
     sides = F.candidate_sides(WIDE, seeds)
     assert set(sides.tolist()) == {-1, 1}
-    starts = jax.jit(jax.vmap(lambda k: trial_init(k, WIDE).path.points[0]))(
+    starts = jax.jit(jax.vmap(lambda k: trial_init(k, WIDE).crowd.paths.points[0, 0]))(
         F.candidate_keys(seeds)
     )
     # the start-goal line runs along +x: left is +y (the human starts >= 0.14 m off the line,
@@ -484,7 +484,8 @@ def test_falsifier_trial_equals_simulate_for_a_robust_kind_and_a_traced_noise_le
         )
         assert int(aux["qp_infeasible_steps"][b]) == int(roll.metrics.qp_infeasible_steps[0])
         # the trajectories are not trivially equal: the noise level reaches the controller
-        assert np.ptp(np.asarray(roll.record.human_est[0, :, 0] - roll.record.human[0, :, 0])) > 0
+        est, truth = roll.record.human_est[0, :, 0, 0, 0], roll.record.human[0, :, 0, 0]
+        assert np.ptp(np.asarray(est - truth)) > 0
 
 
 def test_traced_noise_loop_places_the_std_among_the_levels():
@@ -499,8 +500,8 @@ def test_traced_noise_loop_places_the_std_among_the_levels():
         (0.0, 0, 0.0),
     ):
         carry = loop.ctrl_init(init, jnp.float32(std))
-        assert len(carry) == 4
-        got_std, got_i, got_w = carry[3]
+        assert len(carry) == 6  # (z, refs, metrics, crowd, agents, noise)
+        got_std, got_i, got_w = carry[5]
         assert float(got_std) == np.float32(std) and int(got_i) == i
         assert float(got_w) == pytest.approx(w, abs=1e-6)
     with pytest.raises(ValueError, match="noise_std"):

@@ -111,7 +111,7 @@ def test_same_seed_same_episode_hsr_and_episodes_are_trials():
     env.reset(seed=3)
     obs1, _ = env.reset()
     init = trial_init(trial_keys(3, 2)[1], STATIC_AHEAD)
-    np.testing.assert_allclose(obs1[:4], np.asarray(init.robot0), atol=1e-5)
+    np.testing.assert_allclose(obs1[:4], np.asarray(init.robot0)[0], atol=1e-5)  # robot 0
     # the observation holds the estimate, never the true human
     est, truth = obs1[4:6], env.human
     assert 0 < np.linalg.norm(est - truth) < 0.2

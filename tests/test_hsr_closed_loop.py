@@ -43,6 +43,23 @@ def _random_states(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.normal(size=(n, 8)) * scale
 
 
+def single(rec):
+    """A one-robot, one-person :class:`StepRecord` ``(B, T, ...)`` without its agent axes."""
+    return rec._replace(
+        robot=rec.robot[:, :, 0],
+        human=rec.human[:, :, 0],
+        human_est=rec.human_est[:, :, 0, 0],
+        measurement=rec.measurement[:, :, 0, 0],
+        u=rec.u[:, :, 0],
+        u_nom=rec.u_nom[:, :, 0],
+        h=rec.h[:, :, 0],
+        status=rec.status[:, :, 0],
+        slack=rec.slack[:, :, 0],
+        distance=rec.distance[:, :, 0, 0],
+        contact=rec.contact[:, :, 0, 0],
+    )
+
+
 def test_future_focused_is_the_minimum_over_the_horizon():
     rng = np.random.default_rng(0)
     T, R, d = 2.5, 0.6, 0.11
@@ -226,21 +243,22 @@ def test_mujoco_base_realises_the_commanded_acceleration():
     dt = b.dt
     accel = np.array([0.4, -0.5])  # from rest forward; braking from 0.2 m/s
     robot0 = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.2, 0.0]])
-    far = np.full((2, 2), 5.0)
+    far = np.full((2, 1, 2), 5.0)  # (B, H = 1, 2)
     speeds = {}
     for name in ("integrated", "anchored"):
-        s = b.reset(robot0, far)
+        s = b.reset(robot0[:, None], far)
         v_ref = robot0[:, 2].copy()
         vs = []
         for _ in range(30):
-            v = b.observe(s)[0][:, 2]
+            v = b.observe(s)[0][:, 0, 2]
             v_ref = (
                 np.asarray(HCMD.speed_command(v_ref, v, accel, dt, 0.222), float)
                 if name == "integrated"
                 else v + accel * dt
             )
-            s = b.step(s, np.asarray(P.unicycle_to_wheels(v_ref, np.zeros(2)), float), far)
-            vs.append(b.observe(s)[0][:, 2])
+            wheels = np.asarray(P.unicycle_to_wheels(v_ref, np.zeros(2)), float)[:, None]
+            s = b.step(s, wheels, far)
+            vs.append(b.observe(s)[0][:, 0, 2])
         speeds[name] = np.array(vs)
     t = dt * np.arange(1, 31)
     ideal = robot0[:, 2] + accel * t[:, None]
@@ -276,7 +294,7 @@ def test_cbf_qp_keeps_every_barrier_row_and_the_box(kind):
     cov = HT.scheduled_covariance(sched, 200)  # the settled filter
     u, data = ctrl(0.0, jnp.asarray(x), cov)
     u, status = np.asarray(u), np.asarray(data["status"])
-    tube = np.asarray(data["tube"])
+    tube = np.asarray(data["tube"])[:, 0]  # (n, O = 1, 2): the one person's radii
     k = HC.sigma_multiplier(s, kind)
     np.testing.assert_allclose(tube[:, 0], k * np.sqrt(sched.cov[200, 0]), rtol=1e-5)
     np.testing.assert_allclose(tube[:, 1], k * np.sqrt(sched.cov[200, 2]), rtol=1e-5)
@@ -317,7 +335,7 @@ def test_lqr_gain_is_stabilising():
 def test_trial_init_jitters_the_start_within_bounds():
     s = Scenario()
     inits = jax.jit(jax.vmap(lambda k: trial_init(k, s)))(trial_keys(0, 64))
-    r0 = np.asarray(inits.robot0)
+    r0 = np.asarray(inits.robot0)[:, 0]  # (B, M = 1, 4): the one robot
     centre = r0[:, :2] + C.BASE_OFFSET * np.stack([np.cos(r0[:, 3]), np.sin(r0[:, 3])], 1)
     jit = np.array(s.robot.start_jitter)
     assert np.all(np.abs(centre - np.array(s.robot.start[:2])) <= jit[:2] + 1e-6)
@@ -332,8 +350,8 @@ def test_unicycle_cbf_is_safe_where_the_nominal_collides():
     keys = trial_keys(0, 8)
     cbf = simulate(SHORT, keys, "unicycle", "cbf")
     nom = simulate(SHORT, keys, "unicycle", "nominal")
-    rec = cbf.record
-    assert rec.robot.shape == (8, SHORT.simulation.num_steps, 4)
+    assert cbf.record.robot.shape == (8, SHORT.simulation.num_steps, 1, 4)
+    rec = single(cbf.record)
     assert not cbf.metrics.collision.any()
     assert cbf.metrics.min_distance.min() > SHORT.collision_distance
     assert cbf.metrics.goal_reached.all()
@@ -382,7 +400,9 @@ def test_segments_do_not_change_the_result():
     assert b.record is None  # metrics only: reduced in the carry
     for name in METRIC_NAMES:
         np.testing.assert_allclose(getattr(b.metrics, name), getattr(a.metrics, name), atol=1e-6)
-    np.testing.assert_allclose(b.metrics.min_distance, a.record.distance.min(axis=1), atol=1e-6)
+    np.testing.assert_allclose(
+        b.metrics.min_distance, single(a.record).distance.min(axis=1), atol=1e-6
+    )
     with pytest.raises(ValueError, match="segment_steps"):
         simulate(SHORT, keys, "unicycle", "nominal", segment_steps=7)
 
@@ -455,13 +475,14 @@ def test_mujoco_backend_tracks_the_unicycle_model_and_is_safe():
     assert not muj.metrics.collision.any() and not muj.metrics.contact.any()
     assert muj.metrics.goal_reached.all()
     np.testing.assert_allclose(muj.record.robot[:, 0], uni.record.robot[:, 0], atol=1e-6)
+    assert muj.record.robot.shape[2] == 1
     # same controller on the wheeled MuJoCo base: the same paths up to the wheel servo's lag
     # (tau ~ 12 ms: ~3 mm at top speed) until the first encounter with the human (where small
     # differences may change decisions). The speed target integrates the commanded
     # acceleration (controller.speed_command); anchored at the measured speed instead
     # (v + a dt) the servo realised ~70 % of each acceleration and the paths drifted ~6 cm apart.
     k = int(3.0 / SHORT.simulation.dt)
-    gap = np.linalg.norm(muj.record.robot[:, :k, :2] - uni.record.robot[:, :k, :2], axis=-1)
+    gap = np.linalg.norm(muj.record.robot[:, :k, 0, :2] - uni.record.robot[:, :k, 0, :2], axis=-1)
     assert gap.max() < 0.005
     # same keys, same trials (the batches are reused, the state is loaded anew)
     again = simulate(SHORT, keys, "mujoco", "cbf", nthread=1)
@@ -487,7 +508,7 @@ def test_mjx_fused_loop_traces_with_the_shapes_of_the_others():
             jax.tree.map(lambda a: (a.shape, a.dtype), rec),
         )
     assert shapes["mjx"] == shapes["unicycle"]
-    assert shapes["mjx"][1].robot == ((3, 10, 4), jnp.float32)
+    assert shapes["mjx"][1].robot == ((3, 10, 1, 4), jnp.float32)
 
 
 @pytest.mark.slow

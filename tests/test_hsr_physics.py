@@ -3,7 +3,9 @@
 One batch of trials runs 4 s on both backends (one MJX compilation for the whole file); the tests
 read its recorded trajectories. Trials: steady (v, omega) commands with the human far away, one
 over-limit wheel command, a resting robot with the human placed just inside / just outside
-contact, a human walking past, and a human walking into the robot.
+contact, a human walking past, and a human walking into the robot. The scene is single-agent
+(``M = H = 1``): every plant array carries the agent axes ``(B, M, ...)`` / ``(B, H, ...)`` of
+size 1 (multi-agent scenes: ``tests/test_hsr_physics_fleet.py``).
 """
 
 from __future__ import annotations
@@ -82,19 +84,23 @@ def _trials(dt: float, steps: int):
 
 
 def _run(backend, steps, robot0, human0, wheels, paths, wheel_speeds):
-    state = backend.reset(robot0, human0)
+    """Trajectories of robot 0 and human 0 (the agent axes of size 1 dropped)."""
+    b = robot0.shape[0]
+    state = backend.reset(robot0[:, None], human0[:, None])
     robot, contact, human, spin = [], [], [], []
     r0, c0 = backend.observe(state)
+    assert r0.shape == (b, 1, 4) and c0.shape == (b, 1, 1)
     for k in range(steps):
-        state = backend.step(state, wheels, paths[k])
+        state = backend.step(state, wheels[:, None], paths[k][:, None])
         r, c = backend.observe(state)
-        robot.append(np.asarray(r))
-        contact.append(np.asarray(c))
-        human.append(np.asarray(backend.human(state)))
+        robot.append(np.asarray(r)[:, 0])
+        contact.append(np.asarray(c)[:, 0, 0])
+        human.append(np.asarray(backend.human(state))[:, 0])
         spin.append(np.asarray(wheel_speeds(state)))
+    assert np.shape(backend.human(state)) == (b, 1, 2)
     return dict(
-        robot0=np.asarray(r0),
-        contact0=np.asarray(c0),
+        robot0=np.asarray(r0)[:, 0],
+        contact0=np.asarray(c0)[:, 0, 0],
         robot=np.stack(robot),
         contact=np.stack(contact),
         human=np.stack(human),
@@ -187,8 +193,9 @@ def test_default_physics_is_the_scenarios(model):
 
 def test_build_model_edits_the_scene_per_scenario():
     hm = P.build_model(
-        corridor=(-2.0, 8.0, -0.75, 1.25), human_radius=0.4, timestep=0.002, n_substeps=5
+        corridor=(-2.0, 8.0, -0.75, 1.25), human_radii=(0.4,), timestep=0.002, n_substeps=5
     )
+    assert hm.human_radii == (0.4,) and (hm.n_robots, hm.n_humans) == (1, 1)
     m = hm.mj_model
     assert m.opt.timestep == 0.002 and hm.control_dt == pytest.approx(0.01)
     assert m.geom(C.HUMAN_GEOM).size[0] == 0.4
@@ -206,12 +213,12 @@ def test_walls_stop_the_robot():
     # a corridor ending 0.5 m ahead: driving at full speed, the base stops at the wall plane
     hm = P.build_model(corridor=(-1.0, 0.5, -1.0, 1.0))
     b = make_plant("mujoco", model=hm, nthread=1)
-    s = b.reset(np.zeros((1, 4)), np.array([[-0.8, 0.9]]))
-    w = np.asarray(P.unicycle_to_wheels(np.array([0.222]), np.array([0.0])))
+    s = b.reset(np.zeros((1, 1, 4)), np.array([[[-0.8, 0.9]]]))
+    w = np.asarray(P.unicycle_to_wheels(np.array([[0.222]]), np.array([[0.0]])))
     for _ in range(int(4.0 / b.dt)):
-        s = b.step(s, w, np.array([[-0.8, 0.9]]))
+        s = b.step(s, w, np.array([[[-0.8, 0.9]]]))
     robot, _ = b.observe(s)
-    front = float(P.base_centre(robot)[0, 0]) + C.BASE_RADIUS
+    front = float(P.base_centre(robot)[0, 0, 0]) + C.BASE_RADIUS
     assert 0.49 < front < 0.505  # (a small forward tilt against the wall)
 
 
@@ -220,7 +227,13 @@ def test_walls_stop_the_robot():
     [
         (dict(corridor=(1.0, 0.0, -1.0, 1.0)), "corridor"),
         (dict(corridor=(0.0, 1.0, -1.0)), "corridor"),
-        (dict(human_radius=-0.1), "human_radius"),
+        (dict(human_radii=(-0.1,)), r"human_radii\[0\]"),
+        (dict(human_radii=(0.25, 0.0)), r"human_radii\[1\]"),
+        (dict(human_radii=()), "human_radii"),
+        (dict(human_radii=(0.25,) * (C.MAX_HUMANS + 1)), "human_radii"),
+        (dict(human_radii=0.25), "human_radii"),
+        (dict(n_robots=0), "n_robots"),
+        (dict(n_robots=C.MAX_ROBOTS + 1), "n_robots"),
         (dict(timestep=0.0), "timestep"),
         (dict(n_substeps=0), "n_substeps"),
         (dict(human_contact="maybe"), "human_contact"),
@@ -239,14 +252,16 @@ def test_make_plant_rejects_bad_arguments(model):
         make_plant("mujoco", model=model, nthread=-1)
     b = make_plant("mujoco", model=model, nthread=1)
     with pytest.raises(ValueError, match="robot0"):
-        b.reset(np.zeros((2, 3)), np.zeros((2, 2)))
+        b.reset(np.zeros((2, 1, 3)), np.zeros((2, 1, 2)))
+    with pytest.raises(ValueError, match=r"robot0 must have shape \(B, 1, 4\), got shape \(2, 4\)"):
+        b.reset(np.zeros((2, 4)), np.zeros((2, 1, 2)))
     with pytest.raises(ValueError, match="human0"):
-        b.reset(np.zeros((2, 4)), np.zeros((3, 2)))
-    s = b.reset(np.zeros((2, 4)), np.ones((2, 2)))
+        b.reset(np.zeros((2, 1, 4)), np.zeros((3, 1, 2)))
+    s = b.reset(np.zeros((2, 1, 4)), np.ones((2, 1, 2)))
     with pytest.raises(ValueError, match="command"):
-        b.step(s, np.zeros((2, 3)), np.ones((2, 2)))
+        b.step(s, np.zeros((2, 1, 3)), np.ones((2, 1, 2)))
     with pytest.raises(ValueError, match="human_xy"):
-        b.step(s, np.zeros((2, 2)), np.full((2, 2), np.nan))
+        b.step(s, np.zeros((2, 1, 2)), np.full((2, 1, 2), np.nan))
 
 
 # --- the unicycle abstraction -------------------------------------------------------------------
@@ -370,29 +385,29 @@ def test_distance_mode_uses_the_centre_test_and_the_human_is_a_ghost():
     b = make_plant("mujoco", model=hm, nthread=1)
     dists = np.array([TOUCH - 0.01, TOUCH + 0.01, 0.1])
     human = np.stack([C.BASE_OFFSET + dists, np.zeros(3)], axis=-1)
-    s = b.reset(np.zeros((3, 4)), human)
+    s = b.reset(np.zeros((3, 1, 4)), human[:, None])
     for _ in range(10):
-        s = b.step(s, np.zeros((3, 2)), human)
+        s = b.step(s, np.zeros((3, 1, 2)), human[:, None])
     robot, contact = b.observe(s)
-    np.testing.assert_array_equal(contact, [True, False, True])
-    assert np.abs(robot[:, :2]).max() < 1e-3  # not pushed
-    np.testing.assert_allclose(P.centre_distance(robot, human), dists, atol=1e-3)
+    np.testing.assert_array_equal(contact, [[[True]], [[False]], [[True]]])
+    assert np.abs(robot[..., :2]).max() < 1e-3  # not pushed
+    np.testing.assert_allclose(P.centre_distance(robot[:, 0], human), dists, atol=1e-3)
 
 
 def test_reset_with_speed_starts_rolling(model):
     # a robot reset at v keeps v when its wheels are commanded to v / r: no start-up jerk
     b = make_plant("mujoco", model=model, nthread=1)
     robot0 = np.array([[0.0, 0.0, 0.2, 0.7], [1.0, 0.5, -0.1, -2.0]])
-    s = b.reset(robot0, np.full((2, 2), 5.0))
-    w = np.asarray(P.unicycle_to_wheels(robot0[:, 2], np.zeros(2)))
+    s = b.reset(robot0[:, None], np.full((2, 1, 2), 5.0))
+    w = np.asarray(P.unicycle_to_wheels(robot0[:, None, 2], np.zeros((2, 1))))
     speeds = []
     for _ in range(int(0.5 / b.dt)):
-        s = b.step(s, w, np.full((2, 2), 5.0))
-        speeds.append(b.observe(s)[0][:, 2])
+        s = b.step(s, w, np.full((2, 1, 2), 5.0))
+        speeds.append(b.observe(s)[0][:, 0, 2])
     np.testing.assert_allclose(
         np.array(speeds), np.broadcast_to(robot0[:, 2], (len(speeds), 2)), rtol=0.01
     )
-    robot, _ = b.observe(s)
+    robot = b.observe(s)[0][:, 0]
     travelled = robot[:, :2] - robot0[:, :2]
     expected = 0.5 * robot0[:, 2:3] * np.stack([np.cos(robot0[:, 3]), np.sin(robot0[:, 3])], -1)
     np.testing.assert_allclose(travelled, expected, atol=1.5e-3)
@@ -400,11 +415,12 @@ def test_reset_with_speed_starts_rolling(model):
 
 def test_mujoco_state_is_a_value(model):
     b = make_plant("mujoco", model=model, nthread=1)
-    s0 = b.reset(np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0]]), np.full((2, 2), 3.0))
+    robot0 = np.array([[[0.0, 0.0, 0.1, 0.3]], [[1.0, -0.5, 0.0, -1.0]]])
+    s0 = b.reset(robot0, np.full((2, 1, 2), 3.0))
     rows = s0.rows.copy()
-    w = np.array([[4.0, 5.0], [-2.0, 2.0]])
-    s1 = b.step(s0, w, np.full((2, 2), 3.0))
-    s1_again = b.step(s0, w, np.full((2, 2), 3.0))
+    w = np.array([[[4.0, 5.0]], [[-2.0, 2.0]]])
+    s1 = b.step(s0, w, np.full((2, 1, 2), 3.0))
+    s1_again = b.step(s0, w, np.full((2, 1, 2), 3.0))
     np.testing.assert_array_equal(s0.rows, rows)  # not mutated
     np.testing.assert_array_equal(s1.rows, s1_again.rows)  # same input, same result
     assert not np.array_equal(s1.rows, s0.rows)
@@ -424,7 +440,8 @@ def test_stepper_steps_in_place_as_the_backend(model, tmp_path, monkeypatch):
     b = make_plant("mujoco", model=model, nthread=1)
     robot0 = np.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0], [2.0, 0.2, 0.0, 0.0]])
     human = np.array([[3.0, 3.0], [4.0, 0.0], [2.0 + C.BASE_OFFSET + TOUCH - 0.02, 0.2]])
-    w = np.array([[4.0, 5.0], [-2.0, 2.0], [0.0, 0.0]])
+    robot0, human = robot0[:, None], human[:, None]  # (B, M = 1, 4), (B, H = 1, 2)
+    w = np.array([[[4.0, 5.0]], [[-2.0, 2.0]], [[0.0, 0.0]]])
     s = b.reset(robot0, human)
     stepper = MujocoStepper(model, 3, nthread=1)
     stepper.load(s)
@@ -435,7 +452,7 @@ def test_stepper_steps_in_place_as_the_backend(model, tmp_path, monkeypatch):
         np.testing.assert_array_equal(robot, b.observe(s)[0])
         np.testing.assert_array_equal(contact, s.contact)
     np.testing.assert_array_equal(stepper.state().rows, s.rows)
-    assert contact.tolist() == [False, False, True]
+    assert contact.shape == (3, 1, 1) and contact[:, 0, 0].tolist() == [False, False, True]
     # a diverging state is an error naming the simulation
     bad = stepper.state()
     bad.rows[1, state_slices(model.mj_model)["qvel"]] = 1e12
@@ -457,11 +474,11 @@ def test_mjx_single_env_traces_under_vmap_and_scan(model):
         return jax.lax.scan(body, env.reset(robot0, human0), None, length=3)[1]
 
     shapes = jax.eval_shape(
-        jax.vmap(rollout), jnp.zeros((5, 4)), jnp.zeros((5, 2)), jnp.zeros((5, 2))
+        jax.vmap(rollout), jnp.zeros((5, 1, 4)), jnp.zeros((5, 1, 2)), jnp.zeros((5, 1, 2))
     )
     robot, contact = shapes
-    assert robot.shape == (5, 3, 4) and robot.dtype == jnp.float32
-    assert contact.shape == (5, 3) and contact.dtype == jnp.bool_
+    assert robot.shape == (5, 3, 1, 4) and robot.dtype == jnp.float32
+    assert contact.shape == (5, 3, 1, 1) and contact.dtype == jnp.bool_
 
 
 def test_mjx_import_does_not_print_the_missing_warp_notice():
@@ -512,9 +529,12 @@ def test_unicycle_plant_step_is_the_euler_step_of_its_command():
     dt, v_max = sc.simulation.dt, sc.robot.v_max
     robot0 = np.array([[1.0, -0.5, 0.1, 0.3], [0.0, 0.0, 0.2, -1.0]], np.float32)
     human = np.array([[3.0, 1.0], [2.0, 2.0]], np.float32)
-    cmd = plant.actuate(jnp.array([0.15, 5.0]), jnp.array([0.5, -0.2]))
-    s = plant.step(plant.reset(robot0, human), cmd, human + 0.1)
+    cmd = plant.actuate(jnp.array([[0.15], [5.0]]), jnp.array([[0.5], [-0.2]]))
+    assert cmd.shape == (2, 1, 2)
+    s = plant.step(plant.reset(robot0[:, None], human[:, None]), cmd, human[:, None] + 0.1)
     robot, contact = (np.asarray(a) for a in plant.observe(s))
+    assert robot.shape == (2, 1, 4) and contact.shape == (2, 1, 1)
+    robot = robot[:, 0]
     want = np.stack(
         [
             robot0[:, 0] + dt * robot0[:, 2] * np.cos(robot0[:, 3]),
@@ -526,7 +546,7 @@ def test_unicycle_plant_step_is_the_euler_step_of_its_command():
     )
     np.testing.assert_allclose(robot, want, rtol=1e-6, atol=1e-6)
     assert not contact.any()
-    np.testing.assert_allclose(np.asarray(plant.human(s)), human + 0.1, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(plant.human(s))[:, 0], human + 0.1, rtol=1e-6)
 
 
 def test_fused_plant_batched_functions_are_the_per_trial_ones_mapped():
@@ -537,9 +557,9 @@ def test_fused_plant_batched_functions_are_the_per_trial_ones_mapped():
 
     plant = make_plant("unicycle")
     assert plant.fused and plant.trial is not None
-    robot0 = jnp.array([[0.0, 0.0, 0.1, 0.3], [1.0, -0.5, 0.0, -1.0]], jnp.float32)
-    human = jnp.full((2, 2), 3.0, jnp.float32)
-    cmd = plant.actuate(jnp.array([0.2, 0.1]), jnp.array([0.3, -0.4]))
+    robot0 = jnp.array([[[0.0, 0.0, 0.1, 0.3]], [[1.0, -0.5, 0.0, -1.0]]], jnp.float32)
+    human = jnp.full((2, 1, 2), 3.0, jnp.float32)
+    cmd = plant.actuate(jnp.array([[0.2], [0.1]]), jnp.array([[0.3], [-0.4]]))
     batched = plant.observe(plant.step(plant.reset(robot0, human), cmd, human))[0]
     for i in range(2):
         s = plant.trial.step(plant.trial.reset(robot0[i], human[i]), cmd[i], human[i])
@@ -561,7 +581,9 @@ def test_make_plant_names_the_bad_field():
     assert plant.name == "unicycle" and plant.model is None and plant.fused
     with pytest.raises(ValueError, match="command"):
         plant.step(
-            plant.reset(np.zeros((2, 4)), np.ones((2, 2))), np.zeros((2, 3)), np.ones((2, 2))
+            plant.reset(np.zeros((2, 1, 4)), np.ones((2, 1, 2))),
+            np.zeros((2, 1, 3)),
+            np.ones((2, 1, 2)),
         )
     mj = make_plant("mujoco", nthread=1)
     assert mj.name == "mujoco" and not mj.fused and mj.dt == pytest.approx(_default_dt())

@@ -15,6 +15,9 @@ from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import humans as H
 from cbfkit_mj.hsr.scenario import (
     HUMAN_MODELS,
+    Fleet,
+    FleetRobot,
+    Goal,
     Scenario,
     ScenarioError,
     load_scenario,
@@ -261,3 +264,213 @@ def test_every_model_velocity_is_the_derivative_of_position(model):
         near = jnp.min(jnp.abs(p.times - t)) < 2 * eps
         if not bool(near):
             np.testing.assert_allclose(v, fd, atol=2e-2)
+
+
+# --- several people and robots -------------------------------------------------------------------
+
+
+def test_single_agent_scenarios_have_one_person_and_one_robot():
+    for s in (parse_scenario({}), load_scenario(DEFAULT_SCENARIO)):
+        assert s.humans == () and s.robots == ()
+        assert s.people == (s.human,)
+        assert s.fleet == (FleetRobot(s.robot, s.goal),)
+        assert s.safe_distances == (s.safe_distance,)
+        assert s.collision_distances == (s.collision_distance,)
+        assert "humans" not in s.to_dict() and "robots" not in s.to_dict()
+    s = parse_scenario({})
+    assert s.fleet_options == Fleet()
+    assert s.robot_collision_distance == pytest.approx(2 * C.BASE_RADIUS)
+    assert s.robot_safe_distance == pytest.approx(2 * C.BASE_RADIUS + 0.1)
+
+
+CROWD = {
+    "human": {"model": "waypoints", "speed": [0.4, 0.5]},
+    "humans": [
+        {},  # the template as it is
+        {"model": "careless", "radius": 0.3},
+        {"model": "social_force", "n_waypoints": 5, "repulsion": 4.0},
+    ],
+}
+FLEET = {
+    "corridor": {"xmin": -3.0, "xmax": 3.0, "ymin": -3.0, "ymax": 3.0},
+    "robot": {"start": [-2.5, 0.0, 0.0]},
+    "goal": {"position": [2.5, 0.0]},
+    "robots": [
+        {},
+        {"start": [0.0, -2.5, 1.57], "goal": [0.0, 2.5], "tolerance": 0.2},
+        {"start": [2.5, 1.0, 3.14], "goal": [-2.5, 1.0], "v_max": 0.2},
+    ],
+    "human": {"model": "crossing"},
+}
+
+
+def test_humans_entries_take_the_human_table_as_defaults():
+    s = parse_scenario(CROWD)
+    assert len(s.people) == 3 and s.people == s.humans
+    assert s.humans[0] == s.human
+    assert s.humans[1].model == "careless" and s.humans[1].radius == 0.3
+    assert s.humans[1].speed == (0.4, 0.5)  # from [human]
+    assert s.humans[2].repulsion == 4.0 and s.humans[2].n_waypoints == 5
+    margin = s.controller.safety_margin
+    assert s.safe_distances == pytest.approx(
+        [C.BASE_RADIUS + r + margin for r in (C.HUMAN_RADIUS, 0.3, C.HUMAN_RADIUS)]
+    )
+    assert s.collision_distances == pytest.approx(
+        [C.BASE_RADIUS + r for r in (C.HUMAN_RADIUS, 0.3, C.HUMAN_RADIUS)]
+    )
+    # safe_distance / collision_distance stay those of the [human] table
+    t = replace(s, humans=[{"radius": 0.4}])
+    assert t.safe_distance == pytest.approx(C.BASE_RADIUS + s.human.radius + margin)
+    assert t.safe_distances == pytest.approx([C.BASE_RADIUS + 0.4 + margin])
+
+
+def test_robots_entries_take_the_robot_and_goal_tables_as_defaults():
+    s = parse_scenario(FLEET)
+    assert len(s.fleet) == 3 and s.fleet == s.robots
+    assert s.fleet[0] == FleetRobot(s.robot, s.goal)
+    assert s.fleet[1].goal == Goal((0.0, 2.5), 0.2)
+    assert s.fleet[1].robot.v_max == s.robot.v_max
+    assert s.fleet[2].robot.v_max == 0.2 and s.fleet[2].goal.tolerance == s.goal.tolerance
+    t = replace(s, fleet={"responsibility": 0.3, "robot_margin": 0.2})
+    assert t.fleet_options.responsibility == 0.3 and t.fleet_options.coordination == (
+        "decentralised"
+    )
+    assert t.robot_safe_distance == pytest.approx(2 * C.BASE_RADIUS + 0.2)
+
+
+# a crowd among a fleet: the people drawn at the junction's centre, clear of every start
+BOTH = {**CROWD, **FLEET, "human": {**CROWD["human"], "region": [-1.0, 1.0, -1.0, 1.0]}}
+
+
+@pytest.mark.parametrize("data", [CROWD, FLEET, BOTH])
+def test_lists_round_trip(data):
+    s = parse_scenario(data)
+    assert parse_scenario(s.to_dict()) == s
+    assert hash(parse_scenario(s.to_dict())) == hash(s)
+    # entries hold only what differs from their templates
+    d = s.to_dict()
+    if s.humans:
+        assert d["humans"][0] == {} and d["humans"][1] == {"model": "careless", "radius": 0.3}
+    if s.robots:
+        assert d["robots"][0] == {} and d["robots"][2] == {
+            "start": [2.5, 1.0, 3.14],
+            "goal": [-2.5, 1.0],
+            "v_max": 0.2,
+        }
+
+
+def test_replace_lists():
+    s = parse_scenario(CROWD)
+    t = replace(s, humans=[{"model": "static"}, s.humans[2]])
+    assert [h.model for h in t.people] == ["static", "social_force"]
+    assert t.humans[1] == s.humans[2]
+    assert replace(s, humans=[]).people == (s.human,)
+    # a change of the template reaches the entries that do not set the field
+    u = replace(s, human={"speed": [0.2, 0.3]})
+    assert [h.speed for h in u.humans] == [(0.2, 0.3)] * 3
+    v = replace(s, human={"radius": 0.4})
+    assert [h.radius for h in v.humans] == [0.4, 0.3, 0.4]
+    f = parse_scenario(FLEET)
+    g = replace(f, robots=[f.robots[1], {"start": [-2.5, 0.0, 0.0], "goal": [2.5, 0.5]}])
+    assert g.fleet[0] == f.fleet[1] and g.fleet[1].goal.position == (2.5, 0.5)
+    with pytest.raises(ScenarioError) as e:
+        replace(f, robots={"start": [0, 0, 0]})
+    assert e.value.field == "robots"
+
+
+def _with(data, name, i, changes):
+    entries = [dict(e) for e in data[name]]
+    entries[i] = {**entries[i], **changes}
+    return {**data, name: entries}
+
+
+BAD_AGENTS = [
+    (_with(CROWD, "humans", 1, {"radius": -0.2}), "humans[1].radius", -0.2),
+    (_with(CROWD, "humans", 1, {"radius": 1.5}), "humans[1].radius", 1.5),
+    (_with(CROWD, "humans", 2, {"speed": [0.5, 0.4]}), "humans[2].speed", [0.5, 0.4]),
+    (_with(CROWD, "humans", 0, {"sped": 1.0}), "humans[0].sped", 1.0),
+    (_with(CROWD, "humans", 2, {"model": "zombie"}), "humans[2].model", "zombie"),
+    (_with(CROWD, "humans", 2, {"relaxation_time": 0.0}), "humans[2].relaxation_time", 0.0),
+    (_with(CROWD, "humans", 2, {"relaxation_time": 0.005}), "humans[2].relaxation_time", 0.005),
+    (_with(CROWD, "humans", 2, {"repulsion": -1.0}), "humans[2].repulsion", -1.0),
+    (_with(CROWD, "humans", 2, {"repulsion_range": 0}), "humans[2].repulsion_range", 0),
+    (_with(CROWD, "humans", 2, {"wall_repulsion": -1}), "humans[2].wall_repulsion", -1),
+    (_with(CROWD, "humans", 2, {"wall_range": 0.0}), "humans[2].wall_range", 0.0),
+    (_with(CROWD, "humans", 2, {"wall_range": 0.9}), "humans[2].wall_range", 0.9),  # no room
+    (_with(CROWD, "humans", 2, {"max_speed_factor": 0.9}), "humans[2].max_speed_factor", 0.9),
+    (_with(CROWD, "humans", 0, {"region": [1.0, 2.0]}), "humans[0].region", [1.0, 2.0]),
+    (_with(CROWD, "humans", 0, {"region": [3, 2, 0, 1]}), "humans[0].region", [3, 2, 0, 1]),
+    (_with(CROWD, "humans", 0, {"region": [3, 7, 0, 0.5]}), "humans[0].region", [3, 7, 0, 0.5]),
+    # a standing person drawn next to the robot's start
+    (_with(CROWD, "humans", 0, {"region": [0.2, 0.5, -0.2, 0.2]}), "humans[0].region", None),
+    # a careless walker starting 0.3 * 1 * cos(0.4) = 0.28 m from the robot's path
+    (_with(CROWD, "humans", 1, {"crossing_time": [1.0, 4.0]}), "humans[1].crossing_time", None),
+    ({"humans": {"model": "static"}}, "humans", {"model": "static"}),
+    ({"humans": [{"model": "static"}, 3]}, "humans[1]", 3),
+    ({"humans": [{}] * 17}, "humans", 17),
+    (_with(FLEET, "robots", 0, {"goal": [9.0, 0.0]}), "robots[0].goal", [9.0, 0.0]),
+    (_with(FLEET, "robots", 0, {"goal": [1.0]}), "robots[0].goal", [1.0]),
+    (_with(FLEET, "robots", 1, {"goal": [0.0, -2.5]}), "robots[1].goal", [0.0, -2.5]),  # = start
+    (_with(FLEET, "robots", 1, {"start": [0.0, -2.9, 0.0]}), "robots[1].start", None),
+    (_with(FLEET, "robots", 1, {"tolerance": 0}), "robots[1].tolerance", 0),
+    (_with(FLEET, "robots", 2, {"v_max": 0.5}), "robots[2].v_max", 0.5),
+    (_with(FLEET, "robots", 2, {"colour": "red"}), "robots[2].colour", "red"),
+    # starts overlapping: 0.4 m apart, under 2 * 0.215 + 0.1 + the jitters' reach
+    (_with(FLEET, "robots", 1, {"start": [-2.5, 0.4, 0.0]}), "robots[1].start", [-2.5, 0.4, 0.0]),
+    # goals too close
+    (_with(FLEET, "robots", 2, {"goal": [2.5, 0.5]}), "robots[2].goal", [2.5, 0.5]),
+    ({**FLEET, "robots": FLEET["robots"] + [{}, {}]}, "robots", 5),
+    ({"robots": [{"start": [0.0, 0.0, 0.0]}, 1]}, "robots[1]", 1),
+    ({"fleet": {"coordination": "anarchic"}}, "fleet.coordination", "anarchic"),
+    ({"fleet": {"responsibility": 0.0}}, "fleet.responsibility", 0.0),
+    ({"fleet": {"responsibility": 1.5}}, "fleet.responsibility", 1.5),
+    ({"fleet": {"robot_margin": -0.1}}, "fleet.robot_margin", -0.1),
+    ({"fleet": {"sensor_noise": -0.1}}, "fleet.sensor_noise", -0.1),
+    ({"fleet": {"noise": 0.1}}, "fleet.noise", 0.1),
+    ({"fleet": 2}, "fleet", 2),
+    # waypoint walkers drawn in the far half of robot 0 (x >= 0), where robot 2 starts
+    ({**CROWD, **FLEET, "human": CROWD["human"]}, "humans[0].model", "waypoints"),
+]
+
+
+@pytest.mark.parametrize("data, field, value", BAD_AGENTS)
+def test_bad_agent_field_names_the_entry(data, field, value):
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(data)
+    assert e.value.field == field, str(e.value)
+    if value is not None:
+        assert e.value.value == value
+    assert str(e.value).startswith(f"{field}: ")
+
+
+def test_fleet_starts_apart_counts_the_margin_and_the_jitter():
+    need = 2 * C.BASE_RADIUS + 0.1 + 2 * math.hypot(0.05, 0.05)
+    ok = _with(FLEET, "robots", 1, {"start": [-2.5, need + 1e-3, 0.0], "goal": [0.0, 2.5]})
+    assert parse_scenario(ok).robots[1].robot.start[1] == pytest.approx(need + 1e-3)
+    bad = _with(FLEET, "robots", 1, {"start": [-2.5, need - 1e-3, 0.0], "goal": [0.0, 2.5]})
+    with pytest.raises(ScenarioError, match=r"robots\[1\]\.start: .*from robots\[0\]\.start"):
+        parse_scenario(bad)
+    # with no jitter the margin alone counts
+    still = _with(bad, "robots", 1, {"start_jitter": [0.0, 0.0, 0.0]})
+    still = _with(still, "robots", 0, {"start_jitter": [0.0, 0.0, 0.0]})
+    parse_scenario(still)
+
+
+def test_split_and_join_leave_the_lists_alone():
+    from cbfkit_mj.hsr.scenario_params import join, split
+
+    s = parse_scenario(BOTH)
+    skeleton, params = split(s)
+    assert skeleton.humans == s.humans and skeleton.robots == s.robots
+    assert skeleton.human != s.human  # the template's traced fields are placeholders
+    back = join(skeleton, params)
+    assert back.humans == s.humans and back.robots == s.robots
+    assert back.human.speed == pytest.approx(s.human.speed)
+
+
+@pytest.mark.parametrize("name", ["hsr_crowd", "hsr_fleet"])
+def test_shipped_multi_agent_scenarios_load_and_round_trip(name):
+    s = load_scenario(name)
+    assert s.name == name and s.description
+    assert parse_scenario(s.to_dict()) == s
+    assert s.controller.kind == "robust_cbf"

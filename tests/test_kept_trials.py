@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cbfkit_mj.hsr import figures
+from cbfkit_mj.hsr import figures, figures_common, figures_distance
 from cbfkit_mj.hsr.recording import record_monte_carlo
 from cbfkit_mj.hsr.totals import select_kept, worst_first
 
@@ -39,7 +39,7 @@ def test_kept_trials_are_select_kept(result):
     index = np.arange(TRIALS)
     want = index[select_kept(result.min_distance, index, KEEP_WORST, KEEP_SAMPLE)]
     np.testing.assert_array_equal(result.trajectories.trial_index, want)
-    assert len(result.trajectories) > figures.GRID_PANELS
+    assert len(result.trajectories) > figures_common.GRID_PANELS
 
 
 def test_recording_holds_exactly_the_kept_trials(result, tmp_path):
@@ -54,7 +54,7 @@ def test_recording_holds_exactly_the_kept_trials(result, tmp_path):
 
 def test_distance_figure_draws_and_counts_the_kept_trials(result):
     k, b = len(result.trajectories), result.trials
-    fig = figures.distance_figure(result)
+    fig = figures_distance.distance_figure(result)
     full, zoom = fig.axes[:2]
     assert f"{k} kept trials of {b}" in full.get_title()
     for ax in (full, zoom):
@@ -67,7 +67,7 @@ def test_distance_figure_draws_and_counts_the_kept_trials(result):
 
 
 def test_paths_grid_says_how_many_of_the_kept_trials_it_shows(result):
-    k, n = len(result.trajectories), figures.GRID_PANELS
+    k, n = len(result.trajectories), figures_common.GRID_PANELS
     fig = figures.paths_grid_figure(result)
     assert len(fig.axes) == n
     assert f"{n} of {k} kept trials" in fig._suptitle.get_text()
@@ -93,8 +93,8 @@ def test_trial_numbers_from_a_later_first_trial(result, tmp_path):
     out = record_monte_carlo(later, tmp_path / "later.rrd")
     got = sorted(t.trial_index for t in (*out.worst, *out.sample))
     assert got == [int(i) + shift for i in result.trajectories.trial_index]
-    assert figures.worst_kept(later) == figures.worst_kept(result)
+    assert figures_common.worst_kept(later) == figures_common.worst_kept(result)
     assert (
         f"trial {_worst_first_kept(result)[0] + shift} (worst kept)"
-        in (figures.distance_figure(later).axes[0].get_legend_handles_labels()[1])
+        in (figures_distance.distance_figure(later).axes[0].get_legend_handles_labels()[1])
     )

@@ -29,20 +29,27 @@ def _fold(robot, human, contact, status, fallback):
     """Fold a ``(T, ...)`` trajectory of true states through the per-step update."""
     dtype = robot.dtype
 
-    def body(m, xs):
+    def body(carry, xs):
+        m, agents = carry
         k, r, h, c, st, fb = xs
-        data = {
-            "status": st,
-            "h": jnp.ones(NB, dtype),
-            "violation": jnp.zeros(NB, dtype),
-            "fallback": fb,
-            "tube": jnp.zeros(2, dtype),
+        data = {  # one robot: every leaf with its robot axis (M = 1)
+            "status": st[None],
+            "h": jnp.ones((1, NB), dtype),
+            "violation": jnp.zeros((1, NB), dtype),
+            "fallback": fb[None],
+            "tube": jnp.zeros((1, 1, 2), dtype),
         }
-        m, dist = M.update_metrics(m, S, k.astype(dtype) * S.simulation.dt, r, h, c, data)
-        return m, dist
+        t = k.astype(dtype) * S.simulation.dt
+        m, agents, dist = M.update_metrics(
+            m, agents, S, t, r[None], h[None, None], c[None, None], data
+        )
+        return (m, agents), dist[0, 0]
 
     steps = jnp.arange(robot.shape[0])
-    return jax.lax.scan(body, M.metrics0(dtype), (steps, robot, human, contact, status, fallback))
+    (m, _), dist = jax.lax.scan(
+        body, M.metrics0(dtype, S), (steps, robot, human, contact, status, fallback)
+    )
+    return m, dist
 
 
 def trial(distances=(2.0,), speeds=None, contact=None, status=None, fallback=None):
@@ -141,7 +148,7 @@ def test_fallback_counters_and_qp_counts_are_exact():
 
 def test_table_builds_the_carry():
     assert M.TrialMetrics._fields == M.METRIC_NAMES
-    m0 = M.metrics0(jnp.float32)
+    m0, _ = M.metrics0(jnp.float32)
     for spec in M.METRICS:
         x = getattr(m0, spec.name)
         assert {"bool": jnp.bool_, "int": jnp.int32, "float": jnp.float32}[spec.kind] == x.dtype

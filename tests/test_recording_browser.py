@@ -41,10 +41,10 @@ pytestmark = [
 
 SCENE = Scene(
     corridor=(-1.0, 6.0, -1.2, 1.3),
-    goal=(5.0, 0.2),
-    goal_tolerance=0.15,
-    human_radius=0.25,
-    safe_distance=0.55,
+    goals=((5.0, 0.2),),
+    goal_tolerances=(0.15,),
+    human_radii=(0.25,),
+    safe_distances=(0.55,),
 )
 
 
@@ -56,7 +56,7 @@ class _Trajectories(NamedTuple):
     u: np.ndarray
     u_nom: np.ndarray
     h: np.ndarray
-    h_names: list[str]
+    h_names: list[list[str]]
     status: np.ndarray
     slack: np.ndarray
     distance: np.ndarray
@@ -64,13 +64,14 @@ class _Trajectories(NamedTuple):
 
 
 def _trajectories(T: int, dt: float = 0.1) -> _Trajectories:
-    """One trial: the robot drives along x at 0.2 m/s, the human walks across its path."""
+    """One trial of one robot (``M = 1``) and one person (``H = 1``, so ``O = 1``): the robot
+    drives along x at 0.2 m/s, the human walks across its path."""
     t = np.arange(T) * dt
-    robot = np.stack([0.2 * t, 0 * t, 0 * t + 0.2, 0 * t], -1)[None]
-    human = np.stack([3.0 - 0.1 * t, -1.0 + 0.15 * t], -1)[None]
-    est = np.concatenate([human, np.broadcast_to([-0.1, 0.15], (1, T, 2))], -1)
-    dist = np.linalg.norm(robot[..., :2] + [0.11, 0.0] - human, axis=-1)
-    u = np.stack([0 * t, 0.1 * np.sin(t)], -1)[None]
+    robot = np.stack([0.2 * t, 0 * t, 0 * t + 0.2, 0 * t], -1)[None, :, None]  # (1, T, 1, 4)
+    human = np.stack([3.0 - 0.1 * t, -1.0 + 0.15 * t], -1)[None, :, None]  # (1, T, 1, 2)
+    est = np.concatenate([human, np.broadcast_to([-0.1, 0.15], (1, T, 1, 2))], -1)[:, :, None]
+    dist = np.linalg.norm(robot[..., :2] + [0.11, 0.0] - human, axis=-1)  # (1, T, M = 1)
+    u = np.stack([0 * t, 0.1 * np.sin(t)], -1)[None, :, None]
     return _Trajectories(
         t,
         robot,
@@ -79,10 +80,10 @@ def _trajectories(T: int, dt: float = 0.1) -> _Trajectories:
         u,
         u + 0.1,
         (dist**2 - 0.3)[..., None],
-        ["h_ff"],
+        [["h_ff"]],
         (dist < 1).astype(int),
         np.maximum(0, 1 - dist),
-        dist,
+        dist[..., None],  # (1, T, M, O = 1)
         np.array([0]),
     )
 

@@ -26,6 +26,7 @@ from cbfkit_mj.certificates.uncertainty import (
     risk_bounded,
 )
 from cbfkit_mj.hsr import commands as HCMD
+from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import controller as HC
 from cbfkit_mj.hsr import tracking as HT
 from cbfkit_mj.hsr.scenario import Scenario, replace
@@ -256,18 +257,51 @@ def test_a_person_inside_the_safe_distance_is_never_approached(kind):
 
 def test_an_infeasible_qp_brakes_within_the_limits():
     s = Scenario()
-    x8 = jnp.asarray([0.0, 0.0, 0.2, 0.0, 3.0, 0.0, 0.0, 0.0])
-    u, toward, fb = HCMD.passive_safety(
-        s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01
-    )
+    robot = jnp.asarray([0.0, 0.0, 0.2, 0.0])
+    person, reach = jnp.asarray([[3.0, 0.0]]), jnp.asarray([s.safe_distance])
+
+    def guard(robot, u, infeasible):
+        return HCMD.passive_safety(s, robot, person, reach, jnp.asarray(u), infeasible, 0.01)
+
+    u, toward, fb = guard(robot, [0.5, 0.3], jnp.asarray(True))
     np.testing.assert_allclose(np.asarray(u), [-s.robot.a_max, 0.3])
     assert int(fb) == HC.FALLBACK_BRAKE and float(toward) == 0.0
-    x8 = x8.at[2].set(0.002)
-    u, _, _ = HCMD.passive_safety(s, x8, 0.0, jnp.asarray([0.5, 0.3]), jnp.asarray(True), 0.01)
+    robot = robot.at[2].set(0.002)
+    u, _, _ = guard(robot, [0.5, 0.3], jnp.asarray(True))
     assert float(u[0]) == pytest.approx(-0.2)  # exactly to a stop in one period
-    u, _, fb = HCMD.passive_safety(s, x8, 0.0, jnp.asarray([0.1, 0.3]), jnp.asarray(False), 0.01)
+    u, _, fb = guard(robot, [0.1, 0.3], jnp.asarray(False))
     np.testing.assert_allclose(np.asarray(u), [0.1, 0.3])
     assert int(fb) == HC.FALLBACK_NONE
+
+
+def test_the_guard_closes_both_directions_between_two_obstacles():
+    """Someone inside the reach ahead and someone behind: the base may only brake (toward = 2),
+    and the speed target then stays between min(v, 0) and max(v, 0); one obstacle behind alone
+    floors the target (toward = -1) and leaves forward motion free."""
+    s = Scenario()
+    dt = 0.01
+    robot = jnp.asarray([0.0, 0.0, 0.1, 0.0])  # centre at (BASE_OFFSET, 0), heading +x
+    cx = C.BASE_OFFSET
+    both = jnp.asarray([[cx + 0.5, 0.0], [cx - 0.5, 0.0]])
+    reach = jnp.asarray([0.6, 0.6])
+    u, toward, fb = HCMD.passive_safety(
+        s, robot, both, reach, jnp.asarray([0.4, 0.0]), jnp.asarray(False), dt
+    )
+    brake = max(-0.1 / dt, -s.robot.a_max)
+    assert float(toward) == 2.0 and float(u[0]) == pytest.approx(brake)
+    assert int(fb) == HC.FALLBACK_GUARD
+    cmd = HCMD.speed_command(0.1, 0.1, 0.4, dt, s.robot.v_max, toward=toward)
+    assert float(cmd) == pytest.approx(0.1)  # never more speed, either way
+    behind = both[1:]
+    u, toward, _ = HCMD.passive_safety(
+        s, robot, behind, reach[1:], jnp.asarray([0.4, 0.0]), jnp.asarray(False), dt
+    )
+    assert float(toward) == -1.0 and float(u[0]) == pytest.approx(0.4)
+    far = jnp.asarray([[cx + 5.0, 0.0], [cx - 5.0, 0.0]])
+    u, toward, fb = HCMD.passive_safety(
+        s, robot, far, reach, jnp.asarray([0.4, 0.0]), jnp.asarray(False), dt
+    )
+    assert float(toward) == 0.0 and int(fb) == HC.FALLBACK_NONE
 
 
 def test_turn_command_slews_the_yaw_rate():

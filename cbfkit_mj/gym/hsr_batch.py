@@ -7,7 +7,8 @@ Per step the host makes three calls: the jitted ``act`` (speed and yaw-rate targ
 command, the human's next position), the plant's ``step`` (MuJoCo C on its threads, or JAX) and
 the jitted ``sense`` (the next measurement and estimate, the reward and the true-state signals).
 Rows are reset individually (``reset(keys, mask)``): the new rows of the plant state and of the
-controller side are merged into the batch, the others keep going.
+controller side are merged into the batch, the others keep going. The environments are
+single-agent: one robot and one person (the plant's agent axes are ``M = H = 1``).
 """
 
 from __future__ import annotations
@@ -106,15 +107,18 @@ class HSRBatch:
         return self.programs.num_steps
 
     def _observe(self, state: Any) -> tuple[Array, Array]:
+        """``robot (B, 4)``, ``contact (B,)`` of the plant's robot 0 (with its person 0)."""
         robot, contact = self.plant.observe(state)
-        return jnp.asarray(robot, jnp.float32), jnp.asarray(contact, bool)
+        return jnp.asarray(robot[:, 0], jnp.float32), jnp.asarray(contact[:, 0, 0], bool)
 
     def reset(self, keys: Array, mask: np.ndarray | None = None) -> Signals:
         trial, robot0, human0 = self.programs.start(keys)
         if self.plant.fused:
-            state = self.plant.reset(robot0, human0)
+            state = self.plant.reset(robot0[:, None], human0[:, None])
         else:
-            state = self.plant.reset(np.asarray(robot0, np.float64), np.asarray(human0, np.float64))
+            state = self.plant.reset(
+                np.asarray(robot0, np.float64)[:, None], np.asarray(human0, np.float64)[:, None]
+            )
         if mask is None or self._trial is None:
             self._trial, self._state = trial, state
             self.steps[:] = 0
@@ -132,7 +136,7 @@ class HSRBatch:
         u = jnp.asarray(np.asarray(u, np.float32).reshape(self.size, 2))
         toward = jnp.asarray(np.asarray(toward, np.float32).reshape(self.size))
         trial, command, human_next = self.programs.act(self._trial, self._robot, u, toward)
-        state = self.plant.step(self._state, command, human_next)
+        state = self.plant.step(self._state, command[:, None], human_next[:, None])
         robot, contact = self._observe(state)
         trial, signals = self.programs.sense(trial, self._robot, robot, contact)
         self._trial, self._state, self._robot = trial, state, robot
@@ -146,7 +150,7 @@ class HSRBatch:
 
     def human(self) -> np.ndarray:
         """The true human positions ``(B, 2)`` [m] (the plant's mocap body)."""
-        return np.asarray(self.plant.human(self._state), np.float32)
+        return np.asarray(self.plant.human(self._state)[:, 0], np.float32)
 
     def robot(self) -> np.ndarray:
         """The true robot states ``(B, 4)`` ``[x, y, v, theta]`` (``theta`` not wrapped)."""

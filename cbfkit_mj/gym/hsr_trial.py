@@ -26,20 +26,20 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cbfkit_mj.gym.safety_filter import FilterResult
+from cbfkit_mj.hsr import sensing as S
 from cbfkit_mj.hsr.commands import speed_command, turn_command
 from cbfkit_mj.hsr.controller import CONTROLLER_KINDS, control_limits, make_controller
 from cbfkit_mj.hsr.geometry import base_centre
-from cbfkit_mj.hsr.humans import human_position
 from cbfkit_mj.hsr.plants import scenario_plant
 from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.hsr.trial_loop import TrialInit, human_estimator, trial_init
+from cbfkit_mj.hsr.trial_loop import TrialInit, people_at, trial_init
 from cbfkit_mj.systems import wrap_angle
 
 Array = jax.Array
@@ -91,16 +91,29 @@ class TrialFunctions(NamedTuple):
 
 
 def estimator(scenario: Scenario) -> Callable[[TrialInit, Array, Array], tuple[Array, Array]]:
-    """``estimate(init, k, z) -> (z_k (4,), cov_k (4, 4))``: the closed loop's own estimator
-    (:func:`~cbfkit_mj.hsr.trial_loop.human_estimator`: the lab's sensor and constant-velocity
-    Kalman filter on its schedule), so the agent sees what the loop's controller sees."""
-    estimate = human_estimator(scenario)
+    """``estimate(init, k, z) -> (z_k (4,), cov_k (4, 4))``: the closed loop's own sensor and
+    constant-velocity Kalman filter on its schedule (:mod:`cbfkit_mj.hsr.sensing`, one robot
+    and one person), so the agent sees what the loop's controller sees."""
+    s = S.sensing(scenario)
+    dt = scenario.simulation.dt
 
     def estimate_z(init: TrialInit, k: Array, z: Array) -> tuple[Array, Array]:
-        z_new, cov, _, _ = estimate(init, k, z)
-        return z_new, cov
+        dtype = z.dtype
+        people, vel = person_at(init, k.astype(dtype) * dt, dtype)
+        truth, velocity = S.obstacle_truth(jnp.zeros((1, 4), dtype), people[None], vel[None])
+        y = S.measure(s, init.sensor_key, k, truth)
+        z_new, cov = S.filter_step(s, k, y, z[None, None], truth, velocity)
+        return z_new[0, 0], cov[0, 0]
 
     return estimate_z
+
+
+def person_at(init: TrialInit, t: Array, dtype: Any) -> tuple[Array, Array]:
+    """``(position (2,), velocity (2,))`` of the trial's one person at time ``t`` [s] (read off
+    its path: the environments take path-based people only)."""
+    zeros = jnp.zeros((init.crowd.social.shape[0], 4), dtype)
+    pos, vel = people_at(init, zeros, t, dtype)
+    return pos[0], vel[0]
 
 
 def observation(robot: Array, z: Array) -> Array:
@@ -122,6 +135,7 @@ def trial_functions(scenario: Scenario, plant: str) -> TrialFunctions:
     - ``sense(trial, robot_prev (4,), robot (4,), contact ()) -> (trial, Signals)``: the next
       step's measurement and estimate, and the step's :class:`Signals` on the true state.
     """
+    check_single_agent(scenario)
     dt = scenario.simulation.dt
     v_max = scenario.robot.v_max
     yaw_accel = scenario.robot.yaw_accel_max
@@ -131,12 +145,13 @@ def trial_functions(scenario: Scenario, plant: str) -> TrialFunctions:
 
     def start(key: Array) -> tuple[HSRTrial, Array, Array]:
         init = trial_init(key, scenario)
-        dtype = init.robot0.dtype
+        robot0 = init.robot0[0]
+        dtype = robot0.dtype
         k = jnp.zeros((), jnp.int32)
         z, cov = estimate(init, k, jnp.zeros(4, dtype))
-        refs = jnp.stack([init.robot0[2], jnp.zeros((), dtype)])
-        human0 = human_position(init.path, jnp.zeros((), dtype)).astype(dtype)
-        return HSRTrial(init, k, z, cov, refs), init.robot0, human0
+        refs = jnp.stack([robot0[2], jnp.zeros((), dtype)])
+        human0, _ = person_at(init, jnp.zeros((), dtype), dtype)
+        return HSRTrial(init, k, z, cov, refs), robot0, human0
 
     def context(trial: HSRTrial, robot: Array) -> tuple[Array, Array, Array]:
         t = trial.k.astype(robot.dtype) * dt
@@ -150,7 +165,7 @@ def trial_functions(scenario: Scenario, plant: str) -> TrialFunctions:
         v_cmd = speed_command(trial.refs[0], robot[2], u[0], dt, v_max, toward=toward)
         w_cmd = turn_command(trial.refs[1], u[1], dt, yaw_accel)
         t_next = (trial.k + 1).astype(robot.dtype) * dt
-        human_next = human_position(trial.init.path, t_next).astype(robot.dtype)
+        human_next, _ = person_at(trial.init, t_next, robot.dtype)
         trial = trial._replace(refs=jnp.stack([v_cmd, w_cmd]))
         return trial, actuate(v_cmd, w_cmd), human_next
 
@@ -166,6 +181,19 @@ def trial_functions(scenario: Scenario, plant: str) -> TrialFunctions:
     return TrialFunctions(start, context, act, sense, dt, scenario.simulation.num_steps)
 
 
+def check_single_agent(scenario: Scenario) -> None:
+    """The HSR environments drive one robot among one path-based person: raise a
+    ``ValueError`` naming the scenario's agents otherwise."""
+    m, h = len(scenario.fleet), len(scenario.people)
+    social = [p.model for p in scenario.people if p.model == "social_force"]
+    if m != 1 or h != 1 or social:
+        raise ValueError(
+            f"the HSR environments take one robot and one person walking a path; scenario "
+            f"{scenario.name!r} has {m} robots and {h} people"
+            + (" (a social-force walker)" if social else "")
+        )
+
+
 def goal_distance(scenario: Scenario, robot: Array) -> Array:
     """Distance ``()`` [m] of the base centre of ``robot (4,)`` to the scenario's goal."""
     goal = jnp.asarray(scenario.goal.position, robot.dtype)
@@ -179,7 +207,7 @@ def true_signals(
     the engine's ``contact ()`` and the step's ``reward ()`` (the human's true position from
     its path at ``t = k dt``; the observation from the trial's estimate)."""
     t = trial.k.astype(robot.dtype) * scenario.simulation.dt
-    human = human_position(trial.init.path, t).astype(robot.dtype)
+    human, _ = person_at(trial.init, t, robot.dtype)
     dist = jnp.linalg.norm(base_centre(robot) - human)
     d_goal = goal_distance(scenario, robot)
     contact = jnp.asarray(contact, bool)
@@ -258,6 +286,7 @@ __all__ = [
     "Signals",
     "TrialFunctions",
     "action_bounds",
+    "check_single_agent",
     "estimator",
     "filter_function",
     "filter_step",

@@ -53,8 +53,8 @@ from cbfkit_mj.hsr.controller import (
     BARRIER_NAMES,
     CONTROLLER_KINDS,
 )
-from cbfkit_mj.hsr.humans import human_position
 from cbfkit_mj.hsr.metrics import TrialMetrics
+from cbfkit_mj.hsr.obstacles import num_robots
 from cbfkit_mj.hsr.physics import PLANTS, Plant
 from cbfkit_mj.hsr.plants import hsr_model, scenario_plant
 from cbfkit_mj.hsr.plants import steppers as _steppers
@@ -67,6 +67,7 @@ from cbfkit_mj.hsr.trial_loop import (
     StepRecord,
     TrialInit,
     controller_side,
+    people_at,
     trial_init,
     trial_keys,
 )
@@ -95,7 +96,8 @@ def segment_length(num_steps: int, target: int = 250) -> int:
 def fused_start(plant: Plant, loop: ControllerSide, init: TrialInit, ctrl: Any) -> Any:
     """The scan carry ``(plant state, controller carry)`` of one trial at ``t = 0`` on a fused
     plant (``plant.trial``)."""
-    return plant.trial.reset(init.robot0, human_position(init.path, jnp.zeros(()))), ctrl
+    people0, _ = people_at(init, ctrl[3], jnp.zeros((), init.robot0.dtype), init.robot0.dtype)
+    return plant.trial.reset(init.robot0, people0), ctrl
 
 
 def fused_step(
@@ -185,7 +187,7 @@ def _run_fused(
         if progress is not None:
             jax.block_until_ready(carry)
             progress(seg)
-    metrics = carry[1][2]
+    metrics = (carry[1][2], carry[1][4])
     if not record:
         return metrics, None
     return metrics, jax.tree.map(lambda *xs: np.concatenate(xs, axis=1), *recs)
@@ -203,14 +205,17 @@ def _host_core(skeleton: Scenario, kind: str, record: bool) -> tuple[Callable, C
     def start(key: Array, params: Any) -> tuple[TrialInit, Any, Array, Array]:
         loop = controller_side(join(skeleton, params), kind)
         init = loop.init(key)
-        return init, loop.ctrl_init(init), init.robot0, human_position(init.path, jnp.zeros(()))
+        ctrl = loop.ctrl_init(init)
+        dtype = init.robot0.dtype
+        people0, _ = people_at(init, ctrl[3], jnp.zeros((), dtype), dtype)
+        return init, ctrl, init.robot0, people0
 
     def control(
         init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any, params: Any
     ) -> Any:
         loop = controller_side(join(skeleton, params), kind)
         carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
-        inputs = jnp.concatenate([plant.actuate(v_cmd, omega), h_next])
+        inputs = jnp.concatenate([plant.actuate(v_cmd, omega).reshape(-1), h_next.reshape(-1)])
         return carry, inputs, (rec if record else None)
 
     key = f"{skeleton!r}|{kind}|{record}"
@@ -256,6 +261,8 @@ def _run_mujoco(
     n_steps = scenario.simulation.num_steps
     every = segment_length(n_steps)
     size = keys.shape[0] // lanes
+    n_robots = num_robots(scenario)
+    wheel_cols = 2 * n_robots
     steppers = _steppers(hsr_model(scenario), nthread, size, lanes)
     inits, carries = [], []
     dtype = None
@@ -286,14 +293,17 @@ def _run_mujoco(
             if overlap:  # the other lane's state is ready: queue its controller first
                 pending = dispatch(nxt_i, nxt_k)
             inputs = np.asarray(inputs)  # waits for this lane's controller
-            steppers[i].step(inputs[:, :2], inputs[:, 2:])
+            steppers[i].step(
+                inputs[:, :wheel_cols].reshape(size, n_robots, 2),
+                inputs[:, wheel_cols:].reshape(size, -1, 2),
+            )
             if not overlap and nxt_k < n_steps:
                 pending = dispatch(nxt_i, nxt_k)
             if progress is not None and k == 0 and i == 0:
                 progress(0)  # the first step is done: everything has compiled
         if progress is not None and (k + 1) % every == 0:
             progress(every)
-    metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[c[2] for c in carries])
+    metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[(c[2], c[4]) for c in carries])
     if not record:
         return metrics, None
     fields = [
@@ -364,10 +374,10 @@ def simulate(
                 f"nthread={nthread!r}, pipeline={pipeline!r}"
             )
         metrics, recs = _run_fused(scenario, backend, kind, keys, record, segment_steps, progress)
-    metrics = jax.tree.map(np.asarray, metrics)
+    metrics, agents = jax.tree.map(np.asarray, metrics)
     recs = None if recs is None else jax.tree.map(np.asarray, recs)
     t = np.arange(scenario.simulation.num_steps) * scenario.simulation.dt
-    return Rollout(metrics, recs, t)
+    return Rollout(metrics, recs, t, agents)
 
 
 __all__ = [

@@ -26,46 +26,65 @@ FALLBACK_NONE, FALLBACK_BRAKE, FALLBACK_GUARD = 0, 1, 2
 
 
 def passive_safety(
-    scenario: Scenario, x8: Array, eps_p: Array, u: Array, infeasible: Array, dt: float
+    scenario: Scenario,
+    robot: Array,
+    obstacles: Array,
+    reach: Array,
+    u: Array,
+    infeasible: Array,
+    dt: float,
 ) -> tuple[Array, Array, Array]:
     """The safety supervisor after the QP: ``-> (u (2,), toward (), fallback ())``.
+
+    ``robot (4,)`` ``[x, y, v, theta]``; ``obstacles (O, 2)`` [m] the estimated centres of the
+    robot's obstacles (people, other robots); ``reach (O,)`` [m] the distance inside which
+    each may be within its safe distance: ``R_o + eps_p_o`` (the tube radius).
 
     - An infeasible QP (no input meets every condition) brakes toward a stop at up to
       ``a_max`` (``a = clip(-v / dt, -a_max, a_max)``), keeping the QP fallback's ``omega``: a
       base that cannot keep its barrier stops (passive safety) instead of trading the speed
       limit or the walls away; the speed target stays within ``+-v_max``
       (:func:`speed_command`).
-    - When the estimated centre distance is inside the tube radius ``R + eps_p`` (the person
-      may be inside the safe distance), the input is limited so that the base's centre does not
-      approach: with ``n`` the unit vector from the centre to the person, forward motion
-      approaches when ``e(theta).n > 0`` (then ``toward = +1`` and ``a <= clip(-v/dt)``: brake
-      or back away), backward motion when ``< 0`` (``toward = -1``); the turn rate is zeroed
-      where ``omega d (e_perp.n) > 0`` (turning swings the centre, ``d`` ahead of the axle,
-      toward the person). :func:`speed_command` applies ``toward`` to the speed target. This
-      is the explicit treatment of ``h_ff``'s non-smooth point at ``v = 0``: there
-      ``dh_ff/dv`` jumps between ``0`` (backing away) and ``2 T r0.e`` (driving on), the QP row
-      loses its input and its fallback is arbitrary; the supervisor never is.
+    - When the estimated centre distance to an obstacle is inside its ``reach`` (it may be
+      inside the safe distance), the input is limited so that the base's centre does not
+      approach it: with ``n`` the unit vector from the centre to the obstacle, forward motion
+      approaches when ``e(theta).n > 0`` (then ``a <= clip(-v/dt)``: brake or back away),
+      backward motion when ``<= 0`` (``a >= clip(-v/dt)``); the turn rate is zeroed where
+      ``omega d (e_perp.n) > 0`` (turning swings the centre, ``d`` ahead of the axle, toward
+      it). ``toward`` tells :func:`speed_command` which directions are closed: ``+1`` forward,
+      ``-1`` backward, ``2`` both (obstacles inside ahead and behind), ``0`` none. This is the
+      explicit treatment of ``h_ff``'s non-smooth point at ``v = 0``: there ``dh_ff/dv``
+      jumps between ``0`` (backing away) and ``2 T r0.e`` (driving on), the QP row loses its
+      input and its fallback is arbitrary; the supervisor never is.
     """
     a_max = scenario.robot.a_max
-    v, th = x8[2], x8[3]
+    v, th = robot[2], robot[3]
     e = jnp.stack([jnp.cos(th), jnp.sin(th)])
     e_perp = jnp.stack([-jnp.sin(th), jnp.cos(th)])
-    to_person = x8[4:6] - base_centre(x8)
-    dist = jnp.linalg.norm(to_person)
-    n = to_person / jnp.maximum(dist, 1e-9)
+    to_obstacle = obstacles - base_centre(robot)[None, :]
+    dist = jnp.linalg.norm(to_obstacle, axis=-1)
+    n = to_obstacle / jnp.maximum(dist, 1e-9)[:, None]
     brake = jnp.clip(-v / dt, -a_max, a_max)
     a = jnp.where(infeasible, brake, u[0])
     omega = u[1]
-    inside = dist < scenario.safe_distance + eps_p
-    c_fwd = e @ n
-    toward = jnp.where(inside, jnp.sign(c_fwd), 0.0).astype(x8.dtype)
-    a_guard = jnp.where(c_fwd > 0, jnp.minimum(a, brake), jnp.maximum(a, brake))
-    a = jnp.where(inside, a_guard, a)
-    omega = jnp.where(inside & (omega * (e_perp @ n) > 0), 0.0, omega)
+    inside = dist < reach
+    c_fwd = n @ e
+    ahead = jnp.any(inside & (c_fwd > 0))
+    behind = jnp.any(inside & (c_fwd <= 0))
+    a = jnp.where(ahead, jnp.minimum(a, brake), a)
+    a = jnp.where(behind, jnp.maximum(a, brake), a)
+    fwd = jnp.any(inside & (c_fwd > 0))
+    back = jnp.any(inside & (c_fwd < 0))
+    toward = jnp.where(fwd & back, 2.0, jnp.where(fwd, 1.0, jnp.where(back, -1.0, 0.0)))
+    toward = toward.astype(robot.dtype)
+    swing = jnp.any(inside & (omega * (n @ e_perp) > 0))
+    omega = jnp.where(swing, 0.0, omega)
     out = jnp.stack([a, omega]).astype(u.dtype)
     changed = jnp.any(jnp.abs(out - u) > 1e-9)
     fallback = jnp.where(
-        infeasible, FALLBACK_BRAKE, jnp.where(inside & changed, FALLBACK_GUARD, FALLBACK_NONE)
+        infeasible,
+        FALLBACK_BRAKE,
+        jnp.where(jnp.any(inside) & changed, FALLBACK_GUARD, FALLBACK_NONE),
     )
     return out, toward, fallback.astype(jnp.int32)
 
@@ -111,14 +130,15 @@ def speed_command(
     ``toward`` (``()``, from the controller's ``data["toward"]``) keeps a person the controller
     sees inside the safe distance from being approached: ``+1`` (forward motion is toward the
     person) caps the target at ``max(v, 0)``, ``-1`` (backward motion is) floors it at
-    ``min(v, 0)``: the base may brake, stand or move away, never gain speed toward the person,
-    and a base at rest is never commanded toward them. ``0``: no cap.
+    ``min(v, 0)``, ``2`` (someone ahead and someone behind) does both: the base may brake,
+    stand or move away, never gain speed toward the person, and a base at rest is never
+    commanded toward them. ``0``: no cap.
     """
     lo = v - band
     hi = v + band
     cmd = jnp.clip(jnp.clip(v_ref + a * dt, lo, hi), -v_max, v_max)
     cmd = jnp.where(toward > 0, jnp.minimum(cmd, jnp.maximum(v, 0.0)), cmd)
-    return jnp.where(toward < 0, jnp.maximum(cmd, jnp.minimum(v, 0.0)), cmd)
+    return jnp.where((toward < 0) | (toward > 1.5), jnp.maximum(cmd, jnp.minimum(v, 0.0)), cmd)
 
 
 def turn_command(omega_ref: Array, omega: Array, dt: float, yaw_accel_max: float) -> Array:

@@ -67,6 +67,12 @@ from cbfkit_mj.hsr.commands import (  # noqa: F401  (the supervisor's codes, par
     passive_safety,
 )
 from cbfkit_mj.hsr.geometry import base_centre
+from cbfkit_mj.hsr.obstacles import (
+    EXACT_MAX_ROWS,
+    ObstacleSet,
+    agent_scenario,
+    obstacle_set,
+)
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, PLANNER_KINDS, Scenario
 from cbfkit_mj.qp import INFEASIBLE
 
@@ -79,15 +85,25 @@ STATE_DIM = 8
 # --- models ------------------------------------------------------------------------------------
 
 
-def joint_dynamics() -> Callable[[Array], tuple[Array, Array]]:
-    """``dynamics(x8 (8,)) -> (f (8,), g (8, 2))`` of robot (dynamic unicycle, ``u = [a, omega]``)
-    and human (single integrator holding its velocity ``x8[6:8]``)."""
+def joint_dynamics(obstacles: ObstacleSet | None = None) -> Callable[[Array], tuple[Array, Array]]:
+    """``dynamics(x (4 + 4 O,)) -> (f, g (4 + 4 O, 2))`` of the robot (dynamic unicycle, ``u = [a,
+    omega]``) stacked with its ``O`` obstacles ``[xo, yo, vxo, vyo]``, each a single integrator
+    holding its (estimated) velocity, whose position moves in the drift where
+    ``obstacles.moving`` (people) and is held where not (other robots under the reciprocal
+    split, see :mod:`cbfkit_mj.hsr.obstacles`). Default: one moving obstacle, the paper's
+    ``x8 = [x, y, v, theta, xh, yh, vxh, vyh]``."""
+    moving = (True,) if obstacles is None else obstacles.moving
+    n = 4 + 4 * len(moving)
+    mask = np.repeat(np.asarray(moving, float), 2)
 
     def dynamics(x: Array) -> tuple[Array, Array]:
         v, th = x[2], x[3]
         z = jnp.zeros_like(v)
-        f = jnp.stack([v * jnp.cos(th), v * jnp.sin(th), z, z, x[6], x[7], z, z])
-        g = jnp.zeros((STATE_DIM, 2), dtype=x.dtype).at[2, 0].set(1.0).at[3, 1].set(1.0)
+        obs = x[4:n].reshape(-1, 4)
+        drift = (obs[:, 2:4].reshape(-1) * jnp.asarray(mask, x.dtype)).reshape(-1, 2)
+        f_obs = jnp.concatenate([drift, jnp.zeros_like(drift)], axis=1).reshape(-1)
+        f = jnp.concatenate([jnp.stack([v * jnp.cos(th), v * jnp.sin(th), z, z]), f_obs])
+        g = jnp.zeros((n, 2), dtype=x.dtype).at[2, 0].set(1.0).at[3, 1].set(1.0)
         return f, g
 
     return dynamics
@@ -152,21 +168,74 @@ def lqr_nominal(scenario: Scenario) -> Callable[[Array, Array], tuple[Array, dic
     return nominal
 
 
+#: [m] over which the rule of the road fades in (:func:`keep_right`)
+RAMP = 0.25
+
+
+def keep_right(scenario: Scenario, agent: int = 0) -> Callable[[Array, Array], Array] | None:
+    """The rule of the road of robot ``agent``'s nominal: ``bias(robot (4,), obstacles (O, 2))
+    -> du (2,)`` [m/s^2, rad/s], or ``None`` where ``fleet.keep_right = 0`` (the default).
+
+    The LQR acts on the cross-track error ``l`` of the base centre w.r.t. the start-goal line
+    (:func:`lqr_nominal`: ``u = -K e``). The bias ``-K[:, 1] b w`` is the LQR's answer to the
+    line shifted by ``b w`` to the right (``b = fleet.keep_right`` [m], at most the LQR's
+    cross-track saturation): the robot moves over to the right while an obstacle is ahead
+    (within 60 degrees of its heading) and close, ``w = max_o clip((L - (d_o - R_o)) / RAMP, 0,
+    1)`` with ``L = 2 horizon v_max + 0.5 m`` (twice the barrier's look-ahead at top speed),
+    and back once it is past. Robots that all keep right pass each other right side to right
+    side instead of stopping face to face. It only shapes the nominal input: the CBF-QP still
+    filters it, so the guarantee is unchanged.
+    """
+    shift = float(scenario.fleet_options.keep_right)
+    if shift == 0.0:
+        return None
+    me = agent_scenario(scenario, agent)
+    K = lqr_gain(me)
+    l_max = abs(K[1, 3] * (np.pi / 4) / K[1, 1]) if K[1, 1] != 0 else np.inf
+    gain = K[:, 1] * min(shift, l_max)
+    safe = obstacle_set(scenario, agent).safe
+    look = 2 * scenario.controller.horizon * me.robot.v_max + 0.5  # horizon may be traced
+
+    def bias(robot: Array, obstacles: Array) -> Array:
+        e = jnp.stack([jnp.cos(robot[3]), jnp.sin(robot[3])])
+        r = obstacles - base_centre(robot)[None, :]
+        d = jnp.linalg.norm(r, axis=-1)
+        ahead = (r @ e) > 0.5 * d
+        gap = d - jnp.stack([jnp.asarray(v, d.dtype) for v in safe])
+        near = jnp.clip((look - gap) / RAMP, 0, 1)
+        w = jnp.max(jnp.where(ahead, near, 0.0))
+        return (-jnp.asarray(gain, robot.dtype) * w).astype(robot.dtype)
+
+    return bias
+
+
 # --- barriers ----------------------------------------------------------------------------------
 
-#: the QP's state ``x12 = [x8, eps_p, eps_v, u0_a, u0_omega]``: the tube radii and the nominal
-#: input ride behind ``x8`` as constant entries (zero drift) of the step
+#: the QP's state of one obstacle ``x12 = [x8, eps_p, eps_v, u0_a, u0_omega]``: the tube radii
+#: and the nominal input ride behind ``x8`` as constant entries (zero drift) of the step
 AUG_DIM = STATE_DIM + 4
 
 
-def barrier_functions(scenario: Scenario) -> tuple[Callable[[Array, Array], Array], ...]:
-    """``(h_ff, h_r1, h_r2, h_r3, h_r4, h_v)`` over ``x12 = [x8, eps_p, eps_v, ...]`` (names in
-    :data:`BARRIER_NAMES`): ``h_ff`` is the tube barrier
-    :func:`~cbfkit_mj.certificates.future_focused.future_focused_tube` with the human's
-    position and velocity error radii ``eps_p`` [m], ``eps_v`` [m/s] (both 0: the paper's
-    ``h_ff``); the corridor and speed barriers read ``x12[:4]``."""
-    c, k = scenario.corridor, scenario.controller
-    tube = future_focused_tube(k.horizon, scenario.safe_distance, offset=C.BASE_OFFSET)
+def aug_dim(num_obstacles: int) -> int:
+    """Length of the QP's state for ``O`` obstacles: ``[robot (4), obstacles (4 O), radii
+    (2 O), u0 (2)]`` (``O = 1``: :data:`AUG_DIM`)."""
+    return 4 + 6 * int(num_obstacles) + 2
+
+
+def barrier_functions(
+    scenario: Scenario, agent: int = 0
+) -> tuple[Callable[[Array, Array], Array], ...]:
+    """Robot ``agent``'s barriers over its QP state ``[robot (4), obstacles (4 O), radii (2 O),
+    u0 (2)]`` (:func:`aug_dim`): one ``h_ff`` per obstacle (:mod:`cbfkit_mj.hsr.obstacles`; the
+    tube barrier :func:`~cbfkit_mj.certificates.future_focused.future_focused_tube` with that
+    obstacle's position and velocity error radii ``eps_p`` [m], ``eps_v`` [m/s], both 0: the
+    paper's ``h_ff``), then ``h_r1..h_r4`` and ``h_v``, which read the robot's ``[:4]``. Names
+    in :func:`~cbfkit_mj.hsr.obstacles.barrier_names` (one person, one robot:
+    :data:`BARRIER_NAMES`)."""
+    me = agent_scenario(scenario, agent)
+    obs = obstacle_set(scenario, agent)
+    c, k = me.corridor, me.controller
+    n_x = 4 + 4 * obs.size
     h_r = corridor_hr(
         c.xmin,
         c.xmax,
@@ -175,22 +244,33 @@ def barrier_functions(scenario: Scenario) -> tuple[Callable[[Array, Array], Arra
         margin=C.BASE_RADIUS + k.corridor_margin,
         offset=C.BASE_OFFSET,
     )
-    h_v = speed_limit(scenario.robot.v_max, index=2)
+    h_v = speed_limit(me.robot.v_max, index=2)
 
-    def h_ff(t: Array, x: Array) -> Array:
-        return tube(t, x[:STATE_DIM], x[STATE_DIM], x[STATE_DIM + 1])
+    def h_ff(o: int) -> Callable[[Array, Array], Array]:
+        tube = future_focused_tube(k.horizon, obs.safe[o], offset=C.BASE_OFFSET)
+        lo = 4 + 4 * o
 
-    return (h_ff, *h_r, h_v)
+        def h(t: Array, x: Array) -> Array:
+            x8 = jnp.concatenate([x[:4], x[lo : lo + 4]])
+            return tube(t, x8, x[n_x + 2 * o], x[n_x + 2 * o + 1])
+
+        return h
+
+    return (*(h_ff(o) for o in range(obs.size)), *h_r, h_v)
 
 
-def barrier_collection(scenario: Scenario) -> CertificateCollection:
-    """:func:`barrier_functions` packaged with their conditions: ``alpha * h`` for ``h_ff`` and the
-    corridor, ``speed_alpha * h`` for the speed limit."""
+def barrier_collection(scenario: Scenario, agent: int = 0) -> CertificateCollection:
+    """:func:`barrier_functions` packaged with their conditions: ``share_o * alpha * h`` for
+    the obstacles (share 1 for people, ``fleet.responsibility`` for other robots under the
+    reciprocal split), ``alpha * h`` for the corridor, ``speed_alpha * h`` for the speed limit."""
     k = scenario.controller
-    funcs = barrier_functions(scenario)
-    alphas = (k.alpha,) * 5 + (k.speed_alpha,)
+    obs = obstacle_set(scenario, agent)
+    funcs = barrier_functions(scenario, agent)
+    shared = tuple(k.alpha if s == 1.0 else s * k.alpha for s in obs.share)
+    alphas = shared + (k.alpha,) * 4 + (k.speed_alpha,)
+    n = aug_dim(obs.size)
     packages = [
-        certificate_package(lambda f=f: f, n=AUG_DIM)(certificate_conditions=linear_class_k(a))
+        certificate_package(lambda f=f: f, n=n)(certificate_conditions=linear_class_k(a))
         for f, a in zip(funcs, alphas, strict=True)
     ]
     return concatenate_certificates(*packages)
@@ -240,31 +320,41 @@ def make_controller(
     kind: str | None = None,
     dt: float | None = None,
     external_nominal: bool = False,
+    agent: int = 0,
 ) -> ControllerFn:
-    """``controller(t, x8 (8,), cov (4, 4)) -> (u (2,) [m/s^2, rad/s], data)``.
+    """``controller(t, x (4 + 4 O,), cov (O, 4, 4)) -> (u (2,) [m/s^2, rad/s], data)`` of robot
+    ``agent`` (default 0, the only robot of a single-robot scenario).
 
     With ``external_nominal=True`` the nominal input is an argument instead of the LQR:
-    ``controller(t, x8, cov, u_nom (2,))`` (a safety filter for someone else's planner, as on
+    ``controller(t, x, cov, u_nom (2,))`` (a safety filter for someone else's planner, as on
     the ROS bridge).
 
-    ``x8 = [x, y, v, theta, xh, yh, vxh, vyh]`` (robot, then the human's *estimate*), ``cov``
-    the estimate's covariance (zeros for ground truth). ``kind`` (default
+    ``x = [x, y, v, theta, obstacle_0 (4), ...]``: the robot, then the *estimates*
+    ``[xo, yo, vxo, vyo]`` of its ``O`` obstacles (:func:`~cbfkit_mj.hsr.obstacles.
+    obstacle_set`: the people, then the other robots); ``cov`` their covariances (zeros for
+    ground truth). With one person and one robot this is the paper's ``x8 = [x, y, v, theta,
+    xh, yh, vxh, vyh]`` and ``cov (4, 4)`` is accepted. ``kind`` (default
     ``scenario.controller.kind``) is one of :data:`CONTROLLER_KINDS`; ``dt`` [s] the control
-    period (default ``scenario.simulation.dt``) used by the braking fallback.
+    period (default ``scenario.simulation.dt``) used by the braking fallback. The LQR nominal,
+    the limits and the goal are robot ``agent``'s (:func:`~cbfkit_mj.hsr.obstacles.
+    agent_scenario`).
 
     The CBF kinds solve the paper's CBF-QP ``min 1/2 ||u - u0||^2`` s.t.
-    ``Lf h_k + Lg h_k u >= -alpha(h_k)``, ``|u| <= limits``, with ``h_ff`` replaced by its tube
-    version of radii ``eps = k sigma`` (:func:`sigma_multiplier`, :func:`tube_radii`): ``k = 0``
-    for ``cbf``. The radii are held constant over the step (they ride in ``x12`` with zero
-    drift, as does the nominal input). :func:`passive_safety` then handles infeasible steps
-    and a person inside the safe distance.
+    ``Lf h_k + Lg h_k u >= -alpha(h_k)``, ``|u| <= limits``, with each ``h_ff`` replaced by its
+    tube version of radii ``eps = k sigma`` (:func:`sigma_multiplier`, :func:`tube_radii`):
+    ``k = 0`` for ``cbf``. The radii are held constant over the step (they ride in the QP's
+    state with zero drift, as does the nominal input). :func:`passive_safety` then handles
+    infeasible steps and an obstacle inside its safe distance. ``controller.solver = "auto"``
+    takes the exact solver up to :data:`~cbfkit_mj.hsr.obstacles.EXACT_MAX_ROWS` rows and qpax
+    beyond.
 
-    ``data``: ``u_nom (2,)``, ``h (nb,)`` the barriers as enforced (``h_ff`` is the tube
-    barrier), ``status ()`` int32, ``slack ()``, ``iterations ()`` int32, ``residual ()``,
-    ``violation (nb,)`` (the shortfall ``-(L_f h + L_g h u + alpha(h))`` of each condition at
-    the returned ``u``: ``> 0`` only where it is broken), ``tube (2,)`` ``[eps_p, eps_v]``,
-    ``toward ()`` (for :func:`speed_command`) and ``fallback ()`` int32 (``FALLBACK_*``).
-    ``"nominal"`` returns the same keys with zero QP data.
+    ``data``: ``u_nom (2,)``, ``h (nb,)`` the barriers as enforced (``nb = O + 5``; each
+    ``h_ff`` is the tube barrier), ``status ()`` int32, ``slack ()``, ``iterations ()`` int32,
+    ``residual ()``, ``violation (nb,)`` (the shortfall ``-(L_f h + L_g h u + alpha(h))`` of
+    each condition at the returned ``u``: ``> 0`` only where it is broken), ``tube (O, 2)``
+    ``[eps_p, eps_v]`` per obstacle, ``toward ()`` (for :func:`speed_command`) and
+    ``fallback ()`` int32 (``FALLBACK_*``). ``"nominal"`` returns the same keys with zero QP
+    data.
     """
     kind = scenario.controller.kind if kind is None else kind
     if kind not in CONTROLLER_KINDS:
@@ -274,25 +364,43 @@ def make_controller(
             f"controller kind {kind!r} filters a planned nominal input: build it with "
             "make_controller(..., external_nominal=True) and the planner of cbfkit_mj.hsr.planner"
         )
+    obs = obstacle_set(scenario, agent)
+    me = agent_scenario(scenario, agent)
+    n_obs = obs.size
+    n_x = 4 + 4 * n_obs
     dt = float(scenario.simulation.dt if dt is None else dt)
-    lqr = lqr_nominal(scenario)
-    funcs = barrier_functions(scenario)
-    limits = control_limits(scenario)
+    lqr = lqr_nominal(me)
+    funcs = barrier_functions(scenario, agent)
+    limits = control_limits(me)
     lim = jnp.asarray(limits)
-    v_max = scenario.robot.v_max
+    v_max = me.robot.v_max
     speed_alpha = scenario.controller.speed_alpha
     k_sigma = sigma_multiplier(scenario, kind)
+    solver = scenario.controller.solver
+    if solver == "auto":
+        solver = "exact" if len(funcs) <= EXACT_MAX_ROWS else "qpax"
+    reach0 = jnp.asarray(obs.safe)
 
     def augment(x: Array, cov: Array, u_nom: Array | None) -> tuple[Array, Array]:
         x = jnp.asarray(x)
-        tube = tube_radii(jnp.asarray(cov, x.dtype), k_sigma).astype(x.dtype)
+        if x.shape != (n_x,):
+            raise ValueError(
+                f"x must have shape ({n_x},) (robot and {n_obs} obstacles), got shape {x.shape}"
+            )
+        cov = jnp.reshape(jnp.asarray(cov, x.dtype), (n_obs, 4, 4))
+        tube = jax.vmap(lambda c: tube_radii(c, k_sigma))(cov).astype(x.dtype)
         u0 = jnp.zeros(2, x.dtype) if u_nom is None else jnp.asarray(u_nom, x.dtype)
-        return jnp.concatenate([x, tube, u0]), tube
+        return jnp.concatenate([x, tube.reshape(-1), u0]), tube
 
-    def nominal_input(t: Array, x12: Array) -> tuple[Array, dict[str, Array]]:
+    rule = keep_right(scenario, agent)
+
+    def nominal_input(t: Array, xa: Array) -> tuple[Array, dict[str, Array]]:
         if external_nominal:
-            return x12[STATE_DIM + 2 :], {}
-        return lqr(t, x12)
+            return xa[n_x + 2 * n_obs :], {}
+        u0, extra = lqr(t, xa)
+        if rule is not None:
+            u0 = u0 + rule(xa[:4], xa[4:n_x].reshape(n_obs, 4)[:, :2])
+        return u0, extra
 
     def with_nominal(fn: Callable[..., Any]) -> ControllerFn:
         if external_nominal:
@@ -304,8 +412,8 @@ def make_controller(
         def nominal_only(
             t: Array, x: Array, cov: Array, u_nom: Array | None
         ) -> tuple[Array, dict[str, Array]]:
-            x12, tube = augment(x, cov, u_nom)
-            u0, _ = nominal_input(t, x12)
+            xa, tube = augment(x, cov, u_nom)
+            u0, _ = nominal_input(t, xa)
             u = jnp.clip(u0, -lim.astype(x.dtype), lim.astype(x.dtype))
             # the speed row of the CBF-QP: -2 v a >= -speed_alpha (v_max^2 - v^2)
             v = x[2]
@@ -314,7 +422,7 @@ def make_controller(
             u = u.at[0].set(a)
             zero_i = jnp.zeros((), jnp.int32)
             zero_f = jnp.zeros((), x.dtype)
-            h = jnp.stack([f(t, x12) for f in funcs])
+            h = jnp.stack([f(t, xa) for f in funcs])
             return u, {
                 "u_nom": u0,
                 "h": h,
@@ -339,29 +447,32 @@ def make_controller(
             {"row_rhs": br.lf + br.cond, "row_lg": br.lg},
         )
 
-    def dynamics12(x: Array) -> tuple[Array, Array]:
-        f, g = joint_dynamics()(x[:STATE_DIM])
+    dynamics = joint_dynamics(obs)
+    n_rest = 2 * n_obs + 2
+
+    def dynamics_aug(x: Array) -> tuple[Array, Array]:
+        f, g = dynamics(x[:n_x])
         return (
-            jnp.concatenate([f, jnp.zeros(4, f.dtype)]),
-            jnp.concatenate([g, jnp.zeros((4, 2), g.dtype)], axis=0),
+            jnp.concatenate([f, jnp.zeros(n_rest, f.dtype)]),
+            jnp.concatenate([g, jnp.zeros((n_rest, 2), g.dtype)], axis=0),
         )
 
     qp = build_qp_controller(
         control_limits=limits,
         nominal_input=nominal_input,
-        dynamics_func=dynamics12,
-        barriers=barrier_collection(scenario),
-        solver=scenario.controller.solver,
+        dynamics_func=dynamics_aug,
+        barriers=barrier_collection(scenario, agent),
+        solver=solver,
         tighten=expose_rows,
     )
 
     def cbf(t: Array, x: Array, cov: Array, u_nom: Array | None) -> tuple[Array, dict[str, Array]]:
-        x12, tube = augment(x, cov, u_nom)
-        u_qp, data = qp(t, x12)
+        xa, tube = augment(x, cov, u_nom)
+        u_qp, data = qp(t, xa)
         infeasible = data["status"] == INFEASIBLE
-        u, toward, fallback = passive_safety(
-            scenario, x12[:STATE_DIM], tube[0], u_qp, infeasible, dt
-        )
+        obstacles_xy = xa[4:n_x].reshape(n_obs, 4)[:, :2]
+        reach = reach0.astype(x.dtype) + tube[:, 0]
+        u, toward, fallback = passive_safety(me, xa[:4], obstacles_xy, reach, u_qp, infeasible, dt)
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
         # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u
         keep["violation"] = -(data["row_rhs"] + data["row_lg"] @ u)
@@ -377,6 +488,7 @@ __all__ = [
     "FALLBACK_GUARD",
     "FALLBACK_NONE",
     "AUG_DIM",
+    "aug_dim",
     "sigma_multiplier",
     "tube_radii",
     "CONTROLLER_KINDS",
@@ -384,6 +496,7 @@ __all__ = [
     "barrier_functions",
     "control_limits",
     "joint_dynamics",
+    "keep_right",
     "lqr_gain",
     "lqr_nominal",
     "make_controller",

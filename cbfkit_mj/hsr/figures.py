@@ -1,132 +1,157 @@
-"""PNG figures of an HSR Monte Carlo run, after the paper's (Figs. "experiment paths" and
-"distance between HSR and human").
+"""PNG figures of an HSR Monte Carlo run of ``M >= 1`` robots and ``H >= 1`` people, after the
+paper's (Figs. "experiment paths" and "distance between HSR and human").
 
-- ``paths.png``: xy paths of robot (base centre) and human for one trial (the worst kept trial by
-  default) in the corridor, with their footprint circles every 0.25 s, fading from light (start)
-  to dark (end), the goal and the walls.
+- ``paths.png``: xy paths of every robot (base centre; one colour per robot, its goal marked
+  and, with several robots, its start) and every person for one trial (the worst kept trial
+  by default) in the corridor, with their footprint circles (base radius, each person's
+  radius) every 0.25 s, fading from light (start) to dark (end), and the walls.
 - ``paths_grid.png``: the same, small, for the kept trials, worst first (at most 6 panels; the
   title says how many of the kept trials it shows).
-- ``distance.png``: centre distance over time for every kept trial, with the contact distance
-  (sum of radii) and the CBF's safe distance ``R`` as labelled lines: the whole range, and
-  zoomed on the band around ``R`` (:func:`zoom_band`) so that dips below ``R`` show.
-- ``min_distance_hist.png``: histogram of each trial's minimum distance, whole and zoomed on the
-  same band, with the count of trials below ``R`` and its 95 % Wilson interval.
-- ``controls.png``: ``a`` and ``omega`` of the CBF-QP against the nominal, and the barrier values,
-  for the same trial as ``paths.png``.
+- ``distance.png`` (:mod:`cbfkit_mj.hsr.figures_distance`): centre distances over time, per
+  robot, with every pair's contact and safe distance ``R`` as labelled lines: the whole
+  range, and zoomed on the band around ``R`` so that dips below ``R`` show. One robot and one
+  person: every kept trial's distance; otherwise the worst kept trial's distance to every
+  obstacle (beyond :data:`~cbfkit_mj.hsr.figures_common.PAIR_LINES_MAX` obstacles a robot
+  shows its minimum over the people, over the robots and its worst pair) over the other kept
+  trials' closest-obstacle distance.
+- ``min_distance_hist.png``: histogram of each trial's minimum distance (closest robot-person
+  pair), whole and zoomed on the same band, with the count of trials below ``R``, its 95 %
+  Wilson interval and, with several pairs, the run's worst pair.
+- ``controls.png``: per robot (one column each) ``a`` and ``omega`` of the CBF-QP against the
+  nominal, and its barrier values (``h_ff`` per obstacle, or beyond ``PAIR_LINES_MAX``
+  obstacles their minimum with the binding obstacle noted), for the same trial as
+  ``paths.png``.
 
-Every figure shows the Monte Carlo result's kept trials (``result.trajectories``: the trials
+Every figure shows the Monte Carlo result's kept trials (``result.trajectories``, shapes in
+:class:`~cbfkit_mj.hsr.trajectories.Trajectories`: the trials
 :func:`cbfkit_mj.hsr.totals.select_kept` keeps, the same ones a Rerun recording of the result
 holds), ranked by the batch's ``min_distance``, and states their count. Figures are drawn on
-``matplotlib.figure.Figure`` objects with the Agg canvas (no pyplot state, no display needed).
+``matplotlib.figure.Figure`` objects with the Agg canvas (no pyplot state, no display needed);
+every agent's curve carries a gid (``robot_i``, ``person_j``, ``robot_i/<barrier>``) to find it
+by.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
-from matplotlib.ticker import MaxNLocator
 
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.agent_views import base_centres, obstacle_color, person_color, robot_color
+from cbfkit_mj.hsr.figures_common import (
+    FOOTPRINT_PERIOD,
+    GRID_PANELS,
+    PAIR_LINES_MAX,
+    kept_text,
+    kept_worst_first,
+    pairs,
+    save,
+    worst_kept,
+)
+from cbfkit_mj.hsr.figures_distance import plot_distance, plot_min_distance_hist
 from cbfkit_mj.hsr.results import MonteCarloResult
-from cbfkit_mj.hsr.totals import wilson_interval, worst_first
 
-FOOTPRINT_PERIOD = 0.25  # s between footprint circles (the paper's figure)
-#: the zoomed distance panels show ``R - ZOOM_BELOW`` to ``R + ZOOM_ABOVE`` [m]
-ZOOM_BELOW = 0.15
-ZOOM_ABOVE = 0.3
-#: panels of ``paths_grid.png`` at most
-GRID_PANELS = 6
+#: colour of the goal of a lone robot
+_GOAL_COLOR = "green"
 
 
-def _centre(robot: np.ndarray) -> np.ndarray:
-    th = robot[..., 3]
-    return robot[..., :2] + C.BASE_OFFSET * np.stack([np.cos(th), np.sin(th)], axis=-1)
+def _footprints(ax: Any, xy: np.ndarray, radius: float, idx: np.ndarray, rgb: tuple) -> None:
+    shade = np.linspace(0.15, 0.9, idx.size)
+    ax.add_collection(
+        PatchCollection(
+            [Circle(tuple(xy[i]), radius) for i in idx],
+            facecolor="none",
+            edgecolor=[(*rgb, a) for a in shade],
+            lw=0.6,
+        )
+    )
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=120)
-    return path
-
-
-def kept_min_distance(result: MonteCarloResult) -> np.ndarray:
-    """``(K,)`` the batch's ``min_distance`` [m] of the kept trials (``trial_index`` counts from
-    ``result.first_trial``)."""
-    tr = result.trajectories
-    pos = np.asarray(tr.trial_index, np.int64) - int(getattr(result, "first_trial", 0))
-    return np.asarray(result.min_distance, np.float64)[pos]
-
-
-def kept_worst_first(result: MonteCarloResult) -> np.ndarray:
-    """Positions (in ``result.trajectories``) of the kept trials, smallest minimum distance
-    first, ties by trial index (the order :func:`cbfkit_mj.hsr.totals.select_kept` ranks by)."""
-    return worst_first(kept_min_distance(result), result.trajectories.trial_index)
-
-
-def worst_kept(result: MonteCarloResult) -> int:
-    """Position (in ``result.trajectories``) of the kept trial with the smallest distance."""
-    return int(kept_worst_first(result)[0])
-
-
-def kept_text(result: MonteCarloResult, shown: int | None = None) -> str:
-    """``"K kept of B trials"``, or ``"N of K kept trials (of B)"`` if only ``shown`` are."""
-    k, b = len(result.trajectories), result.trials
-    if shown is None or shown >= k:
-        return f"{k} kept trial{'s' if k != 1 else ''} of {b}"
-    return f"{shown} of {k} kept trials (of {b})"
-
-
-def _draw_paths(ax, result: MonteCarloResult, k: int, legend: bool = True) -> None:
+def _draw_paths(ax: Any, result: MonteCarloResult, k: int, legend: bool = True) -> None:
+    """Trial ``k``'s paths into ``ax``: every robot's (gid ``robot_i``) and person's (gid
+    ``person_j``) line, footprints, goals (and starts, with several robots)."""
+    p = pairs(result)
     tr = result.trajectories
     sc = result.scenario
     c = sc.corridor
     ax.add_patch(
         Rectangle((c.xmin, c.ymin), c.xmax - c.xmin, c.ymax - c.ymin, fill=False, lw=1.5, ec="0.3")
     )
-    centre = _centre(tr.robot[k])
-    human = tr.human[k]
-    dt = sc.simulation.dt
-    every = max(1, int(round(FOOTPRINT_PERIOD / dt)))
+    centre = base_centres(tr.robot[k])  # (T, M, 2)
+    human = np.asarray(tr.human[k], np.float64)  # (T, H, 2)
+    every = max(1, int(round(FOOTPRINT_PERIOD / sc.simulation.dt)))
     idx = np.arange(0, centre.shape[0], every)
-    shade = np.linspace(0.15, 0.9, idx.size)
-    robots = PatchCollection(
-        [Circle(tuple(centre[i]), C.BASE_RADIUS) for i in idx],
-        facecolor="none",
-        edgecolor=[(0.1, 0.3, 0.9, a) for a in shade],
-        lw=0.6,
-    )
-    humans = PatchCollection(
-        [Circle(tuple(human[i]), sc.human.radius) for i in idx],
-        facecolor="none",
-        edgecolor=[(0.9, 0.4, 0.1, a) for a in shade],
-        lw=0.6,
-    )
-    ax.add_collection(robots)
-    ax.add_collection(humans)
-    ax.plot(centre[:, 0], centre[:, 1], color=(0.1, 0.3, 0.9), lw=1.2, label="HSR (base centre)")
-    ax.plot(human[:, 0], human[:, 1], color=(0.9, 0.4, 0.1), lw=1.2, label="human")
-    ax.plot(*sc.goal.position, marker="*", ms=12, color="green", ls="none", label="goal")
-    ax.add_patch(Circle(sc.goal.position, sc.goal.tolerance, fill=False, ec="green", ls="--"))
+    M, H = p.shapes.robots, p.shapes.people
+    for i in range(M):
+        _footprints(ax, centre[:, i], C.BASE_RADIUS, idx, robot_color(i))
+    for j, person in enumerate(sc.people):
+        _footprints(ax, human[:, j], person.radius, idx, person_color(j))
+    for i in range(M):
+        name = "HSR (base centre)" if M == 1 else f"robot {i}"
+        ax.plot(
+            centre[:, i, 0],
+            centre[:, i, 1],
+            color=robot_color(i),
+            lw=1.2,
+            label=name,
+            gid=f"robot_{i}",
+        )
+    for j in range(H):
+        name = "human" if H == 1 else f"person {j}"
+        ax.plot(
+            human[:, j, 0],
+            human[:, j, 1],
+            color=person_color(j),
+            lw=1.2,
+            label=name,
+            gid=f"person_{j}",
+        )
+    for i, member in enumerate(sc.fleet):
+        goal, colour = member.goal, _GOAL_COLOR if M == 1 else robot_color(i)
+        ax.plot(
+            *goal.position,
+            marker="*",
+            ms=12,
+            color=colour,
+            ls="none",
+            label="goal" if M == 1 else ("goals" if i == 0 else None),
+            gid=f"robot_{i}/goal",
+        )
+        ax.add_patch(Circle(goal.position, goal.tolerance, fill=False, ec=colour, ls="--"))
+        if M > 1:
+            ax.plot(
+                *centre[0, i],
+                marker="o",
+                ms=6,
+                mfc="white",
+                mec=robot_color(i),
+                ls="none",
+                label="starts" if i == 0 else None,
+                gid=f"robot_{i}/start",
+            )
     m = 0.6
     ax.set_xlim(c.xmin - m, c.xmax + m)
     ax.set_ylim(c.ymin - 1.5 * m, c.ymax + 1.5 * m)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    trial = int(tr.trial_index[k])
-    md = float(tr.distance[k].min())
-    ax.set_title(f"trial {trial}: min distance {md:.3f} m", fontsize=9)
+    d = np.asarray(tr.distance[k], np.float64)  # (T, M, O)
+    title = f"trial {int(tr.trial_index[k])}: min distance {float(d.min()):.3f} m"
+    if not p.single:
+        i, o = np.unravel_index(int(np.argmin(d.min(axis=0))), d.shape[1:])
+        title += f" (robot {int(i)} - {p.obstacles[int(i)][int(o)].label})"
+    ax.set_title(title, fontsize=9)
     if legend:
-        ax.legend(loc="upper right", fontsize=7)
+        ax.legend(loc="upper right", fontsize=7, ncol=1 if M + H <= 3 else 2)
 
 
-def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Path:
-    """``paths.png`` for kept trial ``k`` (default: the worst kept trial)."""
+def paths_figure(result: MonteCarloResult, k: int | None = None) -> Figure:
+    """The figure of :func:`plot_paths`."""
     k = worst_kept(result) if k is None else int(k)
     sc = result.scenario
     c = sc.corridor
@@ -142,7 +167,12 @@ def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Pa
         fontsize=10,
     )
     fig.tight_layout()
-    return _save(fig, path)
+    return fig
+
+
+def plot_paths(result: MonteCarloResult, path: Path, k: int | None = None) -> Path:
+    """``paths.png`` for kept trial ``k`` (default: the worst kept trial)."""
+    return save(paths_figure(result, k), path)
 
 
 def paths_grid_figure(result: MonteCarloResult, max_trials: int = GRID_PANELS) -> Figure:
@@ -167,200 +197,102 @@ def paths_grid_figure(result: MonteCarloResult, max_trials: int = GRID_PANELS) -
 def plot_paths_grid(result: MonteCarloResult, path: Path, max_trials: int = GRID_PANELS) -> Path:
     """``paths_grid.png``: up to ``max_trials`` kept trials, worst first; the title says how
     many of the kept trials are shown."""
-    return _save(paths_grid_figure(result, max_trials), path)
+    return save(paths_grid_figure(result, max_trials), path)
 
 
-def zoom_band(scenario) -> tuple[float, float]:
-    """The distance band [m] the zoomed panels show: ``R - ZOOM_BELOW`` to ``R + ZOOM_ABOVE``
-    (``R`` the safe distance; the contact distance lies inside it)."""
-    r = scenario.safe_distance
-    lo = min(r - ZOOM_BELOW, scenario.collision_distance - 0.05)
-    return lo, r + ZOOM_ABOVE
-
-
-def _distance_lines(ax, scenario, vertical: bool = False, text: bool = True) -> None:
-    """The safe distance ``R`` and the contact distance as labelled lines (horizontal, or
-    vertical for a histogram's x axis)."""
-    for value, name, style in (
-        (scenario.safe_distance, "safe distance R", dict(color="orange", ls="--")),
-        (scenario.collision_distance, "contact", dict(color="red", ls="-")),
-    ):
-        label = f"{name} = {value:.3f} m"
-        line = ax.axvline if vertical else ax.axhline
-        line(value, lw=1.2, label=label, **style)
-        if not text:
-            continue
-        if vertical:
-            ax.annotate(
-                label,
-                (value, 0.98),
-                xycoords=ax.get_xaxis_transform(),
-                xytext=(-3, 0),
-                textcoords="offset points",
-                rotation=90,
-                va="top",
-                ha="right",
-                fontsize=7,
-                color=style["color"],
-            )
-        else:
-            ax.annotate(
-                label,
-                (0.995, value),
-                xycoords=ax.get_yaxis_transform(),
-                xytext=(0, 3),
-                textcoords="offset points",
-                va="bottom",
-                ha="right",
-                fontsize=7,
-                color=style["color"],
-            )
-
-
-def _below_r(result: MonteCarloResult) -> np.ndarray:
-    """``(B,)`` bool: the trials whose true centre distance went below ``R``."""
-    m = result.metrics
-    if "safe_set_violation" in m:
-        return np.asarray(m["safe_set_violation"], bool)
-    return result.min_distance < result.scenario.safe_distance
-
-
-def plot_distance(result: MonteCarloResult, path: Path) -> Path:
-    """``distance.png``: centre distance over time of the kept trials, the whole range above
-    and, below, zoomed on the band around ``R`` (:func:`zoom_band`) with the region below
-    ``R`` shaded and the steps below it marked."""
-    return _save(distance_figure(result), path)
-
-
-def distance_figure(result: MonteCarloResult) -> Figure:
-    """The figure of :func:`plot_distance`."""
-    tr = result.trajectories
-    sc = result.scenario
-    r = sc.safe_distance
-    fig = Figure(figsize=(8, 6.5))
-    full, zoom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1, 1.4]})
-    worst = worst_kept(result)
-    others = [k for k in range(len(tr)) if k != worst]
-    for ax in (full, zoom):
-        for k in [*others, worst]:
-            bold = k == worst
-            if bold:
-                label = f"trial {int(tr.trial_index[k])} (worst kept)"
-            else:
-                label = f"the other {len(others)} kept" if k == others[0] else None
-            ax.plot(
-                tr.t,
-                tr.distance[k],
-                lw=1.6 if bold else 0.7,
-                alpha=1.0 if bold else 0.5,
-                color="C0" if bold else "0.5",
-                label=label,
-            )
-    _distance_lines(full, sc, text=False)
-    full.set_ylim(0, max(3.0, r * 2))
-    full.set_ylabel("distance [m]")
-    full.legend(fontsize=7, loc="upper right")
-    lo, hi = zoom_band(sc)
-    zoom.axhspan(lo, r, color="red", alpha=0.07, lw=0)
-    below = tr.distance < r
-    if below.any():
-        zoom.plot(
-            np.broadcast_to(tr.t, tr.distance.shape)[below],
-            tr.distance[below],
-            ".",
-            color="red",
-            ms=2,
-            label="below R",
+def _barriers(ax: Any, t: np.ndarray, h: np.ndarray, names: list[str], p: Any, i: int) -> None:
+    """Robot ``i``'s barriers ``h (T, nb)`` named ``names`` (gid ``robot_i/<name>``): every
+    one, or beyond ``PAIR_LINES_MAX`` obstacles the minimum of the ``h_ff`` rows (gid
+    ``robot_i/h_ff_min``) with its binding obstacle at its lowest value marked."""
+    obstacles = p.obstacles[i]
+    ff = [c for c, n in enumerate(names) if str(n).startswith("h_ff")]
+    if len(ff) != len(obstacles):
+        raise ValueError(
+            f"result.trajectories.h_names[{i}] must name one h_ff barrier per obstacle "
+            f"(O = {len(obstacles)}), got {names!r}"
         )
-    _distance_lines(zoom, sc)
-    zoom.set_ylim(lo, hi)
-    zoom.set_xlabel("t [s]")
-    zoom.set_ylabel("distance [m] (band around R)")
-    zoom.legend(fontsize=7, loc="upper left")
-    n_below = int(below.any(axis=1).sum())
-    full.set_title(
-        f"{result.controller} controller: distance between HSR and human "
-        f"({kept_text(result)}; {n_below} of them below R)",
-        fontsize=10,
-    )
+    colour = {} if p.single else {c: obstacle_color(obstacles[n]) for n, c in enumerate(ff)}
+    if len(ff) > PAIR_LINES_MAX:
+        sub = h[:, ff]
+        low = int(np.argmin(sub.min(axis=1)))
+        binding = obstacles[int(np.argmin(sub[low]))]
+        ax.plot(
+            t,
+            sub.min(axis=1),
+            lw=1.1,
+            color="k",
+            gid=f"robot_{i}/h_ff_min",
+            label=f"min h_ff over {len(ff)} obstacles (binding: {binding.label} "
+            f"at t = {t[low]:.2f} s)",
+        )
+        ax.plot([t[low]], [sub[low].min()], "o", ms=4, color=obstacle_color(binding))
+    rest = [c for c in range(len(names)) if c not in ff]
+    for n, c in enumerate(rest):  # walls and speed limit: greys, apart from the obstacles
+        if not p.single:
+            colour[c] = str(round(0.15 + 0.45 * n / max(1, len(rest) - 1), 2))
+    for c, name in enumerate(names):
+        if c in ff and len(ff) > PAIR_LINES_MAX:
+            continue
+        style = {} if p.single else {"color": colour[c], "ls": "-" if c in ff else ":"}
+        lw = 0.8 if p.single or c in ff else 1.1
+        ax.plot(t, h[:, c], lw=lw, label=name, gid=f"robot_{i}/{name}", **style)
+
+
+def controls_figure(result: MonteCarloResult, k: int | None = None) -> Figure:
+    """The figure of :func:`plot_controls`: one column per robot, rows ``a``, ``omega`` (applied
+    vs nominal, infeasible QP steps marked) and the barrier values (symlog)."""
+    k = worst_kept(result) if k is None else int(k)
+    p = pairs(result)
+    tr = result.trajectories
+    M = p.shapes.robots
+    fig = Figure(figsize=(8, 7) if M == 1 else (5.5 * M, 7.5))
+    grid = fig.subplots(3, M, squeeze=False)
+    names = ("a [m/s^2]", "omega [rad/s]")
+    for i in range(M):
+        axes = grid[:, i]
+        u, u_nom = np.asarray(tr.u[k, :, i]), np.asarray(tr.u_nom[k, :, i])
+        for j in range(2):
+            axes[j].plot(tr.t, u_nom[:, j], color="0.5", lw=0.8, label="nominal (LQR)")
+            axes[j].plot(
+                tr.t,
+                u[:, j],
+                color="C0" if M == 1 else robot_color(i),
+                lw=0.9,
+                label="applied",
+                gid=f"robot_{i}/u_{j}",
+            )
+            axes[j].set_ylabel(names[j])
+        infeasible = np.asarray(tr.status[k, :, i]) == 1
+        if infeasible.any():  # marked at the input applied there (the QP's fallback)
+            for j, ax in enumerate(axes[:2]):
+                ax.plot(
+                    tr.t[infeasible],
+                    u[infeasible, j],
+                    "x",
+                    color="red",
+                    ms=4,
+                    label="QP infeasible",
+                )
+        axes[0].legend(fontsize=7, loc="upper right")
+        _barriers(axes[2], tr.t, np.asarray(tr.h[k, :, i]), list(tr.h_names[i]), p, i)
+        axes[2].axhline(0.0, color="k", lw=0.6)
+        axes[2].set_yscale("symlog", linthresh=0.1)
+        axes[2].set_ylabel("barrier value")
+        axes[2].set_xlabel("t [s]")
+        axes[2].legend(fontsize=7, ncol=3, loc="upper right")
+        if M > 1:
+            axes[0].set_title(f"robot {i}", fontsize=10, color=robot_color(i))
+    if M == 1:
+        grid[0, 0].set_title(f"trial {int(tr.trial_index[k])}: controls and barriers", fontsize=10)
+    else:
+        fig.suptitle(f"trial {int(tr.trial_index[k])}: controls and barriers", fontsize=10)
     fig.tight_layout()
     return fig
 
 
-def plot_min_distance_hist(result: MonteCarloResult, path: Path) -> Path:
-    """``min_distance_hist.png``: histogram of the per-trial minimum distance, the whole range
-    (left) and the band around ``R`` (right, :func:`zoom_band`, 5 mm bins; the trials outside
-    the band are counted in its title)."""
-    sc = result.scenario
-    md = np.asarray(result.min_distance, np.float64)
-    fig = Figure(figsize=(11, 4))
-    full, zoom = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.3]})
-    bins = max(10, min(60, int(np.sqrt(md.size)) * 2))
-    full.hist(md, bins=bins, color="C0", alpha=0.8)
-    _distance_lines(full, sc, vertical=True, text=False)
-    full.set_xlabel("minimum centre distance [m]")
-    full.set_ylabel("trials")
-    full.yaxis.set_major_locator(MaxNLocator(integer=True))
-    full.legend(fontsize=7)
-    lo, hi = zoom_band(sc)
-    r = sc.safe_distance
-    edges = np.arange(lo, hi + 0.0025, 0.005)
-    inside = (md >= lo) & (md <= hi)
-    zoom.axvspan(lo, r, color="red", alpha=0.07, lw=0)
-    zoom.hist(md[inside], bins=edges, color="C0", alpha=0.8)
-    _distance_lines(zoom, sc, vertical=True)
-    zoom.set_xlim(lo, hi)
-    zoom.yaxis.set_major_locator(MaxNLocator(integer=True))
-    zoom.set_xlabel("minimum centre distance [m] (band around R)")
-    zoom.set_title(
-        f"{int((md < lo).sum())} trials below, {int((md > hi).sum())} above the band", fontsize=8
-    )
-    n_col = int(result.collision.sum())
-    n_below = int(_below_r(result).sum())
-    rlo, rhi = wilson_interval(n_below, md.size)
-    fig.suptitle(
-        f"minimum distance over {md.size} trials ({result.controller}): "
-        f"{n_col} collisions, {n_below} below R "
-        f"(rate {n_below / md.size:.3g}, 95 % CI [{rlo:.3g}, {rhi:.3g}])",
-        fontsize=10,
-    )
-    fig.tight_layout()
-    return _save(fig, path)
-
-
 def plot_controls(result: MonteCarloResult, path: Path, k: int | None = None) -> Path:
     """``controls.png``: inputs vs nominal and barrier values of kept trial ``k``."""
-    k = worst_kept(result) if k is None else int(k)
-    tr = result.trajectories
-    fig = Figure(figsize=(8, 7))
-    axes = [fig.add_subplot(3, 1, i + 1) for i in range(3)]
-    names = ("a [m/s^2]", "omega [rad/s]")
-    for j in range(2):
-        axes[j].plot(tr.t, tr.u_nom[k, :, j], color="0.5", lw=0.8, label="nominal (LQR)")
-        axes[j].plot(tr.t, tr.u[k, :, j], color="C0", lw=0.9, label="applied")
-        axes[j].set_ylabel(names[j])
-    infeasible = tr.status[k] == 1
-    if infeasible.any():  # marked at the input applied there (the QP's fallback)
-        for j, ax in enumerate(axes[:2]):
-            ax.plot(
-                tr.t[infeasible],
-                tr.u[k, infeasible, j],
-                "x",
-                color="red",
-                ms=4,
-                label="QP infeasible",
-            )
-    axes[0].legend(fontsize=7, loc="upper right")
-    for j, name in enumerate(tr.h_names):
-        axes[2].plot(tr.t, tr.h[k, :, j], lw=0.8, label=name)
-    axes[2].axhline(0.0, color="k", lw=0.6)
-    axes[2].set_yscale("symlog", linthresh=0.1)
-    axes[2].set_ylabel("barrier value")
-    axes[2].set_xlabel("t [s]")
-    axes[2].legend(fontsize=7, ncol=3, loc="upper right")
-    axes[0].set_title(f"trial {int(tr.trial_index[k])}: controls and barriers", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
+    return save(controls_figure(result, k), path)
 
 
 def write_figures(result: MonteCarloResult, out_dir: str | Path) -> list[Path]:
@@ -379,21 +311,13 @@ def write_figures(result: MonteCarloResult, out_dir: str | Path) -> list[Path]:
 
 
 __all__ = [
-    "FOOTPRINT_PERIOD",
-    "GRID_PANELS",
-    "ZOOM_ABOVE",
-    "ZOOM_BELOW",
-    "distance_figure",
-    "kept_min_distance",
-    "kept_text",
-    "kept_worst_first",
+    "controls_figure",
+    "paths_figure",
     "paths_grid_figure",
     "plot_controls",
     "plot_distance",
     "plot_min_distance_hist",
     "plot_paths",
     "plot_paths_grid",
-    "worst_kept",
     "write_figures",
-    "zoom_band",
 ]

@@ -28,57 +28,22 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.commands import FALLBACK_BRAKE, FALLBACK_GUARD
-from cbfkit_mj.hsr.geometry import base_centre
+from cbfkit_mj.hsr.agent_metrics import AgentMetrics, agents0
+from cbfkit_mj.hsr.obstacles import num_obstacles, num_robots
 from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.qp.status import INACCURATE, INFEASIBLE
+from cbfkit_mj.hsr.step_signals import (
+    MOVING_SPEED,
+    SPEED_LIMIT_TOL,
+    VIOLATION_TOL,
+    StepSignals,
+    step_signals,
+)
 
 Array = jax.Array
 
-#: a barrier condition counts as broken when its shortfall exceeds this (in the row's units)
-VIOLATION_TOL = 1e-4
-#: a speed counts as over the limit above this multiple of ``robot.v_max``
-SPEED_LIMIT_TOL = 1.01
-#: a collision at a speed ``|v|`` above this [m/s] is the moving robot's
-MOVING_SPEED = 0.02
 #: infeasible steps before this time [s] come while the Kalman filter's velocity estimate still
 #: settles from its prior (its gains settle to 5 % of their steady state in ~0.5 s at 100 Hz)
 EARLY_S = 1.0
-
-
-class StepSignals(NamedTuple):
-    """What one control step shows the metrics (each ``()`` unless noted).
-
-    ``t`` [s]; ``distance`` [m] true centre distance robot-human; ``touch`` base and human
-    touched (engine contact, or ``distance`` below the contact distance); ``contact`` the
-    engine's contact alone; ``goal`` the base centre within the goal tolerance;
-    ``penetration`` [m] signed depth of the base's footprint beyond the corridor (``> 0``
-    outside); ``speed`` [m/s] ``|v|``; ``status`` QP status; ``h (nb,)`` barrier values and
-    ``violation (nb,)`` their conditions' shortfall at the applied input (order of
-    ``BARRIER_NAMES``); ``fallback`` int32 the supervisor's branch (``FALLBACK_*`` of
-    :mod:`cbfkit_mj.hsr.commands`); ``safe_distance`` ``R`` [m] and ``v_max`` [m/s] of the
-    scenario; ``prev_speed`` [m/s] and ``prev_touch`` the speed and the touch flag of the
-    previous step (0 and False at the first), so that a collision is judged by the robot's
-    speed *before* the contact (a person walking into a standing base pushes it: the speed
-    during the contact is the push, not the robot's doing).
-    """
-
-    t: Array
-    distance: Array
-    touch: Array
-    contact: Array
-    goal: Array
-    penetration: Array
-    speed: Array
-    status: Array
-    h: Array
-    violation: Array
-    fallback: Array
-    safe_distance: float
-    v_max: float
-    prev_speed: Array
-    prev_touch: Array
 
 
 class Reduction(NamedTuple):
@@ -180,7 +145,7 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "qp_infeasible_steps",
         "count",
-        lambda s: s.status == INFEASIBLE,
+        lambda s: s.infeasible,
         (
             ("qp_infeasible_steps", "sum"),
             ("qp_infeasible_steps_max", "max"),
@@ -191,7 +156,7 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "qp_inaccurate_steps",
         "count",
-        lambda s: s.status == INACCURATE,
+        lambda s: s.inaccurate,
         (("qp_inaccurate_steps", "sum"),),
         "steps with an inaccurate QP solution",
     ),
@@ -199,7 +164,7 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "qp_infeasible_ff_steps",
         "count",
-        lambda s: (s.status == INFEASIBLE) & (s.h[0] < 0),
+        lambda s: s.infeasible_ff,
         (("qp_infeasible_ff_steps", "sum"),),
         "infeasible steps with h_ff < 0 (the future-focused CBF predicts contact within "
         "its horizon)",
@@ -207,7 +172,7 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "qp_infeasible_wall_steps",
         "count",
-        lambda s: (s.status == INFEASIBLE) & jnp.any(s.violation[1:5] > VIOLATION_TOL),
+        lambda s: s.infeasible_wall,
         (("qp_infeasible_wall_steps", "sum"),),
         "infeasible steps at which the applied input breaks a corridor condition "
         "(h_r1..h_r4) by more than VIOLATION_TOL",
@@ -215,7 +180,7 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "qp_infeasible_speed_steps",
         "count",
-        lambda s: (s.status == INFEASIBLE) & (s.violation[5] > VIOLATION_TOL),
+        lambda s: s.infeasible_speed,
         (("qp_infeasible_speed_steps", "sum"),),
         "infeasible steps at which the applied input breaks the speed-limit condition by "
         "more than VIOLATION_TOL",
@@ -223,14 +188,14 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "qp_infeasible_first_t",
         "first",
-        lambda s: s.status == INFEASIBLE,
+        lambda s: s.infeasible,
         (("qp_infeasible_first_t_min", "min"),),
         "[s] time of the first infeasible step (inf if none)",
     ),
     Metric(
         "safe_set_violation",
         "any",
-        lambda s: s.distance < s.safe_distance,
+        lambda s: s.safe_margin < 0,
         (
             ("safe_set_violations", "count"),
             ("safe_set_violation_rate", "rate"),
@@ -241,14 +206,14 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "safe_set_violation_depth",
         "max",
-        lambda s: jnp.maximum(s.safe_distance - s.distance, 0.0),
+        lambda s: jnp.maximum(-s.safe_margin, 0.0),
         (("safe_set_violation_depth_max", "max"),),
         "[m] deepest excursion below R, max over steps of max(R - distance, 0)",
     ),
     Metric(
         "speed_limit_violation",
         "any",
-        lambda s: (s.speed > SPEED_LIMIT_TOL * s.v_max) & ~s.touch & ~s.prev_touch,
+        lambda s: s.over_speed,
         (("speed_limit_violations", "count"),),
         "|v| > SPEED_LIMIT_TOL * v_max at some step out of contact (at this and the previous "
         "step: a person pushing the base is not the base's speed)",
@@ -256,7 +221,7 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "collision_robot_moving",
         "any",
-        lambda s: s.touch & ~s.prev_touch & (s.prev_speed > MOVING_SPEED),
+        lambda s: s.moving_collision,
         (("collisions_robot_moving", "count"),),
         "a contact that began while the robot moved at |v| > MOVING_SPEED (its speed at the "
         "step before the contact: the robot's fault, as opposed to a stopped robot being "
@@ -279,14 +244,14 @@ METRICS: tuple[Metric, ...] = (
     Metric(
         "fallback_brake_steps",
         "count",
-        lambda s: s.fallback == FALLBACK_BRAKE,
+        lambda s: s.brake,
         (("fallback_brake_steps", "sum"),),
         "steps at which an infeasible QP made the base brake toward a stop",
     ),
     Metric(
         "guard_steps",
         "count",
-        lambda s: s.fallback == FALLBACK_GUARD,
+        lambda s: s.guard,
         (("guard_steps", "sum"),),
         "steps at which a person seen inside the safe distance limited the input",
     ),
@@ -359,87 +324,39 @@ TrialMetrics.__doc__ = (
 # --- the scan carry ----------------------------------------------------------------------------
 
 
-def metrics0(dtype: Any) -> TrialMetrics:
-    """The initial :class:`TrialMetrics` of a trial (float metrics in ``dtype``)."""
+def metrics0(dtype: Any, scenario: Scenario | None = None) -> tuple[TrialMetrics, AgentMetrics]:
+    """The initial :class:`TrialMetrics` of a trial (float metrics in ``dtype``) and the
+    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics` of its robots and pairs (``scenario``
+    fixes their shapes; default one robot and one person)."""
     dtypes = {"bool": jnp.bool_, "int": jnp.int32, "float": dtype}
 
     def init(m: Metric) -> Array:
         r = REDUCTIONS[m.reduce]
         return jnp.asarray(r.initial, dtypes[r.kind])
 
-    return TrialMetrics(*(init(m) for m in METRICS))
-
-
-def step_signals(
-    scenario: Scenario,
-    t: Array,
-    robot: Array,
-    human: Array,
-    contact: Array,
-    data: Mapping[str, Array],
-    prev_speed: Array | float = 0.0,
-    prev_touch: Array | bool = False,
-) -> StepSignals:
-    """The :class:`StepSignals` of one step: ``t ()`` [s], ``robot (4,)`` ``[x, y, v, theta]``
-    of the axle midpoint and ``human (2,)`` [m] the true states, ``contact ()`` the engine's
-    flag, ``data`` the controller's dict (``status``, ``h``, ``violation``, ``fallback``; a
-    missing ``fallback`` counts as ``FALLBACK_NONE``), ``prev_speed``/``prev_touch`` the previous
-    step's (the carry's ``final_speed`` / ``final_touch``)."""
-    centre = base_centre(robot)
-    dist = jnp.linalg.norm(centre - human)
-    goal = jnp.linalg.norm(centre - jnp.asarray(scenario.goal.position)) <= scenario.goal.tolerance
-    c = scenario.corridor
-    rad = C.BASE_RADIUS
-    pen = jnp.max(
-        jnp.stack(
-            [
-                c.xmin - (centre[0] - rad),
-                (centre[0] + rad) - c.xmax,
-                c.ymin - (centre[1] - rad),
-                (centre[1] + rad) - c.ymax,
-            ]
-        )
-    )
-    fallback = data.get("fallback")
-    fallback = jnp.zeros((), jnp.int32) if fallback is None else fallback
-    contact = jnp.asarray(contact, bool)
-    return StepSignals(
-        t=t,
-        distance=dist,
-        touch=contact | (dist < scenario.collision_distance),
-        contact=contact,
-        goal=goal,
-        penetration=pen,
-        speed=jnp.abs(robot[2]),
-        status=data["status"],
-        h=data["h"],
-        violation=data["violation"],
-        fallback=fallback,
-        safe_distance=scenario.safe_distance,
-        v_max=scenario.robot.v_max,
-        prev_speed=jnp.asarray(prev_speed),
-        prev_touch=jnp.asarray(prev_touch, bool),
-    )
+    m, o = (1, 1) if scenario is None else (num_robots(scenario), num_obstacles(scenario))
+    return TrialMetrics(*(init(spec) for spec in METRICS)), agents0(dtype, m, o)
 
 
 def update_metrics(
     m: TrialMetrics,
+    agents: AgentMetrics,
     scenario: Scenario,
     t: Array,
     robot: Array,
-    human: Array,
+    truth: Array,
     contact: Array,
     data: Mapping[str, Array],
-) -> tuple[TrialMetrics, Array]:
-    """Fold one step into the metrics (arguments as :func:`step_signals`) -> (metrics,
-    true centre distance ``()`` [m])."""
-    s = step_signals(scenario, t, robot, human, contact, data, m.final_speed, m.final_touch)
+) -> tuple[TrialMetrics, AgentMetrics, Array]:
+    """Fold one step into the metrics (arguments as :func:`step_signals`) -> (metrics, the
+    robots' and pairs' metrics, true centre distances ``(M, O)`` [m])."""
+    s, agents, dist = step_signals(scenario, t, robot, truth, contact, data, agents)
     new = []
     for spec in METRICS:
         old = getattr(m, spec.name)
         x = spec.signal(s)
         new.append(REDUCTIONS[spec.reduce].fold(old, x, t).astype(old.dtype))
-    return TrialMetrics(*new), s.distance
+    return TrialMetrics(*new), agents, dist
 
 
 __all__ = [

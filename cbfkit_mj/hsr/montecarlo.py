@@ -85,6 +85,7 @@ def run_monte_carlo(
     n_steps = scenario.simulation.num_steps
 
     metric_parts: list[dict[str, np.ndarray]] = []
+    agent_parts: list[dict[str, np.ndarray]] = []
     kept_md = np.zeros(0)
     kept_idx = np.zeros(0, np.int64)
     kept_rec: StepRecord | None = None
@@ -130,6 +131,7 @@ def run_monte_carlo(
             }
         )
         metric_parts.append(metrics)
+        agent_parts.append({k: np.asarray(v)[:n_real] for k, v in roll.agents._asdict().items()})
         rec = jax.tree.map(lambda a, n=n_real: np.asarray(a)[:n], roll.record)
         index = np.arange(lo, hi) + first_trial
         # merge this chunk's trials with those kept so far, keep worst-k + sample
@@ -149,7 +151,9 @@ def run_monte_carlo(
         for name in (*METRIC_NAMES, *ROBUSTNESS_NAMES)
     }
     assert kept_rec is not None
-    traj = Trajectories.from_record(np.arange(n_steps) * scenario.simulation.dt, kept_rec, kept_idx)
+    traj = Trajectories.from_record(
+        np.arange(n_steps) * scenario.simulation.dt, kept_rec, kept_idx, scenario
+    )
     return MonteCarloResult.from_metrics(
         all_metrics,
         trajectories=traj,
@@ -161,6 +165,7 @@ def run_monte_carlo(
         env_steps_per_s=trials * n_steps / wall,
         chunk_wall_s=chunk_walls,
         first_trial=first_trial,
+        agents={k: np.concatenate([p[k] for p in agent_parts]) for k in agent_parts[0]},
     )
 
 

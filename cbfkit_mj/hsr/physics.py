@@ -1,40 +1,47 @@
-"""HSR physics: the scene builder, the unicycle abstraction and the one plant interface.
+"""HSR physics: the unicycle abstraction, the base's state in the engines and the one plant
+interface.
 
-``build_model(...)`` compiles the shipped ``hsr/scene.xml`` (package data) with a scenario's
-corridor, human radius and timestep (``mujoco.MjSpec`` edits) into an :class:`HSRModel`.
+A scene holds ``M >= 1`` HSR bases and ``H >= 1`` mocap humans (:func:`build_model`, from
+:mod:`cbfkit_mj.hsr.scene`; a single-agent scene is ``M = H = 1``).
 :func:`cbfkit_mj.hsr.plants.make_plant` (one of :data:`PLANTS`: ``"mujoco"``, ``"mjx"``,
 ``"unicycle"``) returns a :class:`Plant` whose functions all work on a whole batch of ``B``
-robots:
+trials, every array with the agent axes after the batch axis:
 
-- ``reset(robot0 (B, 4), human0 (B, 2)) -> state``
-- ``actuate(v_cmd (B,), omega (B,)) -> command (B, 2)``: what the plant is driven with, for the
-  base's speed target [m/s] and yaw-rate target [rad/s] (pure JAX: wheel-speed targets [rad/s]
-  for the two physics engines, ``[v_cmd, omega]`` for the unicycle);
-- ``step(state, command (B, 2), human_xy (B, 2) [m]) -> state``: one control step (for the
-  engines, ``model.n_substeps`` physics steps). The command and the mocap human's position are
-  held over the step (zero-order hold: the human is at ``human_xy`` for every physics step of
-  it; pass the human's position at the end of the control step).
-- ``observe(state) -> (robot (B, 4), contact (B,) bool)``
-- ``human(state) -> (B, 2)``: the human's position.
+- ``reset(robot0 (B, M, 4), human0 (B, H, 2)) -> state``
+- ``actuate(v_cmd (B, M), omega (B, M)) -> command (B, M, 2)``: what the plant is driven with,
+  for each base's speed target [m/s] and yaw-rate target [rad/s] (pure JAX: wheel-speed targets
+  ``[left, right]`` [rad/s] for the two physics engines, ``[v_cmd, omega]`` for the unicycle);
+- ``step(state, command (B, M, 2), human_xy (B, H, 2) [m]) -> state``: one control step (for
+  the engines, ``model.n_substeps`` physics steps). The commands and the mocap humans'
+  positions are held over the step (zero-order hold: the humans are at ``human_xy`` for every
+  physics step of it; pass their positions at the end of the control step).
+- ``observe(state) -> (robot (B, M, 4), contact (B, M, H + M - 1) bool)``
+- ``human(state) -> (B, H, 2)``: the humans' positions.
 
-``plant.trial`` holds the same functions for one trial (no batch axis) where the plant is pure
-JAX (``"mjx"``, ``"unicycle"``; ``None`` for MuJoCo C): the closed loop fuses them with the
-controller in one ``lax.scan``, and the falsifier differentiates through them.
+``plant.trial`` holds the same functions for one trial (no batch axis: ``robot0 (M, 4)``,
+``command (M, 2)``, ``contact (M, H + M - 1)``, ...) where the plant is pure JAX (``"mjx"``,
+``"unicycle"``; ``None`` for MuJoCo C): the closed loop fuses them with the controller in one
+``lax.scan``, and the falsifier differentiates through them.
 
 ``robot = [x, y, v, theta]`` [m, m, m/s, rad] is the drive-axle midpoint (a true unicycle point):
 ``v`` is its forward speed, ``theta`` the heading; the base centre is
 ``p + BASE_OFFSET * (cos theta, sin theta)``.
 
-``contact`` (base-human) depends on ``model.human_contact``:
+``contact[i]`` is robot ``i``'s row: columns ``0 .. H-1`` its contacts with humans ``0 .. H-1``,
+then column ``H + c`` its contact with robot ``other_robots(M)[i, c]`` (the other robots in
+increasing index). Base-human contact depends on ``model.human_contact``:
 
-- ``"pair"`` (default): the base sphere and the human capsule form a physical contact pair (the
-  human pushes the robot); ``contact`` is True when the engine found them touching (signed
+- ``"pair"`` (default): each base sphere and each human capsule form a physical contact pair
+  (the human pushes the robot); the flag is True when the engine found them touching (signed
   distance < 0) in the collision pass of the step's last physics step, i.e. at the state one
-  physics step before the end, with the human at ``human_xy`` (at ``reset``, before the engine
-  has run, the centre-distance test below).
-- ``"distance"``: no base-human pair (one contact slot fewer; the human passes through the robot);
-  ``contact`` is the centre-distance test ``|c - h| < BASE_RADIUS + human_radius`` at the end of
-  the step. For the vertical capsule and the base sphere both tests measure the same distance.
+  physics step before the end, with the humans at ``human_xy``.
+- ``"distance"``: no base-human pairs (the humans pass through the robots); the flag is the
+  centre-distance test ``|c_i - h_j| < BASE_RADIUS + human_radii[j]`` at the end of the step.
+  For the vertical capsule and the base sphere both tests measure the same distance.
+
+Base-base contact is always physical (a contact pair per two robots) and read as the pair's
+signed distance < 0 as in ``"pair"`` mode. At ``reset``, before the engine has run, every flag
+is the centre-distance test (``2 BASE_RADIUS`` between two robots).
 
 The unicycle plant has no contact physics: its ``contact`` is always False (the metrics count
 its collisions by the centre-distance test).
@@ -47,18 +54,17 @@ is functional: ``step`` returns a new state and leaves the old one valid.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from cbfkit_mj import _validate
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.geometry import base_centre
+from cbfkit_mj.hsr.obstacles import others as other_robots
+from cbfkit_mj.hsr.scene import HUMAN_CONTACT_MODES, HSRModel, build_model, quat_mul, quat_yaw
 
 Array = Any  # jax.Array or np.ndarray
 
@@ -68,160 +74,6 @@ PLANTS = ("mujoco", "mjx", "unicycle")
 FUSED_PLANTS = ("unicycle", "mjx")
 #: the plants with contact physics (an :class:`HSRModel`)
 ENGINES = ("mujoco", "mjx")
-HUMAN_CONTACT_MODES = ("pair", "distance")
-DISTANCE_SENSOR = "base_human_distance"
-
-
-@dataclass(frozen=True, eq=False)
-class HSRModel:
-    """A compiled HSR scene and the figures the backends need (static configuration, not a pytree).
-
-    ``mj_model`` is the MuJoCo model (the C backend's; it also carries the base-human distance
-    sensor in ``"pair"`` mode), ``mjx_source`` the same scene without sensors, for
-    ``mjx.put_model``.
-    ``rest_z`` [m] and ``rest_quat`` (4,) are the root body's height and tilt when settled on the
-    floor (used by ``reset``). ``corridor = (xmin, xmax, ymin, ymax)`` [m] is where the walls are.
-    """
-
-    mj_model: mujoco.MjModel
-    mjx_source: mujoco.MjModel
-    corridor: tuple[float, float, float, float]
-    human_radius: float
-    timestep: float
-    n_substeps: int
-    human_contact: str
-    walls: bool
-    rest_z: float
-    rest_quat: tuple[float, float, float, float]
-    xml: str
-
-    @property
-    def control_dt(self) -> float:
-        """Duration of one control step [s] (``n_substeps * timestep``)."""
-        return self.n_substeps * self.timestep
-
-
-def build_model(
-    corridor: tuple[float, float, float, float] | None = None,
-    human_radius: float = C.HUMAN_RADIUS,
-    timestep: float = C.DEFAULT_TIMESTEP,
-    n_substeps: int = C.DEFAULT_SUBSTEPS,
-    human_contact: str = "pair",
-    walls: bool = True,
-    solver_iterations: int | None = None,
-    scene: str | Path = C.SCENE_XML,
-) -> HSRModel:
-    """Compile the HSR scene for one scenario.
-
-    Args:
-        corridor: ``(xmin, xmax, ymin, ymax)`` [m] of the four wall planes (default
-            ``constants.DEFAULT_CORRIDOR``).
-        human_radius: radius of the human's capsule [m].
-        timestep: physics step [s] (Euler).
-        n_substeps: physics steps per control step.
-        human_contact: ``"pair"`` (physical base-human contact pair, detected by the engine) or
-            ``"distance"`` (no pair; centre-distance test). See the module docstring.
-        walls: keep the four base-wall contact pairs (False drops them: the walls are then only
-            drawn, and a CBF alone keeps the robot in the corridor).
-        solver_iterations: Newton iterations (default: the scene's, 8).
-        scene: the scene MJCF.
-
-    Returns:
-        The :class:`HSRModel`.
-    """
-    corridor = _check_corridor(corridor if corridor is not None else C.DEFAULT_CORRIDOR)
-    human_radius = _validate.positive("human_radius", human_radius)
-    timestep = _validate.positive("timestep", timestep)
-    n_substeps = _validate.positive_int("n_substeps", n_substeps)
-    human_contact = _validate.one_of("human_contact", human_contact, HUMAN_CONTACT_MODES)
-    if not isinstance(walls, bool):
-        raise ValueError(f"walls must be a bool, got {walls!r}")
-    if solver_iterations is not None:
-        solver_iterations = _validate.positive_int("solver_iterations", solver_iterations)
-    if not Path(scene).is_file():
-        raise ValueError(f"scene must be an existing MJCF file, got {str(scene)!r}")
-
-    spec = mujoco.MjSpec.from_file(str(scene))
-    spec.option.timestep = timestep
-    if solver_iterations is not None:
-        spec.option.iterations = solver_iterations
-    _place_walls(spec, corridor)
-    spec.geom(C.HUMAN_GEOM).size[0] = human_radius
-    if not walls:
-        for name in C.BASE_WALL_PAIRS:
-            spec.delete(spec.pair(name))
-    if human_contact == "distance":
-        spec.delete(spec.pair(C.BASE_HUMAN_PAIR))
-    mjx_source = spec.compile()
-    xml = spec.to_xml()
-    if human_contact == "pair":
-        spec.add_sensor(
-            name=DISTANCE_SENSOR,
-            type=mujoco.mjtSensor.mjSENS_GEOMDIST,
-            objtype=mujoco.mjtObj.mjOBJ_GEOM,
-            objname=C.BASE_GEOM,
-            reftype=mujoco.mjtObj.mjOBJ_GEOM,
-            refname=C.HUMAN_GEOM,
-            cutoff=1e3,
-        )
-    mj_model = spec.compile()
-    rest_z, rest_quat = _settle(mj_model)
-    return HSRModel(
-        mj_model=mj_model,
-        mjx_source=mjx_source,
-        corridor=corridor,
-        human_radius=human_radius,
-        timestep=timestep,
-        n_substeps=n_substeps,
-        human_contact=human_contact,
-        walls=walls,
-        rest_z=rest_z,
-        rest_quat=rest_quat,
-        xml=xml,
-    )
-
-
-def _check_corridor(corridor: Any) -> tuple[float, float, float, float]:
-    arr = _validate.as_array("corridor", corridor, shape=(4,))
-    xmin, xmax, ymin, ymax = (float(v) for v in arr)
-    if not (xmin < xmax and ymin < ymax):
-        raise ValueError(
-            f"corridor must be (xmin, xmax, ymin, ymax) with xmin < xmax and ymin < ymax, "
-            f"got {tuple(arr.tolist())}"
-        )
-    return xmin, xmax, ymin, ymax
-
-
-def _place_walls(spec: mujoco.MjSpec, corridor: tuple[float, float, float, float]) -> None:
-    xmin, xmax, ymin, ymax = corridor
-    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
-    hx, hy = 0.5 * (xmax - xmin), 0.5 * (ymax - ymin)
-    height = 0.5
-    placements = {
-        # name: (position, half-extents of the drawn rectangle in the plane's own x, y)
-        "wall_xmin": ((xmin, cy, height), (height, hy)),
-        "wall_xmax": ((xmax, cy, height), (height, hy)),
-        "wall_ymin": ((cx, ymin, height), (hx, height)),
-        "wall_ymax": ((cx, ymax, height), (hx, height)),
-    }
-    for name, (pos, half) in placements.items():
-        geom = spec.geom(name)
-        geom.pos = np.asarray(pos, dtype=float)
-        geom.size = np.asarray([half[0], half[1], 0.1])
-
-
-def _settle(m: mujoco.MjModel, seconds: float = 1.0) -> tuple[float, tuple[float, ...]]:
-    """Height and tilt of the root body resting on the floor with its wheels held still."""
-    d = mujoco.MjData(m)
-    d.mocap_pos[:, :2] = 1e3  # the human far away
-    for _ in range(max(1, int(round(seconds / m.opt.timestep)))):
-        mujoco.mj_step(m, d)
-    quat = np.asarray(d.qpos[3:7], dtype=float)
-    # keep only the tilt: remove the (tiny) yaw the settling may have produced
-    yaw = _yaw_np(quat)
-    quat = _quat_mul_np(np.array([np.cos(-yaw / 2), 0.0, 0.0, np.sin(-yaw / 2)]), quat)
-    quat /= np.linalg.norm(quat)
-    return float(d.qpos[2]), tuple(float(q) for q in quat)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,78 +114,123 @@ def centre_distance(robot: Array, human_xy: Array) -> jnp.ndarray:
     return jnp.linalg.norm(base_centre(robot) - jnp.asarray(human_xy), axis=-1)
 
 
-# --- state <-> qpos/qvel, written once for NumPy and jnp (``xp`` the array namespace) ----------
-
-
-def _yaw(xp: Any, quat: Array) -> Array:
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    return xp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def _yaw_np(quat: np.ndarray) -> float:
-    return float(_yaw(np, np.asarray(quat)))
-
-
-def _quat_mul(xp: Any, a: Array, b: Array) -> Array:
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return xp.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def _quat_mul_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.asarray(_quat_mul(np, a, b))
+# --- state <-> qpos/qvel and the centre-distance tests, written once for NumPy and jnp ---------
+# (``xp`` the array namespace)
 
 
 def robot_from_qpos_qvel(xp: Any, qpos: Array, qvel: Array) -> Array:
-    """``[x, y, v, theta]`` ``(..., 4)`` of the axle midpoint from ``qpos (..., nq)`` and
-    ``qvel (..., nv)`` (freejoint first: world-frame linear velocity of the root origin)."""
-    th = _yaw(xp, qpos[..., 3:7])
+    """``[x, y, v, theta]`` ``(..., M, 4)`` of every robot's axle midpoint from
+    ``qpos (..., 9 M)`` and ``qvel (..., 8 M)`` (per robot: freejoint first, its world-frame
+    linear velocity of the root origin, then the wheels)."""
+    qpos = qpos.reshape(qpos.shape[:-1] + (-1, C.ROBOT_NQ))
+    qvel = qvel.reshape(qvel.shape[:-1] + (-1, C.ROBOT_NV))
+    th = quat_yaw(xp, qpos[..., 3:7])
     v = qvel[..., 0] * xp.cos(th) + qvel[..., 1] * xp.sin(th)
     return xp.stack([qpos[..., 0], qpos[..., 1], v, th], axis=-1)
 
 
-def initial_qpos_qvel(
-    xp: Any, model: HSRModel, robot0: Array, nq: int, nv: int
-) -> tuple[Array, Array]:
-    """``qpos (..., nq)``, ``qvel (..., nv)`` placing the robot at ``robot0 (..., 4)``, resting on
-    the floor, its base and wheels moving forward at ``v`` (wheels at ``v / r``), yaw rate 0."""
+def initial_qpos_qvel(xp: Any, model: HSRModel, robot0: Array) -> tuple[Array, Array]:
+    """``qpos (..., 9 M)``, ``qvel (..., 8 M)`` placing the robots at ``robot0 (..., M, 4)``,
+    resting on the floor, each base and its wheels moving forward at its ``v`` (wheels at
+    ``v / r``), yaw rate 0."""
     x, y, v, th = robot0[..., 0], robot0[..., 1], robot0[..., 2], robot0[..., 3]
     zeros = xp.zeros_like(x)
     q_yaw = xp.stack([xp.cos(th / 2), zeros, zeros, xp.sin(th / 2)], axis=-1)
-    quat = _quat_mul(xp, q_yaw, xp.asarray(model.rest_quat, dtype=q_yaw.dtype))
+    quat = quat_mul(xp, q_yaw, xp.asarray(model.rest_quat, dtype=q_yaw.dtype))
     wheel = v / C.WHEEL_RADIUS
     qpos = [x, y, zeros + model.rest_z, quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]]
-    qpos += [zeros] * (nq - 7)
-    qvel = [v * xp.cos(th), v * xp.sin(th)] + [zeros] * 4 + [wheel, wheel] + [zeros] * (nv - 8)
-    return xp.stack(qpos, axis=-1), xp.stack(qvel, axis=-1)
+    qpos += [zeros] * (C.ROBOT_NQ - 7)
+    qvel = [v * xp.cos(th), v * xp.sin(th)] + [zeros] * 4 + [wheel, wheel]
+    qvel += [zeros] * (C.ROBOT_NV - 8)
+    lead = robot0.shape[:-2]
+    return (
+        xp.stack(qpos, axis=-1).reshape(lead + (-1,)),
+        xp.stack(qvel, axis=-1).reshape(lead + (-1,)),
+    )
 
 
-def check_shapes(**arrays: Any) -> int:
-    """Check batched inputs by shape only (works on tracers): ``robot0``/``robot`` ``(B, 4)``,
-    any other name ``(B, 2)``, all with the same ``B``; returns ``B``."""
-    size = None
+def _centres(xp: Any, robot: Array) -> Array:
+    th = robot[..., 3]
+    return robot[..., :2] + C.BASE_OFFSET * xp.stack([xp.cos(th), xp.sin(th)], axis=-1)
+
+
+def human_centre_contact(xp: Any, robot: Array, human: Array, radii: Array) -> Array:
+    """``(..., M, H)`` bool: ``|c_i - h_j| < BASE_RADIUS + radii[j]`` for ``robot (..., M, 4)``,
+    ``human (..., H, 2)`` [m] and ``radii (H,)`` [m]."""
+    gap = _centres(xp, robot)[..., :, None, :] - human[..., None, :, :]
+    touch = C.BASE_RADIUS + xp.asarray(radii, dtype=gap.dtype)
+    return xp.sqrt(xp.sum(gap * gap, axis=-1)) < touch
+
+
+def robot_centre_contact(xp: Any, robot: Array) -> Array:
+    """``(..., M, M - 1)`` bool: base ``i`` within ``2 BASE_RADIUS`` of base
+    ``other_robots(M)[i, c]`` (centre distance) for ``robot (..., M, 4)``."""
+    centre = _centres(xp, robot)
+    gap = centre[..., :, None, :] - centre[..., None, :, :]
+    dist = xp.sqrt(xp.sum(gap * gap, axis=-1))  # (..., M, M)
+    m = robot.shape[-2]
+    rows = np.broadcast_to(np.arange(m)[:, None], (m, m - 1))
+    return dist[..., rows, other_robots(m)] < 2.0 * C.BASE_RADIUS
+
+
+def centre_contact(xp: Any, robot: Array, human: Array, radii: Array) -> Array:
+    """``(..., M, H + M - 1)`` bool: every contact flag by the centre-distance test (the flags
+    at ``reset``): :func:`human_centre_contact` then :func:`robot_centre_contact`."""
+    return xp.concatenate(
+        [human_centre_contact(xp, robot, human, radii), robot_centre_contact(xp, robot)], axis=-1
+    )
+
+
+# --- shape checks ------------------------------------------------------------------------------
+
+#: the arrays the plants take: (agent axis, width, what the axes are)
+_SHAPES = {
+    "robot0": ("M", 4, "robots, [x, y, v, theta]"),
+    "robot": ("M", 4, "robots, [x, y, v, theta]"),
+    "command": ("M", 2, "robots, command"),
+    "wheel_targets": ("M", 2, "robots, [left, right] wheel speed"),
+    "human0": ("H", 2, "humans, [x, y]"),
+    "human_xy": ("H", 2, "humans, [x, y]"),
+}
+
+
+def check_shapes(
+    n_robots: int,
+    n_humans: int,
+    *,
+    batched: bool = True,
+    size: int | None = None,
+    **arrays: Any,
+) -> int:
+    """Check plant inputs by shape only (works on tracers): ``robot0``/``robot``
+    ``(B, M, 4)``, ``command``/``wheel_targets`` ``(B, M, 2)``, ``human0``/``human_xy``
+    ``(B, H, 2)``, all with the same ``B`` (``size`` when given); without the ``B`` axis when
+    not ``batched`` (one trial). Returns ``B`` (1 when not ``batched``). Raises ``ValueError``
+    naming the argument, the shape it must have and the shape it has."""
+    sizes = {"M": int(n_robots), "H": int(n_humans)}
     for name, value in arrays.items():
+        agent, width, axes = _SHAPES[name]
+        want = (sizes[agent], width)
         shape = tuple(np.shape(value))
-        width = 4 if name.startswith("robot") else 2
-        if len(shape) != 2 or shape[1] != width or (size is not None and shape[0] != size):
-            want = f"({'B' if size is None else size}, {width})"
-            raise ValueError(f"{name} must have shape {want}, got shape {shape}")
-        size = shape[0]
-    return int(size or 0)
+        if batched:
+            want = (shape[0] if shape and size is None else size,) + want
+            axes = "trials, " + axes
+        if shape != want:
+            lead = ("B" if size is None else str(size)) + ", " if batched else ""
+            text = f"({lead}{want[-2]}, {want[-1]})"
+            raise ValueError(f"{name} must have shape {text} ({axes}), got shape {shape}")
+        if batched:
+            size = shape[0]
+    return int(size or 0) if batched else 1
 
 
-def check_batch(robot0: Any, human0: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Validate ``robot0 (B, 4)`` and ``human0 (B, 2)`` (host arrays, outside traced code)."""
-    r = _validate.as_array("robot0", robot0, shape=(None, 4))
-    h = _validate.as_array("human0", human0, shape=(r.shape[0], 2))
+def check_batch(
+    robot0: Any, human0: Any, n_robots: int, n_humans: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate ``robot0 (B, M, 4)`` and ``human0 (B, H, 2)`` (finite host arrays, outside
+    traced code)."""
+    r = _validate.as_array("robot0", robot0, shape=("B", int(n_robots), 4))
+    h = _validate.as_array("human0", human0, shape=(r.shape[0], int(n_humans), 2))
     return r, h
 
 
@@ -343,10 +240,10 @@ def check_batch(robot0: Any, human0: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 class TrialPlant(NamedTuple):
-    """The functions of one trial of a pure-JAX plant (no batch axis): ``reset(robot0 (4,),
-    human0 (2,))``, ``step(state, command (2,), human_xy (2,))``, ``observe(state) -> (robot
-    (4,), contact ())``, ``human(state) -> (2,)``; the batched :class:`Plant` is their
-    ``jit(vmap(...))``."""
+    """The functions of one trial of a pure-JAX plant (no batch axis): ``reset(robot0 (M, 4),
+    human0 (H, 2))``, ``step(state, command (M, 2), human_xy (H, 2))``, ``observe(state) ->
+    (robot (M, 4), contact (M, H + M - 1))``, ``human(state) -> (H, 2)``; the batched
+    :class:`Plant` is their ``jit(vmap(...))``."""
 
     reset: Callable[[Array, Array], Any]
     step: Callable[[Any, Array, Array], Any]
@@ -357,8 +254,9 @@ class TrialPlant(NamedTuple):
 class Plant(NamedTuple):
     """One plant interface over :data:`PLANTS` (see module docstring): ``name``, ``dt`` the
     control step [s], ``model`` the :class:`HSRModel` (``None`` for the unicycle), the batched
-    ``reset`` / ``actuate`` / ``step`` / ``observe`` / ``human``, and ``trial`` (a
-    :class:`TrialPlant` for the pure-JAX plants, ``None`` for MuJoCo C)."""
+    ``reset`` / ``actuate`` / ``step`` / ``observe`` / ``human``, ``trial`` (a
+    :class:`TrialPlant` for the pure-JAX plants, ``None`` for MuJoCo C), and the agents it
+    simulates, ``n_robots`` (``M``) and ``n_humans`` (``H``)."""
 
     name: str
     dt: float
@@ -369,6 +267,8 @@ class Plant(NamedTuple):
     observe: Callable[[Any], tuple[Array, Array]]
     human: Callable[[Any], Array]
     trial: TrialPlant | None
+    n_robots: int
+    n_humans: int
 
     @property
     def fused(self) -> bool:
@@ -382,19 +282,23 @@ def fused_plant(
     model: HSRModel | None,
     trial: TrialPlant,
     actuate: Callable[[Array, Array], Array],
+    n_robots: int,
+    n_humans: int,
 ) -> Plant:
-    """The :class:`Plant` of a pure-JAX plant: its batched functions are ``jit(vmap(...))`` of
-    the per-trial ``trial`` (each new batch size compiles once; inside a caller's ``jit`` they
-    are inlined), with the batched inputs checked by shape (:func:`check_shapes`)."""
+    """The :class:`Plant` of a pure-JAX plant of ``n_robots`` robots and ``n_humans`` humans:
+    its batched functions are ``jit(vmap(...))`` of the per-trial ``trial`` (each new batch size
+    compiles once; inside a caller's ``jit`` they are inlined), with the batched inputs checked
+    by shape (:func:`check_shapes`)."""
     batched_reset = jax.jit(jax.vmap(trial.reset))
     batched_step = jax.jit(jax.vmap(trial.step))
 
     def reset(robot0: Array, human0: Array) -> Any:
-        check_shapes(robot0=robot0, human0=human0)
+        check_shapes(n_robots, n_humans, robot0=robot0, human0=human0)
         return batched_reset(robot0, human0)
 
     def step(state: Any, command: Array, human_xy: Array) -> Any:
-        check_shapes(command=command, human_xy=human_xy)
+        size = np.shape(jax.tree.leaves(state)[0])[0]
+        check_shapes(n_robots, n_humans, size=size, command=command, human_xy=human_xy)
         return batched_step(state, command, human_xy)
 
     return Plant(
@@ -407,4 +311,30 @@ def fused_plant(
         observe=jax.jit(jax.vmap(trial.observe)),
         human=jax.jit(jax.vmap(trial.human)),
         trial=trial,
+        n_robots=int(n_robots),
+        n_humans=int(n_humans),
     )
+
+
+__all__ = [
+    "ENGINES",
+    "FUSED_PLANTS",
+    "HUMAN_CONTACT_MODES",
+    "PLANTS",
+    "HSRModel",
+    "Plant",
+    "TrialPlant",
+    "build_model",
+    "centre_contact",
+    "centre_distance",
+    "check_batch",
+    "check_shapes",
+    "fused_plant",
+    "human_centre_contact",
+    "initial_qpos_qvel",
+    "other_robots",
+    "robot_centre_contact",
+    "robot_from_qpos_qvel",
+    "unicycle_to_wheels",
+    "wheels_to_unicycle",
+]

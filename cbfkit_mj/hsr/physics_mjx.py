@@ -18,15 +18,19 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.physics import (
     HSRModel,
     Plant,
     TrialPlant,
-    base_centre,
+    centre_contact,
+    check_shapes,
     fused_plant,
+    human_centre_contact,
     initial_qpos_qvel,
+    other_robots,
     robot_from_qpos_qvel,
     unicycle_to_wheels,
 )
@@ -57,64 +61,89 @@ mjx = _import_mjx()
 
 class MJXState(NamedTuple):
     """State of one (or, batched, B) MJX environment(s): ``data`` the ``mjx.Data``, ``contact``
-    ``()`` (or ``(B,)``) bool, the base-human contact flag of the last step (see physics.py)."""
+    ``(M, H + M - 1)`` (or ``(B, M, H + M - 1)``) bool, the contact flags of the last step (see
+    physics.py)."""
 
     data: mjx.Data
     contact: jax.Array
 
 
 def mjx_env(model: HSRModel) -> TrialPlant:
-    """Pure-JAX functions of one HSR environment on ``model`` (float32, no batch axis):
-    ``step(state, wheel_targets (2,) [rad/s], human_xy (2,) [m])``."""
+    """Pure-JAX functions of one HSR environment on ``model`` (float32, no batch axis; ``M =
+    model.n_robots``, ``H = model.n_humans``): ``reset(robot0 (M, 4), human0 (H, 2))``,
+    ``step(state, wheel_targets (M, 2) [rad/s], human_xy (H, 2) [m])``, ``observe(state) ->
+    (robot (M, 4), contact (M, H + M - 1))``, ``human(state) -> (H, 2)``."""
     m = model.mjx_source
     mx = mjx.put_model(m, impl="jax")
     template = mjx.make_data(mx, impl="jax")
-    nq, nv = m.nq, m.nv
+    n_robots, n_humans = model.n_robots, model.n_humans
     n_sub = model.n_substeps
     use_pair = model.human_contact == "pair"
-    g_base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, C.BASE_GEOM)
-    g_human = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, C.HUMAN_GEOM)
-    touch = C.BASE_RADIUS + model.human_radius
     dtype = template.qpos.dtype
+    radii = jnp.asarray(model.human_radii, dtype)
+
+    def geom(name: str) -> int:
+        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    # the geoms of each engine-read contact column, (M, K): the base-human columns in "pair"
+    # mode, then the base-base columns
+    base = [geom(C.robot_name(i, C.BASE_GEOM)) for i in range(n_robots)]
+    cols_a = [[base[i]] * (n_robots - 1) for i in range(n_robots)]
+    cols_b = [[base[int(k)] for k in row] for row in other_robots(n_robots)]
+    if use_pair:
+        humans = [geom(C.human_geom(j)) for j in range(n_humans)]
+        cols_a = [[base[i]] * n_humans + cols_a[i] for i in range(n_robots)]
+        cols_b = [humans + cols_b[i] for i in range(n_robots)]
+    width = len(cols_a[0])
+    geom_a = np.array(cols_a, np.int32).reshape(n_robots, width, 1)
+    geom_b = np.array(cols_b, np.int32).reshape(n_robots, width, 1)
 
     def pair_distance(d: mjx.Data) -> jax.Array:
-        """Signed base-human distance of the engine's last collision pass [m]."""
+        """Signed distances ``(M, K)`` [m] of the engine's last collision pass, per column."""
         c = d._impl.contact
         g1, g2 = c.geom[:, 0], c.geom[:, 1]
-        mine = ((g1 == g_base) & (g2 == g_human)) | ((g1 == g_human) & (g2 == g_base))
-        return jnp.min(jnp.where(mine, c.dist, jnp.inf))
+        mine = ((g1 == geom_a) & (g2 == geom_b)) | ((g1 == geom_b) & (g2 == geom_a))
+        return jnp.min(jnp.where(mine, c.dist, jnp.inf), axis=-1, initial=jnp.inf)
 
     def robot_of(d: mjx.Data) -> jax.Array:
         return robot_from_qpos_qvel(jnp, d.qpos, d.qvel)
 
-    def centre_test(d: mjx.Data) -> jax.Array:
-        gap = jnp.linalg.norm(base_centre(robot_of(d)) - d.mocap_pos[0, :2])
-        return gap < touch
+    def contact_of(d: mjx.Data) -> jax.Array:
+        engine = pair_distance(d) < 0
+        if use_pair:
+            return engine
+        humans = human_centre_contact(jnp, robot_of(d), d.mocap_pos[:, :2], radii)
+        return jnp.concatenate([humans, engine], axis=-1)
 
     def reset(robot0: jax.Array, human0: jax.Array) -> MJXState:
+        check_shapes(n_robots, n_humans, batched=False, robot0=robot0, human0=human0)
         robot0 = jnp.asarray(robot0, dtype)
-        qpos, qvel = initial_qpos_qvel(jnp, model, robot0, nq, nv)
-        mocap = template.mocap_pos.at[0, :2].set(jnp.asarray(human0, dtype))
+        human0 = jnp.asarray(human0, dtype)
+        qpos, qvel = initial_qpos_qvel(jnp, model, robot0)
+        mocap = template.mocap_pos.at[:, :2].set(human0)
         d = template.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap)
-        # the engine has not run yet: the flag at reset is the centre-distance test (both modes)
-        return MJXState(d, centre_test(d))
+        # the engine has not run yet: the flags at reset are the centre-distance tests
+        return MJXState(d, centre_contact(jnp, robot_of(d), human0, radii))
 
     def step(state: MJXState, wheel_targets: jax.Array, human_xy: jax.Array) -> MJXState:
+        check_shapes(
+            n_robots, n_humans, batched=False, wheel_targets=wheel_targets, human_xy=human_xy
+        )
         d = state.data
         d = d.replace(
-            ctrl=jnp.asarray(wheel_targets, dtype),
-            mocap_pos=d.mocap_pos.at[0, :2].set(jnp.asarray(human_xy, dtype)),
+            ctrl=jnp.asarray(wheel_targets, dtype).reshape(-1),
+            mocap_pos=d.mocap_pos.at[:, :2].set(jnp.asarray(human_xy, dtype)),
         )
         d = jax.lax.fori_loop(0, n_sub, lambda _, d: mjx.step(mx, d), d)
-        # pair: the engine's distance of the last physics step (its collision pass runs before
-        # its integration, with the human already in place), as the C backend's sensor
-        return MJXState(d, pair_distance(d) < 0 if use_pair else centre_test(d))
+        # engine columns: the distances of the last physics step (its collision pass runs
+        # before its integration, with the humans already in place), as the C backend's sensors
+        return MJXState(d, contact_of(d))
 
     def observe(state: MJXState) -> tuple[jax.Array, jax.Array]:
         return robot_of(state.data), state.contact
 
     def human(state: MJXState) -> jax.Array:
-        return state.data.mocap_pos[0, :2]
+        return state.data.mocap_pos[:, :2]
 
     return TrialPlant(reset=reset, step=step, observe=observe, human=human)
 
@@ -125,4 +154,12 @@ def mjx_plant(model: HSRModel) -> Plant:
     Each new batch size compiles once (``reset`` and ``step`` separately); inside a caller's
     ``jit`` the functions are inlined (:func:`~cbfkit_mj.hsr.physics.fused_plant`).
     """
-    return fused_plant("mjx", model.control_dt, model, mjx_env(model), unicycle_to_wheels)
+    return fused_plant(
+        "mjx",
+        model.control_dt,
+        model,
+        mjx_env(model),
+        unicycle_to_wheels,
+        model.n_robots,
+        model.n_humans,
+    )

@@ -3,10 +3,11 @@
 The state is a :class:`MujocoState` of plain arrays (the ``mjSTATE_INTEGRATION`` rows of the
 batch, so a step continues exactly where it left off, warm start included); ``step`` copies the
 rows into a :class:`MujocoStepper` (a thread-pool ``Batch``, one per batch size, made on first
-use) with the wheel targets and the human's position written in, runs the control step as one
+use) with the wheel targets and the humans' positions written in, runs the control step as one
 ``Batch.step(nstep=n_substeps)`` and copies the rows back out, so old states stay valid.
 :class:`MujocoStepper` itself steps in place (the closed loop's fast path). Float64. See
-:mod:`cbfkit_mj.hsr.physics` for the semantics of ``reset`` / ``step`` / ``observe``.
+:mod:`cbfkit_mj.hsr.physics` for the semantics of ``reset`` / ``step`` / ``observe`` and the
+``(M, H + M - 1)`` contact columns.
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ import numpy as np
 from cbfkit_mj import _validate
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.physics import (
-    DISTANCE_SENSOR,
     HSRModel,
     Plant,
+    centre_contact,
     check_batch,
+    human_centre_contact,
     initial_qpos_qvel,
+    other_robots,
     robot_from_qpos_qvel,
     unicycle_to_wheels,
 )
@@ -33,11 +36,22 @@ _SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 
 
 class MujocoState(NamedTuple):
-    """``rows (B, nstate)`` float64 ``mjSTATE_INTEGRATION`` states; ``contact (B,)`` bool, the
-    base-human contact flag of the last step (see physics.py)."""
+    """``rows (B, nstate)`` float64 ``mjSTATE_INTEGRATION`` states; ``contact (B, M, H + M - 1)``
+    bool, the contact flags of the last step (see physics.py)."""
 
     rows: np.ndarray
     contact: np.ndarray
+
+
+class StateViews(NamedTuple):
+    """Per-agent views of state rows ``(B, nstate)`` (writes go to the rows): ``qpos (B, M, 9)``,
+    ``qvel (B, M, 8)``, ``ctrl (B, M, 2)`` (left, right wheel target [rad/s]), ``human (B, H, 2)``
+    (the mocap bodies' x, y [m])."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    ctrl: np.ndarray
+    human: np.ndarray
 
 
 class PhysicsError(RuntimeError):
@@ -65,16 +79,54 @@ def state_slices(m: mujoco.MjModel) -> dict[str, slice]:
     return out
 
 
+def state_views(model: HSRModel, rows: np.ndarray) -> StateViews:
+    """The :class:`StateViews` of ``rows (B, nstate)`` of ``model`` (robot ``i`` owns
+    ``qpos[9 i : 9 i + 9]``, ``qvel[8 i : 8 i + 8]``, ``ctrl[2 i : 2 i + 2]``; human ``j`` is
+    mocap body ``j``: the layout :func:`~cbfkit_mj.hsr.scene.build_model` checks)."""
+    sl = state_slices(model.mj_model)
+    size, m, h = rows.shape[0], model.n_robots, model.n_humans
+
+    def view(field: str, shape: tuple[int, ...]) -> np.ndarray:
+        # copy=False raises rather than copy: the result writes to the rows
+        return np.reshape(rows[:, sl[field]], (size, *shape), copy=False)
+
+    return StateViews(
+        qpos=view("qpos", (m, C.ROBOT_NQ)),
+        qvel=view("qvel", (m, C.ROBOT_NV)),
+        ctrl=view("ctrl", (m, C.ROBOT_NU)),
+        human=view("mocap_pos", (h, 3))[..., :2],
+    )
+
+
+def _sensor_columns(model: HSRModel) -> tuple[np.ndarray | None, np.ndarray]:
+    """Columns of ``sensordata``: the base-human distances ``(M, H)`` (``None`` in
+    ``"distance"`` mode) and the base-base distances ``(M, M - 1)`` of the contact columns."""
+    m = model.mj_model
+    n, h = model.n_robots, model.n_humans
+
+    def adr(name: str) -> int:
+        return int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)])
+
+    humans = None
+    if model.human_contact == "pair":
+        humans = np.array([[adr(C.base_human_sensor(i, j)) for j in range(h)] for i in range(n)])
+    others = other_robots(n)
+    robots = np.array(
+        [[adr(C.base_base_sensor(i, int(k))) for k in others[i]] for i in range(n)], int
+    ).reshape(n, n - 1)
+    return humans, robots
+
+
 class MujocoStepper:
     """``size`` simulations stepped in place on one ``mujoco.batch.Batch``: the closed loop's fast
     path (no copies of the state rows, no validation of the inputs; callers own the shapes).
 
-    ``load(state)`` copies a :class:`MujocoState` in; ``step(wheel_targets (size, 2),
-    human_xy (size, 2))`` writes the inputs into the rows and advances one control step
-    (``model.n_substeps`` physics steps); ``observe() -> (robot (size, 4), contact (size,))``
-    as :class:`~cbfkit_mj.hsr.physics.Plant` ``observe``; ``state()`` a copy of the current
-    :class:`MujocoState`. Raises :class:`PhysicsError` from ``step`` when the engine warns.
-    The :func:`mujoco_plant` functions are built on it, so both give the same numbers.
+    ``load(state)`` copies a :class:`MujocoState` in; ``step(wheel_targets (size, M, 2),
+    human_xy (size, H, 2))`` writes the inputs into the rows and advances one control step
+    (``model.n_substeps`` physics steps); ``observe() -> (robot (size, M, 4), contact (size, M,
+    H + M - 1))`` as :class:`~cbfkit_mj.hsr.physics.Plant` ``observe``; ``state()`` a copy of
+    the current :class:`MujocoState`. Raises :class:`PhysicsError` from ``step`` when the engine
+    warns. The :func:`mujoco_plant` functions are built on it, so both give the same numbers.
     """
 
     def __init__(self, model: HSRModel, size: int, nthread: int = 0):
@@ -83,36 +135,26 @@ class MujocoStepper:
         self.size = int(size)
         self.n_substeps = model.n_substeps
         self.batch = mujoco.batch.Batch(m, nsim=self.size, nthread=int(nthread))
+        self.rows = self.batch.state
         sl = state_slices(m)
-        rows = self.batch.state
-        self.rows = rows
-        self._qpos = rows[:, sl["qpos"]]
-        self._qvel = rows[:, sl["qvel"]]
-        self._ctrl = rows[:, sl["ctrl"]]
-        self._human = rows[:, sl["mocap_pos"]][:, :2]  # mocap x, y (views of the rows)
-        self._touch = C.BASE_RADIUS + model.human_radius
-        self._sensor = None
-        if model.human_contact == "pair":
-            col = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, DISTANCE_SENSOR)]
-            self._sensor = self.batch.bind("sensordata")[:, col]  # refreshed by every call
+        self._qpos, self._qvel = self.rows[:, sl["qpos"]], self.rows[:, sl["qvel"]]
+        self._views = state_views(model, self.rows)
+        self._radii = np.asarray(model.human_radii, float)
+        self._human_cols, self._robot_cols = _sensor_columns(model)
+        self._sensors = self.batch.bind("sensordata") if m.nsensor else None  # live, (size, n)
         self._warnings = self.batch.warning[..., 1]  # (size, mjNWARNING) counts, live
         self._warned = int(self._warnings.sum())
         self._per_sim = self._warnings.sum(axis=-1)
-        self.contact = np.zeros(self.size, bool)
+        k = model.n_humans + model.n_robots - 1
+        self.contact = np.zeros((self.size, model.n_robots, k), bool)
 
     def robot(self) -> np.ndarray:
-        """``[x, y, v, theta]`` ``(size, 4)`` float64 of the current rows."""
+        """``[x, y, v, theta]`` ``(size, M, 4)`` float64 of the current rows."""
         return robot_from_qpos_qvel(np, self._qpos, self._qvel)
 
     def centre_test(self) -> np.ndarray:
-        """``|centre - human| < BASE_RADIUS + human_radius`` ``(size,)`` of the current rows."""
-        robot = self.robot()
-        th = robot[:, 3]
-        gap = np.hypot(
-            robot[:, 0] + C.BASE_OFFSET * np.cos(th) - self._human[:, 0],
-            robot[:, 1] + C.BASE_OFFSET * np.sin(th) - self._human[:, 1],
-        )
-        return gap < self._touch
+        """``|c_i - h_j| < BASE_RADIUS + human_radii[j]`` ``(size, M, H)`` of the current rows."""
+        return human_centre_contact(np, self.robot(), self._views.human, self._radii)
 
     def load(self, state: MujocoState) -> None:
         """Copy ``state`` (``size`` rows) into the batch."""
@@ -120,10 +162,11 @@ class MujocoStepper:
         self.contact = np.array(state.contact, bool)
 
     def step(self, wheel_targets: np.ndarray, human_xy: np.ndarray) -> None:
-        """One control step with the wheel targets [rad/s] and the human at ``human_xy`` [m]
-        held over it (any float dtype; written into the float64 rows)."""
-        self._ctrl[...] = wheel_targets
-        self._human[...] = human_xy
+        """One control step with the wheel targets ``(size, M, 2)`` [rad/s] and the humans at
+        ``human_xy (size, H, 2)`` [m] held over it (any float dtype; written into the float64
+        rows)."""
+        self._views.ctrl[...] = wheel_targets
+        self._views.human[...] = human_xy
         self.batch.step(nstep=self.n_substeps)
         warned = int(self._warnings.sum())
         if warned != self._warned:  # counts only grow: those above the last snapshot warned now
@@ -134,12 +177,17 @@ class MujocoStepper:
                 f"MuJoCo warnings in {raised.size} of {self.size} simulations (first: "
                 f"{raised[:5]}); the state diverged or overflowed: reduce the timestep"
             )
-        if self._sensor is not None:
-            # sensors of the last physics step (computed before its integration, with the
-            # human already in place), as MJX's contact distances
-            self.contact = self._sensor < 0.0
+        # sensors of the last physics step (computed before its integration, with the humans
+        # already in place), as MJX's contact distances
+        if self._human_cols is not None:
+            humans = self._sensors[:, self._human_cols] < 0.0
         else:
-            self.contact = self.centre_test()
+            humans = self.centre_test()
+        if self._robot_cols.size:
+            robots = self._sensors[:, self._robot_cols] < 0.0
+            self.contact = np.concatenate([humans, robots], axis=-1)
+        else:
+            self.contact = humans
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         return self.robot(), self.contact
@@ -149,8 +197,9 @@ class MujocoStepper:
 
 
 def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
-    """The MuJoCo C :class:`~cbfkit_mj.hsr.physics.Plant` on ``model`` (command: wheel-speed
-    targets [rad/s]; ``plant.trial`` is ``None``: the engine steps whole batches on the host).
+    """The MuJoCo C :class:`~cbfkit_mj.hsr.physics.Plant` on ``model`` (``M = model.n_robots``
+    robots, ``H = model.n_humans`` humans; command: wheel-speed targets ``(B, M, 2)`` [rad/s];
+    ``plant.trial`` is ``None``: the engine steps whole batches on the host).
 
     ``nthread``: threads of each ``mujoco.batch.Batch``, the calling thread included (default 0:
     all CPUs; 1: the calling thread only). Raises :class:`PhysicsError` from ``step`` when the
@@ -161,9 +210,10 @@ def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
     elif isinstance(nthread, bool) or not isinstance(nthread, int | np.integer) or nthread < 0:
         raise ValueError(f"nthread must be an integer >= 0, got {nthread!r}")
     m = model.mj_model
-    nq, nv, nstate = m.nq, m.nv, mujoco.mj_stateSize(m, _SPEC)
+    n_robots, n_humans = model.n_robots, model.n_humans
+    nstate = mujoco.mj_stateSize(m, _SPEC)
+    radii = np.asarray(model.human_radii, float)
     sl = state_slices(m)
-    touch = C.BASE_RADIUS + model.human_radius
 
     template = np.empty(nstate)
     data = mujoco.MjData(m)
@@ -178,26 +228,18 @@ def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
     def robot_of(rows: np.ndarray) -> np.ndarray:
         return robot_from_qpos_qvel(np, rows[:, sl["qpos"]], rows[:, sl["qvel"]])
 
-    def human_of(rows: np.ndarray) -> np.ndarray:
-        return rows[:, sl["mocap_pos"]][:, :2]
-
     def reset(robot0, human0) -> MujocoState:
-        r, h = check_batch(robot0, human0)
+        r, h = check_batch(robot0, human0, n_robots, n_humans)
         rows = np.tile(template, (r.shape[0], 1))
-        qpos, qvel = initial_qpos_qvel(np, model, r, nq, nv)
-        rows[:, sl["qpos"]] = qpos
-        rows[:, sl["qvel"]] = qvel
-        rows[:, sl["mocap_pos"]][:, :2] = h  # a view of rows
-        # the engine has not run yet: the flag at reset is the centre-distance test (both modes)
-        robot = robot_of(rows)
-        th = robot[:, 3]
-        centre = robot[:, :2] + C.BASE_OFFSET * np.stack([np.cos(th), np.sin(th)], axis=-1)
-        return MujocoState(rows, np.linalg.norm(centre - h, axis=-1) < touch)
+        rows[:, sl["qpos"]], rows[:, sl["qvel"]] = initial_qpos_qvel(np, model, r)
+        state_views(model, rows).human[...] = h
+        # the engine has not run yet: the flags at reset are the centre-distance tests
+        return MujocoState(rows, centre_contact(np, robot_of(rows), h, radii))
 
     def step(state: MujocoState, command, human_xy) -> MujocoState:
         size = state.rows.shape[0]
-        u = _validate.as_array("command", command, shape=(size, 2))
-        goal = _validate.as_array("human_xy", human_xy, shape=(size, 2))
+        u = _validate.as_array("command", command, shape=(size, n_robots, 2))
+        goal = _validate.as_array("human_xy", human_xy, shape=(size, n_humans, 2))
         stepper = get_stepper(size)
         stepper.load(state)
         stepper.step(u, goal)
@@ -207,7 +249,7 @@ def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
         return robot_of(state.rows), state.contact
 
     def human(state: MujocoState) -> np.ndarray:
-        return human_of(state.rows).copy()
+        return state_views(model, state.rows).human.copy()
 
     return Plant(
         name="mujoco",
@@ -219,4 +261,6 @@ def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
         observe=observe,
         human=human,
         trial=None,
+        n_robots=n_robots,
+        n_humans=n_humans,
     )

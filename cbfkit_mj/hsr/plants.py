@@ -28,6 +28,7 @@ from cbfkit_mj.hsr.physics import (
     Plant,
     TrialPlant,
     build_model,
+    check_shapes,
     fused_plant,
 )
 from cbfkit_mj.hsr.scenario import Scenario
@@ -35,26 +36,33 @@ from cbfkit_mj.hsr.scenario import Scenario
 Array = jax.Array
 
 
-def unicycle_plant(dt: float, v_max: float) -> Plant:
-    """The dynamic unicycle ``[x, y, v, theta]`` as a plant: the command is ``[v_cmd, omega]``
-    (the speed target [m/s], reached within the step of ``dt`` [s] as the acceleration
-    ``(v_cmd - v) / dt``, and the yaw rate [rad/s]), integrated by forward Euler with
-    ``|v| <= v_max`` [m/s] (:func:`~cbfkit_mj.hsr.commands.unicycle_step`). Its state is the
-    robot itself; ``contact`` is always False."""
+def unicycle_plant(dt: float, v_max: float, n_robots: int = 1, n_humans: int = 1) -> Plant:
+    """The dynamic unicycle ``[x, y, v, theta]`` of each of ``n_robots`` robots as a plant: the
+    command ``(M, 2)`` is each robot's ``[v_cmd, omega]`` (the speed target [m/s], reached within
+    the step of ``dt`` [s] as the acceleration ``(v_cmd - v) / dt``, and the yaw rate [rad/s]),
+    integrated by forward Euler with ``|v| <= v_max`` [m/s]
+    (:func:`~cbfkit_mj.hsr.commands.unicycle_step`). Its state is the robots ``(M, 4)`` and the
+    ``n_humans`` humans' positions ``(H, 2)``; ``contact (M, H + M - 1)`` is always False."""
     _validate.positive("dt", dt)
     _validate.positive("v_max", v_max)
+    n_robots = _validate.positive_int("n_robots", n_robots)
+    n_humans = _validate.positive_int("n_humans", n_humans)
+    width = n_humans + n_robots - 1
 
     def reset(robot0: Array, human0: Array) -> tuple[Array, Array]:
+        check_shapes(n_robots, n_humans, batched=False, robot0=robot0, human0=human0)
+        robot0 = jnp.asarray(robot0)
         return robot0, jnp.asarray(human0, robot0.dtype)
 
     def step(state: tuple[Array, Array], command: Array, human_xy: Array) -> tuple[Array, Array]:
+        check_shapes(n_robots, n_humans, batched=False, command=command, human_xy=human_xy)
         robot = state[0]
-        a = (command[0] - robot[2]) / dt
-        robot = unicycle_step(robot, jnp.stack([a, command[1]]), dt, v_max)
+        a = (command[..., 0] - robot[..., 2]) / dt
+        robot = unicycle_step(robot, jnp.stack([a, command[..., 1]], axis=-1), dt, v_max)
         return robot, jnp.asarray(human_xy, robot.dtype)
 
     def observe(state: tuple[Array, Array]) -> tuple[Array, Array]:
-        return state[0], jnp.zeros((), bool)
+        return state[0], jnp.zeros((n_robots, width), bool)
 
     def human(state: tuple[Array, Array]) -> Array:
         return state[1]
@@ -65,17 +73,32 @@ def unicycle_plant(dt: float, v_max: float) -> Plant:
         None,
         TrialPlant(reset=reset, step=step, observe=observe, human=human),
         lambda v_cmd, omega: jnp.stack([v_cmd, omega], axis=-1),
+        n_robots,
+        n_humans,
     )
 
 
+def _scenario_agents(scenario: Scenario) -> tuple[int, tuple[float, ...]]:
+    """``(M, human_radii (H,) [m])`` of ``scenario``: its robots (``len(scenario.fleet)``) and
+    its people's radii (``scenario.people``); a scenario without them has one robot and its one
+    ``scenario.human``."""
+    people = getattr(scenario, "people", None)
+    if people is None:
+        people = (scenario.human,)
+    fleet = getattr(scenario, "fleet", None)
+    return (1 if fleet is None else len(fleet)), tuple(float(h.radius) for h in people)
+
+
 def hsr_model(scenario: Scenario) -> HSRModel:
-    """The compiled MuJoCo scene of ``scenario`` (walls at its corridor, its human radius and
-    timestep), cached by those fields alone: scenarios that differ elsewhere (a sweep's gains,
-    the human's speeds) share one model."""
+    """The compiled MuJoCo scene of ``scenario`` (walls at its corridor, its robots, its
+    people's radii and its timestep), cached by those fields alone: scenarios that differ
+    elsewhere (a sweep's gains, the humans' speeds) share one model."""
     c = scenario.corridor
+    n_robots, radii = _scenario_agents(scenario)
     return _model(
         (c.xmin, c.xmax, c.ymin, c.ymax),
-        scenario.human.radius,
+        radii,
+        n_robots,
         scenario.simulation.dt / scenario.physics.n_substeps,
         scenario.physics.n_substeps,
     )
@@ -84,12 +107,17 @@ def hsr_model(scenario: Scenario) -> HSRModel:
 @functools.lru_cache(maxsize=8)
 def _model(
     corridor: tuple[float, float, float, float],
-    human_radius: float,
+    human_radii: tuple[float, ...],
+    n_robots: int,
     timestep: float,
     n_substeps: int,
 ) -> HSRModel:
     return build_model(
-        corridor=corridor, human_radius=human_radius, timestep=timestep, n_substeps=n_substeps
+        corridor=corridor,
+        human_radii=human_radii,
+        n_robots=n_robots,
+        timestep=timestep,
+        n_substeps=n_substeps,
     )
 
 
@@ -104,7 +132,8 @@ def make_plant(
     Args:
         name: ``"mujoco"``, ``"mjx"`` or ``"unicycle"``.
         scenario: the scenario whose scene (:func:`hsr_model`) the engines build, and whose
-            ``dt`` and ``v_max`` the unicycle takes (default: ``Scenario()``).
+            ``dt``, ``v_max`` and robots and people the unicycle takes (default:
+            ``Scenario()``).
         model: an :class:`~cbfkit_mj.hsr.physics.HSRModel` (from ``build_model``) for the
             engines, instead of the scenario's scene.
         nthread: ``"mujoco"`` only: threads of each ``mujoco.batch.Batch``, the calling thread
@@ -121,7 +150,8 @@ def make_plant(
         if model is not None:
             raise ValueError("model applies to the mujoco and mjx plants, not the unicycle")
         scenario = Scenario() if scenario is None else scenario
-        return unicycle_plant(scenario.simulation.dt, scenario.robot.v_max)
+        n_robots, radii = _scenario_agents(scenario)
+        return unicycle_plant(scenario.simulation.dt, scenario.robot.v_max, n_robots, len(radii))
     if model is None:
         model = hsr_model(Scenario() if scenario is None else scenario)
     assert name in ENGINES

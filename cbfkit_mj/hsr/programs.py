@@ -53,11 +53,12 @@ def _register() -> None:
     """Register the loop's NamedTuples for ``jax.export`` serialisation (once per process)."""
     from jax import export
 
-    from cbfkit_mj.hsr.humans import HumanPath
+    from cbfkit_mj.hsr.agent_metrics import AgentMetrics
+    from cbfkit_mj.hsr.humans import CrowdPlan, HumanPath
     from cbfkit_mj.hsr.metrics import TrialMetrics
     from cbfkit_mj.hsr.trial_loop import StepRecord, TrialInit
 
-    for cls in (HumanPath, TrialInit, StepRecord, TrialMetrics):
+    for cls in (HumanPath, CrowdPlan, TrialInit, StepRecord, TrialMetrics, AgentMetrics):
         export.register_namedtuple_serialization(cls, serialized_name=f"cbfkit_mj.{cls.__name__}")
 
 

@@ -49,24 +49,35 @@ SAFETY_THRESHOLDS = ("collision", "cbf")
 def signals(scenario: Scenario, robot: Array, human: Array) -> dict[str, Array]:
     """The requirement signals of trajectories.
 
-    ``robot: (..., T, 4)`` ``[x, y, v, theta]`` (axle midpoint), ``human: (..., T, 2)`` the
-    human's true position [m]. Returns ``{"distance", "corridor_margin", "goal_distance"}``,
-    each ``(..., T)`` [m] (see the module docstring).
+    ``robot: (..., T, M, 4)`` ``[x, y, v, theta]`` (axle midpoints of the ``M`` robots),
+    ``human: (..., T, H, 2)`` the people's true positions [m]. Returns ``{"distance",
+    "corridor_margin", "goal_distance"}``, each ``(..., T)`` [m] (see the module docstring),
+    taken over every robot and person: the closest robot-person centre distance, the smallest
+    corridor margin and the goal distance of the robot farthest from its goal, measured in the
+    units of robot 0's tolerance (``max_i (d_i - tol_i) + tol_0``; one robot: ``d_0``).
     """
     robot = jnp.asarray(robot)
     human = jnp.asarray(human)
-    centre = base_centre(robot)
+    centre = base_centre(robot)  # (..., T, M, 2)
     c = scenario.corridor
     r = C.BASE_RADIUS
     cx, cy = centre[..., 0], centre[..., 1]
     margin = jnp.min(
         jnp.stack([cx - r - c.xmin, c.xmax - cx - r, cy - r - c.ymin, c.ymax - cy - r]), axis=0
     )
-    goal = jnp.asarray(scenario.goal.position, centre.dtype)
+    fleet = scenario.fleet
+    goals = jnp.asarray([a.goal.position for a in fleet], centre.dtype)
+    to_goal = jnp.linalg.norm(centre - goals, axis=-1)  # (..., T, M)
+    if len(fleet) == 1:
+        goal_distance = to_goal[..., 0]
+    else:
+        tols = jnp.asarray([a.goal.tolerance for a in fleet], centre.dtype)
+        goal_distance = jnp.max(to_goal - tols, axis=-1) + fleet[0].goal.tolerance
+    dist = jnp.linalg.norm(centre[..., :, None, :] - human[..., None, :, :], axis=-1)
     return {
-        "distance": jnp.linalg.norm(centre - human, axis=-1),
-        "corridor_margin": margin,
-        "goal_distance": jnp.linalg.norm(centre - goal, axis=-1),
+        "distance": jnp.min(dist, axis=(-2, -1)),
+        "corridor_margin": jnp.min(margin, axis=-1),
+        "goal_distance": goal_distance,
     }
 
 
@@ -147,16 +158,17 @@ def _trajectory_robustness(
 def record_robustness(
     scenario: Scenario, robot: Any, human: Any, formulas: dict[str, stl.Formula] | None = None
 ) -> dict[str, np.ndarray]:
-    """Robustness ``{name: (B,)}`` of recorded trials: ``robot (B, T, 4)``, ``human (B, T, 2)``
-    (a :class:`~cbfkit_mj.hsr.closed_loop.StepRecord`'s or ``Trajectories``' fields), all
-    requirements in one compiled call (cached per scenario, formulas and batch shape).
+    """Robustness ``{name: (B,)}`` of recorded trials: ``robot (B, T, M, 4)``, ``human (B, T,
+    H, 2)`` (a :class:`~cbfkit_mj.hsr.closed_loop.StepRecord`'s or ``Trajectories``' fields),
+    all requirements in one compiled call (cached per scenario, formulas and batch shape).
     ``formulas`` defaults to :func:`requirements` of the scenario."""
     formulas = requirements(scenario) if formulas is None else formulas
     robot, human = jnp.asarray(robot), jnp.asarray(human)
-    if robot.ndim != 3 or robot.shape[-1] != 4:
-        raise ValueError(f"robot must have shape (B, T, 4), got {robot.shape}")
-    if human.shape != robot.shape[:2] + (2,):
-        raise ValueError(f"human must have shape {robot.shape[:2] + (2,)}, got {human.shape}")
+    m, h = len(scenario.fleet), len(scenario.people)
+    if robot.ndim != 4 or robot.shape[-2:] != (m, 4):
+        raise ValueError(f"robot must have shape (B, T, {m}, 4), got {robot.shape}")
+    if human.shape != robot.shape[:2] + (h, 2):
+        raise ValueError(f"human must have shape {robot.shape[:2] + (h, 2)}, got {human.shape}")
     rho = _trajectory_robustness(scenario, tuple(formulas.items()), robot, human)
     return {name: np.asarray(v) for name, v in rho.items()}
 
@@ -169,7 +181,7 @@ def robustness_metrics(
 ) -> dict[str, np.ndarray]:
     """Per-trial metric columns of a Monte Carlo chunk: ``{"robustness_<name>": (B,)}`` [m] of
     every requirement (default :func:`requirements`) over the chunk's recorded trajectories
-    ``robot (B, T, 4)``, ``human (B, T, 2)``, in one batched JAX call per requirement."""
+    ``robot (B, T, M, 4)``, ``human (B, T, H, 2)``, in one batched JAX call per requirement."""
     rho = record_robustness(scenario, robot, human, formulas)
     return {f"{METRIC_PREFIX}{name}": v for name, v in rho.items()}
 

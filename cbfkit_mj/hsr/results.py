@@ -18,66 +18,17 @@ from typing import Any
 import numpy as np
 
 from cbfkit_mj.hsr import metrics as M
-from cbfkit_mj.hsr.controller import BARRIER_NAMES
+from cbfkit_mj.hsr.agent_metrics import agent_summary
 from cbfkit_mj.hsr.metrics import EARLY_S, METRIC_NAMES
+from cbfkit_mj.hsr.obstacles import num_people, obstacle_set
 from cbfkit_mj.hsr.requirements import METRIC_PREFIX, REQUIREMENTS, robustness_summary
 from cbfkit_mj.hsr.scenario import CONTROLLER_KINDS, Scenario
-from cbfkit_mj.hsr.totals import host_totals, summary_stats
+from cbfkit_mj.hsr.totals import host_totals, summary_stats, wilson_interval
+from cbfkit_mj.hsr.trajectories import Trajectories
 
 #: per-trial STL robustness [m] of every requirement (cbfkit_mj.hsr.requirements), computed batched
 #: on each chunk's trajectories; columns of ``MonteCarloResult.metrics`` next to METRIC_NAMES
 ROBUSTNESS_NAMES = tuple(f"{METRIC_PREFIX}{name}" for name in REQUIREMENTS)
-
-
-@dataclass(frozen=True)
-class Trajectories:
-    """Full trajectories of ``K`` kept trials over ``T`` steps (row ``k`` at ``t[k] = k dt``).
-
-    ``t (T,)`` [s]; ``robot (K, T, 4)`` ``[x, y, v, theta]`` of the axle midpoint; ``human
-    (K, T, 2)`` true position; ``human_est (K, T, 4)`` the estimate ``[xh, yh, vxh, vyh]``;
-    ``measurement (K, T, 2)``; ``u, u_nom (K, T, 2)`` ``[a, omega]``; ``h (K, T, nb)`` barrier
-    values named ``h_names``; ``status (K, T)`` QP status; ``slack (K, T)``; ``distance (K, T)``
-    centre distance [m]; ``contact (K, T)``; ``trial_index (K,)`` which trials these are.
-    """
-
-    t: np.ndarray
-    robot: np.ndarray
-    human: np.ndarray
-    human_est: np.ndarray
-    measurement: np.ndarray
-    u: np.ndarray
-    u_nom: np.ndarray
-    h: np.ndarray
-    h_names: list[str]
-    status: np.ndarray
-    slack: np.ndarray
-    distance: np.ndarray
-    contact: np.ndarray
-    trial_index: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.trial_index.shape[0])
-
-    @classmethod
-    def from_record(cls, t: np.ndarray, record: Any, trial_index: Any) -> Trajectories:
-        """The kept trials of a recorded rollout: ``record`` a NumPy
-        :class:`~cbfkit_mj.hsr.trial_loop.StepRecord` ``(K, T, ...)``, ``trial_index (K,)``."""
-        return cls(
-            t=t,
-            robot=record.robot,
-            human=record.human,
-            human_est=record.human_est,
-            measurement=record.measurement,
-            u=record.u,
-            u_nom=record.u_nom,
-            h=record.h,
-            h_names=list(BARRIER_NAMES),
-            status=record.status,
-            slack=record.slack,
-            distance=record.distance,
-            contact=record.contact,
-            trial_index=np.asarray(trial_index, np.int64),
-        )
 
 
 @dataclass(frozen=True)
@@ -110,6 +61,7 @@ class MonteCarloResult:
     env_steps_per_s: float
     chunk_wall_s: list[float] = field(default_factory=list)
     first_trial: int = 0
+    agents: dict[str, np.ndarray] | None = None
 
     @property
     def trials(self) -> int:
@@ -201,6 +153,13 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
     )
     explanation = out.pop("qp_infeasible_explanation")
     out.update(robustness_summary(m))
+    if result.agents is not None:
+        sc = result.scenario
+        safe = list(obstacle_set(sc, 0).safe)
+        ahead = sc.controller.horizon * max(a.robot.v_max for a in sc.fleet)
+        out["agents"] = agent_summary(
+            result.agents, safe, num_people(sc), wilson_interval, lookahead=ahead
+        )
     out["wall_s"] = float(result.wall_s)
     out["env_steps_per_s"] = float(result.env_steps_per_s)
     out["chunk_wall_s"] = [float(w) for w in result.chunk_wall_s]

@@ -8,13 +8,17 @@ keys are errors (so a typo never goes unnoticed), and every bad value raises
     >>> load_scenario("hsr_corridor").human.speed
     (0.3, 0.6)
 
+Several people and robots: ``[[humans]]`` and ``[[robots]]`` (arrays of tables) list them, each
+entry over the ``[human]`` / ``[robot]`` and ``[goal]`` tables as templates, and ``[fleet]``
+says how the robots share their barriers (see :mod:`cbfkit_mj.hsr.scenario_agents`). A
+scenario without the lists has one person (``human``) and one robot (``robot``, ``goal``):
+:attr:`Scenario.people` and :attr:`Scenario.fleet` give the agents either way.
+
 Units are SI: metres, seconds, radians, m/s, m/s^2, rad/s.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -22,11 +26,24 @@ from pathlib import Path
 from typing import Any
 
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.scenario_agents import (
+    HUMAN_MODELS,
+    Fleet,
+    FleetRobot,
+    Goal,
+    Human,
+    Robot,
+    entry_dict,
+    humans_to_dicts,
+    parse_humans,
+    parse_robots,
+    plain,
+    robots_to_dicts,
+)
 from cbfkit_mj.hsr.scenario_fields import (
     ScenarioError,
     _choice,
     _int,
-    _interval,
     _nonneg,
     _number,
     _positive,
@@ -34,6 +51,7 @@ from cbfkit_mj.hsr.scenario_fields import (
     _sigma_bound,
     _string,
     _vector,
+    check_agents,
 )
 from cbfkit_mj.hsr.scenario_fields import check_consistency as _check_consistency
 from cbfkit_mj.hsr.scenario_planner import Planner
@@ -99,113 +117,6 @@ class Corridor:
                     f"({vals[lo] + 2 * C.BASE_RADIUS + 0.05:.3f})",
                 )
         return cls(**vals)
-
-
-@dataclass(frozen=True)
-class Robot:
-    """Start pose of the base centre ``(x, y, theta)`` [m, m, rad], uniform jitter half-widths,
-    and the control limits ``v_max`` [m/s], ``a_max`` [m/s^2], ``omega_max`` [rad/s],
-    ``yaw_accel_max`` [rad/s^2] (the slew of the yaw-rate target, see
-    :func:`cbfkit_mj.hsr.commands.turn_command`)."""
-
-    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    start_jitter: tuple[float, float, float] = (0.05, 0.05, 0.05)
-    v_max: float = C.MAX_SPEED
-    a_max: float = 0.5
-    omega_max: float = 1.0
-    yaw_accel_max: float = 4.0
-
-    @classmethod
-    def parse(cls, d: Mapping[str, Any], p: str) -> Robot:
-        start = _vector(f"{p}.start", d.get("start", list(cls.start)), 3)
-        jitter = _vector(f"{p}.start_jitter", d.get("start_jitter", list(cls.start_jitter)), 3)
-        for i, j in enumerate(jitter):
-            if j < 0:
-                raise ScenarioError(f"{p}.start_jitter[{i}]", j, "must be >= 0")
-        v_max = _positive(f"{p}.v_max", d.get("v_max", cls.v_max))
-        if v_max > C.MAX_SPEED + 1e-9:
-            raise ScenarioError(
-                f"{p}.v_max", d.get("v_max"), f"must be <= the HSR's top speed {C.MAX_SPEED} m/s"
-            )
-        a_max = _positive(f"{p}.a_max", d.get("a_max", cls.a_max))
-        omega_max = _positive(f"{p}.omega_max", d.get("omega_max", cls.omega_max))
-        # a wheel runs at (v +- omega * track / 2) / r: keep it within the wheel limit.
-        wheel = (v_max + omega_max * C.WHEEL_TRACK / 2) / C.WHEEL_RADIUS
-        if wheel > C.WHEEL_SPEED_LIMIT:
-            raise ScenarioError(
-                f"{p}.omega_max",
-                d.get("omega_max"),
-                f"with v_max needs {wheel:.1f} rad/s at a wheel, over the "
-                f"{C.WHEEL_SPEED_LIMIT} rad/s limit",
-            )
-        yaw_accel = _positive(f"{p}.yaw_accel_max", d.get("yaw_accel_max", cls.yaw_accel_max))
-        return cls(start, jitter, v_max, a_max, omega_max, yaw_accel)
-
-
-@dataclass(frozen=True)
-class Goal:
-    """Goal of the base centre ``position (x, y)`` [m], reached within ``tolerance`` [m]."""
-
-    position: tuple[float, float] = (5.0, 0.0)
-    tolerance: float = 0.15
-
-    @classmethod
-    def parse(cls, d: Mapping[str, Any], p: str) -> Goal:
-        return cls(
-            _vector(f"{p}.position", d.get("position", list(cls.position)), 2),
-            _positive(f"{p}.tolerance", d.get("tolerance", cls.tolerance)),
-        )
-
-
-HUMAN_MODELS = ("careless", "crossing", "waypoints", "static")
-
-
-@dataclass(frozen=True)
-class Human:
-    """The human agent (a mocap capsule of ``radius`` [m]).
-
-    ``model``: ``"careless"`` (walks straight at the point of the robot's nominal path where the
-    robot will be at ``crossing_time``, shifted by ``aim_offset`` along the path, ignoring the
-    robot), ``"crossing"`` (walks straight across the corridor from a random point after
-    ``start_delay``), ``"waypoints"`` (walks through ``n_waypoints`` random points of the
-    corridor) or ``"static"`` (stands at a random point of the corridor). Ranges are ``[lo, hi]``
-    sampled uniformly per trial: ``speed`` [m/s], ``crossing_time`` [s], ``aim_offset`` [m],
-    ``approach_angle`` [rad] (deviation of the walking direction from the corridor's normal),
-    ``start_delay`` [s].
-    """
-
-    model: str = "careless"
-    radius: float = C.HUMAN_RADIUS
-    speed: tuple[float, float] = (0.3, 0.6)
-    crossing_time: tuple[float, float] = (6.0, 16.0)
-    aim_offset: tuple[float, float] = (-0.25, 0.25)
-    approach_angle: tuple[float, float] = (-0.4, 0.4)
-    start_delay: tuple[float, float] = (0.0, 10.0)
-    n_waypoints: int = 4
-
-    @classmethod
-    def parse(cls, d: Mapping[str, Any], p: str) -> Human:
-        model = _choice(f"{p}.model", d.get("model", cls.model), HUMAN_MODELS)
-        radius = _positive(f"{p}.radius", d.get("radius", cls.radius))
-        if radius > 1.0:
-            raise ScenarioError(f"{p}.radius", d.get("radius"), "must be <= 1.0 m")
-        speed = _interval(f"{p}.speed", d.get("speed", list(cls.speed)), lower=0.0)
-        ctime = _interval(
-            f"{p}.crossing_time", d.get("crossing_time", list(cls.crossing_time)), lower=0.0
-        )
-        aim = _interval(f"{p}.aim_offset", d.get("aim_offset", list(cls.aim_offset)))
-        angle = _interval(f"{p}.approach_angle", d.get("approach_angle", list(cls.approach_angle)))
-        if max(abs(angle[0]), abs(angle[1])) >= math.pi / 2:
-            raise ScenarioError(
-                f"{p}.approach_angle", d.get("approach_angle"), "must lie in (-pi/2, pi/2)"
-            )
-        delay = _interval(
-            f"{p}.start_delay", d.get("start_delay", list(cls.start_delay)), lower=0.0
-        )
-        n_wp = _int(f"{p}.n_waypoints", d.get("n_waypoints", cls.n_waypoints), minimum=2)
-        if model != "static" and speed[1] <= 0:
-            raise ScenarioError(f"{p}.speed", d.get("speed"), "must have hi > 0")
-        return cls(model, radius, speed, ctime, aim, angle, delay, n_wp)
 
 
 @dataclass(frozen=True)
@@ -344,6 +255,22 @@ class Scenario:
     controller: Controller = field(default_factory=Controller)
     planner: Planner = field(default_factory=Planner)
     montecarlo: MonteCarlo = field(default_factory=MonteCarlo)
+    #: the ``[fleet]`` table
+    fleet_options: Fleet = field(default_factory=Fleet, metadata={"table": "fleet"})
+    #: the ``[[humans]]`` entries (empty: the one person is ``human``)
+    humans: tuple[Human, ...] = ()
+    #: the ``[[robots]]`` entries (empty: the one robot is ``robot`` with ``goal``)
+    robots: tuple[FleetRobot, ...] = ()
+
+    @property
+    def people(self) -> tuple[Human, ...]:
+        """The ``H`` people: the ``[[humans]]`` entries, else ``(human,)``."""
+        return self.humans or (self.human,)
+
+    @property
+    def fleet(self) -> tuple[FleetRobot, ...]:
+        """The ``M`` robots: the ``[[robots]]`` entries, else ``(FleetRobot(robot, goal),)``."""
+        return self.robots or (FleetRobot(self.robot, self.goal),)
 
     @property
     def safe_distance(self) -> float:
@@ -355,29 +282,54 @@ class Scenario:
         """Centre distance below which robot and human touch: the sum of radii [m]."""
         return C.BASE_RADIUS + self.human.radius
 
+    @property
+    def safe_distances(self) -> tuple[float, ...]:
+        """``(H,)`` safe distances [m] of a robot and each person: ``BASE_RADIUS + radius +
+        controller.safety_margin``."""
+        return tuple(C.BASE_RADIUS + h.radius + self.controller.safety_margin for h in self.people)
+
+    @property
+    def collision_distances(self) -> tuple[float, ...]:
+        """``(H,)`` contact distances [m] of a robot and each person: the sums of radii."""
+        return tuple(C.BASE_RADIUS + h.radius for h in self.people)
+
+    @property
+    def robot_safe_distance(self) -> float:
+        """Safe distance of two base centres [m]: ``2 BASE_RADIUS + fleet.robot_margin``."""
+        return 2 * C.BASE_RADIUS + self.fleet_options.robot_margin
+
+    @property
+    def robot_collision_distance(self) -> float:
+        """Centre distance below which two bases touch [m]: ``2 BASE_RADIUS``."""
+        return 2 * C.BASE_RADIUS
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (lists for tuples), the inverse of :func:`parse_scenario`."""
-
-        def conv(v: Any) -> Any:
-            if isinstance(v, tuple):
-                return [conv(x) for x in v]
-            return v
-
-        out: dict[str, Any] = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if dataclasses.is_dataclass(v):
-                out[f.name] = {g.name: conv(getattr(v, g.name)) for g in fields(v)}
-            else:
-                out[f.name] = conv(v)
+        """Plain nested dict (lists for tuples), the inverse of :func:`parse_scenario`: tables
+        by their TOML names (``fleet``), the ``humans`` / ``robots`` lists (only when not empty)
+        as lists of dicts holding the fields that differ from the templates."""
+        out: dict[str, Any] = {"name": self.name, "description": self.description}
+        for name, f in _TABLES.items():
+            out[name] = plain(getattr(self, f.name))
+        if self.humans:
+            out["humans"] = humans_to_dicts(self.humans, self.human)
+        if self.robots:
+            out["robots"] = robots_to_dicts(self.robots, self.robot, self.goal)
         return out
 
 
-_TABLES = {f.name: f for f in fields(Scenario) if f.name not in ("name", "description")}
+#: the tables by their TOML names (``[fleet]`` is the field ``fleet_options``)
+_TABLES = {
+    f.metadata.get("table", f.name): f
+    for f in fields(Scenario)
+    if f.name not in ("name", "description", "humans", "robots")
+}
+_LISTS = ("humans", "robots")
 
 
 def _check_keys(path: str, d: Mapping[str, Any], cls: type) -> None:
     allowed = {f.name for f in fields(cls)}
+    if cls is Scenario:
+        allowed = {"name", "description", *_TABLES, *_LISTS}
     for key in d:
         if key not in allowed:
             where = f"{path}.{key}" if path else key
@@ -401,9 +353,12 @@ def parse_scenario(data: Mapping[str, Any]) -> Scenario:
         if not isinstance(table, Mapping):
             raise ScenarioError(name, table, "must be a table")
         _check_keys(name, table, cls)
-        kwargs[name] = cls.parse(table, name)
+        kwargs[f.name] = cls.parse(table, name)
+    kwargs["humans"] = parse_humans(data.get("humans", []), kwargs["human"])
+    kwargs["robots"] = parse_robots(data.get("robots", []), kwargs["robot"], kwargs["goal"])
     scenario = Scenario(**kwargs)
     _check_consistency(scenario)
+    check_agents(scenario)
     return scenario
 
 
@@ -454,12 +409,20 @@ def load_scenario(path: str | Path) -> Scenario:
 def replace(scenario: Scenario, **tables: Mapping[str, Any]) -> Scenario:
     """A copy of ``scenario`` with some fields changed, validated again.
 
-    ``replace(s, human={"speed": [0.8, 1.0]}, simulation={"duration": 10.0})``.
+    ``replace(s, human={"speed": [0.8, 1.0]}, simulation={"duration": 10.0})``; a table's
+    changes are merged into it, a list (``humans=[{...}, ...]``, ``robots=[...]``; entries as
+    dicts or :class:`Human` / :class:`FleetRobot`) replaces the list. A change of ``human``
+    (``robot``, ``goal``) reaches the entries that do not set the field themselves.
     """
     data = scenario.to_dict()
     for name, changes in tables.items():
         if name in ("name", "description"):
             data[name] = changes
+            continue
+        if name in _LISTS:
+            if not isinstance(changes, list | tuple):
+                raise ScenarioError(name, changes, f"must be a list of tables ([[{name}]])")
+            data[name] = [entry_dict(e) for e in changes]
             continue
         if name not in data or not isinstance(data[name], dict):
             raise ScenarioError(name, changes, "unknown table")
@@ -484,6 +447,8 @@ __all__ = [
     "PLANNER_KINDS",
     "Planner",
     "HUMAN_MODELS",
+    "Fleet",
+    "FleetRobot",
     "load_scenario",
     "parse_scenario",
     "replace",

@@ -12,6 +12,12 @@ the program the validators pass traced values through.
 Fields outside the table (the corridor, the robot's limits, the timestep, the sensor noise whose
 Kalman schedule is computed on the host, the LQR weights, the controller kind, ...) stay part of
 the program's key: changing one compiles again.
+
+The ``[[humans]]`` and ``[[robots]]`` entries (``scenario.humans``, ``scenario.robots``) are not
+traced: :func:`split` and :func:`join` leave both tuples as they are, so they are part of the
+skeleton (another crowd or fleet compiles again). The traced ``human.*`` fields are those of the
+``[human]`` table, which moves the people only when the scenario has no ``[[humans]]`` entries
+(with entries, the loop's people are the entries, fixed at load).
 """
 
 from __future__ import annotations

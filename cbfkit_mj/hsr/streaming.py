@@ -33,7 +33,7 @@ from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import closed_loop as cl
 from cbfkit_mj.hsr import metrics as M
 from cbfkit_mj.hsr import totals as T
-from cbfkit_mj.hsr.controller import BARRIER_NAMES, CONTROLLER_KINDS
+from cbfkit_mj.hsr.controller import CONTROLLER_KINDS
 from cbfkit_mj.hsr.metrics import METRIC_NAMES
 from cbfkit_mj.hsr.results import StreamingResult, Trajectories
 from cbfkit_mj.hsr.scenario import Scenario
@@ -305,28 +305,11 @@ def _kept_trajectories(
         )
     else:
         roll = cl.simulate(scenario, keys, backend, controller, record=True, nthread=nthread)
-    return Trajectories.from_record(t, roll.record, index)
+    return Trajectories.from_record(t, roll.record, index, scenario)
 
 
 def _empty_trajectories(scenario: Scenario, t: np.ndarray) -> Trajectories:
-    n = t.shape[0]
-    f = np.zeros((0, n), np.float32)
-    return Trajectories(
-        t=t,
-        robot=np.zeros((0, n, 4), np.float32),
-        human=np.zeros((0, n, 2), np.float32),
-        human_est=np.zeros((0, n, 4), np.float32),
-        measurement=np.zeros((0, n, 2), np.float32),
-        u=np.zeros((0, n, 2), np.float32),
-        u_nom=np.zeros((0, n, 2), np.float32),
-        h=np.zeros((0, n, len(BARRIER_NAMES)), np.float32),
-        h_names=list(BARRIER_NAMES),
-        status=np.zeros((0, n), np.int32),
-        slack=f,
-        distance=f.copy(),
-        contact=np.zeros((0, n), bool),
-        trial_index=np.zeros(0, np.int64),
-    )
+    return Trajectories.empty(scenario, t)
 
 
 __all__ = [

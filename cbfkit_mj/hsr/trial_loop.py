@@ -14,39 +14,48 @@ import jax.numpy as jnp
 import numpy as np
 
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr.agent_metrics import AgentMetrics
 from cbfkit_mj.hsr.commands import speed_command, turn_command
 from cbfkit_mj.hsr.controller import make_controller
-from cbfkit_mj.hsr.humans import HumanPath, human_position, human_velocity, sample_human
+from cbfkit_mj.hsr.fleet_controller import FLEET_KINDS, make_fleet_controller
+from cbfkit_mj.hsr.geometry import base_centre
+from cbfkit_mj.hsr.humans import (
+    CrowdPlan,
+    crowd_state0,
+    crowd_step,
+    human_position,
+    human_velocity,
+    sample_crowd,
+)
 from cbfkit_mj.hsr.metrics import TrialMetrics
 from cbfkit_mj.hsr.metrics import metrics0 as _metrics0
 from cbfkit_mj.hsr.metrics import update_metrics as _update_metrics
+from cbfkit_mj.hsr.obstacles import num_obstacles, num_people, num_robots
 from cbfkit_mj.hsr.planner import hsr_planner, planned_nominal, planner_carry, planner_key
 from cbfkit_mj.hsr.scenario import PLANNER_KINDS, Scenario
-from cbfkit_mj.hsr.tracking import (
-    KalmanSchedule,
-    human_sensor,
-    kalman_schedule,
-    scheduled_covariance,
-    scheduled_kalman_update,
-)
+from cbfkit_mj.hsr.sensing import filter_step, measure, obstacle_truth, sensing
+from cbfkit_mj.hsr.tracking import KalmanSchedule, kalman_schedule
 
 Array = jax.Array
 
 
 class TrialInit(NamedTuple):
-    """Initial conditions of a trial: ``robot0 (4,)`` ``[x, y, v, theta]`` of the axle midpoint,
-    the human's ``path`` and the ``sensor_key`` of its measurement noise."""
+    """Initial conditions of a trial: ``robot0 (M, 4)`` ``[x, y, v, theta]`` of every robot's
+    axle midpoint, the people's ``crowd`` plan (:class:`~cbfkit_mj.hsr.humans.CrowdPlan`: ``H``
+    paths, the social walkers' parameters) and the ``sensor_key`` of the measurement noise."""
 
     robot0: Array
-    path: HumanPath
+    crowd: CrowdPlan
     sensor_key: Array
 
 
 class StepRecord(NamedTuple):
-    """One step of a recorded trajectory (``(B, T, ...)`` stacked): ``robot (4,)``,
-    ``human (2,)`` true position, ``human_est (4,)`` estimate, ``measurement (2,)``, ``u (2,)``
-    applied, ``u_nom (2,)``, ``h (nb,)``, ``status ()``, ``slack ()``, ``distance ()`` centre
-    distance [m], ``contact ()``."""
+    """One step of a recorded trajectory (``(B, T, ...)`` stacked; ``M`` robots, ``H`` people,
+    ``O = H + M - 1`` obstacles per robot, ``nb = O + 5`` barriers): ``robot (M, 4)``, ``human
+    (H, 2)`` true positions, ``human_est (M, O, 4)`` every robot's estimates of its obstacles,
+    ``measurement (M, O, 2)``, ``u (M, 2)`` applied, ``u_nom (M, 2)``, ``h (M, nb)``, ``status
+    (M,)``, ``slack (M,)``, ``distance (M, O)`` true centre distances [m] to the obstacles,
+    ``contact (M, O)``."""
 
     robot: Array
     human: Array
@@ -63,11 +72,13 @@ class StepRecord(NamedTuple):
 
 class Rollout(NamedTuple):
     """Output of :func:`simulate`: ``metrics`` (NumPy, ``(B,)`` each), ``record`` (NumPy
-    :class:`StepRecord` ``(B, T, ...)`` or ``None``), ``t (T,)`` [s]."""
+    :class:`StepRecord` ``(B, T, ...)`` or ``None``), ``t (T,)`` [s] and ``agents`` (NumPy
+    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics`, ``(B, M)`` / ``(B, M, O)``)."""
 
     metrics: TrialMetrics
     record: StepRecord | None
     t: np.ndarray
+    agents: AgentMetrics | None = None
 
 
 def trial_keys(seed: int, n: int, first: int = 0) -> Array:
@@ -80,77 +91,52 @@ def trial_keys(seed: int, n: int, first: int = 0) -> Array:
 
 
 def trial_init(key: Array, scenario: Scenario) -> TrialInit:
-    """Draw a trial's initial conditions: the start pose jittered uniformly within
-    ``robot.start_jitter`` (base centre), speed 0, and the human path."""
+    """Draw a trial's initial conditions: every robot's start pose jittered uniformly within its
+    ``start_jitter`` (base centre; robot ``i`` of several draws with ``fold_in(k_start, i)``),
+    speed 0, and the people's plan (:func:`~cbfkit_mj.hsr.humans.sample_crowd`)."""
     k_start, k_human, k_sensor = jax.random.split(key, 3)
-    r = scenario.robot
-    jitter = jax.random.uniform(k_start, (3,), minval=-1.0, maxval=1.0) * jnp.asarray(
-        r.start_jitter
+    fleet = scenario.fleet
+    poses, centres = [], []
+    for i, agent in enumerate(fleet):
+        r = agent.robot
+        k_i = k_start if len(fleet) == 1 else jax.random.fold_in(k_start, i)
+        jitter = jax.random.uniform(k_i, (3,), minval=-1.0, maxval=1.0) * jnp.asarray(
+            r.start_jitter
+        )
+        cx, cy, th = jnp.asarray(r.start) + jitter
+        poses.append(
+            jnp.stack(
+                [
+                    cx - C.BASE_OFFSET * jnp.cos(th),
+                    cy - C.BASE_OFFSET * jnp.sin(th),
+                    jnp.zeros_like(cx),
+                    th,
+                ]
+            )
+        )
+        centres.append(jnp.stack([cx, cy]))
+    crowd = sample_crowd(k_human, scenario, jnp.stack(centres))
+    return TrialInit(jnp.stack(poses), crowd, k_sensor)
+
+
+def people_at(init: TrialInit, state: Array, t: Array, dtype: Any) -> tuple[Array, Array]:
+    """``(positions (H, 2), velocities (H, 2))`` of the people at time ``t`` [s]: the path-based
+    ones read off their paths at ``t``, the social walkers from the crowd ``state (H, 4)``."""
+    paths = init.crowd.paths
+    pos = jax.vmap(human_position, in_axes=(0, None))(paths, t).astype(dtype)
+    vel = jax.vmap(human_velocity, in_axes=(0, None))(paths, t).astype(dtype)
+    social = init.crowd.social[:, None]
+    return (
+        jnp.where(social, state[:, :2].astype(dtype), pos),
+        jnp.where(social, state[:, 2:4].astype(dtype), vel),
     )
-    cx, cy, th = jnp.asarray(r.start) + jitter
-    robot0 = jnp.stack(
-        [cx - C.BASE_OFFSET * jnp.cos(th), cy - C.BASE_OFFSET * jnp.sin(th), jnp.zeros_like(cx), th]
-    )
-    path = sample_human(k_human, scenario, robot_start=jnp.stack([cx, cy]))
-    return TrialInit(robot0, path, k_sensor)
-
-
-def human_estimator(scenario: Scenario) -> Callable[[TrialInit, Array, Array], Any]:
-    """``estimate(init, k, z) -> (z_k (4,), cov_k (4, 4), xh_k (2,), y_k (2,))``: the human's
-    true position ``xh_k`` at ``t = k dt``, its measurement ``y_k`` (the scenario's sensor with
-    the key ``fold_in(init.sensor_key, k)``) and the estimate ``z_k`` ``[xh, yh, vxh, vyh]``:
-    the constant-velocity Kalman filter's update of the estimate ``z (4,)`` of step ``k - 1``
-    on its precomputed schedule (``k = 0``: ``[y_0, 0, 0]``, the filter's prior), with its
-    covariance; for the ``ground_truth`` estimator the true position and velocity with a zero
-    covariance. The loop's estimator (:func:`controller_side`) and the Gymnasium environment's."""
-    dt = scenario.simulation.dt
-    est, noise = scenario.estimator, scenario.sensor.position_noise
-    sensor = human_sensor(noise)
-    schedule = kalman_schedule(
-        dt, noise, est.accel_noise, est.initial_velocity_std, scenario.simulation.num_steps
-    )
-    truth = est.kind == "ground_truth"
-
-    def estimate(init: TrialInit, k: Array, z: Array) -> tuple[Array, Array, Array, Array]:
-        dtype = z.dtype
-        t = k.astype(dtype) * dt
-        xh = human_position(init.path, t).astype(dtype)
-        y = sensor(t, xh, None, jax.random.fold_in(init.sensor_key, k))
-        return (*_filter_step(init, k, t, xh, y, z, schedule, truth), xh, y)
-
-    return estimate
-
-
-def _filter_step(
-    init: TrialInit,
-    k: Array,
-    t: Array,
-    xh: Array,
-    y: Array,
-    z: Array,
-    schedule: KalmanSchedule,
-    truth: bool,
-) -> tuple[Array, Array]:
-    """``(z_k (4,), cov_k (4, 4))`` from measurement ``y (2,)`` of step ``k`` and the estimate
-    ``z`` of step ``k - 1``: the scheduled Kalman update (``k = 0``: the prior ``[y, 0, 0]``),
-    or, for ground truth, the true position ``xh`` and velocity with a zero covariance."""
-    dtype = z.dtype
-    if truth:
-        vh = human_velocity(init.path, t).astype(dtype)
-        return jnp.concatenate([xh, vh]), jnp.zeros((4, 4), dtype)
-    z_new = jnp.where(
-        k == 0,
-        jnp.concatenate([y, jnp.zeros(2, dtype)]),
-        scheduled_kalman_update(schedule, k, y, z),
-    )
-    return z_new, scheduled_covariance(schedule, k, dtype)
 
 
 class ControllerSide(NamedTuple):
     """The per-trial controller side of the loop (unbatched pure functions): ``init(key) ->
-    TrialInit``; ``ctrl_init(init[, noise_std]) -> carry``; ``ctrl_step(init, k, robot (4,),
-    contact (), carry) -> (carry, v_cmd (), omega (), human_next (2,), StepRecord)``; ``dt``
-    the control step [s]."""
+    TrialInit``; ``ctrl_init(init[, noise_std]) -> carry``; ``ctrl_step(init, k, robot (M, 4),
+    contact (M, O), carry) -> (carry, v_cmd (M,), omega (M,), people_next (H, 2),
+    StepRecord)``; ``dt`` the control step [s]."""
 
     init: Callable[[Array], TrialInit]
     ctrl_init: Callable[[TrialInit], Any]
@@ -161,37 +147,66 @@ class ControllerSide(NamedTuple):
 def controller_side(
     scenario: Scenario, kind: str, noise_levels: tuple[float, ...] | None = None
 ) -> ControllerSide:
-    """Per-trial controller side of the loop: sensor, estimator, controller, metrics.
+    """Per-trial controller side of the loop: the people's motion, every robot's sensor,
+    estimators and controller, the commands and the metrics.
 
-    The controller carry is ``(z (4,), refs (2,), metrics)``: the human estimate, the speed
-    and yaw-rate targets of the last step (:func:`~cbfkit_mj.hsr.commands.speed_command`,
-    :func:`~cbfkit_mj.hsr.commands.turn_command`) and the metrics (``carry[2]``); for the
-    planner kinds (``mppi_cbf``) it ends with the planner's ``(plan, held input)``
+    The controller carry is ``(z (M, O, 4), refs (M, 2), metrics, crowd (H, 4), agents, ...)``:
+    every
+    robot's estimates of its obstacles (:mod:`cbfkit_mj.hsr.sensing`), the speed and yaw-rate
+    targets of the last step (:func:`~cbfkit_mj.hsr.commands.speed_command`,
+    :func:`~cbfkit_mj.hsr.commands.turn_command`), the metrics (``carry[2]``), the people's
+    state (:func:`~cbfkit_mj.hsr.humans.crowd_step`: the social walkers react to the robots'
+    true positions) and the robots' and pairs' metrics (``carry[4]``,
+    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics`); for the planner kinds (``mppi_cbf``, one
+    robot and one person) it ends with the planner's ``(plan, held input)``
     (:func:`~cbfkit_mj.hsr.planner.planned_nominal`: MPPI replans every
-    ``planner.replan_every`` steps, the robust CBF-QP filters every step). The Kalman
-    filter runs on gains precomputed for the scenario's period
-    (:func:`~cbfkit_mj.hsr.tracking.kalman_schedule`): the covariance does not depend on the
-    measurements, so it is not carried.
+    ``planner.replan_every`` steps, the robust CBF-QP filters every step).
+    Each robot runs its own controller (:func:`~cbfkit_mj.hsr.controller.make_controller` with
+    ``agent=i``: decentralised, see :mod:`cbfkit_mj.hsr.obstacles` for the split of
+    responsibility between robots), or, with ``fleet.coordination = "centralised"``, one QP
+    serves every robot (:func:`~cbfkit_mj.hsr.fleet_controller.make_fleet_controller`).
 
-    With ``noise_levels`` (increasing stds [m]) the sensor noise std is a traced per-trial
-    value instead of ``scenario.sensor.position_noise``: ``ctrl_init(init, noise_std ())``
-    takes it, and the carry gains a fourth element (the std and its place among the levels).
-    The sensor uses the std itself; the Kalman gains and covariances are those of
-    :func:`~cbfkit_mj.hsr.tracking.kalman_schedule` at every level (computed on the host, as
-    the untraced loop computes them), interpolated linearly between neighbouring levels in the
-    form ``(1 - w) a + w b``. At a level (``noise_std`` equal to ``float32(level)``) the weight
-    is exactly 0 or 1, so every step is the untraced loop's for ``sensor.position_noise =
-    level``, bit for bit; between levels the filter is an interpolation of two Kalman filters.
+    With ``noise_levels`` (increasing stds [m]) the people's sensor noise std is a traced
+    per-trial value instead of ``scenario.sensor.position_noise``: ``ctrl_init(init, noise_std
+    ())`` takes it, and the carry gains an element after the crowd state (the std and its
+    place among the levels). The sensor uses the std itself; the Kalman gains and covariances
+    are those of :func:`~cbfkit_mj.hsr.tracking.kalman_schedule` at every level (computed on
+    the host, as the untraced loop computes them), interpolated linearly between neighbouring
+    levels in the form ``(1 - w) a + w b``. At a level (``noise_std`` equal to
+    ``float32(level)``) the weight is exactly 0 or 1, so every step is the untraced loop's for
+    ``sensor.position_noise = level``, bit for bit; between levels the filter is an
+    interpolation of two Kalman filters.
     """
     dt = scenario.simulation.dt
     planned = kind in PLANNER_KINDS
-    controller = make_controller(scenario, kind, external_nominal=planned)
+    n_robots, n_people = num_robots(scenario), num_people(scenario)
+    if planned and (n_robots > 1 or n_people > 1):
+        raise ValueError(
+            f"controller kind {kind!r} plans for one robot among one person; this scenario has "
+            f"{n_robots} robots and {n_people} people (use cbf, robust_cbf, risk_cbf or nominal)"
+        )
+    n_obs = num_obstacles(scenario)
+    social = any(h.model == "social_force" for h in scenario.people)
+    central = (
+        n_robots > 1
+        and scenario.fleet_options.coordination == "centralised"
+        and kind in FLEET_KINDS
+    )
+    fleet = make_fleet_controller(scenario, kind) if central else None
+    controllers = (
+        [
+            make_controller(scenario, kind, external_nominal=planned, agent=i)
+            for i in range(n_robots)
+        ]
+        if not central
+        else []
+    )
     planner = hsr_planner(scenario) if planned else None
     est = scenario.estimator
     n_steps = scenario.simulation.num_steps
-    truth = est.kind == "ground_truth"
-    v_max = scenario.robot.v_max
-    yaw_accel = scenario.robot.yaw_accel_max
+    sense = sensing(scenario)
+    v_max = np.asarray([a.robot.v_max for a in scenario.fleet])
+    yaw_accel = np.asarray([a.robot.yaw_accel_max for a in scenario.fleet])
     traced = noise_levels is not None
     if traced:
         levels = np.asarray([float(v) for v in noise_levels], np.float64)
@@ -238,8 +253,10 @@ def controller_side(
 
     def ctrl_init(init: TrialInit, noise_std: Array | None = None) -> Any:
         dtype = init.robot0.dtype
-        refs = jnp.stack([init.robot0[2], jnp.zeros((), dtype)])
-        carry = (jnp.zeros(4, dtype), refs, _metrics0(dtype))
+        refs = jnp.stack([init.robot0[:, 2], jnp.zeros((n_robots,), dtype)], axis=-1)
+        crowd = crowd_state0(init.crowd).astype(dtype)
+        metrics, agents = _metrics0(dtype, scenario)
+        carry = (jnp.zeros((n_robots, n_obs, 4), dtype), refs, metrics, crowd, agents)
         if not traced:
             if noise_std is not None:
                 raise ValueError("noise_std needs a loop made with noise_levels")
@@ -251,41 +268,53 @@ def controller_side(
             carry = (*carry, planner_carry(planner, dtype))
         return carry
 
-    estimate = None if traced else human_estimator(scenario)
-
     def ctrl_step(
         init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
     ) -> tuple[Any, Array, Array, Array, StepRecord]:
-        """-> (carry, v_cmd (), omega (), next human position (2,), StepRecord)."""
-        z, refs, metrics = carry[:3]
+        """-> (carry, v_cmd (M,), omega (M,), next people positions (H, 2), StepRecord)."""
+        z, refs, metrics, crowd, agents = carry[:5]
+        rest = carry[5:]
         dtype = robot.dtype
         t = k.astype(dtype) * dt
+        people, people_vel = people_at(init, crowd, t, dtype)
+        truth, velocity = obstacle_truth(robot, people, people_vel)
         if not traced:
-            z_new, cov, xh, y = estimate(init, k, z.astype(dtype))
+            y = measure(sense, init.sensor_key, k, truth)
+            z_new, cov = filter_step(sense, k, y, z.astype(dtype), truth, velocity)
         else:
-            xh = human_position(init.path, t).astype(dtype)
-            noise = carry[3]
-            key = jax.random.fold_in(init.sensor_key, k)
-            y = xh[:2] + noise[0] * jax.random.normal(key, (2,), dtype=dtype)
+            noise = rest[0]
+            y = measure(sense, init.sensor_key, k, truth, people_std=noise[0])
             sched = step_schedule(noise, k, dtype)
-            z_new, cov = _filter_step(init, k, t, xh, y, z.astype(dtype), sched, truth)
-        x8 = jnp.concatenate([robot, z_new])
-        rest = carry[3:]
-        if planned:
-            plan_carry, u_nom = planned_nominal(
-                planner, rest[-1], k, t, x8, planner_key(init.sensor_key, k)
-            )
-            rest = (*rest[:-1], plan_carry)
-            u, data = controller(t, x8, cov, u_nom)
-        else:
-            u, data = controller(t, x8, cov)
-        v_cmd = speed_command(refs[0], robot[2], u[0], dt, v_max, toward=data["toward"])
-        w_cmd = turn_command(refs[1], u[1], dt, yaw_accel)
-        metrics, dist = _update_metrics(metrics, scenario, t, robot, xh, contact, data)
-        h_next = human_position(init.path, t + dt).astype(dtype)
+            z_new, cov = filter_step(sense, k, y, z.astype(dtype), truth, velocity, sched)
+        outs = []
+        if central:
+            u, data = fleet(t, robot, z_new, cov)
+            outs = [(u[i], {key: v[i] for key, v in data.items()}) for i in range(n_robots)]
+        for i, controller in enumerate(controllers):
+            x_i = jnp.concatenate([robot[i], z_new[i].reshape(-1)])
+            if planned:
+                plan_carry, u_nom = planned_nominal(
+                    planner, rest[-1], k, t, x_i, planner_key(init.sensor_key, k)
+                )
+                rest = (*rest[:-1], plan_carry)
+                outs.append(controller(t, x_i, cov[i], u_nom))
+            else:
+                outs.append(controller(t, x_i, cov[i]))
+        u = jnp.stack([o[0] for o in outs])
+        data = {key: jnp.stack([o[1][key] for o in outs]) for key in outs[0][1]}
+        v_cmd = speed_command(
+            refs[:, 0], robot[:, 2], u[:, 0], dt, jnp.asarray(v_max, dtype), toward=data["toward"]
+        )
+        w_cmd = turn_command(refs[:, 1], u[:, 1], dt, jnp.asarray(yaw_accel, dtype))
+        metrics, agents, dist = _update_metrics(
+            metrics, agents, scenario, t, robot, truth, contact, data
+        )
+        if social:  # path-based people are read off their paths (people_at)
+            crowd = crowd_step(init.crowd, crowd, t, dt, base_centre(robot), C.BASE_RADIUS)
+        p_next, _ = people_at(init, crowd, t + dt, dtype)
         rec = StepRecord(
             robot,
-            xh,
+            people,
             z_new,
             y,
             u,
@@ -296,7 +325,8 @@ def controller_side(
             dist,
             contact,
         )
-        return ((z_new, jnp.stack([v_cmd, w_cmd]), metrics, *rest), v_cmd, w_cmd, h_next, rec)
+        carry = (z_new, jnp.stack([v_cmd, w_cmd], axis=-1), metrics, crowd, agents, *rest)
+        return carry, v_cmd, w_cmd, p_next, rec
 
     return ControllerSide(lambda key: trial_init(key, scenario), ctrl_init, ctrl_step, dt)
 
@@ -307,7 +337,7 @@ __all__ = [
     "StepRecord",
     "TrialInit",
     "controller_side",
-    "human_estimator",
+    "people_at",
     "trial_init",
     "trial_keys",
 ]

@@ -77,11 +77,11 @@ class SimRobot:
         from cbfkit_mj.hsr.physics import unicycle_to_wheels
 
         self._wheels = jax.jit(unicycle_to_wheels)
-        # compile / allocate everything the loop uses before the clock starts
-        warm = self.backend.reset(self.robot0[None], self.path_points[:1])
-        self.backend.step(
-            warm, np.asarray(self._wheels(np.zeros(1), np.zeros(1))), self.path_points[:1]
-        )
+        # compile / allocate everything the loop uses before the clock starts (one trial of
+        # one robot and one person: the plant's (B, M, ...) and (B, H, ...) axes of size 1)
+        warm = self.backend.reset(self.robot0[None, None], self.path_points[None, :1])
+        still = np.asarray(self._wheels(np.zeros((1, 1)), np.zeros((1, 1))))
+        self.backend.step(warm, still, self.path_points[None, :1])
         self.odom_from_world = params.world_from_odom.inverse()
 
         tp = params.topics
@@ -164,8 +164,8 @@ class SimRobot:
                 f"{1.0 / dt:g}",
             )
         h0 = self.human_position(0.0)
-        state = self.backend.reset(self.robot0[None], h0[None])
-        robot = np.asarray(self.backend.observe(state)[0][0], dtype=float)
+        state = self.backend.reset(self.robot0[None, None], h0[None, None])
+        robot = np.asarray(self.backend.observe(state)[0][0, 0], dtype=float)
 
         # paused world until the bridge is up and computing
         wall0 = time.time()
@@ -194,8 +194,8 @@ class SimRobot:
         next_wall = tr.now()
         for k in range(n):
             t = k * dt
-            robot, contact = (np.asarray(a[0]) for a in self.backend.observe(state))
-            robot = robot.astype(float)
+            robot, contact = self.backend.observe(state)
+            robot, contact = np.asarray(robot[0, 0], float), bool(contact[0, 0].any())
             if k > 0:
                 omega_meas = core.wrap_angle(float(robot[3]) - prev_th) / dt
             prev_th = float(robot[3])
@@ -220,13 +220,13 @@ class SimRobot:
             else:
                 v_cmd, w_cmd = cmd[0], cmd[1]
             v_cmd = min(max(v_cmd, -hc.MAX_SPEED), hc.MAX_SPEED)
-            wheels = np.asarray(self._wheels(np.array([v_cmd]), np.array([w_cmd])), dtype=float)
+            wheels = np.asarray(self._wheels(np.array([[v_cmd]]), np.array([[w_cmd]])), float)
             rec_t.append(t)
             rec_robot.append(robot)
             rec_human.append(xh)
             rec_cmd.append((v_cmd, w_cmd))
-            rec_contact.append(bool(contact))
-            state = self.backend.step(state, wheels, self.human_position(t + dt)[None])
+            rec_contact.append(contact)
+            state = self.backend.step(state, wheels, self.human_position(t + dt)[None, None])
         loop_s = tr.now() - t_loop
         # zero command on the way out is the bridge's job; report
         out = summarize(

@@ -163,8 +163,9 @@ def _side_program(scenario: Scenario) -> Callable:
 
     def side(key: Array) -> Array:
         init = trial_init(key, probe)
-        centre = base_centre(init.robot0)
-        return jnp.where((init.path.points[0] - centre) @ n_hat.astype(centre.dtype) >= 0, 1, -1)
+        centre = base_centre(init.robot0[0])
+        start = init.crowd.paths.points[0, 0]  # person 0's first point
+        return jnp.where((start - centre) @ n_hat.astype(centre.dtype) >= 0, 1, -1)
 
     return jax.jit(jax.vmap(side))
 

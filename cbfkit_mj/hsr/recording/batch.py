@@ -14,6 +14,9 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
+from cbfkit_mj.hsr.agent_views import check_trajectories
+from cbfkit_mj.hsr.recording.agents import agents_markdown, agents_scalars, agents_summary
+from cbfkit_mj.hsr.recording.arrays import _entity_name, trial_arrays
 from cbfkit_mj.hsr.recording.scene import (
     APPLICATION_ID,
     MonteCarloRecording,
@@ -22,11 +25,10 @@ from cbfkit_mj.hsr.recording.scene import (
     scene_from_scenario,
 )
 from cbfkit_mj.hsr.recording.trial import (
-    _entity_name,
+    _check_scene,
     _log_scene,
     _log_trial,
     _open,
-    _trial_arrays,
     make_blueprint,
 )
 
@@ -118,6 +120,7 @@ def _summary_markdown(
     global_worst: int,
     drawn: bool = True,
     kept: int | None = None,
+    agents: dict[str, Any] | None = None,
 ) -> str:
     lines = [
         "# Monte Carlo summary",
@@ -148,6 +151,8 @@ def _summary_markdown(
             f"Note: the batch's worst trial ({global_worst}) has no kept trajectory; "
             "the worst trials shown are the worst of the kept ones.",
         ]
+    if agents is not None:
+        lines += ["", *agents_markdown(agents)]
     return "\n".join(lines) + "\n"
 
 
@@ -223,7 +228,12 @@ def record_monte_carlo(
     Batch statistics are static scalars ``batch/stats/<name>``; every per-trial metric (the
     contract's, plus any numeric column of ``result.metrics``, such as the STL robustness
     ``robustness_<requirement>``) is a series ``batch/trials/<metric>`` on the ``trial``
-    timeline; ``batch/summary`` is a markdown table. Returns what was recorded.
+    timeline; ``batch/summary`` is a markdown table. A result with per-robot metrics
+    (``result.agents``: ``(B, M)`` and ``(B, M, O)`` arrays) adds the run summary's ``agents``
+    section (:mod:`cbfkit_mj.hsr.recording.agents`): static scalars under ``batch/agents/``
+    and tables of the robots and pairs in ``batch/summary``. Returns what was recorded;
+    raises ``ValueError`` naming the field and its shape on bad input, before the file is
+    created.
     """
     for name, value in (("worst_k", worst_k), ("sample", sample)):
         if value is not None and (
@@ -249,23 +259,27 @@ def record_monte_carlo(
     sc = scene_from_scenario(scene if scene is not None else getattr(result, "scenario", None))
     stats = _batch_stats(metrics, result)
 
-    # Validate every trial before the file is created.
+    # Validate every trial (and the per-robot metrics) before the file is created.
+    shapes = check_trajectories(traj)
+    agents = agents_summary(result, sc, shapes, B)
     chosen = [
-        (group, f"trial_{kept[r]:04d}", _trial_arrays(traj, int(r), sc.center_offset))
+        (group, f"trial_{kept[r]:04d}", trial_arrays(traj, int(r), sc.center_offset))
         for group, rows in (("worst", worst_rows), ("sample", sample_rows))
         for r in rows
     ]
+    _check_scene(sc, shapes.robots, shapes.people)
     prefixes = [f"{group}/{label}" for group, label, _ in chosen]
-    rec, path = _open(
-        path, make_blueprint(prefixes, monte_carlo=True), application_id, recording_id
-    )
+    blueprint = make_blueprint(prefixes, monte_carlo=True, robots=shapes.robots)
+    rec, path = _open(path, blueprint, application_id, recording_id)
     try:
-        _log_scene(rec, sc)
+        _log_scene(rec, sc, shapes.robots)
         logged = [(g, _log_trial(rec, arrays, sc, label, g)) for g, label, arrays in chosen]
         worst = tuple(t for g, t in logged if g == "worst")
         sampled = tuple(t for g, t in logged if g == "sample")
         for name, value in stats.items():
             rec.log(f"batch/stats/{name}", rr.Scalars(value), static=True)
+        for name, value in agents_scalars(agents).items():
+            rec.log(f"batch/agents/{name}", rr.Scalars(value), static=True)
         trial_axis = [rr.TimeColumn("trial", sequence=first + np.arange(B, dtype=np.int64))]
         for name, values in metrics.items():
             rec.send_columns(
@@ -290,6 +304,7 @@ def record_monte_carlo(
                     global_worst,
                     drawn=sample is not None,
                     kept=int(kept.size),
+                    agents=agents,
                 ),
                 media_type=rr.MediaType.MARKDOWN,
             ),
@@ -297,7 +312,7 @@ def record_monte_carlo(
         )
     finally:
         rec.disconnect()
-    return MonteCarloRecording(path=path, worst=worst, sample=sampled, stats=stats)
+    return MonteCarloRecording(path=path, worst=worst, sample=sampled, stats=stats, agents=agents)
 
 
 __all__ = [

@@ -1,5 +1,5 @@
-"""One trial in a Rerun recording: its arrays, entities and timelines (:func:`record_trial`),
-and the viewer layout (:func:`make_blueprint`).
+"""One trial in a Rerun recording: its robots, people, estimates and time series
+(:func:`record_trial`), and the viewer layout (:func:`make_blueprint`).
 
 See :mod:`cbfkit_mj.hsr.recording` for the entity layout and the timelines.
 """
@@ -8,20 +8,18 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from cbfkit_mj import _validate
+from cbfkit_mj.hsr.recording.arrays import TrialArrays, _entity_name, trial_arrays
 from cbfkit_mj.hsr.recording.scene import (
     _CIRCLE_SEGMENTS,
-    _GROUP_COLORS,
     _HUMAN_HEIGHT,
     _ROBOT_HEIGHT,
     _WALL_HEIGHT,
@@ -29,91 +27,13 @@ from cbfkit_mj.hsr.recording.scene import (
     APPLICATION_ID,
     Scene,
     TrialRecording,
+    human_rgba,
+    robot_rgba,
     scene_from_scenario,
 )
 
-# ----------------------------------------------------------------------------------------------
-# Pure helpers: arrays for one trial
-# ----------------------------------------------------------------------------------------------
-
-
-class _TrialArrays(NamedTuple):
-    t: np.ndarray  # (T,) [s]
-    center: np.ndarray  # (T, 3) base centre, z = 0 [m]
-    quat: np.ndarray  # (T, 4) xyzw, yaw about +z
-    human: np.ndarray  # (T, 3)
-    human_est: np.ndarray  # (T, 3)
-    human_vel: np.ndarray  # (T, 3)
-    u: np.ndarray  # (T, 2)
-    u_nom: np.ndarray  # (T, 2)
-    h: np.ndarray  # (T, nb)
-    h_names: tuple[str, ...]
-    status: np.ndarray  # (T,)
-    slack: np.ndarray  # (T,)
-    distance: np.ndarray  # (T,)
-    trial_index: int
-
-
-def _zcat(xy: np.ndarray, z: float = 0.0) -> np.ndarray:
-    return np.concatenate([xy, np.full(xy.shape[:-1] + (1,), z)], axis=-1)
-
-
-def _trial_arrays(traj: Any, k: int, center_offset: float) -> _TrialArrays:
-    """Validate trial ``k`` of ``traj`` and turn it into the arrays that get logged."""
-    t = _validate.as_array("trajectories.t", traj.t, (None,))
-    T = t.shape[0]
-    robot_all = _validate.as_array("trajectories.robot", traj.robot, (None, T, 4), finite=False)
-    K = robot_all.shape[0]
-    if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 0 <= k < K:
-        raise ValueError(f"k must be an integer in [0, {K}), got {k!r}")
-
-    def get(name: str, shape: tuple[int | None, ...]) -> np.ndarray:
-        arr = _validate.as_array(
-            f"trajectories.{name}", getattr(traj, name), (K, T, *shape), finite=False
-        )
-        return arr[k]
-
-    robot = robot_all[k]
-    h = get("h", (None,))
-    h_names = tuple(str(n) for n in traj.h_names)
-    if len(h_names) != h.shape[1]:
-        raise ValueError(
-            f"trajectories.h_names must name every barrier (h has {h.shape[1]}), got {h_names!r}"
-        )
-    trial_index = np.asarray(traj.trial_index).reshape(-1)
-    if trial_index.shape[0] != K:
-        raise ValueError(
-            f"trajectories.trial_index must have shape ({K},), got shape {trial_index.shape}"
-        )
-    theta = robot[:, 3]
-    center = robot[:, :2] + center_offset * np.stack([np.cos(theta), np.sin(theta)], axis=-1)
-    quat = np.stack([np.zeros(T), np.zeros(T), np.sin(theta / 2), np.cos(theta / 2)], axis=-1)
-    human_est = get("human_est", (4,))
-    return _TrialArrays(
-        t=t,
-        center=_zcat(center),
-        quat=quat,
-        human=_zcat(get("human", (2,))),
-        human_est=_zcat(human_est[:, :2]),
-        human_vel=_zcat(human_est[:, 2:]),
-        u=get("u", (2,)),
-        u_nom=get("u_nom", (2,)),
-        h=h,
-        h_names=h_names,
-        status=get("status", ()),
-        slack=get("slack", ()),
-        distance=get("distance", ()),
-        trial_index=int(trial_index[k]),
-    )
-
-
-_SAFE = re.compile(r"[^A-Za-z0-9_\-]+")
-
-
-def _entity_name(name: str) -> str:
-    """A barrier name as one entity path part (``h_r1``, ``h_ff``; other characters -> ``_``)."""
-    out = _SAFE.sub("_", name).strip("_")
-    return out or "unnamed"
+_GOAL_COLOR = (30, 170, 60, 255)
+_LIFT = np.array([0.0, 0.0, 0.03])  # estimates drawn 3 cm above the floor [m]
 
 
 def _circle(radius: float, z: float = 0.0, center: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
@@ -123,9 +43,8 @@ def _circle(radius: float, z: float = 0.0, center: Sequence[float] = (0.0, 0.0))
     )
 
 
-# ----------------------------------------------------------------------------------------------
-# Logging (imperative shell)
-# ----------------------------------------------------------------------------------------------
+def _dark(color: tuple[int, ...], f: float = 0.55) -> tuple[int, int, int, int]:
+    return (*(int(c * f) for c in color[:3]), 255)
 
 
 def _open(
@@ -151,8 +70,17 @@ def _open(
     return rec, path
 
 
-def _log_scene(rec: rr.RecordingStream, scene: Scene) -> None:
-    """Static floor, corridor walls and goal under ``world/scene``."""
+def _check_scene(scene: Scene, robots: int, people: int) -> None:
+    """Raise ``ValueError`` (before anything is written) unless every per-agent field of
+    ``scene`` fits ``robots`` M and ``people`` H."""
+    for name in ("goals", "goal_tolerances"):
+        scene.per_agent(name, robots)
+    for name in ("human_radii", "safe_distances"):
+        scene.per_agent(name, people)
+
+
+def _log_scene(rec: rr.RecordingStream, scene: Scene, robots: int = 1) -> None:
+    """Static floor, corridor walls and every robot's goal (``goal_i``) under ``world/scene``."""
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     if scene.corridor is not None:
         xmin, xmax, ymin, ymax = scene.corridor
@@ -186,66 +114,90 @@ def _log_scene(rec: rr.RecordingStream, scene: Scene) -> None:
             ),
             static=True,
         )
-    if scene.goal is not None:
-        gx, gy = scene.goal
+    goals = scene.per_agent("goals", robots)
+    tolerances = scene.per_agent("goal_tolerances", robots)
+    for i, (goal, tol) in enumerate(zip(goals, tolerances, strict=True)):
+        if goal is None:
+            continue
+        gx, gy = goal
         rec.log(
-            "world/scene/goal",
+            f"world/scene/goal_{i}",
             rr.Points3D(
                 [[gx, gy, 0.01]],
                 radii=[0.05],
-                colors=[(30, 170, 60, 255)],
-                labels=["goal"],
+                colors=[_GOAL_COLOR],
+                labels=["goal" if robots == 1 else f"goal {i}"],
             ),
             static=True,
         )
-        if scene.goal_tolerance is not None:
+        if tol is not None:
             rec.log(
-                "world/scene/goal/region",
-                rr.LineStrips3D(
-                    [_circle(scene.goal_tolerance, 0.01, (gx, gy))],
-                    colors=[(30, 170, 60, 255)],
-                    radii=[0.01],
-                ),
+                f"world/scene/goal_{i}/region",
+                rr.LineStrips3D([_circle(tol, 0.01, (gx, gy))], colors=[_GOAL_COLOR], radii=[0.01]),
                 static=True,
             )
 
 
-def _time_columns(a: _TrialArrays) -> list[rr.TimeColumn]:
+def _time_columns(a: TrialArrays) -> list[rr.TimeColumn]:
     return [
         rr.TimeColumn("step", sequence=np.arange(a.t.shape[0], dtype=np.int64)),
         rr.TimeColumn("sim_time", duration=a.t),
     ]
 
 
-def _log_trial(
-    rec: rr.RecordingStream, a: _TrialArrays, scene: Scene, label: str, group: str | None
-) -> TrialRecording:
-    prefix = f"{group}/{label}" if group else label
-    world, metrics = f"world/{prefix}", f"metrics/{prefix}"
-    robot_color, human_color = _GROUP_COLORS.get(group, _GROUP_COLORS[None])
-    idx = _time_columns(a)
-    T = a.t.shape[0]
+def _series(
+    rec: rr.RecordingStream,
+    ent: str,
+    idx: list[rr.TimeColumn],
+    values: np.ndarray,
+    names: list[str],
+    colors: list[tuple[int, ...]] | None = None,
+) -> None:
+    """``values (T,)`` or ``(T, n)`` as scalar series ``names`` at ``ent``."""
+    rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+    rec.log(ent, rr.SeriesLines(names=names, colors=colors), static=True)
 
-    # Robot: per-step pose, static shapes in its frame.
+
+def _points(positions: np.ndarray) -> Any:
+    """Per-step point columns of ``positions (T, n, 3)``: ``n`` instances per step."""
+    T, n = positions.shape[:2]
+    return rr.Points3D.columns(positions=positions.reshape(-1, 3)).partition(np.full(T, n))
+
+
+def _log_robot(
+    rec: rr.RecordingStream,
+    a: TrialArrays,
+    i: int,
+    scene: Scene,
+    prefix: tuple[str, str, str],
+    group: str | None,
+    idx: list[rr.TimeColumn],
+) -> None:
+    """Robot ``i``: pose, base, estimates of its obstacles, path and time series."""
+    world, metrics, label = prefix
+    M = a.robots
+    color = robot_rgba(i, group)
+    name = label if M == 1 else f"{label} robot {i}"
+    ent = f"{world}/robot_{i}"
     rec.send_columns(
-        f"{world}/robot",
+        ent,
         indexes=idx,
-        columns=rr.Transform3D.columns(translation=a.center, quaternion=a.quat),
+        columns=rr.Transform3D.columns(translation=a.center[:, i], quaternion=a.quat[:, i]),
     )
     r = scene.robot_radius
     rec.log(
-        f"{world}/robot/footprint",
+        f"{ent}/footprint",
         rr.Cylinders3D(
             lengths=[_ROBOT_HEIGHT],
             radii=[r],
             centers=[[0.0, 0.0, _ROBOT_HEIGHT / 2]],
-            colors=[robot_color],
-            labels=[label],
+            colors=[color],
+            labels=[name],
         ),
         static=True,
     )
     rec.log(
-        f"{world}/robot/heading",
+        f"{ent}/heading",
         rr.Arrows3D(
             origins=[[0.0, 0.0, _ROBOT_HEIGHT + 0.01]],
             vectors=[[1.5 * r, 0.0, 0.0]],
@@ -254,132 +206,173 @@ def _log_trial(
         ),
         static=True,
     )
-    # Human: per-step position, static body in its frame.
-    rec.send_columns(
-        f"{world}/human", indexes=idx, columns=rr.Transform3D.columns(translation=a.human)
-    )
-    if scene.human_radius is not None:
+    if M > 1 and scene.robot_safe_distance is not None:
         rec.log(
-            f"{world}/human/body",
+            f"{ent}/safety",
+            rr.LineStrips3D(
+                [_circle(scene.robot_safe_distance, 0.02)],
+                colors=[color],
+                radii=[0.006],
+                labels=[f"R = {scene.robot_safe_distance:g} m"],
+            ),
+            static=True,
+        )
+    # What robot i believes about its obstacles: O points per step, labelled by obstacle.
+    obstacles = a.obstacles[i]
+    labels = [o.label for o in obstacles]
+    colors = [
+        _dark((human_rgba if o.kind == "person" else robot_rgba)(o.index, group), 0.7)
+        for o in obstacles
+    ]
+    est = f"{world}/estimates/robot_{i}"
+    rec.send_columns(est, indexes=idx, columns=_points(a.est[:, i] + _LIFT))
+    rec.log(
+        est,
+        rr.Points3D.from_fields(radii=[0.03], colors=colors, labels=labels, show_labels=False),
+        static=True,
+    )
+    T, _, O = a.est.shape[:3]
+    rec.send_columns(
+        f"{est}/velocity",
+        indexes=idx,
+        columns=rr.Arrows3D.columns(
+            origins=(a.est[:, i] + _LIFT).reshape(-1, 3), vectors=a.est_vel[:, i].reshape(-1, 3)
+        ).partition(np.full(T, O)),
+    )
+    rec.log(f"{est}/velocity", rr.Arrows3D.from_fields(colors=colors), static=True)
+    if a.measurement is not None:
+        meas = f"{world}/measurements/robot_{i}"
+        rec.send_columns(meas, indexes=idx, columns=_points(a.measurement[:, i] + _LIFT))
+        rec.log(
+            meas,
+            rr.Points3D.from_fields(radii=[0.015], colors=colors, labels=labels, show_labels=False),
+            static=True,
+        )
+    rec.log(
+        f"{world}/path/robot_{i}",
+        rr.LineStrips3D(
+            [a.center[:, i] + np.array([0.0, 0.0, 0.01])], colors=[color], radii=[0.01]
+        ),
+        static=True,
+    )
+    # Per-step scalars under metrics/.../robot_i.
+    m = f"{metrics}/robot_{i}"
+    for j, h_name in enumerate(a.h_names[i]):
+        _series(rec, f"{m}/h/{_entity_name(h_name)}", idx, a.h[:, i, j], [f"{name} {h_name}"])
+    dark = _dark(color)
+    for j, (u_name, c) in enumerate((("accel", color), ("omega", dark))):
+        both = np.stack([a.u[:, i, j], a.u_nom[:, i, j]], axis=-1)  # (T, 2): [u, u_nom]
+        _series(
+            rec,
+            f"{m}/u/{u_name}",
+            idx,
+            both,
+            [f"{name} u_{u_name}", f"{name} u_nom_{u_name}"],
+            [c, (150, 150, 150, 255)],
+        )
+    _series(rec, f"{m}/qp/status", idx, a.status[:, i], [f"{name} status"], [color])
+    _series(rec, f"{m}/qp/slack", idx, a.slack[:, i], [f"{name} slack"], [dark])
+    safe = scene.per_agent("safe_distances", a.people)
+    for c, o in enumerate(obstacles):
+        r_safe = safe[o.index] if o.kind == "person" else scene.robot_safe_distance
+        text = "" if r_safe is None else f" (R = {r_safe:g} m)"
+        _series(
+            rec,
+            f"{m}/distance/{o.entity}",
+            idx,
+            a.distance[:, i, c],
+            [f"{label} robot {i} - {o.label}{text}"],
+            [colors[c]],
+        )
+
+
+def _log_person(
+    rec: rr.RecordingStream,
+    a: TrialArrays,
+    j: int,
+    scene: Scene,
+    world: str,
+    group: str | None,
+    idx: list[rr.TimeColumn],
+) -> None:
+    """Person ``j``: position, body, safe and contact circles, path."""
+    color = human_rgba(j, group)
+    ent = f"{world}/human_{j}"
+    rec.send_columns(ent, indexes=idx, columns=rr.Transform3D.columns(translation=a.human[:, j]))
+    radius = scene.per_agent("human_radii", a.people)[j]
+    safe = scene.per_agent("safe_distances", a.people)[j]
+    if radius is not None:
+        rec.log(
+            f"{ent}/body",
             rr.Cylinders3D(
                 lengths=[_HUMAN_HEIGHT],
-                radii=[scene.human_radius],
+                radii=[radius],
                 centers=[[0.0, 0.0, _HUMAN_HEIGHT / 2]],
-                colors=[human_color],
+                colors=[color],
             ),
             static=True,
         )
-    if scene.safe_distance is not None:
+    if safe is not None:
         rec.log(
-            f"{world}/human/safety",
+            f"{ent}/safety",
             rr.LineStrips3D(
-                [_circle(scene.safe_distance, 0.02)],
-                colors=[human_color],
-                radii=[0.008],
-                labels=[f"R = {scene.safe_distance:g} m"],
+                [_circle(safe, 0.02)], colors=[color], radii=[0.008], labels=[f"R = {safe:g} m"]
             ),
             static=True,
         )
-    if scene.human_radius is not None:
-        contact = scene.robot_radius + scene.human_radius
+    if radius is not None:
         rec.log(
-            f"{world}/human/contact",
+            f"{ent}/contact",
             rr.LineStrips3D(
-                [_circle(contact, 0.02)],
+                [_circle(scene.robot_radius + radius, 0.02)],
                 colors=[(200, 30, 30, 255)],
                 radii=[0.006],
             ),
             static=True,
         )
-    # What the controller believes about the human.
-    rec.send_columns(
-        f"{world}/human_est",
-        indexes=idx,
-        columns=rr.Points3D.columns(positions=a.human_est + np.array([0.0, 0.0, 0.03])),
-    )
     rec.log(
-        f"{world}/human_est",
-        rr.Points3D.from_fields(radii=[0.03], colors=[(90, 90, 90, 255)]),
-        static=True,
-    )
-    rec.send_columns(
-        f"{world}/human_est/velocity",
-        indexes=idx,
-        columns=rr.Arrows3D.columns(
-            origins=a.human_est + np.array([0.0, 0.0, 0.03]), vectors=a.human_vel
-        ),
-    )
-    # Whole paths as line strips.
-    rec.log(
-        f"{world}/path/robot",
-        rr.LineStrips3D(
-            [a.center + np.array([0.0, 0.0, 0.01])],
-            colors=[robot_color],
-            radii=[0.01],
-        ),
-        static=True,
-    )
-    rec.log(
-        f"{world}/path/human",
-        rr.LineStrips3D(
-            [a.human + np.array([0.0, 0.0, 0.01])],
-            colors=[human_color],
-            radii=[0.01],
-        ),
+        f"{world}/path/human_{j}",
+        rr.LineStrips3D([a.human[:, j] + np.array([0.0, 0.0, 0.01])], colors=[color], radii=[0.01]),
         static=True,
     )
 
-    # Per-step scalars.
-    for j, name in enumerate(a.h_names):
-        ent = f"{metrics}/h/{_entity_name(name)}"
-        rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=a.h[:, j]))
-        rec.log(ent, rr.SeriesLines(names=[f"{label} {name}"]), static=True)
-    dark = tuple(int(c * 0.55) for c in robot_color[:3]) + (255,)
-    for j, (name, color) in enumerate((("accel", robot_color), ("omega", dark))):
-        ent = f"{metrics}/u/{name}"
-        both = np.stack([a.u[:, j], a.u_nom[:, j]], axis=-1)  # (T, 2): [u, u_nom]
-        rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=both))
-        rec.log(
-            ent,
-            rr.SeriesLines(
-                names=[f"{label} u_{name}", f"{label} u_nom_{name}"],
-                colors=[color, (150, 150, 150, 255)],
-            ),
-            static=True,
-        )
-    for name, values, color in (
-        ("qp/status", a.status, robot_color),
-        ("qp/slack", a.slack, dark),
-        ("distance", a.distance, robot_color),
-    ):
-        ent = f"{metrics}/{name}"
-        rec.send_columns(ent, indexes=idx, columns=rr.Scalars.columns(scalars=values))
-        rec.log(
-            ent,
-            rr.SeriesLines(names=[f"{label} {name.split('/')[-1]}"], colors=[color]),
-            static=True,
-        )
+
+def _log_trial(
+    rec: rr.RecordingStream, a: TrialArrays, scene: Scene, label: str, group: str | None
+) -> TrialRecording:
+    prefix = f"{group}/{label}" if group else label
+    world, metrics = f"world/{prefix}", f"metrics/{prefix}"
+    idx = _time_columns(a)
+    for i in range(a.robots):
+        _log_robot(rec, a, i, scene, (world, metrics, label), group, idx)
+    for j in range(a.people):
+        _log_person(rec, a, j, scene, world, group, idx)
     return TrialRecording(
-        label=label, trial_index=a.trial_index, world=world, metrics=metrics, steps=T
+        label=label, trial_index=a.trial_index, world=world, metrics=metrics, steps=a.t.shape[0]
     )
 
 
-def make_blueprint(trials: Sequence[str], *, monte_carlo: bool = False) -> rrb.Blueprint:
-    """The default layout: the 3D world beside time series of ``h_k``, ``u`` vs ``u_nom``, QP
-    status/slack and distance of the given trials; Monte Carlo files add a tab of batch
-    statistics per trial. ``trials``: entity prefixes below ``world/`` and ``metrics/`` (the
-    ``group/label`` or ``label`` of each recorded trial, e.g. ``"worst/trial_0042"``)."""
+def make_blueprint(
+    trials: Sequence[str], *, monte_carlo: bool = False, robots: int = 1
+) -> rrb.Blueprint:
+    """The default layout: the 3D world beside time series of every robot's barriers ``h_k``,
+    ``u`` vs ``u_nom``, QP status/slack and distances to its obstacles, for the given trials;
+    Monte Carlo files add a tab of batch statistics per trial. ``trials``: entity prefixes
+    below ``world/`` and ``metrics/`` (the ``group/label`` or ``label`` of each recorded trial,
+    e.g. ``"worst/trial_0042"``); ``robots``: ``M``, the robots of each trial."""
 
     def series(name: str, sub: str) -> rrb.TimeSeriesView:
-        # Entity path filters take `**` only at the end, so list each trial's subtree.
-        contents = [f"+ /metrics/{p}/{sub}" for p in trials] or ["- /**"]
+        # Entity path filters take `**` only at the end, so list each trial's and robot's subtree.
+        contents = [
+            f"+ /metrics/{p}/robot_{i}/{sub}" for p in trials for i in range(int(robots))
+        ] or ["- /**"]
         return rrb.TimeSeriesView(name=name, origin="/metrics", contents=contents)
 
     plots = rrb.Vertical(
         series("Barrier values h_k", "h/**"),
         series("u vs u_nom", "u/**"),
         series("QP status and slack", "qp/**"),
-        series("Distance to human [m]", "distance"),
+        series("Distance to every obstacle [m]", "distance/**"),
     )
     world = rrb.Spatial3DView(name="World", origin="/world")
     main = rrb.Horizontal(world, plots, column_shares=[3, 2], name="Trials")
@@ -405,35 +398,40 @@ def record_trial(
     application_id: str = APPLICATION_ID,
     recording_id: str | None = None,
 ) -> TrialRecording:
-    """Record kept trial ``k`` (row of the ``K`` axis) of ``trajectories``.
+    """Record kept trial ``k`` (row of the ``K`` axis) of ``trajectories``: every robot, person,
+    estimate and time series of it.
 
-    ``trajectories``: a ``Trajectories`` (see the module docstring) or a ``MonteCarloResult``
-    (its ``trajectories`` are used and its ``scenario`` gives the scene unless ``scene`` is
+    ``trajectories``: a ``Trajectories`` of ``M`` robots and ``H`` people (shapes in
+    :func:`cbfkit_mj.hsr.agent_views.check_trajectories`) or a ``MonteCarloResult`` (its
+    ``trajectories`` are used and its ``scenario`` gives the scene unless ``scene`` is
     passed). ``path_or_stream``: a ``.rrd`` path (a new recording with the default blueprint is
     written and closed) or an open ``rr.RecordingStream`` (logged into, left open; the scene is
     logged too). ``scene``: a :class:`Scene` or a scenario object (see ``scene_from_scenario``).
     ``label`` defaults to ``trial_<trial_index:04d>``; ``group`` adds a path level.
 
-    Returns the entity roots written.
+    Returns the entity roots written. Raises ``ValueError`` naming the field and its shape on
+    bad trajectories, before any file is written.
     """
     if hasattr(trajectories, "trajectories"):  # a MonteCarloResult
         if scene is None:
             scene = getattr(trajectories, "scenario", None)
         trajectories = trajectories.trajectories
     sc = scene_from_scenario(scene)
-    arrays = _trial_arrays(trajectories, k, sc.center_offset)
+    arrays = trial_arrays(trajectories, k, sc.center_offset)
     label = label if label is not None else f"trial_{arrays.trial_index:04d}"
     if _entity_name(label) != label:
         raise ValueError(f"label must be letters, digits, '_' or '-', got {label!r}")
     if group is not None and _entity_name(group) != group:
         raise ValueError(f"group must be letters, digits, '_' or '-', got {group!r}")
+    _check_scene(sc, arrays.robots, arrays.people)
     if isinstance(path_or_stream, rr.RecordingStream):
-        _log_scene(path_or_stream, sc)
+        _log_scene(path_or_stream, sc, arrays.robots)
         return _log_trial(path_or_stream, arrays, sc, label, group)
     prefix = f"{group}/{label}" if group else label
-    rec, _ = _open(path_or_stream, make_blueprint([prefix]), application_id, recording_id)
+    blueprint = make_blueprint([prefix], robots=arrays.robots)
+    rec, _ = _open(path_or_stream, blueprint, application_id, recording_id)
     try:
-        _log_scene(rec, sc)
+        _log_scene(rec, sc, arrays.robots)
         return _log_trial(rec, arrays, sc, label, group)
     finally:
         rec.disconnect()  # flushes and writes the footer

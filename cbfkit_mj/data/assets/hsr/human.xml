@@ -1,6 +1,6 @@
 <!--
   A human as a mocap body: a vertical capsule whose radius is set per scenario
-  (cbfkit_mj.hsr.physics.build_model(human_radius=...); default 0.25 m). Its axis runs from
+  (cbfkit_mj.hsr.scene.build_model(human_radii=...); default 0.25 m). Its axis runs from
   z = 0.20 m to 1.45 m, so the base's collision sphere (centre 0.30 m above the floor) meets it at
   exactly the horizontal centre distance. Mocap bodies are moved by setting mocap_pos.
 -->

@@ -6,8 +6,10 @@
   floor-caster (x2, frictionless), base-human (frictionless) and base-wall (x4, frictionless), all
   plane-sphere or sphere-capsule, the cheapest pairs MJX has.
 
-  Corridor defaults: x in [-1, 6], y in [-1.5, 1.5]; cbfkit_mj.hsr.physics.build_model moves the
-  walls, resizes the human and sets the timestep per scenario.
+  Corridor defaults: x in [-1, 6], y in [-1.5, 1.5]; cbfkit_mj.hsr.scene.build_model moves the
+  walls, resizes the humans and sets the timestep per scenario, and copies this robot and this
+  human (with their pairs, and a base-base pair per two robots) into a scene of M robots and
+  H humans.
 -->
 <mujoco model="hsr_scene">
   <compiler angle="radian" autolimits="true"/>
