@@ -34,6 +34,7 @@ KEYS = (
     "trials",
     "collisions",
     "collisions_robot_moving",
+    "collisions_robot_approaching",
     "safe_set_violations",
     "safe_set_violation_rate_ci95",
     "goal_reached_rate",
@@ -54,7 +55,10 @@ def run(name: str, scenario, trials: int, backend: str, controller: str) -> dict
     row = {"run": name, "backend": backend, "controller": controller, "wall_s": wall}
     row.update({k: s[k] for k in KEYS})
     row["agents"] = s["agents"]
-    brief = {k: row[k] for k in ("run", "collisions", "collisions_robot_moving", "wall_s")}
+    brief = {
+        k: row[k]
+        for k in ("run", "collisions", "collisions_robot_moving", "collisions_robot_approaching")
+    }
     print(json.dumps(brief), flush=True)
     return row
 

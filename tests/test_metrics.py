@@ -124,6 +124,23 @@ def test_collision_robot_moving_is_judged_by_the_speed_before_the_contact():
     assert float(m.final_speed) == pytest.approx(0.05) and bool(m.final_touch)
 
 
+def test_collision_robot_approaching_needs_the_robot_driving_toward_the_person():
+    """The person stands ahead on +x and the base faces +x: a positive speed drives toward
+    them, a negative one away (a base pushed back by the person, or backing off)."""
+    near = S.collision_distance - 0.1
+    for v, moving, approaching in (
+        (0.1, True, True),
+        (-0.1, True, False),  # moving, but away from the person
+        (0.01, False, False),
+    ):
+        m = trial([2.0, 2.0, near, 2.0], speeds=[0.2, v, 0.0, 0.2])
+        assert bool(m.collision_robot_moving) is moving, v
+        assert bool(m.collision_robot_approaching) is approaching, v
+    # pushed, the contact flickering: the second contact begins while the base moves away
+    m = trial([2.0, near, 2.0, near], speeds=[0.0, 0.0, -0.3, -0.2])
+    assert bool(m.collision_robot_moving) and not bool(m.collision_robot_approaching)
+
+
 def test_fallback_counters_and_qp_counts_are_exact():
     fb = [
         0,

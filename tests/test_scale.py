@@ -72,10 +72,10 @@ _WORKER = textwrap.dedent(f"""
             arrays[f"{{tag}}.{{k}}"] = np.asarray(m[k])
     tr = s1.trajectories
     arrays["kept.index"] = tr.trial_index
-    arrays["kept.distance"] = tr.distance
-    arrays["kept.robot0"] = tr.robot[:, 0]
+    arrays["kept.distance"] = tr.distance[:, :, 0, 0]  # robot 0 to person 0
+    arrays["kept.robot0"] = tr.robot[:, 0, 0]
     inits = jax.vmap(lambda k: cl.trial_init(k, s))(cl.trial_keys(3, {TRIALS}))
-    arrays["robot0"] = np.asarray(inits.robot0)
+    arrays["robot0"] = np.asarray(inits.robot0)[:, 0]
     per_trial = sharding.trial_bytes(s, "unicycle", "cbf", False, seg, mesh4, {CHUNK})
     budgets = [int(per_trial * f) for f in (0.5, 1, 1.5, 3, 7.9, 12, 12.5, 40, 1e3, 1e6)]
     chunks = [sharding.chunk_size_for_budget(s, "unicycle", "cbf", b, mesh4, max_chunk=4000,

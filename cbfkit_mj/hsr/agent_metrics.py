@@ -27,9 +27,11 @@ class AgentMetrics(NamedTuple):
     the last step). Per pair ``(M, O)``: ``pair_min_distance`` [m] (smallest true centre
     distance), ``pair_collision`` (touched at some step), ``pair_collision_moving`` (a contact
     began while the robot moved, see :data:`~cbfkit_mj.hsr.metrics.MOVING_SPEED`),
+    ``pair_collision_approaching`` (one began while the robot drove toward that obstacle),
     ``pair_safe_violation`` (the distance went below the pair's safe distance ``R``),
     ``pair_violation_steps`` (int32, steps below ``R``), ``pair_final_touch`` and
-    ``pair_final_distance`` [m] (at the last step)."""
+    ``pair_final_distance`` [m] and ``pair_final_approach`` [m/s] (the robot's velocity toward
+    the obstacle; at the last step)."""
 
     goal_reached: Array
     time_to_goal: Array
@@ -40,10 +42,12 @@ class AgentMetrics(NamedTuple):
     pair_min_distance: Array
     pair_collision: Array
     pair_collision_moving: Array
+    pair_collision_approaching: Array
     pair_safe_violation: Array
     pair_violation_steps: Array
     pair_final_touch: Array
     pair_final_distance: Array
+    pair_final_approach: Array
 
 
 def agents0(dtype: Any, num_robots: int, num_obstacles: int) -> AgentMetrics:
@@ -63,10 +67,12 @@ def agents0(dtype: Any, num_robots: int, num_obstacles: int) -> AgentMetrics:
         pair_min_distance=full((m, o), math.inf, dtype),
         pair_collision=full((m, o), False, jnp.bool_),
         pair_collision_moving=full((m, o), False, jnp.bool_),
+        pair_collision_approaching=full((m, o), False, jnp.bool_),
         pair_safe_violation=full((m, o), False, jnp.bool_),
         pair_violation_steps=full((m, o), 0, jnp.int32),
         pair_final_touch=full((m, o), False, jnp.bool_),
         pair_final_distance=full((m, o), math.inf, dtype),
+        pair_final_approach=full((m, o), 0.0, dtype),
     )
 
 
@@ -81,10 +87,13 @@ def fold_agents(
     touch: Array,
     below_safe: Array,
     started: Array,
+    driven: Array,
+    approach: Array,
 ) -> AgentMetrics:
     """Fold one step (time ``t`` [s]; per robot ``at_goal``, ``goal_distance`` [m], ``speed``
     [m/s], ``infeasible``; per pair ``distance`` [m], ``touch``, ``below_safe``, ``started`` a
-    contact begun while moving) into ``a``."""
+    contact begun while moving, ``driven`` one begun while driving toward the obstacle,
+    ``approach`` [m/s] the robot's velocity toward it) into ``a``."""
     reached = a.goal_reached | at_goal
     return AgentMetrics(
         goal_reached=reached,
@@ -100,10 +109,12 @@ def fold_agents(
         ),
         pair_collision=a.pair_collision | touch,
         pair_collision_moving=a.pair_collision_moving | started,
+        pair_collision_approaching=a.pair_collision_approaching | driven,
         pair_safe_violation=a.pair_safe_violation | below_safe,
         pair_violation_steps=a.pair_violation_steps + below_safe.astype(jnp.int32),
         pair_final_touch=touch,
         pair_final_distance=distance.astype(a.pair_final_distance.dtype),
+        pair_final_approach=approach.astype(a.pair_final_approach.dtype),
     )
 
 
@@ -176,6 +187,9 @@ def agent_summary(
                     "collisions": int(np.asarray(a["pair_collision"])[:, i, c].sum()),
                     "collisions_robot_moving": int(
                         np.asarray(a["pair_collision_moving"])[:, i, c].sum()
+                    ),
+                    "collisions_robot_approaching": int(
+                        np.asarray(a["pair_collision_approaching"])[:, i, c].sum()
                     ),
                     "safe_set_violations": k,
                     "safe_set_violation_rate": k / n,

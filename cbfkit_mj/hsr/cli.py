@@ -326,6 +326,7 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, Any]]:
         ("trials", summary["trials"]),
         ("collisions", summary["collisions"]),
         ("collisions, robot moving", summary.get("collisions_robot_moving")),
+        ("collisions, robot driving toward them", summary.get("collisions_robot_approaching")),
         ("collision rate", summary["collision_rate"]),
         ("goal reached rate", summary["goal_reached_rate"]),
         ("mean time to goal [s]", summary["time_to_goal_mean"]),
@@ -345,6 +346,17 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, Any]]:
         ("env steps / s", summary["env_steps_per_s"]),
         ("wall time [s]", summary["wall_s"]),
     ]
+    agents = summary.get("agents")
+    if agents and (len(agents["robots"]) > 1 or len(agents["pairs"]) > 1):
+        # crowds and fleets: every robot's goal rate, the worst pair, the missed goals
+        rows += [
+            (f"robot {r['robot']} goal rate", r["goal_reached_rate"]) for r in agents["robots"]
+        ]
+        worst = next(p for p in agents["pairs"] if p["pair"] == agents["worst_pair"])
+        rows += [
+            (f"worst pair: {worst['pair']}, trials below R", worst["safe_set_violations"]),
+            ("trials where a robot missed its goal", agents["goal_missed"]["trials"]),
+        ]
     return [(name, None if v is None else fmt(v)) for name, v in rows]
 
 

@@ -33,12 +33,17 @@ def passive_safety(
     u: Array,
     infeasible: Array,
     dt: float,
+    velocities: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """The safety supervisor after the QP: ``-> (u (2,), toward (), fallback ())``.
 
     ``robot (4,)`` ``[x, y, v, theta]``; ``obstacles (O, 2)`` [m] the estimated centres of the
     robot's obstacles (people, other robots); ``reach (O,)`` [m] the distance inside which
-    each may be within its safe distance: ``R_o + eps_p_o`` (the tube radius).
+    each may be within its safe distance: ``R_o + eps_p_o`` (the tube radius). With
+    ``controller.stopping_guard`` and the obstacles' estimated ``velocities (O, 2)`` [m/s],
+    each reach grows by ``max(c_o, 0) (|v| / a_max + dt)``, ``c_o`` the speed at which obstacle
+    ``o`` closes in on the base centre: the distance it covers while the base brakes to a
+    stop, so that a person who turns toward the base meets it at rest (passive safety).
 
     - An infeasible QP (no input meets every condition) brakes toward a stop at up to
       ``a_max`` (``a = clip(-v / dt, -a_max, a_max)``), keeping the QP fallback's ``omega``: a
@@ -67,6 +72,9 @@ def passive_safety(
     brake = jnp.clip(-v / dt, -a_max, a_max)
     a = jnp.where(infeasible, brake, u[0])
     omega = u[1]
+    if scenario.controller.stopping_guard and velocities is not None:
+        closing = jnp.maximum(-jnp.sum(velocities * n, axis=-1), 0.0)
+        reach = reach + closing * (jnp.abs(v) / a_max + dt)
     inside = dist < reach
     c_fwd = n @ e
     ahead = jnp.any(inside & (c_fwd > 0))

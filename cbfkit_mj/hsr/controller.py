@@ -57,8 +57,8 @@ from cbfkit_mj.certificates.barriers import speed_limit
 from cbfkit_mj.certificates.future_focused import future_focused_tube
 from cbfkit_mj.certificates.uncertainty import chi_radius, error_radius
 from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller
-from cbfkit_mj.controllers.nominal import lqr_gain as controllers_lqr_gain
 from cbfkit_mj.hsr import constants as C
+from cbfkit_mj.hsr import obstacles as OB
 from cbfkit_mj.hsr.barriers import corridor_hr
 from cbfkit_mj.hsr.commands import (  # noqa: F401  (the supervisor's codes, part of data)
     FALLBACK_BRAKE,
@@ -66,7 +66,7 @@ from cbfkit_mj.hsr.commands import (  # noqa: F401  (the supervisor's codes, par
     FALLBACK_NONE,
     passive_safety,
 )
-from cbfkit_mj.hsr.geometry import base_centre
+from cbfkit_mj.hsr.nominal import keep_right, lqr_gain, lqr_nominal
 from cbfkit_mj.hsr.obstacles import (
     EXACT_MAX_ROWS,
     ObstacleSet,
@@ -107,106 +107,6 @@ def joint_dynamics(obstacles: ObstacleSet | None = None) -> Callable[[Array], tu
         return f, g
 
     return dynamics
-
-
-# --- nominal -----------------------------------------------------------------------------------
-
-
-def lqr_gain(scenario: Scenario) -> np.ndarray:
-    """LQR gain ``K (2, 4)`` of the dynamic unicycle's base centre linearised along the
-    start-goal line at speed ``v_ref = v_max``.
-
-    Error state ``e = [s, l, v, psi]`` (along-track and cross-track position of the base centre
-    relative to the goal [m], speed [m/s], heading relative to the line [rad])::
-
-        s' = v,   l' = v_ref psi + d omega,   v' = a,   psi' = omega
-
-    ``K = R^-1 B' S`` with ``S`` the stabilising solution of the continuous algebraic Riccati
-    equation (:func:`cbfkit_mj.controllers.lqr_gain`).
-    """
-    d = C.BASE_OFFSET
-    vr = scenario.robot.v_max
-    A = np.array([[0, 0, 1, 0], [0, 0, 0, vr], [0, 0, 0, 0], [0, 0, 0, 0]], dtype=float)
-    B = np.array([[0, 0], [0, d], [1, 0], [0, 1]], dtype=float)
-    K, _ = controllers_lqr_gain(
-        A, B, np.diag(scenario.controller.lqr_q), np.diag(scenario.controller.lqr_r)
-    )
-    return K
-
-
-def lqr_nominal(scenario: Scenario) -> Callable[[Array, Array], tuple[Array, dict[str, Array]]]:
-    """``nominal(t, x (>= 4,)) -> (u0 (2,), {})``: ``u0 = -K e`` (:func:`lqr_gain`).
-
-    Far from the goal the along-track error is saturated at ``|s| <= K_av v_max / K_as`` (so the
-    law cruises at exactly ``v_max`` instead of asking for huge accelerations) and the cross-track
-    error at the value that asks for a 45 degree heading correction; near the goal and the line it
-    is the plain LQR.
-    """
-    K = lqr_gain(scenario)
-    k_s, k_v = K[0, 0], K[0, 2]
-    k_l, k_psi = K[1, 1], K[1, 3]
-    s_max = abs(k_v * scenario.robot.v_max / k_s) if k_s != 0 else np.inf
-    l_max = abs(k_psi * (np.pi / 4) / k_l) if k_l != 0 else np.inf
-    sx, sy, _ = scenario.robot.start
-    gx, gy = scenario.goal.position
-    heading = float(np.arctan2(gy - sy, gx - sx))
-    t_hat = np.array([np.cos(heading), np.sin(heading)])
-    n_hat = np.array([-t_hat[1], t_hat[0]])
-    goal = np.array([gx, gy])
-    Kj = jnp.asarray(K)
-
-    def nominal(t: Array, x: Array) -> tuple[Array, dict[str, Array]]:
-        del t
-        th = x[3]
-        err = base_centre(x) - goal
-        s = jnp.clip(err @ t_hat, -s_max, s_max)
-        lat = jnp.clip(err @ n_hat, -l_max, l_max)
-        psi = jnp.arctan2(jnp.sin(th - heading), jnp.cos(th - heading))
-        e = jnp.stack([s, lat, x[2], psi])
-        return -(Kj.astype(x.dtype) @ e), {}
-
-    return nominal
-
-
-#: [m] over which the rule of the road fades in (:func:`keep_right`)
-RAMP = 0.25
-
-
-def keep_right(scenario: Scenario, agent: int = 0) -> Callable[[Array, Array], Array] | None:
-    """The rule of the road of robot ``agent``'s nominal: ``bias(robot (4,), obstacles (O, 2))
-    -> du (2,)`` [m/s^2, rad/s], or ``None`` where ``fleet.keep_right = 0`` (the default).
-
-    The LQR acts on the cross-track error ``l`` of the base centre w.r.t. the start-goal line
-    (:func:`lqr_nominal`: ``u = -K e``). The bias ``-K[:, 1] b w`` is the LQR's answer to the
-    line shifted by ``b w`` to the right (``b = fleet.keep_right`` [m], at most the LQR's
-    cross-track saturation): the robot moves over to the right while an obstacle is ahead
-    (within 60 degrees of its heading) and close, ``w = max_o clip((L - (d_o - R_o)) / RAMP, 0,
-    1)`` with ``L = 2 horizon v_max + 0.5 m`` (twice the barrier's look-ahead at top speed),
-    and back once it is past. Robots that all keep right pass each other right side to right
-    side instead of stopping face to face. It only shapes the nominal input: the CBF-QP still
-    filters it, so the guarantee is unchanged.
-    """
-    shift = float(scenario.fleet_options.keep_right)
-    if shift == 0.0:
-        return None
-    me = agent_scenario(scenario, agent)
-    K = lqr_gain(me)
-    l_max = abs(K[1, 3] * (np.pi / 4) / K[1, 1]) if K[1, 1] != 0 else np.inf
-    gain = K[:, 1] * min(shift, l_max)
-    safe = obstacle_set(scenario, agent).safe
-    look = 2 * scenario.controller.horizon * me.robot.v_max + 0.5  # horizon may be traced
-
-    def bias(robot: Array, obstacles: Array) -> Array:
-        e = jnp.stack([jnp.cos(robot[3]), jnp.sin(robot[3])])
-        r = obstacles - base_centre(robot)[None, :]
-        d = jnp.linalg.norm(r, axis=-1)
-        ahead = (r @ e) > 0.5 * d
-        gap = d - jnp.stack([jnp.asarray(v, d.dtype) for v in safe])
-        near = jnp.clip((look - gap) / RAMP, 0, 1)
-        w = jnp.max(jnp.where(ahead, near, 0.0))
-        return (-jnp.asarray(gain, robot.dtype) * w).astype(robot.dtype)
-
-    return bias
 
 
 # --- barriers ----------------------------------------------------------------------------------
@@ -315,6 +215,17 @@ def control_limits(scenario: Scenario) -> np.ndarray:
 ControllerFn = Callable[[Array, Array, Array], tuple[Array, dict[str, Array]]]
 
 
+def qp_solver(scenario: Scenario, agent: int = 0) -> str:
+    """The QP solver robot ``agent``'s controller uses: ``controller.solver``, with ``"auto"``
+    resolved to ``"exact"`` up to :data:`~cbfkit_mj.hsr.obstacles.EXACT_MAX_ROWS` barrier rows
+    (``O + 5``) and ``"qpax"`` beyond."""
+    solver = scenario.controller.solver
+    if solver != "auto":
+        return solver
+    rows = OB.num_obstacles(scenario) + 5
+    return "exact" if rows <= EXACT_MAX_ROWS else "qpax"
+
+
 def make_controller(
     scenario: Scenario,
     kind: str | None = None,
@@ -376,9 +287,7 @@ def make_controller(
     v_max = me.robot.v_max
     speed_alpha = scenario.controller.speed_alpha
     k_sigma = sigma_multiplier(scenario, kind)
-    solver = scenario.controller.solver
-    if solver == "auto":
-        solver = "exact" if len(funcs) <= EXACT_MAX_ROWS else "qpax"
+    solver = qp_solver(scenario, agent)
     reach0 = jnp.asarray(obs.safe)
 
     def augment(x: Array, cov: Array, u_nom: Array | None) -> tuple[Array, Array]:
@@ -470,9 +379,11 @@ def make_controller(
         xa, tube = augment(x, cov, u_nom)
         u_qp, data = qp(t, xa)
         infeasible = data["status"] == INFEASIBLE
-        obstacles_xy = xa[4:n_x].reshape(n_obs, 4)[:, :2]
+        est = xa[4:n_x].reshape(n_obs, 4)
         reach = reach0.astype(x.dtype) + tube[:, 0]
-        u, toward, fallback = passive_safety(me, xa[:4], obstacles_xy, reach, u_qp, infeasible, dt)
+        u, toward, fallback = passive_safety(
+            me, xa[:4], est[:, :2], reach, u_qp, infeasible, dt, est[:, 2:]
+        )
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
         # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u
         keep["violation"] = -(data["row_rhs"] + data["row_lg"] @ u)
@@ -500,4 +411,5 @@ __all__ = [
     "lqr_gain",
     "lqr_nominal",
     "make_controller",
+    "qp_solver",
 ]

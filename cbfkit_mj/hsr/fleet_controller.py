@@ -215,6 +215,8 @@ def make_fleet_controller(
         outs = []
         for i in range(m):
             obstacles = jnp.concatenate([z[i, :h, :2], centres[others(m)[i]]])
+            heading = jnp.stack([jnp.cos(robots[:, 3]), jnp.sin(robots[:, 3])], axis=-1)
+            vel = jnp.concatenate([z[i, :h, 2:], (robots[:, 2:3] * heading)[others(m)[i]]])
             reach = jnp.concatenate(
                 [
                     jnp.asarray(safe_people, dtype) + tube[i, :h, 0],
@@ -222,7 +224,7 @@ def make_fleet_controller(
                 ]
             )
             outs.append(
-                passive_safety(mine[i], robots[i], obstacles, reach, u_qp[i], infeasible, dt)
+                passive_safety(mine[i], robots[i], obstacles, reach, u_qp[i], infeasible, dt, vel)
             )
         u = jnp.stack([o[0] for o in outs])
         violation = -(data["row_rhs"] + data["row_lg"] @ u.reshape(-1))

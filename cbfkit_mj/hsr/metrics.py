@@ -228,6 +228,15 @@ METRICS: tuple[Metric, ...] = (
         "walked into and pushed)",
     ),
     Metric(
+        "collision_robot_approaching",
+        "any",
+        lambda s: s.approaching_collision,
+        (("collisions_robot_approaching", "count"),),
+        "a contact that began while the robot drove toward that person or robot at more than "
+        "MOVING_SPEED (its velocity along the line to them at the step before the contact; a "
+        "base pushed by a person moves away from them and is not counted)",
+    ),
+    Metric(
         "final_speed",
         "last",
         lambda s: s.speed,

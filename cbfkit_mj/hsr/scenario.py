@@ -158,7 +158,8 @@ class Estimator:
         )
 
 
-QP_SOLVERS = ("exact", "qpax", "osqp")
+#: ``auto``: the exact solver up to ``obstacles.EXACT_MAX_ROWS`` barrier rows, qpax beyond
+QP_SOLVERS = ("exact", "qpax", "osqp", "auto")
 #: controller kinds: the paper's CBF-QP on the estimate (``cbf``), tightened by a ``k``-sigma
 #: bound of the estimator's covariance (``robust_cbf``) or by the radius of risk level ``p``
 #: (``risk_cbf``), and the nominal LQR alone (``nominal``); see cbfkit_mj.hsr.controller
@@ -180,7 +181,12 @@ class Controller:
     ``kind`` (one of :data:`CONTROLLER_KINDS`) picks the controller; ``sigma_bound`` is the
     ``k`` of ``robust_cbf`` (the human's position and velocity errors are bounded by ``k``
     standard deviations of the Kalman filter's covariance), ``risk`` the per-step probability
-    ``p`` in (0, 0.5) of ``risk_cbf`` (see :mod:`cbfkit_mj.hsr.controller`).
+    ``p`` in (0, 0.5) of ``risk_cbf`` (see :mod:`cbfkit_mj.hsr.controller`);
+    ``stopping_guard`` widens the passive-safety supervisor's reach by how far an obstacle
+    closing in at its estimated speed travels while the base brakes to a stop (see
+    :func:`cbfkit_mj.hsr.commands.passive_safety`; off by default, on in the crowd and fleet
+    scenarios, where people turn and start walking faster than a constant-velocity model
+    foresees).
     """
 
     horizon: float = 3.0
@@ -194,6 +200,7 @@ class Controller:
     kind: str = "robust_cbf"
     sigma_bound: float = 3.0
     risk: float = 0.05
+    stopping_guard: bool = False
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Controller:
@@ -217,7 +224,14 @@ class Controller:
             _choice(f"{p}.kind", d.get("kind", cls.kind), CONTROLLER_KINDS),
             _sigma_bound(f"{p}.sigma_bound", d.get("sigma_bound", cls.sigma_bound)),
             _risk(f"{p}.risk", d.get("risk", cls.risk)),
+            _bool(f"{p}.stopping_guard", d.get("stopping_guard", cls.stopping_guard)),
         )
+
+
+def _bool(path: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ScenarioError(path, value, "must be true or false")
+    return value
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,10 @@ class StepSignals(NamedTuple):
     the base is not the base's speed); ``moving_collision`` a contact began (the pair did not
     touch at the previous step) while the robot moved at ``|v| > MOVING_SPEED`` at the step
     before (a person walking into a standing base pushes it: the speed during the contact is
-    the push, not the robot's doing).
+    the push, not the robot's doing); ``approaching_collision`` a contact began while the robot
+    drove *toward* that obstacle at more than ``MOVING_SPEED`` at the step before (its velocity
+    ``v e(theta)`` along the unit vector to the obstacle: a base pushed by a person, which
+    moves away from them, or one caught from behind while driving away, is not counted).
     """
 
     t: Array
@@ -72,6 +75,7 @@ class StepSignals(NamedTuple):
     safe_margin: Array
     over_speed: Array
     moving_collision: Array
+    approaching_collision: Array
 
 
 def step_signals(
@@ -130,8 +134,25 @@ def step_signals(
     robot_touch = jnp.any(touch, axis=1)
     prev_touch = jnp.any(agents.pair_final_touch, axis=1)
     started = touch & ~agents.pair_final_touch & (agents.final_speed[:, None] > MOVING_SPEED)
+    # the robot's own velocity toward each obstacle [m/s]: v e(theta) . n (a base pushed by a
+    # person moves away from them: negative)
+    heading = jnp.stack([jnp.cos(robot[:, 3]), jnp.sin(robot[:, 3])], axis=-1)
+    toward = (truth - centre[:, None, :]) / jnp.maximum(dist, 1e-9)[..., None]
+    approach = robot[:, 2:3] * jnp.sum(heading[:, None, :] * toward, axis=-1)
+    driven = touch & ~agents.pair_final_touch & (agents.pair_final_approach > MOVING_SPEED)
     new_agents = fold_agents(
-        agents, t, at_goal, goal_dist, speed, infeasible, dist, touch, margin < 0, started
+        agents,
+        t,
+        at_goal,
+        goal_dist,
+        speed,
+        infeasible,
+        dist,
+        touch,
+        margin < 0,
+        started,
+        driven,
+        approach,
     )
     signals = StepSignals(
         t=t,
@@ -153,6 +174,7 @@ def step_signals(
         safe_margin=jnp.min(margin),
         over_speed=jnp.any((speed > speed_cap) & ~robot_touch & ~prev_touch),
         moving_collision=jnp.any(started),
+        approaching_collision=jnp.any(driven),
     )
     return signals, new_agents, dist
 

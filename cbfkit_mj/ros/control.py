@@ -88,6 +88,13 @@ def make_safety_filter(
             "use 'robust_cbf' (the same CBF-QP) with your planner's command as the nominal "
             "(nominal 'cmd_vel')"
         )
+    robots, people = len(scenario.fleet), len(scenario.people)
+    if robots != 1 or people != 1:
+        raise ValueError(
+            f"the bridge filters one robot's command around one tracked person; scenario "
+            f"{scenario.name!r} has {robots} robots and {people} people (crowds and fleets run "
+            "in the batched lab)"
+        )
     dt = float(scenario.simulation.dt if dt is None else dt)
     if not dt > 0:
         raise ValueError(f"dt must be > 0, got {dt!r}")

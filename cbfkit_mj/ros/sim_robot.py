@@ -67,9 +67,15 @@ class SimRobot:
         self.n_steps = scenario.simulation.num_steps
         key = trial_keys(int(seed), int(trial) + 1)[int(trial)]
         init = trial_init(key, scenario)
-        self.robot0 = np.asarray(init.robot0, dtype=float)
-        self.path_points = np.asarray(init.path.points, dtype=float)
-        self.path_times = np.asarray(init.path.times, dtype=float)
+        if len(scenario.fleet) != 1 or len(scenario.people) != 1:
+            raise ValueError(
+                f"the simulated robot drives one robot among one person; scenario "
+                f"{scenario.name!r} has {len(scenario.fleet)} robots and "
+                f"{len(scenario.people)} people"
+            )
+        self.robot0 = np.asarray(init.robot0, dtype=float)[0]  # robot 0 of (M = 1, 4)
+        self.path_points = np.asarray(init.crowd.paths.points, dtype=float)[0]  # person 0
+        self.path_times = np.asarray(init.crowd.paths.times, dtype=float)[0]
         std = scenario.sensor.position_noise if human_noise is None else float(human_noise)
         ks = jax.vmap(lambda k: jax.random.normal(jax.random.fold_in(init.sensor_key, k), (2,)))
         self.noise = std * np.asarray(ks(np.arange(self.n_steps + 1)), dtype=float)
