@@ -38,8 +38,8 @@ def _per_step_log_loop(traj, k: int, path: Path) -> None:
 
     rec = rr.RecordingStream("cbfkit-mj-bench", recording_id=f"loop-{time.time_ns()}")
     rec.set_sinks(rr.FileSink(str(path)))
-    th = traj.robot[k, :, 3]
-    centre = traj.robot[k, :, :2] + 0.11 * np.stack([np.cos(th), np.sin(th)], -1)
+    th = traj.robot[k, :, 0, 3]  # robot 0 (the single-agent scenario)
+    centre = traj.robot[k, :, 0, :2] + 0.11 * np.stack([np.cos(th), np.sin(th)], -1)
     w, m = "world/trial", "metrics/trial"
     for i in range(traj.t.shape[0]):
         rec.set_time("step", sequence=i)
@@ -51,20 +51,20 @@ def _per_step_log_loop(traj, k: int, path: Path) -> None:
                 quaternion=[0.0, 0.0, np.sin(th[i] / 2), np.cos(th[i] / 2)],
             ),
         )
-        rec.log(f"{w}/human", rr.Transform3D(translation=[*traj.human[k, i], 0.0]))
-        est = traj.human_est[k, i]
+        rec.log(f"{w}/human", rr.Transform3D(translation=[*traj.human[k, i, 0], 0.0]))
+        est = traj.human_est[k, i, 0, 0]
         rec.log(f"{w}/human_est", rr.Points3D([[est[0], est[1], 0.03]]))
         rec.log(
             f"{w}/human_est/velocity",
             rr.Arrows3D(origins=[[est[0], est[1], 0.03]], vectors=[[est[2], est[3], 0.0]]),
         )
-        for j, name in enumerate(traj.h_names):
-            rec.log(f"{m}/h/{name}", rr.Scalars(traj.h[k, i, j]))
+        for j, name in enumerate(traj.h_names[0]):
+            rec.log(f"{m}/h/{name}", rr.Scalars(traj.h[k, i, 0, j]))
         for j, name in enumerate(("accel", "omega")):
-            rec.log(f"{m}/u/{name}", rr.Scalars([traj.u[k, i, j], traj.u_nom[k, i, j]]))
-        rec.log(f"{m}/qp/status", rr.Scalars(float(traj.status[k, i])))
-        rec.log(f"{m}/qp/slack", rr.Scalars(traj.slack[k, i]))
-        rec.log(f"{m}/distance", rr.Scalars(traj.distance[k, i]))
+            rec.log(f"{m}/u/{name}", rr.Scalars([traj.u[k, i, 0, j], traj.u_nom[k, i, 0, j]]))
+        rec.log(f"{m}/qp/status", rr.Scalars(float(traj.status[k, i, 0])))
+        rec.log(f"{m}/qp/slack", rr.Scalars(traj.slack[k, i, 0]))
+        rec.log(f"{m}/distance", rr.Scalars(traj.distance[k, i, 0, 0]))
     rec.disconnect()
 
 
