@@ -102,6 +102,7 @@ def crowd_result(M: int, H: int, K: int = 3, T: int = 60, agents: bool = False):
             "pair_min_distance": pmd,
             "pair_collision": pmd < 0.4,
             "pair_collision_moving": pmd < 0.4,
+            "pair_collision_approaching": pmd < 0.3,
             "pair_safe_violation": pmd < safe[None],
             "pair_violation_steps": (pmd < safe[None]).astype(np.int32),
             "pair_final_distance": pmd + 0.5,

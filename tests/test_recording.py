@@ -250,6 +250,7 @@ def synthetic_agents(B: int, M: int, O: int) -> dict[str, np.ndarray]:
         "pair_min_distance": md,
         "pair_collision": md < 0.47,
         "pair_collision_moving": (md < 0.47) & (b % 2 == 0),
+        "pair_collision_approaching": (md < 0.47) & (b % 4 == 0),
         "pair_safe_violation": md < 0.55,
         "pair_violation_steps": np.where(md < 0.55, 3 + c, 0),
         "pair_final_touch": np.zeros((B, M, O), bool),
