@@ -122,6 +122,33 @@ def aug_dim(num_obstacles: int) -> int:
     return 4 + 6 * int(num_obstacles) + 2
 
 
+def corridor_barriers(scenario: Scenario) -> tuple[Callable[[Array, Array], Array], ...]:
+    """``h_r1..h_r4`` of the scenario's corridor over a robot state ``x (>= 4,)``: the walls
+    moved in by the base radius plus ``controller.corridor_margin``, measured at the base
+    centre (:func:`~cbfkit_mj.hsr.barriers.corridor_hr`)."""
+    c = scenario.corridor
+    return corridor_hr(
+        c.xmin,
+        c.xmax,
+        c.ymin,
+        c.ymax,
+        margin=C.BASE_RADIUS + scenario.controller.corridor_margin,
+        offset=C.BASE_OFFSET,
+    )
+
+
+def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
+    """The ``tighten`` hook of :func:`~cbfkit_mj.controllers.cbf_clf_qp.build_qp_controller`
+    that leaves the CBF-QP's rows unchanged (zero shifts) and hands them out for diagnostics
+    (``row_rhs``, ``row_lg``: the conditions' shortfall at the applied input)."""
+    del t, x, f, g
+    return (
+        jnp.zeros_like(br.value),
+        jnp.zeros_like(lr.value),
+        {"row_rhs": br.lf + br.cond, "row_lg": br.lg},
+    )
+
+
 def barrier_functions(
     scenario: Scenario, agent: int = 0
 ) -> tuple[Callable[[Array, Array], Array], ...]:
@@ -134,16 +161,9 @@ def barrier_functions(
     :data:`BARRIER_NAMES`)."""
     me = agent_scenario(scenario, agent)
     obs = obstacle_set(scenario, agent)
-    c, k = me.corridor, me.controller
+    k = me.controller
     n_x = 4 + 4 * obs.size
-    h_r = corridor_hr(
-        c.xmin,
-        c.xmax,
-        c.ymin,
-        c.ymax,
-        margin=C.BASE_RADIUS + k.corridor_margin,
-        offset=C.BASE_OFFSET,
-    )
+    h_r = corridor_barriers(me)
     h_v = speed_limit(me.robot.v_max, index=2)
 
     def h_ff(o: int) -> Callable[[Array, Array], Array]:
@@ -347,15 +367,6 @@ def make_controller(
 
         return with_nominal(nominal_only)
 
-    def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
-        """The CBF-QP's rows, unchanged (zero shifts), handed out for diagnostics."""
-        del t, x, f, g
-        return (
-            jnp.zeros_like(br.value),
-            jnp.zeros_like(lr.value),
-            {"row_rhs": br.lf + br.cond, "row_lg": br.lg},
-        )
-
     dynamics = joint_dynamics(obs)
     n_rest = 2 * n_obs + 2
 
@@ -406,6 +417,8 @@ __all__ = [
     "barrier_collection",
     "barrier_functions",
     "control_limits",
+    "corridor_barriers",
+    "expose_rows",
     "joint_dynamics",
     "keep_right",
     "lqr_gain",

@@ -34,10 +34,11 @@ from cbfkit_mj.certificates.barriers import speed_limit
 from cbfkit_mj.certificates.future_focused import future_focused_tube
 from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller
 from cbfkit_mj.hsr import constants as C
-from cbfkit_mj.hsr.barriers import corridor_hr
 from cbfkit_mj.hsr.commands import passive_safety
 from cbfkit_mj.hsr.controller import (
     control_limits,
+    corridor_barriers,
+    expose_rows,
     keep_right,
     lqr_nominal,
     sigma_multiplier,
@@ -103,7 +104,6 @@ def make_fleet_controller(
     alphas: list[Any] = []
     rows_of: list[dict[str, Any]] = []  # per robot: its people / wall / speed row indices
     for i, s in enumerate(mine):
-        c = s.corridor
         own: dict[str, Any] = {"people": [], "walls": []}
         for p in range(h):
             tube = future_focused_tube(k.horizon, safe_people[p], offset=C.BASE_OFFSET)
@@ -115,15 +115,7 @@ def make_fleet_controller(
             own["people"].append(len(funcs))
             funcs.append(h_p)
             alphas.append(k.alpha)
-        walls = corridor_hr(
-            c.xmin,
-            c.xmax,
-            c.ymin,
-            c.ymax,
-            margin=C.BASE_RADIUS + k.corridor_margin,
-            offset=C.BASE_OFFSET,
-        )
-        for wall in walls:
+        for wall in corridor_barriers(s):
             own["walls"].append(len(funcs))
             funcs.append(lambda t, x, i=i, wall=wall: wall(t, robot(x, i)))
             alphas.append(k.alpha)
@@ -178,14 +170,6 @@ def make_fleet_controller(
         certificate_package(lambda f=f: f, n=n)(certificate_conditions=linear_class_k(a))
         for f, a in zip(funcs, alphas, strict=True)
     ]
-
-    def expose_rows(t: Array, x: Array, f: Array, g: Array, br: Any, lr: Any) -> Any:
-        del t, x, f, g
-        return (
-            jnp.zeros_like(br.value),
-            jnp.zeros_like(lr.value),
-            {"row_rhs": br.lf + br.cond, "row_lg": br.lg},
-        )
 
     limits = np.concatenate([control_limits(s) for s in mine])
     qp = build_qp_controller(
