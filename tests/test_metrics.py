@@ -12,6 +12,7 @@ import pytest
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr import metrics as M
+from cbfkit_mj.hsr import step_signals as SS
 from cbfkit_mj.hsr import totals as T
 from cbfkit_mj.hsr.commands import FALLBACK_BRAKE, FALLBACK_GUARD
 from cbfkit_mj.hsr.controller import BARRIER_NAMES
@@ -136,9 +137,26 @@ def test_collision_robot_approaching_needs_the_robot_driving_toward_the_person()
         m = trial([2.0, 2.0, near, 2.0], speeds=[0.2, v, 0.0, 0.2])
         assert bool(m.collision_robot_moving) is moving, v
         assert bool(m.collision_robot_approaching) is approaching, v
-    # pushed, the contact flickering: the second contact begins while the base moves away
-    m = trial([2.0, near, 2.0, near], speeds=[0.0, 0.0, -0.3, -0.2])
+    # a contact after CONTACT_GAP apart, begun while the base moves away from the person
+    apart = int(round(SS.CONTACT_GAP / S.simulation.dt)) + 1
+    m = trial([2.0, near] + [2.0] * apart + [near], speeds=[0.0, 0.0] + [-0.3] * apart + [-0.2])
     assert bool(m.collision_robot_moving) and not bool(m.collision_robot_approaching)
+
+
+def test_a_contact_within_the_gap_continues_the_same_collision():
+    """A base pushed by a person slides off and is met again: while the pair has touched
+    within CONTACT_GAP, a new contact is the same collision, not one begun while moving; further
+    apart it is a new one."""
+    near = S.collision_distance - 0.1
+    gap = int(round(SS.CONTACT_GAP / S.simulation.dt))
+    # the touches are apart + 1 steps apart (a step of exactly CONTACT_GAP is left out)
+    for apart, new in ((1, False), (gap - 2, False), (gap, True), (gap + 5, True)):
+        d = [2.0, near] + [2.0] * apart + [near]
+        v = [0.0, 0.0] + [0.3] * apart + [0.3]
+        m = trial(d, speeds=v)
+        assert bool(m.collision), apart
+        assert bool(m.collision_robot_moving) is new, apart
+        assert bool(m.collision_robot_approaching) is new, apart
 
 
 def test_fallback_counters_and_qp_counts_are_exact():

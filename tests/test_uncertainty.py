@@ -307,3 +307,64 @@ def test_the_guard_closes_both_directions_between_two_obstacles():
 def test_turn_command_slews_the_yaw_rate():
     w = HCMD.turn_command(jnp.asarray([0.0, 0.5, -1.0]), jnp.asarray([1.0, 0.51, 1.0]), 0.01, 4.0)
     np.testing.assert_allclose(np.asarray(w), [0.04, 0.51, -0.96], rtol=1e-6)
+
+
+def test_the_stop_zone_stops_the_base_for_someone_it_cannot_outrun():
+    """stopping_guard: a walker behind the base, closing at 0.4 m/s (faster than v_max), within
+    contact + error + (speed + error) (|v| / a_max + 2 dt) + STOP_MARGIN: the base brakes in
+    either direction (toward = 2) and the speed target never exceeds the current speed; just
+    outside the zone it drives on (the walker is behind: forward is free). A robot obstacle at
+    rest (speed known exactly, zero) has no stop zone; one driving at 0.1 m/s has."""
+    s = replace(Scenario(), controller={"stopping_guard": True})
+    dt, a_max = 0.01, s.robot.a_max
+    v = 0.2
+    robot = jnp.asarray([0.0, 0.0, v, 0.0])
+    cx = C.BASE_OFFSET
+    contact, err_p, err_v, speed = 0.465, 0.03, 0.1, 0.4
+    zone = contact + err_p + (speed + err_v) * (v / a_max + 2 * dt) + HCMD.STOP_MARGIN
+    u_qp = jnp.asarray([0.4, 0.0])
+
+    def guard(d, vel, ev):
+        return HCMD.passive_safety(
+            s,
+            robot,
+            jnp.asarray([[cx - d, 0.0]]),
+            jnp.asarray([0.0]),  # no reach: only the stop zone acts
+            u_qp,
+            jnp.asarray(False),
+            dt,
+            jnp.asarray([vel]),
+            contact_reach=jnp.asarray([contact + err_p]),
+            velocity_error=jnp.asarray([ev]),
+        )
+
+    u, toward, fb = guard(zone - 1e-3, [speed, 0.0], err_v)
+    assert float(toward) == 2.0 and int(fb) == HC.FALLBACK_GUARD
+    assert float(u[0]) == pytest.approx(max(-v / dt, -a_max))
+    cmd = HCMD.speed_command(v, v, u[0], dt, s.robot.v_max, toward=toward)
+    assert float(cmd) <= v + 1e-7
+    # in any heading: a walker moving sideways is as close to the base
+    u, toward, _ = guard(zone - 1e-3, [0.0, speed], err_v)
+    assert float(toward) == 2.0
+    u, toward, fb = guard(zone + 1e-3, [speed, 0.0], err_v)
+    assert float(toward) == 0.0 and int(fb) == HC.FALLBACK_NONE
+    np.testing.assert_allclose(np.asarray(u), np.asarray(u_qp))
+    # a robot at rest: no zone; moving: the zone of its speed
+    u, toward, _ = guard(contact + err_p + HCMD.STOP_MARGIN - 1e-3, [0.0, 0.0], 0.0)
+    assert float(toward) == 0.0
+    u, toward, _ = guard(contact + err_p + HCMD.STOP_MARGIN - 1e-3, [0.1, 0.0], 0.0)
+    assert float(toward) == 2.0
+    # without the guard the zone is off
+    off = HCMD.passive_safety(
+        Scenario(),
+        robot,
+        jnp.asarray([[cx - 0.5, 0.0]]),
+        jnp.asarray([0.0]),
+        u_qp,
+        jnp.asarray(False),
+        dt,
+        jnp.asarray([[speed, 0.0]]),
+        contact_reach=jnp.asarray([contact + err_p]),
+        velocity_error=jnp.asarray([err_v]),
+    )
+    assert float(off[1]) == 0.0

@@ -29,7 +29,8 @@ class AgentMetrics(NamedTuple):
     began while the robot moved, see :data:`~cbfkit_mj.hsr.metrics.MOVING_SPEED`),
     ``pair_collision_approaching`` (one began while the robot drove toward that obstacle),
     ``pair_safe_violation`` (the distance went below the pair's safe distance ``R``),
-    ``pair_violation_steps`` (int32, steps below ``R``), ``pair_final_touch`` and
+    ``pair_violation_steps`` (int32, steps below ``R``), ``pair_last_touch`` [s] (the last
+    time the pair touched, ``-inf`` if never), ``pair_final_touch`` and
     ``pair_final_distance`` [m] and ``pair_final_approach`` [m/s] (the robot's velocity toward
     the obstacle; at the last step)."""
 
@@ -45,6 +46,7 @@ class AgentMetrics(NamedTuple):
     pair_collision_approaching: Array
     pair_safe_violation: Array
     pair_violation_steps: Array
+    pair_last_touch: Array
     pair_final_touch: Array
     pair_final_distance: Array
     pair_final_approach: Array
@@ -70,6 +72,7 @@ def agents0(dtype: Any, num_robots: int, num_obstacles: int) -> AgentMetrics:
         pair_collision_approaching=full((m, o), False, jnp.bool_),
         pair_safe_violation=full((m, o), False, jnp.bool_),
         pair_violation_steps=full((m, o), 0, jnp.int32),
+        pair_last_touch=full((m, o), -math.inf, dtype),
         pair_final_touch=full((m, o), False, jnp.bool_),
         pair_final_distance=full((m, o), math.inf, dtype),
         pair_final_approach=full((m, o), 0.0, dtype),
@@ -112,6 +115,7 @@ def fold_agents(
         pair_collision_approaching=a.pair_collision_approaching | driven,
         pair_safe_violation=a.pair_safe_violation | below_safe,
         pair_violation_steps=a.pair_violation_steps + below_safe.astype(jnp.int32),
+        pair_last_touch=jnp.where(touch, t, a.pair_last_touch).astype(a.pair_last_touch.dtype),
         pair_final_touch=touch,
         pair_final_distance=distance.astype(a.pair_final_distance.dtype),
         pair_final_approach=approach.astype(a.pair_final_approach.dtype),

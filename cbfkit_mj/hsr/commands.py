@@ -24,6 +24,13 @@ Array = jax.Array
 #: brakes / a person is seen inside the safe distance and the input was limited to not approach
 FALLBACK_NONE, FALLBACK_BRAKE, FALLBACK_GUARD = 0, 1, 2
 
+#: [m] the stop zone's clearance beyond the contact distance and the distance a moving obstacle
+#: may cover while the base stops (:func:`passive_safety`)
+STOP_MARGIN = 0.05
+#: [m/s] an obstacle whose speed bound (estimate plus error) is below this stands still: it
+#: has no stop zone (two robots at rest next to each other may part)
+STILL_SPEED = 0.02
+
 
 def passive_safety(
     scenario: Scenario,
@@ -34,6 +41,8 @@ def passive_safety(
     infeasible: Array,
     dt: float,
     velocities: Array | None = None,
+    contact_reach: Array | None = None,
+    velocity_error: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """The safety supervisor after the QP: ``-> (u (2,), toward (), fallback ())``.
 
@@ -44,6 +53,19 @@ def passive_safety(
     each reach grows by ``max(c_o, 0) (|v| / a_max + dt)``, ``c_o`` the speed at which obstacle
     ``o`` closes in on the base centre: the distance it covers while the base brakes to a
     stop, so that a person who turns toward the base meets it at rest (passive safety).
+
+    With ``controller.stopping_guard``, ``contact_reach (O,)`` [m] (each obstacle's contact
+    distance, the sum of radii, plus the error radius of its estimated position) and the bounds
+    ``velocity_error (O,)`` [m/s] on the errors of the estimated velocities, a *stop zone*
+    closes both directions: an obstacle that may be moving (its speed bound ``s_o +
+    velocity_error_o > STILL_SPEED``, ``s_o`` the estimated speed) within ``contact_reach_o +
+    (s_o + velocity_error_o) (|v| / a_max + 2 dt) + STOP_MARGIN`` of the base centre (what it
+    may cover, in any heading, while the base stops: people turn) makes the base brake to a
+    stop whichever side it is on. Driving away from someone faster than the base (``v_max``
+    0.222 m/s is below walking speed) would only meet them with the base moving. A base in the
+    stop zone of a person standing next to it waits for them to leave: the zone lies inside the
+    safe distance (the QP keeps the base out of it), so only a person who came that close, or
+    a push, puts it there.
 
     - An infeasible QP (no input meets every condition) brakes toward a stop at up to
       ``a_max`` (``a = clip(-v / dt, -a_max, a_max)``), keeping the QP fallback's ``omega``: a
@@ -72,17 +94,25 @@ def passive_safety(
     brake = jnp.clip(-v / dt, -a_max, a_max)
     a = jnp.where(infeasible, brake, u[0])
     omega = u[1]
-    if scenario.controller.stopping_guard and velocities is not None:
+    guard = scenario.controller.stopping_guard and velocities is not None
+    stop = jnp.zeros((), bool)
+    if guard and contact_reach is not None and velocity_error is not None:
+        err_v = jnp.asarray(velocity_error, dist.dtype)
+        s_o = jnp.linalg.norm(velocities, axis=-1)
+        t_stop = jnp.abs(v) / a_max + 2 * dt
+        zone = jnp.asarray(contact_reach, dist.dtype) + (s_o + err_v) * t_stop + STOP_MARGIN
+        stop = jnp.any((s_o + err_v > STILL_SPEED) & (dist < zone))
+    if guard:
         closing = jnp.maximum(-jnp.sum(velocities * n, axis=-1), 0.0)
         reach = reach + closing * (jnp.abs(v) / a_max + dt)
     inside = dist < reach
     c_fwd = n @ e
-    ahead = jnp.any(inside & (c_fwd > 0))
-    behind = jnp.any(inside & (c_fwd <= 0))
+    ahead = jnp.any(inside & (c_fwd > 0)) | stop
+    behind = jnp.any(inside & (c_fwd <= 0)) | stop
     a = jnp.where(ahead, jnp.minimum(a, brake), a)
     a = jnp.where(behind, jnp.maximum(a, brake), a)
-    fwd = jnp.any(inside & (c_fwd > 0))
-    back = jnp.any(inside & (c_fwd < 0))
+    fwd = jnp.any(inside & (c_fwd > 0)) | stop
+    back = jnp.any(inside & (c_fwd < 0)) | stop
     toward = jnp.where(fwd & back, 2.0, jnp.where(fwd, 1.0, jnp.where(back, -1.0, 0.0)))
     toward = toward.astype(robot.dtype)
     swing = jnp.any(inside & (omega * (n @ e_perp) > 0))
@@ -92,7 +122,7 @@ def passive_safety(
     fallback = jnp.where(
         infeasible,
         FALLBACK_BRAKE,
-        jnp.where(jnp.any(inside) & changed, FALLBACK_GUARD, FALLBACK_NONE),
+        jnp.where((jnp.any(inside) | stop) & changed, FALLBACK_GUARD, FALLBACK_NONE),
     )
     return out, toward, fallback.astype(jnp.int32)
 
@@ -164,6 +194,8 @@ def turn_command(omega_ref: Array, omega: Array, dt: float, yaw_accel_max: float
 
 
 __all__ = [
+    "STILL_SPEED",
+    "STOP_MARGIN",
     "FALLBACK_BRAKE",
     "FALLBACK_GUARD",
     "FALLBACK_NONE",

@@ -200,7 +200,7 @@ def sigma_multiplier(scenario: Scenario, kind: str) -> float:
     """The ``k`` of the error radii ``eps = k sqrt(lambda_max(P_block))`` for ``kind``:
 
     - ``"cbf"``, ``"nominal"``: 0 (the estimate is taken for the truth);
-    - ``"robust_cbf"`` and ``"mppi_cbf"`` (the same QP on a planned nominal):
+    - ``"robust_cbf"``, ``"mppi_cbf"`` and ``"mpc_cbf"`` (the same QP on a planned nominal):
       ``controller.sigma_bound`` (a bounded-error design: every error within
       ``k`` standard deviations of the filter's covariance is covered);
     - ``"risk_cbf"``: ``chi_radius(p / 2, 2) = sqrt(2 ln(2 / p))`` with ``p = controller.risk``,
@@ -210,7 +210,7 @@ def sigma_multiplier(scenario: Scenario, kind: str) -> float:
       the *true* ``h_ff`` is negative at that step by ``p`` (given the measurements; the
       careless human walks at constant velocity, inside the filter's model).
     """
-    if kind in ("robust_cbf", "mppi_cbf"):
+    if kind in ("robust_cbf", "mppi_cbf", "mpc_cbf"):
         return scenario.controller.sigma_bound  # a float, or traced (scenario_params)
     if kind == "risk_cbf":
         return chi_radius(scenario.controller.risk / 2.0, 2)
@@ -309,6 +309,7 @@ def make_controller(
     k_sigma = sigma_multiplier(scenario, kind)
     solver = qp_solver(scenario, agent)
     reach0 = jnp.asarray(obs.safe)
+    contact0 = jnp.asarray(obs.collision)
 
     def augment(x: Array, cov: Array, u_nom: Array | None) -> tuple[Array, Array]:
         x = jnp.asarray(x)
@@ -393,7 +394,16 @@ def make_controller(
         est = xa[4:n_x].reshape(n_obs, 4)
         reach = reach0.astype(x.dtype) + tube[:, 0]
         u, toward, fallback = passive_safety(
-            me, xa[:4], est[:, :2], reach, u_qp, infeasible, dt, est[:, 2:]
+            me,
+            xa[:4],
+            est[:, :2],
+            reach,
+            u_qp,
+            infeasible,
+            dt,
+            est[:, 2:],
+            contact_reach=contact0.astype(x.dtype) + tube[:, 0],
+            velocity_error=tube[:, 1],
         )
         keep = {k: data[k] for k in ("u_nom", "h", "status", "slack", "iterations", "residual")}
         # L_f h + L_g h u + alpha(h) >= 0 is barrier k's condition: its shortfall at u

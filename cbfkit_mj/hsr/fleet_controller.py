@@ -90,6 +90,8 @@ def make_fleet_controller(
     n = o_u + 2 * m
     pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
     safe_people = obstacle_set(scenario, 0).safe[:h]
+    # contact distances: the people's, then the other robots' (known exactly: no error radius)
+    contact = np.asarray(obstacle_set(scenario, 0).collision)
     r_rr = scenario.robot_safe_distance
 
     def robot(x: Array, i: int) -> Array:
@@ -207,8 +209,20 @@ def make_fleet_controller(
                     jnp.full((m - 1,), r_rr, dtype),
                 ]
             )
+            err = jnp.concatenate([tube[i, :h], jnp.zeros((m - 1, 2), dtype)])
             outs.append(
-                passive_safety(mine[i], robots[i], obstacles, reach, u_qp[i], infeasible, dt, vel)
+                passive_safety(
+                    mine[i],
+                    robots[i],
+                    obstacles,
+                    reach,
+                    u_qp[i],
+                    infeasible,
+                    dt,
+                    vel,
+                    contact_reach=jnp.asarray(contact, dtype) + err[:, 0],
+                    velocity_error=err[:, 1],
+                )
             )
         u = jnp.stack([o[0] for o in outs])
         violation = -(data["row_rhs"] + data["row_lg"] @ u.reshape(-1))

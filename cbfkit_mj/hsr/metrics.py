@@ -223,9 +223,9 @@ METRICS: tuple[Metric, ...] = (
         "any",
         lambda s: s.moving_collision,
         (("collisions_robot_moving", "count"),),
-        "a contact that began while the robot moved at |v| > MOVING_SPEED (its speed at the "
-        "step before the contact: the robot's fault, as opposed to a stopped robot being "
-        "walked into and pushed)",
+        "a contact that began (the pair apart for CONTACT_GAP before) while the robot moved "
+        "at |v| > MOVING_SPEED (its speed at the step before the contact: the robot's fault, "
+        "as opposed to a stopped robot being walked into and pushed)",
     ),
     Metric(
         "collision_robot_approaching",

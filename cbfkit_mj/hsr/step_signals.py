@@ -29,6 +29,10 @@ VIOLATION_TOL = 1e-4
 SPEED_LIMIT_TOL = 1.01
 #: a collision at a speed ``|v|`` above this [m/s] is the moving robot's
 MOVING_SPEED = 0.02
+#: [s] a contact within this of the pair's last touch continues the same collision (a base
+#: pushed by a person slides off and is met again; measured on hsr_crowd: such re-contacts
+#: follow within 0.02-0.2 s)
+CONTACT_GAP = 1.0
 
 
 class StepSignals(NamedTuple):
@@ -49,8 +53,8 @@ class StepSignals(NamedTuple):
     the pair's safe distance: ``scenario.safe_distances`` for people,
     ``scenario.robot_safe_distance`` for robots); ``over_speed`` some robot's ``|v| >
     SPEED_LIMIT_TOL * v_max`` out of contact (at this and the previous step: a person pushing
-    the base is not the base's speed); ``moving_collision`` a contact began (the pair did not
-    touch at the previous step) while the robot moved at ``|v| > MOVING_SPEED`` at the step
+    the base is not the base's speed); ``moving_collision`` a contact began (the pair had not
+    touched for :data:`CONTACT_GAP`) while the robot moved at ``|v| > MOVING_SPEED`` at the step
     before (a person walking into a standing base pushes it: the speed during the contact is
     the push, not the robot's doing); ``approaching_collision`` a contact began while the robot
     drove *toward* that obstacle at more than ``MOVING_SPEED`` at the step before (its velocity
@@ -133,13 +137,16 @@ def step_signals(
     h, viol = data["h"], data["violation"]
     robot_touch = jnp.any(touch, axis=1)
     prev_touch = jnp.any(agents.pair_final_touch, axis=1)
-    started = touch & ~agents.pair_final_touch & (agents.final_speed[:, None] > MOVING_SPEED)
+    # a contact begins a collision when the pair has not touched for CONTACT_GAP (a base
+    # pushed by a person slides off and is met again: one collision, not many)
+    begins = touch & (t - agents.pair_last_touch > CONTACT_GAP)
+    started = begins & (agents.final_speed[:, None] > MOVING_SPEED)
     # the robot's own velocity toward each obstacle [m/s]: v e(theta) . n (a base pushed by a
     # person moves away from them: negative)
     heading = jnp.stack([jnp.cos(robot[:, 3]), jnp.sin(robot[:, 3])], axis=-1)
     toward = (truth - centre[:, None, :]) / jnp.maximum(dist, 1e-9)[..., None]
     approach = robot[:, 2:3] * jnp.sum(heading[:, None, :] * toward, axis=-1)
-    driven = touch & ~agents.pair_final_touch & (agents.pair_final_approach > MOVING_SPEED)
+    driven = begins & (agents.pair_final_approach > MOVING_SPEED)
     new_agents = fold_agents(
         agents,
         t,
@@ -180,6 +187,7 @@ def step_signals(
 
 
 __all__ = [
+    "CONTACT_GAP",
     "MOVING_SPEED",
     "SPEED_LIMIT_TOL",
     "VIOLATION_TOL",
