@@ -250,3 +250,35 @@ def test_mjx_fused_fleet_loop_traces_with_the_unicycle_shapes():
     m, h = len(short.fleet), len(short.people)
     assert shapes["mjx"][1].robot == ((2, 10, m, 4), jnp.float32)
     assert shapes["mjx"][1].distance == ((2, 10, m, h + m - 1), jnp.float32)
+
+
+def test_streamed_agents_section_is_the_monte_carlo_one():
+    """The agents section of a streamed run (totals merged over chunks of 3 trials) equals the
+    one of the same trials run in one batch: every count, minimum and mean."""
+    from cbfkit_mj.hsr.montecarlo import run_monte_carlo
+    from cbfkit_mj.hsr.results import summarize_streaming
+    from cbfkit_mj.hsr.streaming import run_streaming
+
+    sc = _two_robots()
+    whole = run_monte_carlo(sc, 6, seed=3, backend="unicycle", controller="robust_cbf")
+    want = whole.summary()["agents"]
+    for keep in (True, False):
+        streamed = run_streaming(
+            sc,
+            6,
+            seed=3,
+            backend="unicycle",
+            controller="robust_cbf",
+            chunk_size=3,
+            keep_metrics=keep,
+        )
+        got = summarize_streaming(streamed)["agents"]
+        assert [p["pair"] for p in got["pairs"]] == [p["pair"] for p in want["pairs"]]
+        assert got["goal_missed"] == want["goal_missed"] and got["worst_pair"] == want["worst_pair"]
+        for g, w in zip(got["robots"] + got["pairs"], want["robots"] + want["pairs"], strict=True):
+            assert g.keys() == w.keys()
+            for k in g:
+                if isinstance(w[k], float):
+                    assert g[k] == pytest.approx(w[k], rel=1e-6), k
+                else:
+                    assert g[k] == w[k], k

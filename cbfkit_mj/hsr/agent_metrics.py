@@ -137,6 +137,113 @@ def obstacle_labels(num_people: int, num_robots: int, agent: int) -> list[str]:
     return [f"person {j}" for j in range(num_people)] + [f"robot {j}" for j in others]
 
 
+def agent_totals(
+    a: Any, safe: list[float], num_people: int, lookahead: float = 0.0
+) -> dict[str, Any]:
+    """The mergeable totals of :func:`agent_summary` over the trials of ``a`` (the trials'
+    :class:`AgentMetrics` as NumPy ``(B, M)`` / ``(B, M, O)`` arrays, fields by name): counts
+    and sums per robot ``(M,)`` and per pair ``(M, O)``, the smallest pair distances, and the
+    missed goals by reason. Two runs' totals add with :func:`merge_agent_totals` (a streamed
+    run reduces its chunks this way)."""
+    reached = np.asarray(a["goal_reached"], bool)
+    n = reached.shape[0]
+    o = np.asarray(a["pair_min_distance"]).shape[2]
+    ttg = np.asarray(a["time_to_goal"], np.float64)
+    fin = np.isfinite(ttg)
+    missed = ~reached
+    gap = np.asarray(a["pair_final_distance"]) - np.asarray(safe)[None, None, :]
+    near = gap < lookahead + BLOCKED_GAP
+    stopped = np.asarray(a["final_speed"]) < STOPPED_SPEED
+    by_robot = (
+        stopped & near[:, :, num_people:].any(axis=2) if o > num_people else np.zeros_like(stopped)
+    )
+    by_person = stopped & ~by_robot & near[:, :, :num_people].any(axis=2)
+
+    def count(name: str) -> np.ndarray:
+        return np.asarray(a[name]).sum(axis=0).astype(np.int64)
+
+    return {
+        "trials": int(n),
+        "goal_reached": reached.sum(axis=0).astype(np.int64),
+        "time_to_goal_sum": np.where(fin, ttg, 0.0).sum(axis=0),
+        "robot_collisions": np.asarray(a["pair_collision"]).any(axis=2).sum(axis=0),
+        "qp_infeasible_steps": count("qp_infeasible_steps"),
+        "pair_collision": count("pair_collision"),
+        "pair_collision_moving": count("pair_collision_moving"),
+        "pair_collision_approaching": count("pair_collision_approaching"),
+        "pair_safe_violation": count("pair_safe_violation"),
+        "pair_violation_steps": count("pair_violation_steps"),
+        "pair_min_distance": np.asarray(a["pair_min_distance"], np.float64).min(axis=0),
+        "missed_trials": int(missed.any(axis=1).sum()),
+        "stopped_by_robot": int((missed & by_robot).sum()),
+        "stopped_by_person": int((missed & by_person).sum()),
+        "still_moving": int((missed & ~stopped).sum()),
+        "stopped_elsewhere": int((missed & stopped & ~by_robot & ~by_person).sum()),
+    }
+
+
+def merge_agent_totals(x: dict[str, Any] | None, y: dict[str, Any]) -> dict[str, Any]:
+    """Totals of two disjoint sets of trials (``x`` may be ``None``: ``y``)."""
+    if x is None:
+        return y
+    return {k: np.minimum(x[k], y[k]) if k == "pair_min_distance" else x[k] + y[k] for k in x}
+
+
+def agent_summary_from_totals(
+    tot: dict[str, Any], safe: list[float], num_people: int, wilson: Any
+) -> dict[str, Any]:
+    """:func:`agent_summary` from the run's :func:`agent_totals`."""
+    n = int(tot["trials"])
+    m, o = np.asarray(tot["pair_collision"]).shape
+    robots = []
+    for i in range(m):
+        k = int(tot["goal_reached"][i])
+        robots.append(
+            {
+                "robot": i,
+                "goal_reached": k,
+                "goal_reached_rate": k / n,
+                "goal_reached_rate_ci95": list(wilson(k, n)),
+                "time_to_goal_mean": float(tot["time_to_goal_sum"][i] / k) if k else None,
+                "collisions": int(tot["robot_collisions"][i]),
+                "qp_infeasible_steps": int(tot["qp_infeasible_steps"][i]),
+            }
+        )
+    pairs = []
+    for i in range(m):
+        labels = obstacle_labels(num_people, m, i)
+        for c in range(o):
+            if c >= num_people and int(labels[c].split()[1]) < i:
+                continue  # each robot pair once
+            k = int(tot["pair_safe_violation"][i, c])
+            pairs.append(
+                {
+                    "pair": f"robot {i} - {labels[c]}",
+                    "kind": "person" if c < num_people else "robot",
+                    "safe_distance": float(safe[c]),
+                    "collisions": int(tot["pair_collision"][i, c]),
+                    "collisions_robot_moving": int(tot["pair_collision_moving"][i, c]),
+                    "collisions_robot_approaching": int(tot["pair_collision_approaching"][i, c]),
+                    "safe_set_violations": k,
+                    "safe_set_violation_rate": k / n,
+                    "safe_set_violation_rate_ci95": list(wilson(k, n)),
+                    "violation_steps": int(tot["pair_violation_steps"][i, c]),
+                    "min_distance": float(tot["pair_min_distance"][i, c]),
+                }
+            )
+    worst = max(pairs, key=lambda p: (p["safe_set_violations"], -p["min_distance"]))
+    reasons = {
+        k: int(tot[k])
+        for k in ("stopped_by_robot", "stopped_by_person", "still_moving", "stopped_elsewhere")
+    }
+    return {
+        "robots": robots,
+        "pairs": pairs,
+        "worst_pair": worst["pair"],
+        "goal_missed": {"trials": int(tot["missed_trials"]), "reasons": reasons},
+    }
+
+
 def agent_summary(
     a: Any, safe: list[float], num_people: int, wilson: Any, lookahead: float = 0.0
 ) -> dict[str, Any]:
@@ -156,75 +263,8 @@ def agent_summary(
     ``stopped_by_person`` (ended slower than :data:`STOPPED_SPEED` within ``lookahead +``
     :data:`BLOCKED_GAP` of a pair's safe distance: a deadlock or a standoff),
     ``still_moving`` (ran out of time), ``stopped_elsewhere``."""
-    reached = np.asarray(a["goal_reached"], bool)
-    n, m = reached.shape
-    o = np.asarray(a["pair_min_distance"]).shape[2]
-    robots = []
-    for i in range(m):
-        k = int(reached[:, i].sum())
-        ttg = np.asarray(a["time_to_goal"])[:, i]
-        fin = np.isfinite(ttg)
-        robots.append(
-            {
-                "robot": i,
-                "goal_reached": k,
-                "goal_reached_rate": k / n,
-                "goal_reached_rate_ci95": list(wilson(k, n)),
-                "time_to_goal_mean": float(ttg[fin].mean()) if fin.any() else None,
-                "collisions": int(np.asarray(a["pair_collision"])[:, i].any(axis=1).sum()),
-                "qp_infeasible_steps": int(np.asarray(a["qp_infeasible_steps"])[:, i].sum()),
-            }
-        )
-    pairs = []
-    for i in range(m):
-        labels = obstacle_labels(num_people, m, i)
-        for c in range(o):
-            if c >= num_people and int(labels[c].split()[1]) < i:
-                continue  # each robot pair once
-            viol = np.asarray(a["pair_safe_violation"])[:, i, c]
-            k = int(viol.sum())
-            pairs.append(
-                {
-                    "pair": f"robot {i} - {labels[c]}",
-                    "kind": "person" if c < num_people else "robot",
-                    "safe_distance": float(safe[c]),
-                    "collisions": int(np.asarray(a["pair_collision"])[:, i, c].sum()),
-                    "collisions_robot_moving": int(
-                        np.asarray(a["pair_collision_moving"])[:, i, c].sum()
-                    ),
-                    "collisions_robot_approaching": int(
-                        np.asarray(a["pair_collision_approaching"])[:, i, c].sum()
-                    ),
-                    "safe_set_violations": k,
-                    "safe_set_violation_rate": k / n,
-                    "safe_set_violation_rate_ci95": list(wilson(k, n)),
-                    "violation_steps": int(np.asarray(a["pair_violation_steps"])[:, i, c].sum()),
-                    "min_distance": float(np.asarray(a["pair_min_distance"])[:, i, c].min()),
-                }
-            )
-    worst = max(pairs, key=lambda p: (p["safe_set_violations"], -p["min_distance"]))
-    missed = ~reached
-    speed = np.asarray(a["final_speed"])
-    gap = np.asarray(a["pair_final_distance"]) - np.asarray(safe)[None, None, :]
-    near = gap < lookahead + BLOCKED_GAP
-    stopped = speed < STOPPED_SPEED
-    by_robot = (
-        stopped & near[:, :, num_people:].any(axis=2) if o > num_people else np.zeros_like(stopped)
-    )
-    by_person = stopped & ~by_robot & near[:, :, :num_people].any(axis=2)
-    moving = ~stopped
-    reasons = {
-        "stopped_by_robot": int((missed & by_robot).sum()),
-        "stopped_by_person": int((missed & by_person).sum()),
-        "still_moving": int((missed & moving).sum()),
-        "stopped_elsewhere": int((missed & stopped & ~by_robot & ~by_person).sum()),
-    }
-    return {
-        "robots": robots,
-        "pairs": pairs,
-        "worst_pair": worst["pair"],
-        "goal_missed": {"trials": int(missed.any(axis=1).sum()), "reasons": reasons},
-    }
+    tot = agent_totals(a, safe, num_people, lookahead)
+    return agent_summary_from_totals(tot, safe, num_people, wilson)
 
 
 __all__ = [
@@ -232,7 +272,10 @@ __all__ = [
     "STOPPED_SPEED",
     "AgentMetrics",
     "agent_summary",
+    "agent_summary_from_totals",
+    "agent_totals",
     "agents0",
     "fold_agents",
+    "merge_agent_totals",
     "obstacle_labels",
 ]

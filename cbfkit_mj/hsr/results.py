@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cbfkit_mj.hsr import metrics as M
-from cbfkit_mj.hsr.agent_metrics import agent_summary
+from cbfkit_mj.hsr.agent_metrics import agent_summary_from_totals, agent_totals
 from cbfkit_mj.hsr.metrics import EARLY_S, METRIC_NAMES
 from cbfkit_mj.hsr.obstacles import num_people, obstacle_set
 from cbfkit_mj.hsr.requirements import METRIC_PREFIX, REQUIREMENTS, robustness_summary
@@ -129,6 +129,23 @@ def summary_from_totals(
     return out
 
 
+def agents_totals(scenario: Scenario, agents: Any) -> dict[str, Any]:
+    """The mergeable per-robot and per-pair totals of ``agents`` (the trials'
+    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics`, NumPy ``(B, M)`` / ``(B, M, O)``, as a
+    NamedTuple or a dict) for ``scenario`` (:func:`~cbfkit_mj.hsr.agent_metrics.agent_totals`
+    with the pairs' safe distances and the barrier's look-ahead ``horizon * v_max``)."""
+    fields = agents._asdict() if hasattr(agents, "_asdict") else agents
+    safe = list(obstacle_set(scenario, 0).safe)
+    ahead = scenario.controller.horizon * max(a.robot.v_max for a in scenario.fleet)
+    return agent_totals(fields, safe, num_people(scenario), lookahead=ahead)
+
+
+def agents_section(scenario: Scenario, totals: dict[str, Any]) -> dict[str, Any]:
+    """The summary's ``agents`` section from :func:`agents_totals` (merged over chunks)."""
+    safe = list(obstacle_set(scenario, 0).safe)
+    return agent_summary_from_totals(totals, safe, num_people(scenario), wilson_interval)
+
+
 def summarize(result: MonteCarloResult) -> dict[str, Any]:
     """Aggregate a result into plain numbers: counts, rates, worst cases and throughput.
 
@@ -154,11 +171,8 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
     explanation = out.pop("qp_infeasible_explanation")
     out.update(robustness_summary(m))
     if result.agents is not None:
-        sc = result.scenario
-        safe = list(obstacle_set(sc, 0).safe)
-        ahead = sc.controller.horizon * max(a.robot.v_max for a in sc.fleet)
-        out["agents"] = agent_summary(
-            result.agents, safe, num_people(sc), wilson_interval, lookahead=ahead
+        out["agents"] = agents_section(
+            result.scenario, agents_totals(result.scenario, result.agents)
         )
     out["wall_s"] = float(result.wall_s)
     out["env_steps_per_s"] = float(result.env_steps_per_s)
@@ -177,6 +191,8 @@ _QP_NAMES = {
     "robust_cbf": "robust CBF-QP (h_ff on a tube of {sigma:g} standard deviations of the estimate)",
     "risk_cbf": "risk-bounded CBF-QP (h_ff on a tube of risk level p = {risk:g})",
     "mppi_cbf": "robust CBF-QP filtering the MPPI plan (h_ff on a tube of {sigma:g} standard "
+    "deviations of the estimate)",
+    "mpc_cbf": "robust CBF-QP filtering the MPC-CBF plan (h_ff on a tube of {sigma:g} standard "
     "deviations of the estimate)",
 }
 
@@ -281,7 +297,8 @@ class StreamingResult:
     of the whole run and ``env_steps_per_s`` = trials x steps / (``wall_s`` -
     ``trajectory_wall_s``), compilation included;
     ``peak_device_bytes`` the largest ``peak_bytes_in_use`` the devices report (``None`` where
-    they report none, as on CPU).
+    they report none, as on CPU); ``agent_totals`` the per-robot and per-pair totals
+    (:func:`agents_totals`, merged over the chunks).
     """
 
     scenario: Scenario
@@ -300,6 +317,7 @@ class StreamingResult:
     chunk_wall_s: list[float] = field(default_factory=list)
     trajectory_wall_s: float = 0.0
     peak_device_bytes: int | None = None
+    agent_totals: dict[str, Any] | None = None
 
     @property
     def num_steps(self) -> int:
@@ -369,6 +387,8 @@ def summarize_streaming(result: StreamingResult) -> dict[str, Any]:
             result.seed,
             result.first_trial,
         )
+    if result.agent_totals is not None:
+        out["agents"] = agents_section(result.scenario, result.agent_totals)
     out.update(streaming)
     return out
 

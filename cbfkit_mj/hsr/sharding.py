@@ -181,15 +181,16 @@ def _seg_len(scenario: Scenario, segment_steps: int | None) -> int:
 
 def _run_programs(
     progs: ShardedPrograms, keys: Array, n_steps: int, record: bool
-) -> tuple[cl.TrialMetrics, list[Any]]:
-    """Run every segment on sharded ``keys``; returns device metrics and host records."""
+) -> tuple[cl.TrialMetrics, Any, list[Any]]:
+    """Run every segment on sharded ``keys``; returns the device metrics, the device
+    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics` and the host records."""
     inits, carry = progs.start(keys)
     recs = []
     for k0 in range(0, n_steps, progs.seg_len):
         carry, rec = progs.segment(inits, carry, jnp.asarray(k0, jnp.int32))
         if record:
             recs.append(jax.tree.map(np.asarray, rec))
-    return carry[1][2], recs
+    return carry[1][2], carry[1][4], recs
 
 
 def simulate_sharded(
@@ -228,12 +229,13 @@ def simulate_sharded(
     progs = sharded_programs(scenario, backend, kind, bool(record), seg, mesh)
     keys = jax.device_put(keys, batch_sharding(mesh))
     n_steps = scenario.simulation.num_steps
-    metrics, recs = _run_programs(progs, keys, n_steps, record)
+    metrics, agents, recs = _run_programs(progs, keys, n_steps, record)
     metrics = jax.tree.map(lambda a: np.asarray(a)[:b], metrics)
+    agents = jax.tree.map(lambda a: np.asarray(a)[:b], agents)
     rec = None
     if record:
         rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=1)[:b], *recs)
-    return cl.Rollout(metrics, rec, np.arange(n_steps) * scenario.simulation.dt)
+    return cl.Rollout(metrics, rec, np.arange(n_steps) * scenario.simulation.dt, agents)
 
 
 # --- memory budget -----------------------------------------------------------------------------

@@ -33,9 +33,10 @@ from cbfkit_mj._validate import one_of, positive_int
 from cbfkit_mj.hsr import closed_loop as cl
 from cbfkit_mj.hsr import metrics as M
 from cbfkit_mj.hsr import totals as T
+from cbfkit_mj.hsr.agent_metrics import merge_agent_totals
 from cbfkit_mj.hsr.controller import CONTROLLER_KINDS
 from cbfkit_mj.hsr.metrics import METRIC_NAMES
-from cbfkit_mj.hsr.results import StreamingResult, Trajectories
+from cbfkit_mj.hsr.results import StreamingResult, Trajectories, agents_totals
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.hsr.sharding import (
     BACKENDS,
@@ -200,6 +201,7 @@ def run_streaming(
     base_key = jax.random.key(int(seed))
 
     totals: dict[str, Any] | None = None
+    agent_tot: dict[str, Any] | None = None
     parts: dict[str, list[np.ndarray]] = {k: [] for k in METRIC_NAMES}
     kept_md = np.zeros(0, np.float32)
     kept_idx = np.zeros(0, np.int64)
@@ -216,7 +218,7 @@ def run_streaming(
             idx = jax.device_put(
                 np.minimum(index, 2**32 - 1).astype(np.uint32), batch_sharding(mesh)
             )
-            metrics, _ = _run_programs(progs, progs.keys(base_key, idx), n_steps, False)
+            metrics, agents, _ = _run_programs(progs, progs.keys(base_key, idx), n_steps, False)
             tot = _device_totals(progs.totals(metrics, idx, jnp.asarray(end, jnp.uint32)))
             host = {}
             if keep_metrics:
@@ -230,7 +232,10 @@ def run_streaming(
             roll = cl.simulate(scenario, keys, "mujoco", controller, record=False, nthread=nthread)
             host = {k: np.asarray(getattr(roll.metrics, k))[:n_real] for k in METRIC_NAMES}
             tot = T.host_totals(host)
+            agents = roll.agents
         totals = _merge_totals(totals, tot)
+        chunk_agents = {k: np.asarray(v)[:n_real] for k, v in agents._asdict().items()}
+        agent_tot = merge_agent_totals(agent_tot, agents_totals(scenario, chunk_agents))
         if keep_metrics:
             for k in METRIC_NAMES:
                 parts[k].append(host[k])
@@ -279,6 +284,7 @@ def run_streaming(
         chunk_wall_s=walls,
         trajectory_wall_s=traj_wall,
         peak_device_bytes=_peak_device_bytes(mesh if fused else None),
+        agent_totals=agent_tot,
     )
 
 
