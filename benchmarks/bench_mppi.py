@@ -8,10 +8,13 @@ The scenario of ``examples/unicycle_reach_avoid.py`` (Listings 1-4): dynamic uni
 ``alpha = 1``), limits ``|a| <= 1``, ``|omega| <= pi`` and QP weight ``diag(1, 0.1)``.
 
 - ``baseline``: the example's CBF-CLF-QP (proportional nominal) through ``simulator.execute``;
-- ``mppi_cbf``: MPPI (planning step 0.05 s, horizon 1.5 s, replanned every 5 steps) whose
-  rollouts pay for the obstacle barrier (``h < 0`` and the discrete CBF condition), its input
-  filtered by the same CBF-QP at every step; steps to the goal (first step within
-  ``--goal-tol`` m) over ``--keys`` keys, min barrier;
+- ``mppi_cbf``: MPPI (planning step 0.05 s, horizon 1.5 s, replanned every 5 steps) on a
+  time-to-reach cost (:func:`~cbfkit_mj.planners.mppi_costs.first_passage_cost`), its rollouts
+  moved through closed-form projections onto the QP's CBF half-spaces
+  (:func:`~cbfkit_mj.planners.mppi_costs.cbf_projection_filter`) and paying for the obstacle
+  barrier (``h < 0`` and the discrete CBF condition), its input filtered by the same CBF-QP at
+  every step (see :func:`planner`); steps to the goal (first step within ``--goal-tol`` m) over
+  ``--keys`` keys, min barrier;
 - ``monte_carlo``: ``--trials`` trials (initial position perturbed uniformly by +-0.1 m, heading
   by +-0.1 rad, one key each) as one ``jit(vmap(simulate_mppi))``, ``--mc-samples`` samples;
   compile and run time, goal rate, min barrier;
@@ -25,6 +28,7 @@ Usage::
 
     python benchmarks/bench_mppi.py                       # writes benchmarks/results/mppi.json
     python benchmarks/bench_mppi.py --trials 100 --out /tmp/mppi.json
+    python benchmarks/bench_mppi.py --only steps            # baseline and single runs, no file
 """
 
 from __future__ import annotations
@@ -55,8 +59,8 @@ from cbfkit_mj.certificates import (  # noqa: E402
 from cbfkit_mj.controllers import vanilla_cbf_clf_qp_controller  # noqa: E402
 from cbfkit_mj.estimators import naive  # noqa: E402
 from cbfkit_mj.integration import forward_euler  # noqa: E402
-from cbfkit_mj.planners.mppi import MPPIConfig, mppi_cbf, simulate_mppi  # noqa: E402
-from cbfkit_mj.planners.mppi_costs import trajectory_cost  # noqa: E402
+from cbfkit_mj.planners import MPPIConfig, mppi_cbf, simulate_mppi  # noqa: E402
+from cbfkit_mj.planners.mppi_costs import first_passage_cost  # noqa: E402
 from cbfkit_mj.sensors import perfect  # noqa: E402
 from cbfkit_mj.systems import dynamic_unicycle  # noqa: E402
 from cbfkit_mj.systems.unicycle import dynamic_goal_controller  # noqa: E402
@@ -89,14 +93,40 @@ def scenario() -> dict:
 
 
 def planner(sc: dict, samples: int, goal_radius: float = 0.08):
-    """MPPI-CBF: stage cost ``5 max(d - r_g, 0) + 0.01 |u|^2``, terminal ``25 max(d - r_g, 0)``
-    (``d`` the distance to the goal [m]), obstacle barrier cost, the Listing 3 CBF-QP filter."""
+    """MPPI-CBF for the reach task: reach the goal as early as possible, the obstacle and the
+    speed limit left to the barriers.
+
+    - Cost (:func:`~cbfkit_mj.planners.mppi_costs.first_passage_cost`, ``d = |p - goal|`` [m]):
+      until a rollout first comes within ``goal_radius`` (0.08 m, inside the 0.1 m tolerance)
+      each planning step costs ``1 + 5 d``; a rollout that has not arrived pays ``25 d_H`` at
+      the horizon's end; ``0.01 |u|^2`` per step; after the arrival only ``0.5 d`` per step
+      (a tenth of the approach weight: it keeps the unicycle near the goal afterwards, too
+      little to make the plan brake before it). Plus ``mppi_cbf``'s obstacle penalty on
+      ``h = |p - c|^2 - r^2`` (``1e3`` per unit of ``h < 0``, ``1e2`` per unit of violation
+      of ``h_{k+1} >= 0.5 h_k``).
+    - Rollouts (``filter_rollouts``): each rollout input is projected onto the half-spaces of
+      the QP's two CBF conditions (Listing 3's barriers, ``P = diag(1, 0.1)``), so the rollouts
+      move as the filtered plant does: their speed tends to 1 m/s as ``a <= (1 - v^2) / (2 v)``
+      allows instead of growing past it, and they turn away from the disc early, as the
+      rectified barrier ``dh/dt + h >= 0`` requires. The applied input is the QP's.
+    - Sampling: 1.5 s horizon (30 steps of 0.05 s), replanned every 5 simulation steps,
+      temperature 0.5 (units of the cost), input noise std ``(0.5 m/s^2, 0.3 rad/s)``, first
+      warm start full throttle straight ahead.
+    """
     goal = jnp.asarray(GOAL)
 
     def dist(x):
-        return jnp.maximum(jnp.sqrt(jnp.sum((x[:2] - goal) ** 2) + 1e-4) - goal_radius, 0.0)
+        return jnp.sqrt(jnp.sum((x[:2] - goal) ** 2) + 1e-12)
 
-    cost = trajectory_cost(lambda x, u: 5.0 * dist(x) + 0.01 * u @ u, lambda x: 25.0 * dist(x))
+    cost = first_passage_cost(
+        dist,
+        goal_radius,
+        distance_weight=5.0,
+        time_weight=1.0,
+        terminal_weight=25.0,
+        r=[0.01, 0.01],
+        hold_weight=0.5,
+    )
     cfg = MPPIConfig(
         num_samples=samples,
         horizon=30,
@@ -115,6 +145,7 @@ def planner(sc: dict, samples: int, goal_radius: float = 0.08):
         qp_barriers=sc["qp_barriers"],
         gamma=0.5,
         p_mat=P_MAT,
+        filter_rollouts=True,
         initial_plan=plan0,
     )
 
@@ -168,6 +199,9 @@ def single_runs(sc: dict, samples: int, n_keys: int, tol: float) -> dict:
         "goal_rate": float(np.mean(steps > 0)),
         "min_h_obstacle": float(h_obstacle(x).min()),
         "max_speed": float(np.abs(x[..., 2]).max()),
+        "final_goal_distance_max": float(
+            np.hypot(x[:, -1, 0] - GOAL[0], x[:, -1, 1] - GOAL[1]).max()
+        ),
         "qp_status_nonzero_steps": int(np.sum(np.asarray(tr.filter_data["qp_status"]) != 0)),
         "mppi_status_nonzero": int(np.sum(np.asarray(tr.plan_data["status"]) != 0)),
         "compile_and_run_s": c.wall,
@@ -199,6 +233,7 @@ def monte_carlo(sc: dict, samples: int, trials: int, tol: float) -> dict:
         "env_steps_per_s": trials * STEPS / c.wall,
         "goal_rate": float(np.mean(steps > 0)),
         "steps_to_goal_mean": float(steps[steps > 0].mean()) if (steps > 0).any() else None,
+        "steps_to_goal_max": int(steps.max()),
         "min_h_obstacle": float(h.min()),
         "trials_below_zero": int(np.sum(h < 0)),
         "max_speed": float(np.abs(x[..., 2]).max()),
@@ -238,7 +273,17 @@ def controller_step(sc: dict, samples: int, batch: int, repeats: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--out", default=str(RESULTS / "mppi.json"))
+    p.add_argument(
+        "--out",
+        default=None,
+        help="result file (default benchmarks/results/mppi.json; none with --only)",
+    )
+    p.add_argument(
+        "--only",
+        choices=("steps", "monte_carlo"),
+        default=None,
+        help="run only the baseline and the single runs (steps) or only the Monte Carlo",
+    )
     p.add_argument("--samples", type=int, default=1024, help="MPPI samples of the single runs")
     p.add_argument("--keys", type=int, default=8, help="keys of the single runs")
     p.add_argument("--trials", type=int, default=1000)
@@ -258,20 +303,30 @@ def main(argv: list[str] | None = None) -> int:
         "machine": machine,
         "goal_tol_m": args.goal_tol,
     }
-    result["baseline_cbf_clf_qp"] = baseline(sc, args.goal_tol)
-    print(json.dumps(result["baseline_cbf_clf_qp"]), flush=True)
-    result["mppi_cbf"] = single_runs(sc, args.samples, args.keys, args.goal_tol)
-    print(json.dumps(result["mppi_cbf"]), flush=True)
-    result["controller_step"] = []
-    for s in (int(v) for v in args.step_samples.split(",") if v):
-        for b in (1, 64):
-            row = controller_step(sc, s, b, args.repeats)
-            print(json.dumps(row), flush=True)
-            result["controller_step"].append(row)
-    result["monte_carlo"] = monte_carlo(sc, args.mc_samples, args.trials, args.goal_tol)
-    print(json.dumps(result["monte_carlo"]), flush=True)
+    if args.only in (None, "steps"):
+        result["baseline_cbf_clf_qp"] = baseline(sc, args.goal_tol)
+        print(json.dumps(result["baseline_cbf_clf_qp"]), flush=True)
+        result["mppi_cbf"] = single_runs(sc, args.samples, args.keys, args.goal_tol)
+        base = result["baseline_cbf_clf_qp"]["steps_to_goal"]
+        steps = result["mppi_cbf"]["steps_to_goal"]
+        result["mppi_cbf"]["fewer_steps_than_baseline_every_key"] = bool(
+            base > 0 and all(0 < k < base for k in steps)
+        )
+        print(json.dumps(result["mppi_cbf"]), flush=True)
+    if args.only is None:
+        result["controller_step"] = []
+        for s in (int(v) for v in args.step_samples.split(",") if v):
+            for b in (1, 64):
+                row = controller_step(sc, s, b, args.repeats)
+                print(json.dumps(row), flush=True)
+                result["controller_step"].append(row)
+    if args.only in (None, "monte_carlo"):
+        result["monte_carlo"] = monte_carlo(sc, args.mc_samples, args.trials, args.goal_tol)
+        print(json.dumps(result["monte_carlo"]), flush=True)
     result["machine"]["loadavg_end"] = list(os.getloadavg())
-    out = Path(args.out)
+    if args.out is None and args.only is not None:
+        return 0
+    out = Path(args.out or RESULTS / "mppi.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")

@@ -3,7 +3,8 @@
 ::
 
     cbfkit-mj montecarlo [SCENARIO] --trials N --seed S --backend {mujoco,mjx,unicycle}
-                         [--controller {cbf,robust_cbf,risk_cbf,nominal}] --out DIR
+                         [--controller {cbf,robust_cbf,risk_cbf,mppi_cbf,mpc_cbf,nominal}]
+                         --out DIR
                          [--rerun FILE.rrd]
     cbfkit-mj run [SCENARIO] [--seed S] [--trial I] ... (one trial, the same outputs)
 

@@ -1,11 +1,11 @@
 """The planned nominal input of the ``mppi_cbf`` controller kind: MPPI over the robot and the
 estimated human.
 
-:func:`hsr_planner` builds an MPPI planner (:func:`cbfkit_mj.planners.mppi.mppi`) over the same
-model as the CBF-QP (:func:`~cbfkit_mj.hsr.controller.joint_dynamics`: the dynamic unicycle and
-the human walking on at the estimated velocity), with the scenario's ``[planner]`` settings and
-the trajectory cost (over the ``H + 1`` states of a rollout, plan step
-``dt = replan_every * simulation.dt``)::
+:func:`hsr_planner` builds an MPPI planner (:func:`cbfkit_mj.planners.mppi_planner.mppi`) over
+the same model as the CBF-QP (:func:`~cbfkit_mj.hsr.controller.joint_dynamics`: the dynamic
+unicycle and the human walking on at the estimated velocity), with the scenario's ``[planner]``
+settings and the trajectory cost (over the ``H + 1`` states of a rollout, plan step ``dt =
+replan_every * simulation.dt``)::
 
     J = goal_weight * dt * sum_j |c_j - goal|^2 + terminal_weight * |c_H - goal|^2
       + speed_weight * dt * sum_j max(0, v_max - v_j)^2
@@ -35,7 +35,7 @@ from cbfkit_mj.hsr.controller import (
 )
 from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.scenario import Scenario
-from cbfkit_mj.planners.mppi import MPPIConfig, mppi
+from cbfkit_mj.planners.mppi_planner import MPPIConfig, mppi
 
 Array = jax.Array
 

@@ -163,9 +163,9 @@ QP_SOLVERS = ("exact", "qpax", "osqp", "auto")
 #: controller kinds: the paper's CBF-QP on the estimate (``cbf``), tightened by a ``k``-sigma
 #: bound of the estimator's covariance (``robust_cbf``) or by the radius of risk level ``p``
 #: (``risk_cbf``), and the nominal LQR alone (``nominal``); see cbfkit_mj.hsr.controller
-CONTROLLER_KINDS = ("cbf", "robust_cbf", "risk_cbf", "mppi_cbf", "nominal")
+CONTROLLER_KINDS = ("cbf", "robust_cbf", "risk_cbf", "mppi_cbf", "mpc_cbf", "nominal")
 #: the kinds whose nominal input is planned (``[planner]``), not the LQR
-PLANNER_KINDS = ("mppi_cbf",)
+PLANNER_KINDS = ("mppi_cbf", "mpc_cbf")
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from cbfkit_mj.hsr.humans import (
 from cbfkit_mj.hsr.metrics import TrialMetrics
 from cbfkit_mj.hsr.metrics import metrics0 as _metrics0
 from cbfkit_mj.hsr.metrics import update_metrics as _update_metrics
+from cbfkit_mj.hsr.mpc_planner import hsr_mpc_planner
 from cbfkit_mj.hsr.obstacles import num_obstacles, num_people, num_robots
 from cbfkit_mj.hsr.planner import hsr_planner, planned_nominal, planner_carry, planner_key
 from cbfkit_mj.hsr.scenario import PLANNER_KINDS, Scenario
@@ -201,7 +202,11 @@ def controller_side(
         if not central
         else []
     )
-    planner = hsr_planner(scenario) if planned else None
+    planner = (
+        (hsr_mpc_planner(scenario) if kind == "mpc_cbf" else hsr_planner(scenario))
+        if planned
+        else None
+    )
     est = scenario.estimator
     n_steps = scenario.simulation.num_steps
     sense = sensing(scenario)

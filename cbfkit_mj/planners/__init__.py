@@ -2,7 +2,7 @@
 filter, with an STL cost), a linear MPC with CBF constraints, and a sampling planner (RRT*)
 with a waypoint-following nominal controller.
 
-Names are loaded on first access (``cbfkit_mj.planners.mppi`` imports its module then).
+Names are loaded on first access (``cbfkit_mj.planners.mppi`` imports ``mppi_planner`` then).
 """
 
 from __future__ import annotations
@@ -11,24 +11,25 @@ import importlib
 from typing import Any
 
 _NAMES = {
-    "mppi": (
+    "mppi_planner": (
         "MPPIConfig",
-        "MPPITrajectory",
         "Planner",
         "mppi",
         "mppi_cbf",
         "mppi_stl",
         "mppi_weights",
         "rollout",
-        "simulate_mppi",
         "OK",
         "INVALID_STATE",
         "NO_FINITE_SAMPLE",
     ),
+    "mppi_loop": ("MPPITrajectory", "simulate_mppi"),
     "mppi_costs": (
         "barrier_cost",
         "barrier_values",
+        "cbf_projection_filter",
         "cbf_qp_filter",
+        "first_passage_cost",
         "goal_tracking_cost",
         "quadratic_stage_cost",
         "quadratic_terminal_cost",

@@ -41,130 +41,37 @@ linearised about the reference trajectory (``lin_0 = h(t, x_0)``: the current st
 violation, :mod:`cbfkit_mj.qp`) is applied and ``status = INFEASIBLE``; non-finite data gives
 ``u_ref`` clipped to the box and ``status = INVALID_INPUT``. The controller never returns NaN.
 
+**Soft rows** (``slack_weight = rho``, qpax only): barrier ``i``'s ``N`` rows share one slack
+``s_i >= 0``, ``G_i U - s_i <= h_i``, at the cost ``rho s_i + s_i^2 / 2``. The QP is always
+feasible; where the hard one is feasible and each barrier's multipliers sum below ``rho`` (an
+exact penalty) the solution is the hard one. One interior-point run and no fallback solve
+(under ``vmap`` a fallback is computed in every lane); ``status = INFEASIBLE`` where ``U``
+breaks a hard row beyond the tolerance (the least-penalty relaxation).
+
 Shapes: ``n`` states, ``m`` inputs, ``N`` horizon, ``b`` barriers. Units SI.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import qpax
+from jax.scipy.linalg import block_diag
 
 from cbfkit_mj import _validate
 from cbfkit_mj.certificates.package import CertificateCollection, check_certificate
-from cbfkit_mj.qp import INFEASIBLE, INVALID_INPUT, solve_qp
+from cbfkit_mj.planners.mpc_config import INTEGRATORS, MPCConfig
+from cbfkit_mj.qp import INFEASIBLE, INVALID_INPUT, SOLVED, QPStatus, solve_qp
+from cbfkit_mj.qp.iterative import feasibility_tolerance
+from cbfkit_mj.qp.qpax_backend import solve_qpax
+from cbfkit_mj.qp.status import constraint_violation
 
 Array = jax.Array
 Step = Callable[[Array, Array], Array]
-INTEGRATORS = ("rk4", "euler")
-SOLVERS = ("qpax", "osqp")
-
-
-def _matrix(name: str, value: Any, size: int | None, definite: bool) -> np.ndarray:
-    """``(d, d)`` symmetric matrix from a matrix or its diagonal ``(d,)``; PSD (PD if
-    ``definite``)."""
-    a = _validate.as_array(name, value)
-    if a.ndim == 1:
-        a = np.diag(a)
-    if a.ndim != 2 or a.shape[0] != a.shape[1] or a.shape[0] < 1:
-        raise ValueError(f"{name} must be a (d, d) matrix or a (d,) diagonal, got shape {a.shape}")
-    if size is not None and a.shape[0] != size:
-        raise ValueError(f"{name} must be ({size}, {size}), got shape {a.shape}")
-    if not np.allclose(a, a.T, rtol=1e-9, atol=1e-12):
-        raise ValueError(f"{name} must be symmetric, got {a.tolist()}")
-    eig = np.linalg.eigvalsh(a)
-    low = 1e-12 * max(1.0, abs(eig[-1]))
-    if (definite and eig[0] <= low) or eig[0] < -low:
-        kind = "positive definite" if definite else "positive semidefinite"
-        raise ValueError(f"{name} must be {kind}, got eigenvalues {eig.tolist()}")
-    return a
-
-
-def _vector(name: str, value: Any, size: int, default: float, finite: bool = True) -> np.ndarray:
-    if value is None:
-        return np.full(size, default)
-    v = _validate.as_array(name, value, finite=finite)
-    v = np.broadcast_to(v, (size,)) if v.ndim == 0 else v
-    if v.shape != (size,) or np.any(np.isnan(v)):
-        raise ValueError(f"{name} must be a number or ({size},) without NaN, got {v.tolist()}")
-    return np.array(v, float)
-
-
-def _freeze(a: np.ndarray) -> tuple:
-    return tuple(map(_freeze, a)) if a.ndim > 1 else tuple(float(v) for v in a)
-
-
-@dataclass(frozen=True)
-class MPCConfig:
-    """Configuration of the MPC (data; checked and normalised to tuples on creation).
-
-    horizon: ``N >= 1`` steps. dt: step [s] > 0. Q: ``(n, n)`` or its diagonal ``(n,)``, PSD,
-    stage state weight. R: ``(m, m)`` or ``(m,)``, PD, input weight. QN: terminal weight (PSD,
-    default ``Q``). u_min, u_max: ``(m,)`` or a number, input box (``-inf``/``inf`` allowed,
-    default none). gamma: discrete CBF rate in ``(0, 1]`` (``h_{k+1} >= (1 - gamma) h_k``).
-    x_ref: ``(n,)`` target state (default 0). u_ref: ``(m,)`` reference input (default 0),
-    also the inputs held for the first linearisation. iterations: linearisations per call
-    (>= 1; more than 1 is a sequential QP for nonlinear models). integrator: ``"rk4"`` or
-    ``"euler"`` (discretisation of ``dynamics``). solver: QP backend, ``"qpax"`` or ``"osqp"``.
-    """
-
-    horizon: int = 20
-    dt: float = 0.1
-    Q: Any = (1.0,)
-    R: Any = (0.1,)
-    QN: Any = None
-    u_min: Any = None
-    u_max: Any = None
-    gamma: float = 0.3
-    x_ref: Any = None
-    u_ref: Any = None
-    iterations: int = 1
-    integrator: str = "rk4"
-    solver: str = "qpax"
-
-    def __post_init__(self) -> None:
-        s = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        s("horizon", _validate.positive_int("horizon", self.horizon))
-        s("dt", _validate.positive("dt", self.dt))
-        q = _matrix("Q", self.Q, None, False)
-        n = q.shape[0]
-        r = _matrix("R", self.R, None, True)
-        m = r.shape[0]
-        qn = q if self.QN is None else _matrix("QN", self.QN, n, False)
-        lo = _vector("u_min", self.u_min, m, -np.inf, finite=False)
-        hi = _vector("u_max", self.u_max, m, np.inf, finite=False)
-        if np.any(lo > hi) or np.any(lo == np.inf) or np.any(hi == -np.inf):
-            raise ValueError(
-                f"u_min must be <= u_max (finite or -inf/+inf), got u_min={lo.tolist()}, "
-                f"u_max={hi.tolist()}"
-            )
-        g = _validate.finite("gamma", self.gamma)
-        if not 0.0 < g <= 1.0:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
-        xr = _vector("x_ref", self.x_ref, n, 0.0)
-        ur = _vector("u_ref", self.u_ref, m, 0.0)
-        s("iterations", _validate.positive_int("iterations", self.iterations))
-        _validate.one_of("integrator", self.integrator, INTEGRATORS)
-        _validate.one_of("solver", self.solver, SOLVERS)
-        for k, v in (("Q", q), ("R", r), ("QN", qn), ("u_min", lo), ("u_max", hi)):
-            s(k, _freeze(v))
-        s("gamma", g)
-        s("x_ref", _freeze(xr))
-        s("u_ref", _freeze(ur))
-
-    @property
-    def n(self) -> int:
-        """State size (from ``Q``)."""
-        return len(self.Q)
-
-    @property
-    def m(self) -> int:
-        """Input size (from ``R``)."""
-        return len(self.R)
 
 
 def discrete_step(
@@ -261,7 +168,7 @@ def mpc_qp(
     """Build the condensed QP of the module docstring at time ``t`` [s] and state ``x (n,)``,
     linearised about the rollout of ``step`` under ``u_bar (N, m)`` (default ``u_ref`` held).
     Pure and jit/vmap-able (``config``, ``step`` and ``barriers`` are static)."""
-    N, m, gam = config.horizon, config.m, config.gamma
+    N, m = config.horizon, config.m
     dtype = x.dtype
     if u_bar is None:
         u_bar = jnp.tile(jnp.asarray(config.u_ref, dtype), (N, 1))
@@ -290,7 +197,8 @@ def mpc_qp(
     const = jnp.einsum("ki,kij,kj->", d, W, d) + ur @ Rb @ ur
     rows, rhs = [], []
     ts = t + config.dt * jnp.arange(N + 1, dtype=dtype)
-    for h in barriers:
+    for i, h in enumerate(barriers):
+        gam = config.gamma[i] if isinstance(config.gamma, tuple) else config.gamma
         hv = jax.vmap(h)(ts, x_bar).astype(dtype)  # (N+1,)
         dh = jax.vmap(jax.grad(h, argnums=1))(ts, x_bar).astype(dtype)  # (N+1, n)
         c = jnp.concatenate(
@@ -304,6 +212,51 @@ def mpc_qp(
     lb = jnp.tile(jnp.asarray(config.u_min, dtype), N)
     ub = jnp.tile(jnp.asarray(config.u_max, dtype), N)
     return MPCQP(P, q, G, hh, lb, ub, const, x_bar, u_bar, gmat)
+
+
+def solve_mpc_qp(config: MPCConfig, qp: MPCQP, b: int) -> tuple[Array, Any, Array]:
+    """Solve ``qp`` (``b`` barriers, ``N`` rows each) as ``config`` says: ``(U (N m,),
+    QPStatus, slack (b,))``; hard rows (``slack`` zeros) by :func:`cbfkit_mj.qp.solve_qp`, or
+    with ``config.max_iter`` by qpax at that cap; soft rows (``config.slack_weight``) by one
+    qpax run over ``[U, s]`` (module docstring)."""
+    dtype = qp.P.dtype
+    if config.slack_weight is None:
+        if config.max_iter is None:
+            U, st = solve_qp(qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub, backend=config.solver)
+        else:
+            U, st = solve_qpax(qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub, max_iter=config.max_iter)
+        return U, st, jnp.zeros((b,), dtype)
+    nu, N = qp.P.shape[0], config.horizon
+    rho = jnp.asarray(config.slack_weight, dtype)
+    eye, zero, ones = jnp.eye(nu, dtype=dtype), jnp.zeros((nu, b), dtype), jnp.ones((N, 1), dtype)
+    P = block_diag(qp.P, jnp.eye(b, dtype=dtype))
+    q = jnp.concatenate([qp.q, jnp.full((b,), rho, dtype)])
+    A = jnp.block(  # G U - s <= h (s shared by a barrier's N rows), the box, s >= 0
+        [
+            [qp.G, -jnp.kron(jnp.eye(b, dtype=dtype), ones)],
+            [eye, zero],
+            [-eye, zero],
+            [zero.T, -jnp.eye(b, dtype=dtype)],
+        ]
+    )
+    rhs = jnp.concatenate([qp.h, qp.ub, -qp.lb, jnp.zeros((b,), dtype)])
+    tol = 1e-5 if dtype == jnp.float32 else 1e-9  # qpax's defaults (cbfkit_mj.qp.qpax_backend)
+    x, *_, iters = qpax.solve_qp(
+        P,
+        q,
+        jnp.zeros((0, nu + b), dtype),
+        jnp.zeros((0,), dtype),
+        A,
+        rhs,
+        solver_tol=tol,
+        max_iter=100 if config.max_iter is None else config.max_iter,
+    )
+    x = jnp.where(jnp.isfinite(x), x, 0.0)
+    U = jnp.clip(x[:nu], qp.lb, qp.ub)
+    r = constraint_violation(U, qp.G, qp.h, qp.lb, qp.ub)
+    ok = r <= feasibility_tolerance(qp.G, qp.h, qp.lb, qp.ub, 10 * tol)
+    status = jnp.where(ok, SOLVED, INFEASIBLE).astype(jnp.int32)
+    return U, QPStatus(status, jnp.asarray(iters, jnp.int32), r), jnp.maximum(x[nu:], 0.0)
 
 
 def _barrier_functions(barriers: Any, n: int) -> tuple[Callable, ...]:
@@ -366,12 +319,17 @@ def mpc_planner(
     keys, fixed shapes): ``u_plan (N, m)`` the solution, ``x_pred (N+1, n)`` its predicted
     trajectory (linearised model), ``h_pred (b, N+1)`` barriers on it, ``objective ()`` ``J``,
     ``status ()`` int32 (:mod:`cbfkit_mj.qp.status`), ``iterations ()`` int32 (QP solver
-    iterations, last linearisation), ``residual ()`` (largest QP row violation).
+    iterations, last linearisation), ``residual ()`` (largest QP row violation), ``slack (b,)``
+    (the soft rows' slacks; zeros for hard rows).
     """
     if not isinstance(config, MPCConfig):
         raise ValueError(f"config must be an MPCConfig, got {type(config).__name__}")
     step = _model(config, dynamics, matrices)
     fns = _barrier_functions(barriers, config.n)
+    if isinstance(config.gamma, tuple) and len(config.gamma) != len(fns):
+        raise ValueError(
+            f"gamma must have one rate per barrier ({len(fns)}), got {len(config.gamma)}"
+        )
     N, m = config.horizon, config.m
 
     def plan(t: Any, x: Array, u_guess: Array) -> tuple[Array, dict[str, Array]]:
@@ -386,7 +344,7 @@ def mpc_planner(
         x_lin = jnp.where(jnp.isfinite(x), x, 0.0)
         for _ in range(config.iterations):
             qp = mpc_qp(config, step, fns, t, x_lin, u_bar)
-            U, st = solve_qp(qp.P, qp.q, qp.G, qp.h, qp.lb, qp.ub, backend=config.solver)
+            U, st, slack = solve_mpc_qp(config, qp, len(fns))
             u_bar = U.reshape(N, m)
         finite = (
             good_in
@@ -416,6 +374,7 @@ def mpc_planner(
             "status": status,
             "iterations": jnp.asarray(st.iterations, jnp.int32),
             "residual": jnp.asarray(st.residual, dtype),
+            "slack": jnp.where(bad, 0.0, slack).astype(dtype),
         }
         return U[:m], dict(sorted(data.items()))
 
@@ -453,4 +412,5 @@ __all__ = [
     "mpc_controller",
     "predict",
     "shift_inputs",
+    "solve_mpc_qp",
 ]

@@ -1,5 +1,6 @@
-"""Trajectory costs for MPPI (quadratic goal tracking, barrier penalties, STL robustness) and the
-CBF-QP safety filter of MPPI-CBF (:func:`cbf_qp_filter`).
+"""Trajectory costs for MPPI (quadratic goal tracking, time to reach a goal, barrier penalties,
+STL robustness), the CBF-QP safety filter of MPPI-CBF (:func:`cbf_qp_filter`) and its
+closed-form approximation for the rollouts (:func:`cbf_projection_filter`).
 
 A *trajectory cost* is a pure function ``cost(t0, xs, us) -> ()`` of one rollout:
 
@@ -26,7 +27,7 @@ import numpy as np
 
 from cbfkit_mj import _validate, stl
 from cbfkit_mj.certificates.package import CertificateCollection
-from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller
+from cbfkit_mj.controllers.cbf_clf_qp import build_qp_controller, evaluate_certificates
 
 Array = jax.Array
 StageCost = Callable[[Array, Array], Array]
@@ -120,6 +121,71 @@ def goal_tracking_cost(
     stage = quadratic_stage_cost(q, r, x_goal, u_ref)
     terminal = None if q_final is None else quadratic_terminal_cost(q_final, x_goal)
     return trajectory_cost(stage, terminal)
+
+
+def first_passage_cost(
+    distance: Callable[[Array], Array],
+    goal_radius: float,
+    distance_weight: float = 1.0,
+    time_weight: float = 0.0,
+    terminal_weight: float = 0.0,
+    r: Any = None,
+    hold_weight: float = 0.0,
+) -> TrajectoryCost:
+    """Time-to-reach cost of a reach task: the rollout pays until it first enters the goal set
+    ``distance(x) <= goal_radius`` and nothing after::
+
+        J = sum_{k < H} [k < k*] (distance_weight d_k + time_weight)
+          + sum_{k < H} [k >= k*] hold_weight d_k
+          + [k* > H] terminal_weight d_H  +  sum_{k < H} u_k' R u_k
+
+    ``d_k = distance(xs[k])`` [m], ``k*`` the first ``k`` with ``d_k <= goal_radius`` (``H + 1``
+    if none). ``time_weight`` [cost per planning step] counts the steps before arrival (minimum
+    time); ``distance_weight`` [cost per m per step] adds the distance still to go at each of them
+    (at a bounded speed, a lower bound on the time to go), which ranks the rollouts that do not
+    arrive within the horizon; ``terminal_weight`` [cost per m] charges the distance left at the
+    horizon's end when the rollout has not arrived. Unlike a tracking cost, the goal need not be
+    reached at rest: with ``hold_weight = 0`` a rollout that passes through the goal set at full
+    speed is not charged for leaving it again, so the plan does not brake for the goal; a small
+    ``hold_weight`` [cost per m per step after the arrival], well below ``distance_weight``,
+    keeps the system near the goal afterwards at little cost in arrival time. ``r``: ``(m,)``
+    diagonal or ``(m, m)`` PSD input weight (default none).
+
+    ``distance(x (n,)) -> ()`` is any distance to the goal, e.g. the Euclidean distance of the
+    position; ``goal_radius > 0`` [m]; weights ``>= 0``.
+    """
+    if not callable(distance):
+        raise ValueError(f"distance must be callable x -> (), got {distance!r}")
+    rg = _validate.positive("goal_radius", goal_radius)
+    wd = _validate.nonnegative("distance_weight", distance_weight)
+    wt = _validate.nonnegative("time_weight", time_weight)
+    wf = _validate.nonnegative("terminal_weight", terminal_weight)
+    wh = _validate.nonnegative("hold_weight", hold_weight)
+    if r is None:
+        rm = None
+    else:
+        r_arr = _validate.as_array("r", r)
+        m = r_arr.shape[0] if r_arr.ndim >= 1 else 0
+        if m < 1:
+            raise ValueError(
+                f"r must have shape (m,) or (m, m) with m >= 1, got shape {r_arr.shape}"
+            )
+        rm = jnp.asarray(_weight_matrix("r", r_arr, m))
+
+    def cost(t0: Array, xs: Array, us: Array) -> Array:
+        d = jax.vmap(distance)(xs).astype(xs.dtype)
+        if d.shape != (xs.shape[0],):
+            raise ValueError(f"distance must return a scalar per state, got shape {d.shape[1:]}")
+        arrived = jnp.cumsum((d <= rg).astype(jnp.int32)) > 0  # (H + 1,): at or after k*
+        run = jnp.sum(jnp.where(arrived[:-1], wh * d[:-1], wd * d[:-1] + wt))
+        total = run + jnp.where(arrived[-1], 0.0, wf * d[-1])
+        if rm is not None:
+            if us.shape[-1] != rm.shape[0]:
+                raise ValueError(f"r is ({rm.shape[0]}, {rm.shape[0]}), the inputs are {us.shape}")
+            total = total + jnp.einsum("hm,mn,hn->", us, rm.astype(us.dtype), us)
+        return total
+
+    return cost
 
 
 def sum_costs(*costs: TrajectoryCost) -> TrajectoryCost:
@@ -286,15 +352,75 @@ def cbf_qp_filter(
     return filt
 
 
+def cbf_projection_filter(
+    control_limits: Any,
+    dynamics: Callable,
+    barriers: Any,
+    p_mat: Any = None,
+) -> Callable:
+    """A closed-form approximation of :func:`cbf_qp_filter` for use inside MPPI rollouts:
+    ``(t, x (n,), u (m,)) -> u (m,)``.
+
+    Each barrier row ``i`` of the CBF-QP (``L_g h_i u + b_i >= 0``, ``b_i = L_f h_i + dh_i/dt +
+    alpha_i(h_i)``, the rows of :func:`cbf_qp_filter`) is enforced in turn by the projection in
+    the ``p_mat`` norm onto its half-space::
+
+        u <- u + max(0, -(L_g h_i u + b_i)) / (a_i' P^-1 a_i) P^-1 a_i,     a_i = L_g h_i'
+
+    (rows with ``L_g h_i = 0`` left out), then ``u`` is clipped to ``|u_j| <= control_limits_j``.
+    This is the QP's solution when at most one row is active and the clip does not bind (e.g. a
+    speed limit ``v_max^2 - v^2`` on an acceleration input: ``a <= alpha (v_max^2 - v^2) / (2
+    v)``); with several active rows it is one pass of sequential projections, an approximation.
+    It costs one evaluation of the barriers and no solve, which is what lets every rollout step
+    use it; the input applied to the plant still goes through the QP.
+
+    ``barriers``: a ``CertificateCollection`` of relative-degree-one barriers; ``p_mat``:
+    ``(m, m)`` positive definite (default identity); ``dynamics(x) -> (f, g)``.
+    """
+    if not isinstance(barriers, CertificateCollection):
+        raise ValueError(
+            "barriers must be a CertificateCollection of relative-degree-one barriers, got "
+            f"{type(barriers).__name__}"
+        )
+    # built once with a placeholder nominal to check every argument at setup
+    build_qp_controller(control_limits, lambda t, x: x, dynamics, barriers, p_mat=p_mat)
+    lim = _validate.as_array("control_limits", control_limits, shape=(None,), finite=False)
+    m = lim.size
+    pm = np.eye(m) if p_mat is None else _validate.as_array("p_mat", p_mat, shape=(m, m))
+    pinv = jnp.asarray(np.linalg.inv(pm))
+    lim_j = jnp.asarray(lim)
+    k = len(barriers.functions)
+
+    def filt(t: Any, x: Array, u: Array) -> Array:
+        dtype = x.dtype
+        f, g = dynamics(x)
+        rows = evaluate_certificates(barriers, jnp.asarray(t, dtype), x, f, g)
+        b = rows.lf + rows.cond
+        pi = pinv.astype(dtype)
+        u = jnp.asarray(u, dtype)
+        for i in range(k):
+            a = rows.lg[i]
+            pa = pi @ a
+            den = a @ pa
+            ok = den > 1e-12
+            step = jnp.maximum(-(a @ u + b[i]), 0.0) / jnp.where(ok, den, 1.0)
+            u = u + jnp.where(ok, step, 0.0) * pa
+        return jnp.clip(u, -lim_j.astype(dtype), lim_j.astype(dtype))
+
+    return filt
+
+
 __all__ = [
     "quadratic_stage_cost",
     "quadratic_terminal_cost",
     "trajectory_cost",
     "goal_tracking_cost",
+    "first_passage_cost",
     "sum_costs",
     "barrier_functions",
     "barrier_values",
     "barrier_cost",
     "stl_cost",
     "cbf_qp_filter",
+    "cbf_projection_filter",
 ]

@@ -7,7 +7,8 @@ At each call, from the state ``x (n,)`` at time ``t`` [s] and the warm-start pla
     V_i = clip(U + E_i, -u_max, u_max),      E_i[k] ~ N(0, Sigma)   (i < K, k < H)
 
 rolls each out through the control-affine model ``x' = f(x) + g(x) u`` (one ``integrator``
-step of ``dt`` per input, inputs held over the step), scores it with a trajectory cost
+step of ``dt`` per input, inputs held over the step; with a ``rollout_filter`` each input is
+first mapped by it, so the rollouts anticipate the safety filter), scores it with a trajectory cost
 ``S_i = cost(t, xs_i, V_i)`` (:mod:`cbfkit_mj.planners.mppi_costs`) plus the
 information-theoretic input term ``c lambda sum_k U[k]' Sigma^+ (V_i[k] - U[k])`` (``c`` the
 configuration's ``control_cost`` in ``[0, 1]``), and averages::
@@ -26,7 +27,8 @@ Forms (all pure, ``jit``/``vmap``-able; every random draw comes from the ``key``
   the filter alone (identity for plain MPPI, the CBF-QP for :func:`mppi_cbf`);
 - ``planner.controller(t, x, key) -> (u, data)``: one call from ``planner.initial_plan``
   (no warm start across calls);
-- :func:`simulate_mppi`: the closed loop as one ``lax.scan`` that threads the plan. The core's
+- :func:`cbfkit_mj.planners.mppi_loop.simulate_mppi`: the closed loop as one ``lax.scan`` that
+  threads the plan. The core's
   ``simulator.execute`` cannot run MPPI: its ``controller(t, x)`` takes no key and carries no
   state between steps.
 
@@ -160,12 +162,26 @@ class Planner(NamedTuple):
 
 
 def rollout(
-    dynamics: Callable, x0: Array, us: Array, dt: float, integrator: Callable = forward_euler
+    dynamics: Callable,
+    x0: Array,
+    us: Array,
+    dt: float,
+    integrator: Callable = forward_euler,
+    input_filter: Callable | None = None,
+    t0: Any = 0.0,
 ) -> Array:
     """States ``xs (H + 1, n)`` from ``x0 (n,)`` under inputs ``us (H, m)`` held ``dt`` [s] each:
-    ``xs[k + 1] = integrator(xs[k], x -> f(x) + g(x) us[k], dt)``, ``xs[0] = x0``."""
+    ``xs[k + 1] = integrator(xs[k], x -> f(x) + g(x) w_k, dt)``, ``xs[0] = x0``, with
+    ``w_k = us[k]``, or ``w_k = input_filter(t0 + k dt, xs[k], us[k])`` if given (e.g.
+    :func:`~cbfkit_mj.planners.mppi_costs.cbf_projection_filter`: the input the plant's safety
+    filter would apply, evaluated once per planning step)."""
+    t0 = jnp.asarray(t0, x0.dtype)
 
-    def body(x: Array, u: Array) -> tuple[Array, Array]:
+    def body(x: Array, ku: tuple[Array, Array]) -> tuple[Array, Array]:
+        k, u = ku
+        if input_filter is not None:
+            u = jnp.asarray(input_filter(t0 + k.astype(x.dtype) * dt, x, u), u.dtype)
+
         def xdot(xx: Array) -> Array:
             f, g = dynamics(xx)
             return f + g @ u
@@ -173,7 +189,7 @@ def rollout(
         x_new = jnp.asarray(integrator(x, xdot, dt), x.dtype)
         return x_new, x_new
 
-    _, xs = jax.lax.scan(body, x0, us)
+    _, xs = jax.lax.scan(body, x0, (jnp.arange(us.shape[0]), us))
     return jnp.concatenate([x0[None], xs], axis=0)
 
 
@@ -224,6 +240,7 @@ def mppi(
     initial_plan: Any = None,
     safety_filter: Callable | None = None,
     return_samples: bool = False,
+    rollout_filter: Callable | None = None,
 ) -> Planner:
     """Plain MPPI (the module docstring) over ``dynamics(x (n,)) -> (f (n,), g (n, m))``.
 
@@ -238,6 +255,11 @@ def mppi(
             (default: clip to the limits, no data).
         return_samples: add ``samples (K, H, m)``, ``rollouts (K, H + 1, n)``, ``costs (K,)``
             and ``weights (K,)`` of the last update to ``data``.
+        rollout_filter: ``(t, x, u) -> u`` applied to every input of every rollout before it is
+            integrated (:func:`rollout`'s ``input_filter``; default none): a model of the
+            safety filter the plant applies, so that the plan is scored on the motion the filter
+            lets through. The samples, the cost's ``us`` and the weighted average stay the
+            unfiltered inputs; the applied input still goes through ``safety_filter``.
 
     ``data`` keys: ``status ()`` int32, ``u_mppi (m,)`` the MPPI input before the filter,
     ``cost_min ()`` and ``cost_mean ()`` (the weighted mean) of the last update's samples,
@@ -265,9 +287,13 @@ def mppi(
     filt = _identity_filter(lim) if safety_filter is None else safety_filter
     if not callable(filt):
         raise ValueError(f"safety_filter must be callable (t, x, u) -> (u, data), got {filt!r}")
+    if rollout_filter is not None and not callable(rollout_filter):
+        raise ValueError(
+            f"rollout_filter must be callable (t, x, u) -> u or None, got {rollout_filter!r}"
+        )
 
     def scores(t: Array, x: Array, u_mean: Array, v: Array) -> tuple[Array, Array]:
-        xs = jax.vmap(lambda vi: rollout(dynamics, x, vi, dt, integrator))(v)
+        xs = jax.vmap(lambda vi: rollout(dynamics, x, vi, dt, integrator, rollout_filter, t))(v)
         s = jax.vmap(cost, in_axes=(None, 0, 0))(t, xs, v).astype(x.dtype)
         if s.shape != (k,):
             raise ValueError(f"cost must return a scalar per rollout, got shape {s.shape[1:]}")
@@ -348,6 +374,7 @@ def mppi_cbf(
     crash_cost: float = 0.0,
     p_mat: Any = None,
     solver: str = "auto",
+    filter_rollouts: bool = False,
     **kwargs: Any,
 ) -> Planner:
     """MPPI-CBF: the rollouts' barrier values enter the cost and the first input passes through
@@ -360,10 +387,23 @@ def mppi_cbf(
     :func:`~cbfkit_mj.planners.mppi_costs.cbf_qp_filter` over ``qp_barriers`` (a
     ``CertificateCollection`` of relative-degree-one barriers, e.g. rectified; default
     ``barriers`` if that is a collection), ``config.control_limits``, ``p_mat``, ``solver``.
+
+    ``filter_rollouts``: if True, every rollout input passes through
+    :func:`~cbfkit_mj.planners.mppi_costs.cbf_projection_filter` over the same ``qp_barriers``,
+    limits and ``p_mat`` (closed-form projections onto the QP's CBF half-spaces, once per planning
+    step): the rollouts then move as the filtered plant does (e.g. they cannot speed up past a
+    speed barrier, and they turn away from an obstacle as the QP would make them), instead of
+    following inputs the QP will cut. The applied input is still the QP's.
     Other keyword arguments go to :func:`mppi`.
     """
     qp_bars = barriers if qp_barriers is None else qp_barriers
     filt = costs.cbf_qp_filter(config.control_limits, dynamics, qp_bars, p_mat=p_mat, solver=solver)
+    if filter_rollouts:
+        if "rollout_filter" in kwargs:
+            raise ValueError("give either filter_rollouts=True or a rollout_filter, not both")
+        kwargs["rollout_filter"] = costs.cbf_projection_filter(
+            config.control_limits, dynamics, qp_bars, p_mat=p_mat
+        )
     penalty = costs.barrier_cost(
         barriers, config.dt, gamma, violation_weight, condition_weight, crash_cost
     )
@@ -389,107 +429,12 @@ def mppi_stl(
     return mppi(config, dynamics, total, **kwargs)
 
 
-class MPPITrajectory(NamedTuple):
-    """A closed-loop run of :func:`simulate_mppi`; ``T`` steps, ``J = ceil(T / r)`` replans.
-
-    ``x (T, n)`` the state after each step, ``u (T, m)`` the applied (filtered) input,
-    ``u_mppi (T, m)`` the planner's input held over the replanning period, ``plan_data`` the
-    planner's data at each replan ``{key: (J, ...)}`` and ``filter_data`` the filter's at each
-    step ``{key: (T, ...)}``.
-    """
-
-    x: Array
-    u: Array
-    u_mppi: Array
-    plan_data: dict
-    filter_data: dict
-
-
-def simulate_mppi(
-    planner: Planner,
-    x0: Any,
-    key: Array,
-    num_steps: int,
-    dt: float,
-    dynamics: Callable | None = None,
-    integrator: Callable = forward_euler,
-    plan0: Any = None,
-) -> MPPITrajectory:
-    """The MPPI closed loop as one ``lax.scan`` (pure; ``jit``/``vmap`` it over ``x0`` and
-    ``key`` for a Monte Carlo batch).
-
-    The planner replans every ``r = config.dt / dt`` simulation steps (``config.dt`` must be a
-    whole multiple of ``dt``) with key ``fold_in(key, j)`` at replan ``j``, threading the plan;
-    between replans its input is held and the filter runs at every step on the current state.
-    Step ``k`` (time ``k dt``) applies ``u = filter(t, x, u_mppi)`` and integrates
-    ``x <- integrator(x, f(x) + g(x) u, dt)``.
-
-    Args:
-        planner: from :func:`mppi`, :func:`mppi_cbf` or :func:`mppi_stl`.
-        x0: ``(n,)`` initial state (checked finite when not traced).
-        key: ``jax.random`` key.
-        num_steps: ``T >= 1`` simulation steps; ``dt``: simulation step [s] > 0.
-        dynamics: the simulated plant (default the planner's model).
-        integrator: the plant's integrator (taking a callable ``xdot``).
-        plan0: ``(H, m)`` first warm start (default ``planner.initial_plan``).
-    """
-    if not isinstance(planner, Planner):
-        raise ValueError(f"planner must be a Planner (from mppi), got {type(planner).__name__}")
-    num_steps = _validate.positive_int("num_steps", num_steps)
-    dt = _validate.positive("dt", dt)
-    ratio = planner.config.dt / dt
-    r = int(round(ratio))
-    if r < 1 or abs(ratio - r) > 1e-6 * max(1.0, ratio):
-        raise ValueError(
-            f"config.dt ({planner.config.dt}) must be a whole multiple of dt ({dt}), "
-            f"got ratio {ratio}"
-        )
-    plant = planner.dynamics if dynamics is None else dynamics
-    if not isinstance(x0, jax.core.Tracer):
-        _validate.as_array("x0", x0, shape=("n",))
-    x0 = jnp.asarray(x0, jnp.result_type(float))
-    plan = planner.initial_plan if plan0 is None else plan0
-    plan = jnp.asarray(plan, x0.dtype)
-    n_replans = -(-num_steps // r)
-
-    def sim_step(carry: tuple, k: Array) -> tuple:
-        x, u_nom = carry
-        t = k.astype(x.dtype) * dt
-        u, fdata = planner.filter(t, x, u_nom)
-        u = jnp.asarray(u, x.dtype)
-
-        def xdot(xx: Array) -> Array:
-            f, g = plant(xx)
-            return f + g @ u
-
-        x_new = jnp.asarray(integrator(x, xdot, dt), x.dtype)
-        return (x_new, u_nom), (x_new, u, u_nom, fdata)
-
-    def replan(carry: tuple, j: Array) -> tuple:
-        x, plan = carry
-        t = (j * r).astype(x.dtype) * dt
-        u_nom, plan, pdata = planner.plan(plan, t, x, jax.random.fold_in(key, j))
-        ks = j * r + jnp.arange(r)
-        (x, _), out = jax.lax.scan(sim_step, (x, u_nom), ks)
-        return (x, plan), (out, pdata)
-
-    _, (out, pdata) = jax.lax.scan(replan, (x0, plan), jnp.arange(n_replans))
-
-    def flat(a: Array) -> Array:
-        return a.reshape((n_replans * r,) + a.shape[2:])[:num_steps]
-
-    xs, us, unoms, fdata = jax.tree_util.tree_map(flat, out)
-    return MPPITrajectory(xs, us, unoms, pdata, fdata)
-
-
 __all__ = [
     "MPPIConfig",
     "Planner",
-    "MPPITrajectory",
     "mppi",
     "mppi_cbf",
     "mppi_stl",
-    "simulate_mppi",
     "rollout",
     "mppi_weights",
     "OK",
