@@ -265,8 +265,12 @@ def test_summarize_and_streaming_summary_agree_key_for_key():
     a = summarize(kept.to_monte_carlo())
     b = totals.summary()
     timing = {"wall_s", "env_steps_per_s", "chunk_wall_s", "steady_env_steps_per_s"}
-    extra = {"chunk_size", "n_devices", "trajectory_wall_s", "peak_device_bytes"}
+    extra = {"chunk_size", "n_devices", "trajectory_wall_s", "peak_device_bytes", "agents"}
     assert set(b) - timing - extra == set(results.TOTALS_SUMMARY_KEYS)
+    # the agents section: from the totals merged over chunks, the same with or without the
+    # per-trial metrics (tests/test_crowd_fleet.py checks it against run_monte_carlo's)
+    assert b["agents"] == kept.summary()["agents"]
+    assert b["agents"]["robots"][0]["goal_reached"] == int(kept.metrics["goal_reached"].sum())
     assert set(a) - timing == set(results.TOTALS_SUMMARY_KEYS)  # no robustness: no trajectories
     assert not set(ROBUSTNESS_NAMES) & set(kept.metrics)
     for key in results.TOTALS_SUMMARY_KEYS:
