@@ -285,13 +285,7 @@ def test_barrier_cost_closed_form():
 
 
 def test_mppi_cbf_keeps_the_unicycle_safe_where_plain_mppi_does_not():
-    dyn = dynamic_unicycle()
-    obstacle = rectify_relative_degree(circle_obstacle([0.9, 1.0], 0.5), dyn, 4, roots=-jnp.ones(2))
-    speed = certificate_package(speed_limit, n=4)
-    qp_barriers = concatenate_certificates(
-        obstacle(certificate_conditions=linear_class_k(10.0)),
-        speed(certificate_conditions=linear_class_k(1.0), v_max=1.0),
-    )
+    dyn, qp_barriers, _ = _reach_avoid()
     cfg = M.MPPIConfig(32, 15, 1.0, (1.0, np.pi), 0.05, noise_std=(0.5, 0.3), control_cost=0.0)
     goal = jnp.array([-2.0, -2.0, 0.0, 0.0])
     cost = C.goal_tracking_cost(goal, q=[1, 1, 0, 0], r=[0.01, 0.01], q_final=[10, 10, 0, 0])

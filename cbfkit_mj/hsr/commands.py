@@ -107,11 +107,10 @@ def passive_safety(
         reach = reach + closing * (jnp.abs(v) / a_max + dt)
     inside = dist < reach
     c_fwd = n @ e
-    ahead = jnp.any(inside & (c_fwd > 0)) | stop
-    behind = jnp.any(inside & (c_fwd <= 0)) | stop
-    a = jnp.where(ahead, jnp.minimum(a, brake), a)
-    a = jnp.where(behind, jnp.maximum(a, brake), a)
     fwd = jnp.any(inside & (c_fwd > 0)) | stop
+    behind = jnp.any(inside & (c_fwd <= 0)) | stop
+    a = jnp.where(fwd, jnp.minimum(a, brake), a)
+    a = jnp.where(behind, jnp.maximum(a, brake), a)
     back = jnp.any(inside & (c_fwd < 0)) | stop
     toward = jnp.where(fwd & back, 2.0, jnp.where(fwd, 1.0, jnp.where(back, -1.0, 0.0)))
     toward = toward.astype(robot.dtype)

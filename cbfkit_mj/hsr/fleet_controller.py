@@ -89,9 +89,10 @@ def make_fleet_controller(
     o_u = o_e + 2 * m * h
     n = o_u + 2 * m
     pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
-    safe_people = obstacle_set(scenario, 0).safe[:h]
+    obs0 = obstacle_set(scenario, 0)
+    safe_people = obs0.safe[:h]
     # contact distances: the people's, then the other robots' (known exactly: no error radius)
-    contact = np.asarray(obstacle_set(scenario, 0).collision)
+    contact = np.asarray(obs0.collision)
     r_rr = scenario.robot_safe_distance
 
     def robot(x: Array, i: int) -> Array:

@@ -49,6 +49,7 @@ import numpy as np
 
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.controller import STATE_DIM, control_limits
+from cbfkit_mj.hsr.geometry import base_centre
 from cbfkit_mj.hsr.planner import HSRPlanner
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.planners.mpc import MPCConfig, mpc_planner
@@ -65,8 +66,7 @@ PLAN_BARRIERS = ("person", "wall_xmin", "wall_xmax", "wall_ymin", "wall_ymax", "
 def to_centre(x8: Array) -> Array:
     """``x8 (8,)`` (axle midpoint ``[x, y, v, theta]`` and the person ``[xh, yh, vxh, vyh]``)
     -> ``xc (8,)`` with the base centre ``[cx, cy]`` in place of the axle midpoint [m]."""
-    e = jnp.stack([jnp.cos(x8[3]), jnp.sin(x8[3])])
-    return x8.at[:2].add(C.BASE_OFFSET * e)
+    return x8.at[:2].set(base_centre(x8))
 
 
 def centre_dynamics(offset: float = C.BASE_OFFSET) -> Callable[[Array], tuple[Array, Array]]:

@@ -129,19 +129,18 @@ def summary_from_totals(
     return out
 
 
-def agents_totals(scenario: Scenario, agents: Any) -> dict[str, Any]:
+def scenario_agent_totals(scenario: Scenario, agents: dict[str, Any]) -> dict[str, Any]:
     """The mergeable per-robot and per-pair totals of ``agents`` (the trials'
-    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics`, NumPy ``(B, M)`` / ``(B, M, O)``, as a
-    NamedTuple or a dict) for ``scenario`` (:func:`~cbfkit_mj.hsr.agent_metrics.agent_totals`
-    with the pairs' safe distances and the barrier's look-ahead ``horizon * v_max``)."""
-    fields = agents._asdict() if hasattr(agents, "_asdict") else agents
+    :class:`~cbfkit_mj.hsr.agent_metrics.AgentMetrics` fields by name, NumPy ``(B, M)`` /
+    ``(B, M, O)``) for ``scenario`` (:func:`~cbfkit_mj.hsr.agent_metrics.agent_totals` with the
+    pairs' safe distances and the barrier's look-ahead ``horizon * v_max``)."""
     safe = list(obstacle_set(scenario, 0).safe)
     ahead = scenario.controller.horizon * max(a.robot.v_max for a in scenario.fleet)
-    return agent_totals(fields, safe, num_people(scenario), lookahead=ahead)
+    return agent_totals(agents, safe, num_people(scenario), lookahead=ahead)
 
 
 def agents_section(scenario: Scenario, totals: dict[str, Any]) -> dict[str, Any]:
-    """The summary's ``agents`` section from :func:`agents_totals` (merged over chunks)."""
+    """The summary's ``agents`` section from :func:`scenario_agent_totals` (merged over chunks)."""
     safe = list(obstacle_set(scenario, 0).safe)
     return agent_summary_from_totals(totals, safe, num_people(scenario), wilson_interval)
 
@@ -172,7 +171,7 @@ def summarize(result: MonteCarloResult) -> dict[str, Any]:
     out.update(robustness_summary(m))
     if result.agents is not None:
         out["agents"] = agents_section(
-            result.scenario, agents_totals(result.scenario, result.agents)
+            result.scenario, scenario_agent_totals(result.scenario, result.agents)
         )
     out["wall_s"] = float(result.wall_s)
     out["env_steps_per_s"] = float(result.env_steps_per_s)
@@ -298,7 +297,7 @@ class StreamingResult:
     ``trajectory_wall_s``), compilation included;
     ``peak_device_bytes`` the largest ``peak_bytes_in_use`` the devices report (``None`` where
     they report none, as on CPU); ``agent_totals`` the per-robot and per-pair totals
-    (:func:`agents_totals`, merged over the chunks).
+    (:func:`scenario_agent_totals`, merged over the chunks).
     """
 
     scenario: Scenario

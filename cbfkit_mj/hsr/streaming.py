@@ -36,7 +36,7 @@ from cbfkit_mj.hsr import totals as T
 from cbfkit_mj.hsr.agent_metrics import merge_agent_totals
 from cbfkit_mj.hsr.controller import CONTROLLER_KINDS
 from cbfkit_mj.hsr.metrics import METRIC_NAMES
-from cbfkit_mj.hsr.results import StreamingResult, Trajectories, agents_totals
+from cbfkit_mj.hsr.results import StreamingResult, Trajectories, scenario_agent_totals
 from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.hsr.sharding import (
     BACKENDS,
@@ -235,7 +235,7 @@ def run_streaming(
             agents = roll.agents
         totals = _merge_totals(totals, tot)
         chunk_agents = {k: np.asarray(v)[:n_real] for k, v in agents._asdict().items()}
-        agent_tot = merge_agent_totals(agent_tot, agents_totals(scenario, chunk_agents))
+        agent_tot = merge_agent_totals(agent_tot, scenario_agent_totals(scenario, chunk_agents))
         if keep_metrics:
             for k in METRIC_NAMES:
                 parts[k].append(host[k])

@@ -53,6 +53,16 @@ def _weight_matrix(name: str, w: Any, size: int) -> np.ndarray:
     return arr
 
 
+def _input_weight(r: Any) -> np.ndarray:
+    """``r``: an ``(m,)`` diagonal or ``(m, m)`` PSD input weight (``m >= 1``, read from ``r``)
+    -> ``(m, m)``."""
+    r_arr = _validate.as_array("r", r)
+    m = r_arr.shape[0] if r_arr.ndim >= 1 else 0
+    if m < 1:
+        raise ValueError(f"r must have shape (m,) or (m, m) with m >= 1, got shape {r_arr.shape}")
+    return _weight_matrix("r", r_arr, m)
+
+
 def quadratic_stage_cost(q: Any, r: Any, x_goal: Any, u_ref: Any = None) -> StageCost:
     """``l(x (n,), u (m,)) = (x - x_goal)' Q (x - x_goal) + (u - u_ref)' R (u - u_ref)``.
 
@@ -62,11 +72,8 @@ def quadratic_stage_cost(q: Any, r: Any, x_goal: Any, u_ref: Any = None) -> Stag
     """
     xg = _validate.as_array("x_goal", x_goal, shape=("n",))
     qm = _weight_matrix("q", q, xg.size)
-    r_arr = _validate.as_array("r", r)
-    m = r_arr.shape[0] if r_arr.ndim >= 1 else 0
-    if m < 1:
-        raise ValueError(f"r must have shape (m,) or (m, m) with m >= 1, got shape {r_arr.shape}")
-    rm = _weight_matrix("r", r_arr, m)
+    rm = _input_weight(r)
+    m = rm.shape[0]
     ur = np.zeros(m) if u_ref is None else _validate.as_array("u_ref", u_ref, shape=(m,))
     qj, rj, xgj, urj = (jnp.asarray(a) for a in (qm, rm, xg, ur))
 
@@ -161,16 +168,7 @@ def first_passage_cost(
     wt = _validate.nonnegative("time_weight", time_weight)
     wf = _validate.nonnegative("terminal_weight", terminal_weight)
     wh = _validate.nonnegative("hold_weight", hold_weight)
-    if r is None:
-        rm = None
-    else:
-        r_arr = _validate.as_array("r", r)
-        m = r_arr.shape[0] if r_arr.ndim >= 1 else 0
-        if m < 1:
-            raise ValueError(
-                f"r must have shape (m,) or (m, m) with m >= 1, got shape {r_arr.shape}"
-            )
-        rm = jnp.asarray(_weight_matrix("r", r_arr, m))
+    rm = None if r is None else jnp.asarray(_input_weight(r))
 
     def cost(t0: Array, xs: Array, us: Array) -> Array:
         d = jax.vmap(distance)(xs).astype(xs.dtype)
