@@ -153,9 +153,9 @@ def main() -> None:
             }
             print(json.dumps(row), flush=True)
             out["rows"].append(row)
-    out["machine"]["load_end"] = _load()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2) + "\n")
+            out["machine"]["load_end"] = _load()
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(out, indent=2) + "\n")  # after every row
     print(f"wrote {args.out}")
 
 

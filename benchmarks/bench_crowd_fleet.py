@@ -44,6 +44,9 @@ KEYS = (
     "fallback_brake_steps",
     "guard_steps",
     "corridor_violations",
+    "tipped",
+    "tipped_rate_ci95",
+    "max_tilt",
 )
 
 

@@ -147,6 +147,15 @@ def suite(
                     str(r / "scale_gpu.json"),
                 ],
             ),
+            (
+                "million_gpu",
+                [
+                    "bench_million.py",
+                    *(["--trials", "65536", "--blocks", "1"] if quick else []),
+                    "--out",
+                    str(r / "million_gpu.json"),
+                ],
+            ),
         ]
         if n_gpus > 1:
             jobs.append(

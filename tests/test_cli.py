@@ -151,6 +151,7 @@ def test_montecarlo_writes_summary_table_and_figures(
         "max safe-set violation depth [m]",
         "speed-limit violations",
         "collisions, robot moving",
+        "bases knocked over (tilt > 45 deg)",
     ):
         assert any(label in line for line in lines), label  # each row on one line
     assert any(str(out / "summary.json") in line for line in lines)  # paths never wrapped

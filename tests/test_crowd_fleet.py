@@ -207,6 +207,7 @@ def test_agent_summary_counts_pairs_once_and_explains_missed_goals():
         "pair_safe_violation": np.zeros((b, m, o), bool),
         "pair_violation_steps": np.zeros((b, m, o), np.int32),
         "pair_final_distance": np.full((b, m, o), 3.0),
+        "max_tilt": np.full((b, m), 0.05),
     }
     a["pair_safe_violation"][3, 0, 0] = True
     a["pair_min_distance"][3, 0, 0] = 0.4
@@ -223,7 +224,23 @@ def test_agent_summary_counts_pairs_once_and_explains_missed_goals():
     assert s["pairs"][0]["safe_set_violations"] == 1
     assert s["goal_missed"]["trials"] == 2
     assert s["goal_missed"]["reasons"] == {
+        "knocked_over": 0,
         "stopped_by_robot": 2,
+        "stopped_by_person": 0,
+        "still_moving": 1,
+        "stopped_elsewhere": 0,
+    }
+    assert [r["tipped"] for r in s["robots"]] == [0, 0]
+    # robot 0 of trial 2 was knocked over: that, not the standoff, is why it missed its goal;
+    # robot 0 of trial 0 tipped past the angle too but reached its goal first
+    a["max_tilt"][2, 0] = np.nextafter(C.TIP_ANGLE, 4.0)
+    a["max_tilt"][0, 0] = 3.0
+    a["max_tilt"][1, 1] = C.TIP_ANGLE  # at the angle is not past it
+    s = agent_summary(a, safe, h, wilson_interval, lookahead=0.0)
+    assert [r["tipped"] for r in s["robots"]] == [2, 0]
+    assert s["goal_missed"]["reasons"] == {
+        "knocked_over": 1,
+        "stopped_by_robot": 1,
         "stopped_by_person": 0,
         "still_moving": 1,
         "stopped_elsewhere": 0,

@@ -99,6 +99,7 @@ def crowd_result(M: int, H: int, K: int = 3, T: int = 60, agents: bool = False):
             "time_to_goal": np.full((B, M), np.inf),
             "qp_infeasible_steps": np.zeros((B, M), np.int32),
             "final_speed": np.full((B, M), 0.2),
+            "max_tilt": np.full((B, M), 0.01),
             "pair_min_distance": pmd,
             "pair_collision": pmd < 0.4,
             "pair_collision_moving": pmd < 0.4,

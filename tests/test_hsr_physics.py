@@ -593,3 +593,38 @@ def _default_dt() -> float:
     from cbfkit_mj.hsr.scenario import Scenario
 
     return Scenario().simulation.dt
+
+
+def test_tilt_is_zero_at_rest_and_the_angle_of_a_known_roll(model):
+    """``robot_tilt`` on MuJoCo C and MJX states: 0 for a base reset at any heading, the roll
+    angle itself for a base turned about its own x axis on top of its rest orientation, and
+    the engines' own tilts after a drive (which rocks the base by a few degrees at most)."""
+    rng = np.random.default_rng(3)
+    b = 6
+    robot0 = np.zeros((b, 1, 4))
+    robot0[:, 0, :2] = rng.uniform(0.0, 2.0, (b, 2))
+    robot0[:, 0, 3] = rng.uniform(-np.pi, np.pi, b)
+    human0 = np.full((b, 1, 2), 5.0)
+    mj = make_plant("mujoco", model=model, nthread=1)
+    mx = make_plant("mjx", model=model)
+    uni = make_plant("unicycle")
+    s_mj = mj.reset(robot0, human0)
+    s_mx = mx.reset(jnp.asarray(robot0, jnp.float32), jnp.asarray(human0, jnp.float32))
+    np.testing.assert_allclose(mj.tilt(s_mj), 0.0, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(mx.tilt(s_mx)), 0.0, atol=2e-3)  # float32 arccos
+    assert np.all(np.asarray(uni.tilt(uni.reset(robot0, human0))) == 0.0)
+    # a roll of angle a about the world x axis, applied on top of the rest orientation
+    sl = state_slices(model.mj_model)
+    angles = np.array([0.1, 0.5, np.pi / 4, 2.0, 3.0, np.pi])
+    roll = np.stack([np.cos(angles / 2), np.sin(angles / 2), 0 * angles, 0 * angles], -1)
+    rows = s_mj.rows.copy()
+    quat = rows[:, sl["qpos"]][:, 3:7]
+    rows[:, sl["qpos"].start + 3 : sl["qpos"].start + 7] = P.quat_mul(np, roll, quat)
+    np.testing.assert_allclose(mj.tilt(s_mj._replace(rows=rows))[:, 0], angles, atol=1e-7)
+    # driving in a curve rocks the base, a little
+    wheels = np.tile(np.array([[[12.0, 6.0]]]), (b, 1, 1))
+    for _ in range(100):
+        s_mj = mj.step(s_mj, wheels, human0)
+        s_mx = mx.step(s_mx, jnp.asarray(wheels, jnp.float32), jnp.asarray(human0, jnp.float32))
+    for tilt in (mj.tilt(s_mj), np.asarray(mx.tilt(s_mx))):
+        assert np.all(tilt < np.deg2rad(5.0)), np.rad2deg(tilt).max()

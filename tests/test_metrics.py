@@ -26,13 +26,13 @@ Z95 = 1.959963984540054
 
 
 @jax.jit
-def _fold(robot, human, contact, status, fallback):
+def _fold(robot, human, contact, status, fallback, tilt):
     """Fold a ``(T, ...)`` trajectory of true states through the per-step update."""
     dtype = robot.dtype
 
     def body(carry, xs):
         m, agents = carry
-        k, r, h, c, st, fb = xs
+        k, r, h, c, st, fb, tl = xs
         data = {  # one robot: every leaf with its robot axis (M = 1)
             "status": st[None],
             "h": jnp.ones((1, NB), dtype),
@@ -42,18 +42,18 @@ def _fold(robot, human, contact, status, fallback):
         }
         t = k.astype(dtype) * S.simulation.dt
         m, agents, dist = M.update_metrics(
-            m, agents, S, t, r[None], h[None, None], c[None, None], data
+            m, agents, S, t, r[None], h[None, None], c[None, None], tl[None], data
         )
         return (m, agents), dist[0, 0]
 
     steps = jnp.arange(robot.shape[0])
     (m, _), dist = jax.lax.scan(
-        body, M.metrics0(dtype, S), (steps, robot, human, contact, status, fallback)
+        body, M.metrics0(dtype, S), (steps, robot, human, contact, status, fallback, tilt)
     )
     return m, dist
 
 
-def trial(distances=(2.0,), speeds=None, contact=None, status=None, fallback=None):
+def trial(distances=(2.0,), speeds=None, contact=None, status=None, fallback=None, tilt=None):
     """A trial whose true centre distance and speed are the given ones at each step: the base
     centre sits at the origin (axle midpoint at ``-BASE_OFFSET``, heading 0; both float32
     exact, so the distance is the human's x exactly), the human on the x axis."""
@@ -67,12 +67,14 @@ def trial(distances=(2.0,), speeds=None, contact=None, status=None, fallback=Non
     contact = np.zeros(T, bool) if contact is None else np.asarray(contact, bool)
     status = np.zeros(T, np.int32) if status is None else np.asarray(status, np.int32)
     fallback = np.zeros(T, np.int32) if fallback is None else np.asarray(fallback, np.int32)
+    tilt = np.zeros(T, np.float32) if tilt is None else np.asarray(tilt, np.float32)
     m, dist = _fold(
         jnp.asarray(robot),
         jnp.asarray(human),
         jnp.asarray(contact),
         jnp.asarray(status),
         jnp.asarray(fallback),
+        jnp.asarray(tilt),
     )
     np.testing.assert_array_equal(np.asarray(dist), d)  # the distances asked for, exactly
     return jax.tree.map(np.asarray, m)
@@ -90,6 +92,19 @@ def test_safe_set_violation_counts_strict_dips_below_r():
         m = trial([2.0, touch, touch, 1.0])
         assert not bool(m.safe_set_violation), touch
         assert float(m.safe_set_violation_depth) == 0.0, touch
+
+
+def test_a_base_tilted_past_the_tip_angle_counts_as_knocked_over():
+    tip = np.float32(M.TIP_ANGLE)
+    below = np.nextafter(tip, np.float32(0))
+    above = np.nextafter(tip, np.float32(4))
+    rocked = trial([2.0] * 4, tilt=[0.0, 0.05, below, 0.01])
+    assert not bool(rocked.tipped)
+    assert float(rocked.max_tilt) == float(below)  # the worst step, not the last
+    over = trial([2.0] * 4, tilt=[0.0, above, 0.2, 0.0])  # it need not stay down
+    assert bool(over.tipped) and float(over.max_tilt) == float(above)
+    upright = trial([2.0] * 3)
+    assert not bool(upright.tipped) and float(upright.max_tilt) == 0.0
 
 
 def test_speed_limit_violation_is_above_one_percent_over_v_max():

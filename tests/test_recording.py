@@ -247,6 +247,7 @@ def synthetic_agents(B: int, M: int, O: int) -> dict[str, np.ndarray]:
         "qp_infeasible_steps": rng.integers(0, 3, (B, M)),
         "final_speed": np.where(np.isfinite(ttg), 0.0, rng.choice([0.0, 0.1], (B, M))),
         "final_goal_distance": np.where(np.isfinite(ttg), 0.1, 1.0),
+        "max_tilt": np.where(b[:, :, 0] == 1, 2.0, 0.03),  # trial 1: every robot knocked over
         "pair_min_distance": md,
         "pair_collision": md < 0.47,
         "pair_collision_moving": (md < 0.47) & (b % 2 == 0),
@@ -725,6 +726,7 @@ def test_fleet_monte_carlo_records_the_agents_section(tmp_path: Path):
     assert got["pairs/robot_0-robot_1/safe_distance"] == pytest.approx(R_ROBOT)
     for i in range(2):
         assert got[f"robot_{i}/goal_reached"] == agents["goal_reached"][:, i].sum()
+        assert got[f"robot_{i}/tipped"] == 1  # trial 1
     assert got["goal_missed/trials"] == want["goal_missed"]["trials"]
     summary = rb.static["/batch/summary"]["TextDocument:text"][0]
     assert f"## Pairs (worst: {want['worst_pair']})" in summary

@@ -17,22 +17,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cbfkit_mj.hsr.constants import TIP_ANGLE
+
 Array = jax.Array
 
 
 class AgentMetrics(NamedTuple):
-    """Per robot ``(M,)``: ``goal_reached`` (bool, came within its goal tolerance),
-    ``time_to_goal`` [s] (first such time, ``inf`` if never), ``max_speed`` [m/s],
-    ``qp_infeasible_steps`` (int32), ``final_speed`` [m/s] and ``final_goal_distance`` [m] (at
-    the last step). Per pair ``(M, O)``: ``pair_min_distance`` [m] (smallest true centre
-    distance), ``pair_collision`` (touched at some step), ``pair_collision_moving`` (a contact
-    began while the robot moved, see :data:`~cbfkit_mj.hsr.metrics.MOVING_SPEED`),
-    ``pair_collision_approaching`` (one began while the robot drove toward that obstacle),
-    ``pair_safe_violation`` (the distance went below the pair's safe distance ``R``),
-    ``pair_violation_steps`` (int32, steps below ``R``), ``pair_last_touch`` [s] (the last
-    time the pair touched, ``-inf`` if never), ``pair_final_touch`` and
-    ``pair_final_distance`` [m] and ``pair_final_approach`` [m/s] (the robot's velocity toward
-    the obstacle; at the last step)."""
+    """Per robot ``(M,)``: ``goal_reached`` (bool, came within its goal tolerance), ``time_to_goal``
+    [s] (first such time, ``inf`` if never), ``max_speed`` [m/s], ``qp_infeasible_steps``
+    (int32), ``final_speed`` [m/s] and ``final_goal_distance`` [m] (at the last step),
+    ``max_tilt`` [rad] (its largest tilt from upright). Per pair ``(M, O)``:
+    ``pair_min_distance`` [m] (smallest true centre distance), ``pair_collision`` (touched at
+    some step), ``pair_collision_moving`` (a contact began while the robot moved, see
+    :data:`~cbfkit_mj.hsr.metrics.MOVING_SPEED`), ``pair_collision_approaching`` (one began
+    while the robot drove toward that obstacle), ``pair_safe_violation`` (the distance went
+    below the pair's safe distance ``R``), ``pair_violation_steps`` (int32, steps below ``R``),
+    ``pair_last_touch`` [s] (the last time the pair touched, ``-inf`` if never),
+    ``pair_final_touch`` and ``pair_final_distance`` [m] and ``pair_final_approach`` [m/s] (the
+    robot's velocity toward the obstacle; at the last step)."""
 
     goal_reached: Array
     time_to_goal: Array
@@ -40,6 +42,7 @@ class AgentMetrics(NamedTuple):
     qp_infeasible_steps: Array
     final_speed: Array
     final_goal_distance: Array
+    max_tilt: Array
     pair_min_distance: Array
     pair_collision: Array
     pair_collision_moving: Array
@@ -66,6 +69,7 @@ def agents0(dtype: Any, num_robots: int, num_obstacles: int) -> AgentMetrics:
         qp_infeasible_steps=full((m,), 0, jnp.int32),
         final_speed=full((m,), 0.0, dtype),
         final_goal_distance=full((m,), math.inf, dtype),
+        max_tilt=full((m,), 0.0, dtype),
         pair_min_distance=full((m, o), math.inf, dtype),
         pair_collision=full((m, o), False, jnp.bool_),
         pair_collision_moving=full((m, o), False, jnp.bool_),
@@ -92,11 +96,13 @@ def fold_agents(
     started: Array,
     driven: Array,
     approach: Array,
+    tilt: Array,
 ) -> AgentMetrics:
     """Fold one step (time ``t`` [s]; per robot ``at_goal``, ``goal_distance`` [m], ``speed``
-    [m/s], ``infeasible``; per pair ``distance`` [m], ``touch``, ``below_safe``, ``started`` a
-    contact begun while moving, ``driven`` one begun while driving toward the obstacle,
-    ``approach`` [m/s] the robot's velocity toward it) into ``a``."""
+    [m/s], ``infeasible``, ``tilt`` [rad]; per pair ``distance`` [m], ``touch``,
+    ``below_safe``, ``started`` a contact begun while moving, ``driven`` one begun while
+    driving toward the obstacle, ``approach`` [m/s] the robot's velocity toward it) into
+    ``a``."""
     reached = a.goal_reached | at_goal
     return AgentMetrics(
         goal_reached=reached,
@@ -107,6 +113,7 @@ def fold_agents(
         qp_infeasible_steps=a.qp_infeasible_steps + infeasible.astype(jnp.int32),
         final_speed=speed.astype(a.final_speed.dtype),
         final_goal_distance=goal_distance.astype(a.final_goal_distance.dtype),
+        max_tilt=jnp.maximum(a.max_tilt, tilt).astype(a.max_tilt.dtype),
         pair_min_distance=jnp.minimum(a.pair_min_distance, distance).astype(
             a.pair_min_distance.dtype
         ),
@@ -151,13 +158,15 @@ def agent_totals(
     ttg = np.asarray(a["time_to_goal"], np.float64)
     fin = np.isfinite(ttg)
     missed = ~reached
+    # a knocked-over base is the reason it missed its goal, whatever else holds at the end
+    tipped = np.asarray(a["max_tilt"]) > TIP_ANGLE
     gap = np.asarray(a["pair_final_distance"]) - np.asarray(safe)[None, None, :]
     near = gap < lookahead + BLOCKED_GAP
     stopped = np.asarray(a["final_speed"]) < STOPPED_SPEED
-    by_robot = (
+    by_robot = ~tipped & (
         stopped & near[:, :, num_people:].any(axis=2) if o > num_people else np.zeros_like(stopped)
     )
-    by_person = stopped & ~by_robot & near[:, :, :num_people].any(axis=2)
+    by_person = stopped & ~tipped & ~by_robot & near[:, :, :num_people].any(axis=2)
 
     def count(name: str) -> np.ndarray:
         return np.asarray(a[name]).sum(axis=0).astype(np.int64)
@@ -168,6 +177,7 @@ def agent_totals(
         "time_to_goal_sum": np.where(fin, ttg, 0.0).sum(axis=0),
         "robot_collisions": np.asarray(a["pair_collision"]).any(axis=2).sum(axis=0),
         "qp_infeasible_steps": count("qp_infeasible_steps"),
+        "tipped": tipped.sum(axis=0).astype(np.int64),
         "pair_collision": count("pair_collision"),
         "pair_collision_moving": count("pair_collision_moving"),
         "pair_collision_approaching": count("pair_collision_approaching"),
@@ -175,10 +185,11 @@ def agent_totals(
         "pair_violation_steps": count("pair_violation_steps"),
         "pair_min_distance": np.asarray(a["pair_min_distance"], np.float64).min(axis=0),
         "missed_trials": int(missed.any(axis=1).sum()),
+        "knocked_over": int((missed & tipped).sum()),
         "stopped_by_robot": int((missed & by_robot).sum()),
         "stopped_by_person": int((missed & by_person).sum()),
-        "still_moving": int((missed & ~stopped).sum()),
-        "stopped_elsewhere": int((missed & stopped & ~by_robot & ~by_person).sum()),
+        "still_moving": int((missed & ~tipped & ~stopped).sum()),
+        "stopped_elsewhere": int((missed & ~tipped & stopped & ~by_robot & ~by_person).sum()),
     }
 
 
@@ -207,6 +218,7 @@ def agent_summary_from_totals(
                 "time_to_goal_mean": float(tot["time_to_goal_sum"][i] / k) if k else None,
                 "collisions": int(tot["robot_collisions"][i]),
                 "qp_infeasible_steps": int(tot["qp_infeasible_steps"][i]),
+                "tipped": int(tot["tipped"][i]),
             }
         )
     pairs = []
@@ -234,7 +246,13 @@ def agent_summary_from_totals(
     worst = max(pairs, key=lambda p: (p["safe_set_violations"], -p["min_distance"]))
     reasons = {
         k: int(tot[k])
-        for k in ("stopped_by_robot", "stopped_by_person", "still_moving", "stopped_elsewhere")
+        for k in (
+            "knocked_over",
+            "stopped_by_robot",
+            "stopped_by_person",
+            "still_moving",
+            "stopped_elsewhere",
+        )
     }
     return {
         "robots": robots,
@@ -254,14 +272,16 @@ def agent_summary(
 
     ``robots``: per robot ``goal_reached`` (trials), its rate and 95 % interval,
     ``time_to_goal_mean`` [s] (over the trials that reached it), ``collisions`` (trials in which
-    it touched someone), ``qp_infeasible_steps``. ``pairs``: every robot-person pair and every
-    robot pair once, with ``collisions``, ``collisions_robot_moving``, ``safe_set_violations``
-    (trials below the pair's ``safe_distance``), its rate and interval, ``violation_steps`` and
-    ``min_distance`` [m]. ``worst_pair``: the pair with the most safe-set violations (ties: the
-    smallest minimum distance). ``goal_missed``: trials in which some robot never reached its
-    goal, and for every (trial, robot) that missed it the reason: ``stopped_by_robot`` /
-    ``stopped_by_person`` (ended slower than :data:`STOPPED_SPEED` within ``lookahead +``
-    :data:`BLOCKED_GAP` of a pair's safe distance: a deadlock or a standoff),
+    it touched someone), ``qp_infeasible_steps``, ``tipped`` (trials in which it was tilted past
+    :data:`~cbfkit_mj.hsr.constants.TIP_ANGLE`: knocked over). ``pairs``: every robot-person
+    pair and every robot pair once, with ``collisions``, ``collisions_robot_moving``,
+    ``safe_set_violations`` (trials below the pair's ``safe_distance``), its rate and interval,
+    ``violation_steps`` and ``min_distance`` [m]. ``worst_pair``: the pair with the most
+    safe-set violations (ties: the smallest minimum distance). ``goal_missed``: trials in which
+    some robot never reached its goal, and for every (trial, robot) that missed it the reason:
+    ``knocked_over`` (tilted past the tip angle at some step: whatever followed),
+    ``stopped_by_robot`` / ``stopped_by_person`` (ended slower than :data:`STOPPED_SPEED` within
+    ``lookahead +`` :data:`BLOCKED_GAP` of a pair's safe distance: a deadlock or a standoff),
     ``still_moving`` (ran out of time), ``stopped_elsewhere``."""
     tot = agent_totals(a, safe, num_people, lookahead)
     return agent_summary_from_totals(tot, safe, num_people, wilson)

@@ -341,6 +341,7 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, Any]]:
         ),
         ("max safe-set violation depth [m]", summary.get("safe_set_violation_depth_max")),
         ("speed-limit violations", summary.get("speed_limit_violations")),
+        ("bases knocked over (tilt > 45 deg)", summary.get("tipped")),
         ("corridor violations", summary["corridor_violations"]),
         ("QP infeasible steps", summary["qp_infeasible_steps"]),
         ("trials with an infeasible QP", summary["qp_infeasible_trials"]),

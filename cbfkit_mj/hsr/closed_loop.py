@@ -21,6 +21,7 @@ the physical base overshoot its top speed) and, for the physics backends, wheel-
 Per control step ``k`` (``t = k dt``), for every trial::
 
     robot, contact = observe(plant)              # ground-truth robot state (odometry)
+    tilt = tilt(plant)                           # each base's tilt from upright (metrics)
     xh = human_position(path, t)                 # the human's true position
     y = xh + noise(key_k)                        # the sensor (only this reaches the controller)
     z = kalman(k, y, z)                          # estimated [xh, yh, vxh, vyh] (fixed gains)
@@ -110,7 +111,8 @@ def fused_step(
     state, ctrl = carry
     robot, contact = plant.trial.observe(state)
     robot = robot.astype(init.robot0.dtype)
-    ctrl, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, ctrl)
+    tilt = plant.trial.tilt(state).astype(robot.dtype)
+    ctrl, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, tilt, ctrl)
     state = plant.trial.step(state, plant.actuate(v_cmd, omega), h_next)
     return (state, ctrl), rec
 
@@ -197,7 +199,7 @@ def _run_fused(
 def _host_core(skeleton: Scenario, kind: str, record: bool) -> tuple[Callable, Callable]:
     """Jitted, vmapped pieces of the MuJoCo C loop for every scenario of one skeleton:
     ``start(keys, params) -> (inits, carry, robot0, human0)`` and ``control(inits, k, robot,
-    contact, carry, params) -> (carry, inputs, record)`` with ``inputs (B, 4)`` float32 the
+    contact, tilt, carry, params) -> (carry, inputs, record)`` with ``inputs (B, 4)`` float32 the
     wheel targets [rad/s] and the human's next position [m] side by side (one output array: one
     transfer), ``record`` a :class:`StepRecord` (``None`` unless ``record``)."""
     plant = scenario_plant(skeleton, "mujoco")
@@ -211,10 +213,16 @@ def _host_core(skeleton: Scenario, kind: str, record: bool) -> tuple[Callable, C
         return init, ctrl, init.robot0, people0
 
     def control(
-        init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any, params: Any
+        init: TrialInit,
+        k: Array,
+        robot: Array,
+        contact: Array,
+        tilt: Array,
+        carry: Any,
+        params: Any,
     ) -> Any:
         loop = controller_side(join(skeleton, params), kind)
-        carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, carry)
+        carry, v_cmd, omega, h_next, rec = loop.ctrl_step(init, k, robot, contact, tilt, carry)
         inputs = jnp.concatenate([plant.actuate(v_cmd, omega).reshape(-1), h_next.reshape(-1)])
         return carry, inputs, (rec if record else None)
 
@@ -222,20 +230,22 @@ def _host_core(skeleton: Scenario, kind: str, record: bool) -> tuple[Callable, C
     return (
         persistent(jax.jit(jax.vmap(start, in_axes=(0, None))), "host_start", key),
         persistent(
-            jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0, None))), "host_control", key
+            jax.jit(jax.vmap(control, in_axes=(0, None, 0, 0, 0, 0, None))), "host_control", key
         ),
     )
 
 
 def _host_programs(scenario: Scenario, kind: str, record: bool = True) -> tuple[Callable, Callable]:
-    """``start(keys)`` and ``control(inits, k, robot, contact, carry)`` of ``scenario``:
+    """``start(keys)`` and ``control(inits, k, robot, contact, tilt, carry)`` of ``scenario``:
     :func:`_host_core` of its skeleton with its numbers bound."""
     skeleton, params = split(scenario)
     start, control = _host_core(skeleton, kind, bool(record))
     params = {k: jnp.asarray(v) for k, v in params.items()}
     return (
         lambda keys: start(keys, params),
-        lambda init, k, robot, contact, carry: control(init, k, robot, contact, carry, params),
+        lambda init, k, robot, contact, tilt, carry: control(
+            init, k, robot, contact, tilt, carry, params
+        ),
     )
 
 
@@ -253,9 +263,10 @@ def _run_mujoco(
     dispatched) controller of the other: the two engines overlap instead of taking turns. Every
     trial sees exactly the same sequence of operations either way.
 
-    Per lane and step the host does: read ``[x, y, v, theta]`` and the contact flag off the
-    batch's rows (NumPy views), dispatch the jitted controller, and write its ``(B, 4)`` output
-    (wheel targets, next human position) into the rows before ``Batch.step``."""
+    Per lane and step the host does: read ``[x, y, v, theta]``, the contact flags and the
+    bases' tilts off the batch's rows (NumPy views), dispatch the jitted controller, and
+    write its ``(B, 4)`` output (wheel targets, next human position) into the rows before
+    ``Batch.step``."""
     vstart, vcontrol = _host_programs(scenario, kind, bool(record))
     plant = scenario_plant(scenario, "mujoco", nthread)
     n_steps = scenario.simulation.num_steps
@@ -276,8 +287,9 @@ def _run_mujoco(
 
     def dispatch(i: int, k: int) -> Any:
         robot, contact = steppers[i].observe()
+        tilt = steppers[i].tilt().astype(dtype)
         carries[i], inputs, rec = vcontrol(
-            inits[i], np.int32(k), robot.astype(dtype), contact, carries[i]
+            inits[i], np.int32(k), robot.astype(dtype), contact, tilt, carries[i]
         )
         if record:
             recs[i].append(rec)

@@ -28,6 +28,10 @@ MAX_SPEED = 0.222  # m/s, the robot's top speed (0.8 km/h)
 SPEED_COMMAND_BAND = 0.05  # m/s, how far the speed target may lead the measured speed
 AXLE_HEIGHT = 0.04  # m, root-body origin height (= wheel radius)
 BASE_COLLISION_HEIGHT = 0.30  # m, centre of the base's collision sphere above the floor
+# rad (45 deg): a base tilted further from upright is knocked over. Pushed, it rocks on its
+# wheels and casters by a few degrees; past 45 deg its centre of mass is far outside its
+# footprint and it does not right itself
+TIP_ANGLE = 0.7853981633974483
 
 # --- human -------------------------------------------------------------------------------------
 HUMAN_RADIUS = 0.25  # m, default radius of the human's capsule

@@ -34,6 +34,7 @@ from cbfkit_mj.hsr.scenario import Scenario
 from cbfkit_mj.hsr.step_signals import (
     MOVING_SPEED,
     SPEED_LIMIT_TOL,
+    TIP_ANGLE,
     VIOLATION_TOL,
     StepSignals,
     step_signals,
@@ -237,6 +238,21 @@ METRICS: tuple[Metric, ...] = (
         "base pushed by a person moves away from them and is not counted)",
     ),
     Metric(
+        "max_tilt",
+        "max",
+        lambda s: s.tilt,
+        (("max_tilt", "max"),),
+        "[rad] largest tilt of a base from upright (0 on the unicycle)",
+    ),
+    Metric(
+        "tipped",
+        "any",
+        lambda s: s.tilt > TIP_ANGLE,
+        (("tipped", "count"), ("tipped_rate_ci95", "rate_ci95")),
+        "a base tilted past TIP_ANGLE from upright at some step: knocked over (a person "
+        "walking into a standing base pushes it over rather than stopping)",
+    ),
+    Metric(
         "final_speed",
         "last",
         lambda s: s.speed,
@@ -355,11 +371,12 @@ def update_metrics(
     robot: Array,
     truth: Array,
     contact: Array,
+    tilt: Array,
     data: Mapping[str, Array],
 ) -> tuple[TrialMetrics, AgentMetrics, Array]:
     """Fold one step into the metrics (arguments as :func:`step_signals`) -> (metrics, the
     robots' and pairs' metrics, true centre distances ``(M, O)`` [m])."""
-    s, agents, dist = step_signals(scenario, t, robot, truth, contact, data, agents)
+    s, agents, dist = step_signals(scenario, t, robot, truth, contact, tilt, data, agents)
     new = []
     for spec in METRICS:
         old = getattr(m, spec.name)
@@ -377,6 +394,7 @@ __all__ = [
     "REDUCTIONS",
     "SPEED_LIMIT_TOL",
     "SUMMARY_KEYS",
+    "TIP_ANGLE",
     "VIOLATION_TOL",
     "Derived",
     "Metric",

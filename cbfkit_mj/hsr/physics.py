@@ -17,6 +17,10 @@ trials, every array with the agent axes after the batch axis:
   physics step of it; pass their positions at the end of the control step).
 - ``observe(state) -> (robot (B, M, 4), contact (B, M, H + M - 1) bool)``
 - ``human(state) -> (B, H, 2)``: the humans' positions.
+- ``tilt(state) -> (B, M)`` [rad]: each base's tilt from upright (the angle between the axis
+  that is vertical when the base rests on its wheels and the world's z axis; 0 for the
+  unicycle). A person walking into a standing base can tip it over: the metrics count a base
+  tilted past ``TIP_ANGLE`` as knocked over.
 
 ``plant.trial`` holds the same functions for one trial (no batch axis: ``robot0 (M, 4)``,
 ``command (M, 2)``, ``contact (M, H + M - 1)``, ...) where the plant is pure JAX (``"mjx"``,
@@ -127,6 +131,21 @@ def robot_from_qpos_qvel(xp: Any, qpos: Array, qvel: Array) -> Array:
     th = quat_yaw(xp, qpos[..., 3:7])
     v = qvel[..., 0] * xp.cos(th) + qvel[..., 1] * xp.sin(th)
     return xp.stack([qpos[..., 0], qpos[..., 1], v, th], axis=-1)
+
+
+def robot_tilt(xp: Any, rest_quat: Any, qpos: Array) -> Array:
+    """Tilt [rad] ``(..., M)`` of every base from upright, from ``qpos (..., 9 M)``: the angle
+    between the world z axis and the base axis that is vertical at rest (``rest_quat (4,)``, the
+    settled base's orientation at yaw 0, :class:`HSRModel`). With ``q = q_yaw rest_quat`` at rest,
+    ``q rest_quat^-1`` turns about z alone, so its z axis stays vertical: the tilt is
+    ``arccos(1 - 2 (x^2 + y^2) / |q|^2)`` of that relative quaternion."""
+    qpos = qpos.reshape(qpos.shape[:-1] + (-1, C.ROBOT_NQ))
+    quat = qpos[..., 3:7]
+    w, x, y, z = (xp.asarray(c, dtype=quat.dtype) for c in rest_quat)
+    rel = quat_mul(xp, quat, xp.stack([w, -x, -y, -z]))
+    norm2 = xp.sum(rel * rel, axis=-1)
+    cos = 1.0 - 2.0 * (rel[..., 1] ** 2 + rel[..., 2] ** 2) / xp.maximum(norm2, 1e-30)
+    return xp.arccos(xp.clip(cos, -1.0, 1.0))
 
 
 def initial_qpos_qvel(xp: Any, model: HSRModel, robot0: Array) -> tuple[Array, Array]:
@@ -242,19 +261,20 @@ def check_batch(
 class TrialPlant(NamedTuple):
     """The functions of one trial of a pure-JAX plant (no batch axis): ``reset(robot0 (M, 4),
     human0 (H, 2))``, ``step(state, command (M, 2), human_xy (H, 2))``, ``observe(state) ->
-    (robot (M, 4), contact (M, H + M - 1))``, ``human(state) -> (H, 2)``; the batched
-    :class:`Plant` is their ``jit(vmap(...))``."""
+    (robot (M, 4), contact (M, H + M - 1))``, ``human(state) -> (H, 2)``, ``tilt(state) ->
+    (M,)`` [rad]; the batched :class:`Plant` is their ``jit(vmap(...))``."""
 
     reset: Callable[[Array, Array], Any]
     step: Callable[[Any, Array, Array], Any]
     observe: Callable[[Any], tuple[Array, Array]]
     human: Callable[[Any], Array]
+    tilt: Callable[[Any], Array]
 
 
 class Plant(NamedTuple):
     """One plant interface over :data:`PLANTS` (see module docstring): ``name``, ``dt`` the
     control step [s], ``model`` the :class:`HSRModel` (``None`` for the unicycle), the batched
-    ``reset`` / ``actuate`` / ``step`` / ``observe`` / ``human``, ``trial`` (a
+    ``reset`` / ``actuate`` / ``step`` / ``observe`` / ``human`` / ``tilt``, ``trial`` (a
     :class:`TrialPlant` for the pure-JAX plants, ``None`` for MuJoCo C), and the agents it
     simulates, ``n_robots`` (``M``) and ``n_humans`` (``H``)."""
 
@@ -266,6 +286,7 @@ class Plant(NamedTuple):
     step: Callable[[Any, Array, Array], Any]
     observe: Callable[[Any], tuple[Array, Array]]
     human: Callable[[Any], Array]
+    tilt: Callable[[Any], Array]
     trial: TrialPlant | None
     n_robots: int
     n_humans: int
@@ -310,6 +331,7 @@ def fused_plant(
         step=step,
         observe=jax.jit(jax.vmap(trial.observe)),
         human=jax.jit(jax.vmap(trial.human)),
+        tilt=jax.jit(jax.vmap(trial.tilt)),
         trial=trial,
         n_robots=int(n_robots),
         n_humans=int(n_humans),
@@ -335,6 +357,7 @@ __all__ = [
     "other_robots",
     "robot_centre_contact",
     "robot_from_qpos_qvel",
+    "robot_tilt",
     "unicycle_to_wheels",
     "wheels_to_unicycle",
 ]

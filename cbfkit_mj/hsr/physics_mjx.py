@@ -32,6 +32,7 @@ from cbfkit_mj.hsr.physics import (
     initial_qpos_qvel,
     other_robots,
     robot_from_qpos_qvel,
+    robot_tilt,
     unicycle_to_wheels,
 )
 
@@ -145,7 +146,10 @@ def mjx_env(model: HSRModel) -> TrialPlant:
     def human(state: MJXState) -> jax.Array:
         return state.data.mocap_pos[:, :2]
 
-    return TrialPlant(reset=reset, step=step, observe=observe, human=human)
+    def tilt(state: MJXState) -> jax.Array:
+        return robot_tilt(jnp, model.rest_quat, state.data.qpos)
+
+    return TrialPlant(reset=reset, step=step, observe=observe, human=human, tilt=tilt)
 
 
 def mjx_plant(model: HSRModel) -> Plant:

@@ -29,6 +29,7 @@ from cbfkit_mj.hsr.physics import (
     initial_qpos_qvel,
     other_robots,
     robot_from_qpos_qvel,
+    robot_tilt,
     unicycle_to_wheels,
 )
 
@@ -124,7 +125,8 @@ class MujocoStepper:
     ``load(state)`` copies a :class:`MujocoState` in; ``step(wheel_targets (size, M, 2),
     human_xy (size, H, 2))`` writes the inputs into the rows and advances one control step
     (``model.n_substeps`` physics steps); ``observe() -> (robot (size, M, 4), contact (size, M,
-    H + M - 1))`` as :class:`~cbfkit_mj.hsr.physics.Plant` ``observe``; ``state()`` a copy of
+    H + M - 1))`` as :class:`~cbfkit_mj.hsr.physics.Plant` ``observe``; ``tilt() -> (size, M)``
+    [rad]; ``state()`` a copy of
     the current :class:`MujocoState`. Raises :class:`PhysicsError` from ``step`` when the engine
     warns. The :func:`mujoco_plant` functions are built on it, so both give the same numbers.
     """
@@ -151,6 +153,10 @@ class MujocoStepper:
     def robot(self) -> np.ndarray:
         """``[x, y, v, theta]`` ``(size, M, 4)`` float64 of the current rows."""
         return robot_from_qpos_qvel(np, self._qpos, self._qvel)
+
+    def tilt(self) -> np.ndarray:
+        """Tilt of every base from upright [rad] ``(size, M)`` float64 of the current rows."""
+        return robot_tilt(np, self.model.rest_quat, self._qpos)
 
     def centre_test(self) -> np.ndarray:
         """``|c_i - h_j| < BASE_RADIUS + human_radii[j]`` ``(size, M, H)`` of the current rows."""
@@ -251,6 +257,9 @@ def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
     def human(state: MujocoState) -> np.ndarray:
         return state_views(model, state.rows).human.copy()
 
+    def tilt(state: MujocoState) -> np.ndarray:
+        return robot_tilt(np, model.rest_quat, state.rows[:, sl["qpos"]])
+
     return Plant(
         name="mujoco",
         dt=model.control_dt,
@@ -260,6 +269,7 @@ def mujoco_plant(model: HSRModel, nthread: int | None = None) -> Plant:
         step=step,
         observe=observe,
         human=human,
+        tilt=tilt,
         trial=None,
         n_robots=n_robots,
         n_humans=n_humans,

@@ -67,11 +67,14 @@ def unicycle_plant(dt: float, v_max: float, n_robots: int = 1, n_humans: int = 1
     def human(state: tuple[Array, Array]) -> Array:
         return state[1]
 
+    def tilt(state: tuple[Array, Array]) -> Array:
+        return jnp.zeros((n_robots,), state[0].dtype)  # a point on the plane: always upright
+
     return fused_plant(
         "unicycle",
         dt,
         None,
-        TrialPlant(reset=reset, step=step, observe=observe, human=human),
+        TrialPlant(reset=reset, step=step, observe=observe, human=human, tilt=tilt),
         lambda v_cmd, omega: jnp.stack([v_cmd, omega], axis=-1),
         n_robots,
         n_humans,

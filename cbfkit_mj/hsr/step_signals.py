@@ -33,6 +33,8 @@ MOVING_SPEED = 0.02
 #: pushed by a person slides off and is met again; measured on hsr_crowd: such re-contacts
 #: follow within 0.02-0.2 s)
 CONTACT_GAP = 1.0
+#: [rad] a base tilted further than this from upright is knocked over (see constants)
+TIP_ANGLE = C.TIP_ANGLE
 
 
 class StepSignals(NamedTuple):
@@ -59,7 +61,8 @@ class StepSignals(NamedTuple):
     the push, not the robot's doing); ``approaching_collision`` a contact began while the robot
     drove *toward* that obstacle at more than ``MOVING_SPEED`` at the step before (its velocity
     ``v e(theta)`` along the unit vector to the obstacle: a base pushed by a person, which
-    moves away from them, or one caught from behind while driving away, is not counted).
+    moves away from them, or one caught from behind while driving away, is not counted);
+    ``tilt`` [rad] the largest tilt of a base from upright.
     """
 
     t: Array
@@ -80,6 +83,7 @@ class StepSignals(NamedTuple):
     over_speed: Array
     moving_collision: Array
     approaching_collision: Array
+    tilt: Array
 
 
 def step_signals(
@@ -88,6 +92,7 @@ def step_signals(
     robot: Array,
     truth: Array,
     contact: Array,
+    tilt: Array,
     data: Mapping[str, Array],
     agents: AgentMetrics,
 ) -> tuple[StepSignals, AgentMetrics, Array]:
@@ -96,12 +101,14 @@ def step_signals(
 
     ``t ()`` [s]; ``robot (M, 4)`` ``[x, y, v, theta]`` of the axle midpoints and ``truth (M, O,
     2)`` [m] every robot's obstacles' true centres (:func:`~cbfkit_mj.hsr.sensing.
-    obstacle_truth`); ``contact (M, O)`` the engine's flags; ``data`` the controllers' dicts
+    obstacle_truth`); ``contact (M, O)`` the engine's flags; ``tilt (M,)`` [rad] each base's
+    tilt from upright (:func:`~cbfkit_mj.hsr.physics.robot_tilt`); ``data`` the controllers' dicts
     stacked over the robots (``status (M,)``, ``h (M, nb)``, ``violation (M, nb)``,
     ``fallback (M,)``; a missing ``fallback`` counts as ``FALLBACK_NONE``); ``agents`` the
     robots' and pairs' metrics so far (their speeds and touches of the previous step)."""
     obs = obstacle_set(scenario, 0)
     n_people = num_people(scenario)
+    tilt = jnp.asarray(tilt, robot.dtype)
     n_obs = obs.size
     centre = base_centre(robot)
     dist = jnp.linalg.norm(centre[:, None, :] - truth, axis=-1)  # (M, O)
@@ -160,6 +167,7 @@ def step_signals(
         started,
         driven,
         approach,
+        tilt,
     )
     signals = StepSignals(
         t=t,
@@ -182,6 +190,7 @@ def step_signals(
         over_speed=jnp.any((speed > speed_cap) & ~robot_touch & ~prev_touch),
         moving_collision=jnp.any(started),
         approaching_collision=jnp.any(driven),
+        tilt=jnp.max(tilt),
     )
     return signals, new_agents, dist
 
@@ -190,6 +199,7 @@ __all__ = [
     "CONTACT_GAP",
     "MOVING_SPEED",
     "SPEED_LIMIT_TOL",
+    "TIP_ANGLE",
     "VIOLATION_TOL",
     "StepSignals",
     "step_signals",

@@ -136,8 +136,9 @@ def people_at(init: TrialInit, state: Array, t: Array, dtype: Any) -> tuple[Arra
 class ControllerSide(NamedTuple):
     """The per-trial controller side of the loop (unbatched pure functions): ``init(key) ->
     TrialInit``; ``ctrl_init(init[, noise_std]) -> carry``; ``ctrl_step(init, k, robot (M, 4),
-    contact (M, O), carry) -> (carry, v_cmd (M,), omega (M,), people_next (H, 2),
-    StepRecord)``; ``dt`` the control step [s]."""
+    contact (M, O), tilt (M,), carry) -> (carry, v_cmd (M,), omega (M,), people_next (H, 2),
+    StepRecord)`` (``tilt`` [rad] each base's tilt from upright, for the metrics alone); ``dt``
+    the control step [s]."""
 
     init: Callable[[Array], TrialInit]
     ctrl_init: Callable[[TrialInit], Any]
@@ -274,7 +275,7 @@ def controller_side(
         return carry
 
     def ctrl_step(
-        init: TrialInit, k: Array, robot: Array, contact: Array, carry: Any
+        init: TrialInit, k: Array, robot: Array, contact: Array, tilt: Array, carry: Any
     ) -> tuple[Any, Array, Array, Array, StepRecord]:
         """-> (carry, v_cmd (M,), omega (M,), next people positions (H, 2), StepRecord)."""
         z, refs, metrics, crowd, agents = carry[:5]
@@ -312,7 +313,7 @@ def controller_side(
         )
         w_cmd = turn_command(refs[:, 1], u[:, 1], dt, jnp.asarray(yaw_accel, dtype))
         metrics, agents, dist = _update_metrics(
-            metrics, agents, scenario, t, robot, truth, contact, data
+            metrics, agents, scenario, t, robot, truth, contact, tilt, data
         )
         if social:  # path-based people are read off their paths (people_at)
             crowd = crowd_step(init.crowd, crowd, t, dt, base_centre(robot), C.BASE_RADIUS)

@@ -17,7 +17,13 @@ from cbfkit_mj.hsr.agent_views import TrajectoryShapes
 from cbfkit_mj.hsr.recording.scene import Scene
 
 #: per-robot fields of the summary, ``(B, M)`` arrays of ``result.agents``
-_ROBOT_FIELDS = ("goal_reached", "time_to_goal", "qp_infeasible_steps", "final_speed")
+_ROBOT_FIELDS = (
+    "goal_reached",
+    "time_to_goal",
+    "qp_infeasible_steps",
+    "final_speed",
+    "max_tilt",
+)
 #: per-pair fields, ``(B, M, O)``
 _PAIR_FIELDS = (
     "pair_min_distance",
@@ -83,7 +89,8 @@ def _numbers(prefix: str, row: dict[str, Any], skip: tuple[str, ...]) -> dict[st
 def agents_scalars(summary: dict[str, Any] | None) -> dict[str, float]:
     """The numbers of an ``agents`` section by entity path below ``batch/agents/``:
     ``robot_i/<key>`` (``goal_reached``, its rate and ``_lo`` / ``_hi`` interval,
-    ``time_to_goal_mean`` [s] where reached, ``collisions``, ``qp_infeasible_steps``),
+    ``time_to_goal_mean`` [s] where reached, ``collisions``, ``tipped``,
+    ``qp_infeasible_steps``),
     ``pairs/robot_i-person_j/<key>`` (and ``robot_i-robot_j``: ``safe_distance`` [m],
     ``collisions``, ``collisions_robot_moving``, ``safe_set_violations``, its rate and interval,
     ``violation_steps``, ``min_distance`` [m]), ``goal_missed/trials`` and
@@ -117,15 +124,15 @@ def agents_markdown(summary: dict[str, Any]) -> list[str]:
         "## Robots",
         "",
         "| robot | goal reached | rate [95 % CI] | mean time to goal [s] | collisions "
-        "| QP infeasible steps |",
-        "|---|---|---|---|---|---|",
+        "| knocked over | QP infeasible steps |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in summary["robots"]:
         lo, hi = r["goal_reached_rate_ci95"]
         lines.append(
             f"| {r['robot']} | {r['goal_reached']} | {r['goal_reached_rate']:.3g} "
             f"[{lo:.3g}, {hi:.3g}] | {_cell(r['time_to_goal_mean'])} | {r['collisions']} "
-            f"| {r['qp_infeasible_steps']} |"
+            f"| {r['tipped']} | {r['qp_infeasible_steps']} |"
         )
     lines += [
         "",

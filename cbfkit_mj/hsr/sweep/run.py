@@ -38,6 +38,7 @@ RESULT_COLUMNS = (
     "safe_set_violation_rate_ci95",
     "safe_set_violation_depth_max",
     "speed_limit_violations",
+    "tipped",
     "goal_reached_rate",
     "goal_reached_rate_lo",
     "goal_reached_rate_hi",
@@ -59,6 +60,7 @@ SAFETY_KEYS = (
     "safe_set_violation_rate_ci95",
     "safe_set_violation_depth_max",
     "speed_limit_violations",
+    "tipped",
 )
 
 
