@@ -122,11 +122,12 @@ def control_only(scenario, batch: int, steps: int, controller: str) -> dict:
     vstart, vcontrol = _host_programs(scenario, controller, False)
     init, carry, robot0, _ = vstart(trial_keys(0, batch))
     robot = np.asarray(robot0)
-    contact = np.zeros(batch, bool)
-    jax.block_until_ready(vcontrol(init, np.int32(0), robot, contact, carry))
+    contact = np.zeros(robot.shape[:2] + (1,), bool)
+    tilt = np.zeros(robot.shape[:2], robot.dtype)
+    jax.block_until_ready(vcontrol(init, np.int32(0), robot, contact, tilt, carry))
     with _Clock() as clock:
         for k in range(steps):
-            carry, inputs, _ = vcontrol(init, np.int32(k), robot, contact, carry)
+            carry, inputs, _ = vcontrol(init, np.int32(k), robot, contact, tilt, carry)
             np.asarray(inputs)
     return _rates(clock, batch * steps)
 
