@@ -7,7 +7,13 @@ Runs (seed 0, MuJoCo C unless said otherwise):
 - ``hsr_fleet``, ``--trials`` trials, ``robust_cbf`` with the decentralised QPs (the
   scenario's ``[fleet]`` table: reciprocal split, keep-right rule);
 - ``hsr_fleet`` with ``fleet.coordination = "centralised"`` (one QP over the three robots'
-  six inputs, solved by qpax) on ``--central-trials`` trials: the comparison.
+  six inputs, solved by qpax) on ``--central-trials`` trials: the comparison;
+- ``hsr_crowd`` with ``human.stops_for_robots = true`` (the path-based people wait short of a
+  robot in their way instead of pushing it), ``robust_cbf`` and ``nominal``.
+
+``--runs`` picks some of them (``crowd``, ``crowd_nominal``, ``fleet``, ``fleet_central``,
+``crowd_stops``, ``crowd_stops_nominal``); ``--merge`` keeps the other runs of an existing
+``--out`` file.
 
 Writes ``benchmarks/results/crowd_fleet.json`` (or ``--out``): every run's summary numbers, its
 ``agents`` section (per robot: goal rate and interval, time to goal; per pair: collisions,
@@ -50,12 +56,17 @@ KEYS = (
 )
 
 
+#: the runs of ``--runs``, in the file's order
+RUNS = ("crowd", "crowd_nominal", "fleet", "fleet_central", "crowd_stops", "crowd_stops_nominal")
+
+
 def run(name: str, scenario, trials: int, backend: str, controller: str) -> dict:
     t0 = time.perf_counter()
     r = run_monte_carlo(scenario, trials, seed=0, backend=backend, controller=controller)
     wall = time.perf_counter() - t0
     s = r.summary()
     row = {"run": name, "backend": backend, "controller": controller, "wall_s": wall}
+    row["loadavg_end"] = [round(v, 2) for v in os.getloadavg()]
     row.update({k: s[k] for k in KEYS})
     row["agents"] = s["agents"]
     brief = {
@@ -72,22 +83,44 @@ def main() -> None:
     ap.add_argument("--central-trials", type=int, default=64)
     ap.add_argument("--central-backend", default="unicycle")
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--runs", default=",".join(RUNS), help="comma list of " + ", ".join(RUNS))
+    ap.add_argument("--merge", action="store_true", help="keep the other runs of --out")
     args = ap.parse_args()
+    wanted = [r for r in args.runs.split(",") if r]
+    unknown = sorted(set(wanted) - set(RUNS))
+    if unknown:
+        raise SystemExit(f"--runs: unknown {unknown}; choose from {list(RUNS)}")
     load0 = os.getloadavg()
     crowd, fleet = load_scenario("hsr_crowd"), load_scenario("hsr_fleet")
     central = replace(fleet, fleet={"coordination": "centralised"})
-    runs = [
-        run("crowd robust_cbf", crowd, args.trials, "mujoco", "robust_cbf"),
-        run("crowd nominal", crowd, args.trials, "mujoco", "nominal"),
-        run("fleet robust_cbf (decentralised)", fleet, args.trials, "mujoco", "robust_cbf"),
-        run(
-            "fleet robust_cbf (centralised)",
-            central,
-            args.central_trials,
-            args.central_backend,
+    stops = replace(crowd, human={"stops_for_robots": True})
+    n, nc, bc = args.trials, args.central_trials, args.central_backend
+    table = {
+        "crowd": ("crowd robust_cbf", crowd, n, "mujoco", "robust_cbf"),
+        "crowd_nominal": ("crowd nominal", crowd, n, "mujoco", "nominal"),
+        "fleet": ("fleet robust_cbf (decentralised)", fleet, n, "mujoco", "robust_cbf"),
+        "fleet_central": ("fleet robust_cbf (centralised)", central, nc, bc, "robust_cbf"),
+        "crowd_stops": (
+            "crowd robust_cbf, people stop for robots",
+            stops,
+            n,
+            "mujoco",
             "robust_cbf",
         ),
-    ]
+        "crowd_stops_nominal": (
+            "crowd nominal, people stop for robots",
+            stops,
+            n,
+            "mujoco",
+            "nominal",
+        ),
+    }
+    new = {table[k][0]: run(*table[k]) for k in RUNS if k in wanted}
+    old = json.loads(args.out.read_text())["runs"] if args.merge and args.out.exists() else []
+    order = [table[k][0] for k in RUNS]
+    kept = {r["run"]: r for r in old if r["run"] not in new}
+    merged = {**kept, **new}
+    runs = sorted(merged.values(), key=lambda r: order.index(r["run"]) if r["run"] in order else 99)
     out = {
         "machine": {
             "platform": platform.platform(),

@@ -43,6 +43,7 @@ def _plan(routes: np.ndarray, walkers: Walkers, walls=(-20.0, 20.0, -20.0, 20.0)
     return H.CrowdPlan(
         paths=H.HumanPath(routes, times),
         social=jnp.ones(h, bool),
+        stops=jnp.zeros(h, bool),
         route=jnp.full(h, k, jnp.int32),
         walls=jnp.asarray(walls, jnp.float32),
         **walkers._asdict(),
@@ -279,6 +280,65 @@ def test_path_people_ignore_everyone_and_social_walkers_react_to_them():
     assert states[-1, 1, 0] > 3.5
 
 
+@jax.jit
+def _run_moving(plan: H.CrowdPlan, robots: jax.Array) -> jax.Array:
+    """``(T + 1, H, 5)`` states with the robots at ``robots[k] (M, 2)`` during step ``k``."""
+
+    def body(state, xs):
+        k, r = xs
+        nxt = H.crowd_step(plan, state, k.astype(jnp.float32) * DT, DT, r, C.BASE_RADIUS)
+        return nxt, nxt
+
+    s0 = H.crowd_state0(plan)
+    steps = jnp.arange(robots.shape[0])
+    return jnp.concatenate([s0[None], jax.lax.scan(body, s0, (steps, robots))[1]])
+
+
+def _walker_at_a_robot(stops: bool) -> H.CrowdPlan:
+    """One path-based person walking ``(0, 0) -> (4, 0)`` at 1 m/s from ``t = 0``."""
+    plan = _plan(np.array([[[0.0, 0.0], [4.0, 0.0]]]), _walkers(1))
+    times = jnp.array([[0.0, 4.0]], jnp.float32)
+    return plan._replace(
+        paths=plan.paths._replace(times=times), social=jnp.zeros(1, bool), stops=jnp.array([stops])
+    )
+
+
+def test_a_person_that_stops_for_robots_waits_short_of_contact_then_walks_on_late():
+    reach = C.BASE_RADIUS + 0.25  # contact distance of base and person
+    blocked, away = 300, 500  # the robot stands at (2, 0) for 3 s, then 3 m aside
+    robots = np.zeros((blocked + away, 1, 2), np.float32)
+    robots[:blocked] = [2.0, 0.0]
+    robots[blocked:] = [2.0, 3.0]
+    ghost = np.asarray(_run_moving(_walker_at_a_robot(False), jnp.asarray(robots)))
+    wait = np.asarray(_run_moving(_walker_at_a_robot(True), jnp.asarray(robots)))
+    # without it the person walks through the robot, on time
+    assert np.min(np.abs(ghost[:, 0, 0] - 2.0)) < 0.01
+    np.testing.assert_allclose(ghost[-1, 0, :2], [4.0, 0.0], atol=1e-6)
+    # with it: it stops STOP_GAP clear of contact (within one step of 1 cm), velocity 0
+    x = wait[: blocked + 1, 0, 0]
+    gap = 2.0 - x - reach
+    assert gap.min() >= H.STOP_GAP - 1e-5 and gap.min() < H.STOP_GAP + 0.01 + 1e-5
+    held = wait[blocked, 0]
+    np.testing.assert_array_equal(held[2:4], 0.0)
+    t_stop = (2.0 - reach - gap.min()) / 1.0  # when it reached that point [s]
+    assert held[4] == pytest.approx(blocked * DT - t_stop, abs=DT + 1e-5)  # the time waited
+    # the robot leaves: it walks on at its speed, late by the time it waited
+    after = wait[blocked + 1 :, 0]
+    assert np.all(np.diff(after[:, 0]) >= 0) and after[-1, 0] == pytest.approx(4.0, abs=1e-5)
+    arrive = blocked + 1 + int(np.argmax(after[:, 0] >= 4.0 - 1e-5))
+    assert arrive * DT == pytest.approx(4.0 + held[4], abs=2 * DT)
+    np.testing.assert_allclose(after[5, 2:4], [1.0, 0.0], atol=1e-5)
+
+
+def test_a_waiting_person_may_step_away_from_a_robot():
+    """Already inside the gap (the robot came to it), a step that opens the gap is taken."""
+    plan = _walker_at_a_robot(True)
+    robots = np.tile(np.array([[[-0.47, 0.0]]], np.float32), (50, 1, 1))  # just behind it
+    states = np.asarray(_run_moving(plan, jnp.asarray(robots)))
+    np.testing.assert_allclose(states[-1, 0, 0], 0.5, atol=1e-5)  # walked on from t = 0
+    assert np.all(states[:, 0, 4] == 0.0)  # never waited
+
+
 # --- the shipped scenarios ---------------------------------------------------------------------
 
 
@@ -369,3 +429,23 @@ def test_fleet_scenario_paths_cross_near_the_centre():
     arrive = [np.linalg.norm(a) / s.fleet[i].robot.v_max for i, (a, _) in enumerate(lines)]
     assert max(arrive) - min(arrive) < 1.0
     assert parse_scenario(s.to_dict()) == s
+
+
+def test_in_the_closed_loop_people_that_stop_for_robots_never_walk_into_one():
+    """``hsr_crowd`` on the unicycle (no contact physics: a person walks through a base), the
+    same 32 trials with and without ``stops_for_robots``: without, people walk into the standing
+    base; with, none comes closer than ``STOP_GAP`` beyond contact (within one 1 cm step)."""
+    from cbfkit_mj.hsr.closed_loop import simulate
+    from cbfkit_mj.hsr.trial_loop import trial_keys
+
+    crowd = replace(load_scenario("hsr_crowd"), simulation={"duration": 40.0})
+    stops = replace(crowd, human={"stops_for_robots": True})
+    runs = [
+        simulate(s, trial_keys(0, 32), "unicycle", "robust_cbf", record=False)
+        for s in (crowd, stops)
+    ]
+    walk_on, wait = (r.metrics for r in runs)
+    assert int(np.sum(walk_on.collision)) > 0 and not np.any(walk_on.collision_robot_moving)
+    assert not np.any(wait.collision)
+    reach = C.BASE_RADIUS + min(h.radius for h in stops.people)
+    assert float(np.min(wait.min_distance)) >= reach + H.STOP_GAP - 0.011

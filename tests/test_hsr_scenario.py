@@ -398,6 +398,8 @@ BAD_AGENTS = [
     (_with(CROWD, "humans", 2, {"wall_range": 0.0}), "humans[2].wall_range", 0.0),
     (_with(CROWD, "humans", 2, {"wall_range": 0.9}), "humans[2].wall_range", 0.9),  # no room
     (_with(CROWD, "humans", 2, {"max_speed_factor": 0.9}), "humans[2].max_speed_factor", 0.9),
+    (_with(CROWD, "humans", 2, {"stops_for_robots": 1}), "humans[2].stops_for_robots", 1),
+    (_with(CROWD, "humans", 2, {"stops_for_robots": "yes"}), "humans[2].stops_for_robots", "yes"),
     (_with(CROWD, "humans", 0, {"region": [1.0, 2.0]}), "humans[0].region", [1.0, 2.0]),
     (_with(CROWD, "humans", 0, {"region": [3, 2, 0, 1]}), "humans[0].region", [3, 2, 0, 1]),
     (_with(CROWD, "humans", 0, {"region": [3, 7, 0, 0.5]}), "humans[0].region", [3, 7, 0, 0.5]),

@@ -186,11 +186,17 @@ def check_single_agent(scenario: Scenario) -> None:
     ``ValueError`` naming the scenario's agents otherwise."""
     m, h = len(scenario.fleet), len(scenario.people)
     social = [p.model for p in scenario.people if p.model == "social_force"]
-    if m != 1 or h != 1 or social:
+    stops = [p for p in scenario.people if p.stops_for_robots]
+    if m != 1 or h != 1 or social or stops:
         raise ValueError(
             f"the HSR environments take one robot and one person walking a path; scenario "
             f"{scenario.name!r} has {m} robots and {h} people"
             + (" (a social-force walker)" if social else "")
+            + (
+                " (a person with stops_for_robots = true, which waits for the robot)"
+                if stops
+                else ""
+            )
         )
 
 

@@ -203,9 +203,13 @@ def _uniform_box(key: jax.Array, box: tuple[float, ...], shape: tuple[int, ...])
 # --- crowds -------------------------------------------------------------------------------------
 
 #: the people's state ``(H, 5)`` ``[x, y, vx, vy, w]``: position [m], velocity [m/s] and, for a
-#: social walker, the index ``w`` of the route point it heads for (a float; 0 for the path-based
-#: people); :func:`crowd_position` and :func:`crowd_velocity` read it
+#: social walker, the index ``w`` of the route point it heads for (a float), for a path-based
+#: person the time ``w`` [s] it has waited for robots (it is on its path at ``t - w``; 0 unless
+#: it ``stops_for_robots``); :func:`crowd_position` and :func:`crowd_velocity` read it
 CrowdState = jax.Array
+
+#: [m] a person that ``stops_for_robots`` keeps this clear of a robot's base (beyond contact)
+STOP_GAP = 0.05
 
 
 class CrowdPlan(NamedTuple):
@@ -214,17 +218,19 @@ class CrowdPlan(NamedTuple):
     ``paths``: a :class:`HumanPath` stacked over the people, ``points (H, K, 2)`` [m], ``times
     (H, K)`` [s] (``K`` the largest of the people's; see :func:`pad_path`): a path-based
     person's path, a social walker's route at its desired speed. ``social (H,)`` bool: the
-    social walkers. ``route (H,)`` int32: the number of route points of each path before its
-    padding. ``walls (4,)`` ``[xmin, xmax, ymin, ymax]`` [m]: the corridor. Then the fields of
-    :class:`~cbfkit_mj.hsr.social_force.Walkers`, each ``(H,)`` (:attr:`walkers` gathers them):
-    ``radius`` [m] (every person's), ``speed`` [m/s] (the speed drawn from ``speed``: a social
-    walker's desired speed), ``relaxation_time`` [s], ``repulsion`` [m/s^2],
+    social walkers. ``stops (H,)`` bool: the path-based people that wait for robots in their way
+    (``stops_for_robots``). ``route (H,)`` int32: the number of route points of each path before
+    its padding. ``walls (4,)`` ``[xmin, xmax, ymin, ymax]`` [m]: the corridor. Then the fields
+    of :class:`~cbfkit_mj.hsr.social_force.Walkers`, each ``(H,)`` (:attr:`walkers` gathers
+    them): ``radius`` [m] (every person's), ``speed`` [m/s] (the speed drawn from ``speed``: a
+    social walker's desired speed), ``relaxation_time`` [s], ``repulsion`` [m/s^2],
     ``repulsion_range`` [m], ``wall_repulsion`` [m/s^2], ``wall_range`` [m],
     ``max_speed_factor``.
     """
 
     paths: HumanPath
     social: jax.Array
+    stops: jax.Array
     route: jax.Array
     walls: jax.Array
     radius: jax.Array
@@ -289,6 +295,7 @@ def sample_crowd(key: jax.Array, scenario: Scenario, robot_starts: jax.Array) ->
     return CrowdPlan(
         paths=paths,
         social=jnp.asarray([h.model == "social_force" for h in people]),
+        stops=jnp.asarray([h.stops_for_robots and h.model != "social_force" for h in people]),
         route=jnp.asarray([p.times.shape[0] for p, _ in draws], jnp.int32),
         walls=jnp.asarray([c.xmin, c.xmax, c.ymin, c.ymax], dtype),
         radius=per_person("radius"),
@@ -330,8 +337,12 @@ def crowd_step(
 ) -> CrowdState:
     """The people's state ``(H, 5)`` at ``t + dt`` [s] from ``state`` at ``t``.
 
-    Path-based people: ``human_position(path_j, t + dt)`` and ``human_velocity(path_j, t +
-    dt)``. Social walkers: one semi-implicit Euler step of
+    Path-based people: ``human_position(path_j, t + dt - w_j)`` and ``human_velocity(path_j, t +
+    dt - w_j)`` (``w_j`` the time waited so far, 0 unless ``plan.stops[j]``); one that
+    ``stops`` waits instead (stays, velocity 0, ``w_j += dt``) where that next position is
+    within ``STOP_GAP`` beyond contact (``robot_radius + radius_j``) of some robot base centre
+    ``robots_xy (M, 2)`` [m] and closer to it than where it stands (it may always step away).
+    Social walkers: one semi-implicit Euler step of
     :func:`~cbfkit_mj.hsr.social_force.social_step`, reacting to every other person (at
     ``state``), every robot base centre ``robots_xy (M, 2)`` [m] of radius ``robot_radius`` [m]
     and the corridor walls; a walker within ``ARRIVAL_RADIUS`` of its route point, or held
@@ -339,9 +350,23 @@ def crowd_step(
     (at the last one it arrives and stays).
     """
     dtype = state.dtype
-    pos, vel = _on_paths(plan, t + dt)
     xy, v = state[:, :2], state[:, 2:4]
-    w = state[:, 4].astype(jnp.int32)
+    waited = jnp.where(plan.social, 0.0, state[:, 4]).astype(plan.paths.times.dtype)
+    ahead = jax.vmap(human_position)(plan.paths, t + dt - waited).astype(dtype)
+    vel = jax.vmap(human_velocity)(plan.paths, t + dt - waited).astype(dtype)
+    robots = jnp.asarray(robots_xy, dtype).reshape(-1, 2)
+    reach = jnp.asarray(robot_radius, dtype) + plan.radius.astype(dtype)  # (H,)
+
+    def gap(p: jax.Array) -> jax.Array:  # (H,) [m] beyond contact to the nearest robot
+        d = jnp.linalg.norm(p[:, None, :] - robots[None], axis=-1)
+        return jnp.min(d, axis=1, initial=jnp.inf) - reach
+
+    g_ahead = gap(ahead)
+    wait = plan.stops & (g_ahead < STOP_GAP) & (g_ahead < gap(xy))
+    pos = jnp.where(wait[:, None], xy, ahead)
+    vel = jnp.where(wait[:, None], 0.0, vel)
+    waited = jnp.where(wait, waited + jnp.asarray(dt, waited.dtype), waited).astype(dtype)
+    w = jnp.where(plan.social, state[:, 4], 0.0).astype(jnp.int32)
     h = state.shape[0]
     target = plan.paths.points[jnp.arange(h), w].astype(dtype)
     final = w >= plan.route - 1
@@ -365,7 +390,7 @@ def crowd_step(
         [
             jnp.where(social, xy_s, pos.astype(dtype)),
             jnp.where(social, v_s, vel.astype(dtype)),
-            w_next[:, None],
+            jnp.where(plan.social, w_next, waited)[:, None],
         ],
         axis=-1,
     )

@@ -42,6 +42,7 @@ from cbfkit_mj.hsr.scenario_agents import (
 )
 from cbfkit_mj.hsr.scenario_fields import (
     ScenarioError,
+    _bool,
     _choice,
     _int,
     _nonneg,
@@ -226,12 +227,6 @@ class Controller:
             _risk(f"{p}.risk", d.get("risk", cls.risk)),
             _bool(f"{p}.stopping_guard", d.get("stopping_guard", cls.stopping_guard)),
         )
-
-
-def _bool(path: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ScenarioError(path, value, "must be true or false")
-    return value
 
 
 @dataclass(frozen=True)

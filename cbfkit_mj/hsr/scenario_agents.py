@@ -24,6 +24,7 @@ from typing import Any
 from cbfkit_mj.hsr import constants as C
 from cbfkit_mj.hsr.scenario_fields import (
     ScenarioError,
+    _bool,
     _choice,
     _int,
     _interval,
@@ -118,6 +119,12 @@ class Human:
     ``wall_range`` [m] the same for the walls, ``max_speed_factor`` (speed capped at this times
     the desired speed, >= 1).
 
+    ``stops_for_robots`` (path-based people: careless, crossing, waypoints; default false): the
+    person waits where it is while its next step would bring it within ``STOP_GAP`` of a
+    robot's base (:func:`~cbfkit_mj.hsr.humans.crowd_step`), then walks on along its path, late
+    by the time it waited; false: it walks on through a robot in its way and pushes it (a mocap
+    body has no force limit). The social walkers react to the robots anyway.
+
     ``region`` ``[xmin, xmax, ymin, ymax]`` [m] (inside the corridor), or ``[]`` (default):
     where the static, waypoints and social-force people draw their points; ``[]`` draws the
     first point in the corridor's half farther from robot 0's start and the others in the whole
@@ -139,6 +146,7 @@ class Human:
     wall_range: float = 0.2
     max_speed_factor: float = 1.3
     region: tuple[float, ...] = ()
+    stops_for_robots: bool = False
 
     @classmethod
     def parse(cls, d: Mapping[str, Any], p: str) -> Human:
@@ -187,6 +195,9 @@ class Human:
             wall_range=_positive(f"{p}.wall_range", d.get("wall_range", cls.wall_range)),
             max_speed_factor=factor,
             region=_region(f"{p}.region", d.get("region", list(cls.region))),
+            stops_for_robots=_bool(
+                f"{p}.stops_for_robots", d.get("stops_for_robots", cls.stops_for_robots)
+            ),
         )
 
 

@@ -46,6 +46,12 @@ def _positive(path: str, value: Any) -> float:
     return v
 
 
+def _bool(path: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ScenarioError(path, value, "must be true or false")
+    return value
+
+
 def _nonneg(path: str, value: Any) -> float:
     v = _number(path, value)
     if v < 0:

@@ -122,14 +122,16 @@ def trial_init(key: Array, scenario: Scenario) -> TrialInit:
 
 def people_at(init: TrialInit, state: Array, t: Array, dtype: Any) -> tuple[Array, Array]:
     """``(positions (H, 2), velocities (H, 2))`` of the people at time ``t`` [s]: the path-based
-    ones read off their paths at ``t``, the social walkers from the crowd ``state (H, 4)``."""
+    ones read off their paths at ``t``, the social walkers and those that stop for robots
+    (``init.crowd.stops``: late on their paths by the time they waited) from the crowd ``state
+    (H, 5)`` at ``t``."""
     paths = init.crowd.paths
     pos = jax.vmap(human_position, in_axes=(0, None))(paths, t).astype(dtype)
     vel = jax.vmap(human_velocity, in_axes=(0, None))(paths, t).astype(dtype)
-    social = init.crowd.social[:, None]
+    moved = (init.crowd.social | init.crowd.stops)[:, None]
     return (
-        jnp.where(social, state[:, :2].astype(dtype), pos),
-        jnp.where(social, state[:, 2:4].astype(dtype), vel),
+        jnp.where(moved, state[:, :2].astype(dtype), pos),
+        jnp.where(moved, state[:, 2:4].astype(dtype), vel),
     )
 
 
@@ -189,6 +191,7 @@ def controller_side(
         )
     n_obs = num_obstacles(scenario)
     social = any(h.model == "social_force" for h in scenario.people)
+    stops = any(h.stops_for_robots and h.model != "social_force" for h in scenario.people)
     central = (
         n_robots > 1
         and scenario.fleet_options.coordination == "centralised"
@@ -315,7 +318,7 @@ def controller_side(
         metrics, agents, dist = _update_metrics(
             metrics, agents, scenario, t, robot, truth, contact, tilt, data
         )
-        if social:  # path-based people are read off their paths (people_at)
+        if social or stops:  # the other path-based people are read off their paths
             crowd = crowd_step(init.crowd, crowd, t, dt, base_centre(robot), C.BASE_RADIUS)
         p_next, _ = people_at(init, crowd, t + dt, dtype)
         rec = StepRecord(
