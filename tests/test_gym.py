@@ -256,6 +256,9 @@ def test_bad_arguments_name_the_field_and_value():
         cg.HSRCorridorEnv(STATIC_AHEAD, plant="bullet")
     with pytest.raises(ValueError, match="kind"):
         cg.HSRCorridorEnv(STATIC_AHEAD, plant="unicycle", kind="magic")
+    waits = replace(STATIC_AHEAD, human={"model": "careless", "stops_for_robots": True})
+    with pytest.raises(ValueError, match="stops_for_robots"):
+        cg.HSRCorridorEnv(waits, plant="unicycle")
     env = cg.ReachAvoidUnicycleEnv()
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action must have shape"):

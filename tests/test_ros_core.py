@@ -775,3 +775,14 @@ def test_a_person_inside_the_safe_distance_is_never_approached(shipped, kind, no
         seen[core.FALLBACK_NONE] + seen[core.FALLBACK_BRAKE] + seen[core.FALLBACK_GUARD] == 3 * 48
     )
     assert safety.traces() == 1
+
+
+def test_the_simulated_robot_refuses_a_person_that_waits_for_robots():
+    """Its person walks the drawn path; one that waits (``stops_for_robots``) is the closed
+    loop's, so the scenario is refused before any transport is touched."""
+    from cbfkit_mj.hsr.scenario import Scenario, replace
+    from cbfkit_mj.ros.sim_robot import SimRobot
+
+    waits = replace(Scenario(), human={"stops_for_robots": True})
+    with pytest.raises(ValueError, match="stops_for_robots"):
+        SimRobot(None, None, waits)

@@ -73,6 +73,11 @@ class SimRobot:
                 f"{scenario.name!r} has {len(scenario.fleet)} robots and "
                 f"{len(scenario.people)} people"
             )
+        if scenario.people[0].stops_for_robots:
+            raise ValueError(
+                "the simulated robot's person walks its path as drawn; scenario "
+                f"{scenario.name!r} sets human.stops_for_robots = true (use the closed loop)"
+            )
         self.robot0 = np.asarray(init.robot0, dtype=float)[0]  # robot 0 of (M = 1, 4)
         self.path_points = np.asarray(init.crowd.paths.points, dtype=float)[0]  # person 0
         self.path_times = np.asarray(init.crowd.paths.times, dtype=float)[0]
