@@ -43,6 +43,7 @@ KEYS = (
     "collisions_robot_approaching",
     "safe_set_violations",
     "safe_set_violation_rate_ci95",
+    "safe_set_violations_robot_approaching",
     "goal_reached_rate",
     "time_to_goal_mean",
     "min_distance",

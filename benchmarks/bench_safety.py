@@ -65,6 +65,9 @@ def _row(kind: str, result, summary: dict) -> dict:
         "qp_infeasible_trials": int(summary["qp_infeasible_trials"]),
         "qp_infeasible_first_t_min": summary.get("qp_infeasible_first_t_min"),
         "guard_steps": summary.get("guard_steps"),
+        "safe_set_violations_robot_approaching": int(
+            summary["safe_set_violations_robot_approaching"]
+        ),
         "tipped": int(summary["tipped"]),
         "max_tilt": float(summary["max_tilt"]),
         "wall_s": float(result.wall_s),

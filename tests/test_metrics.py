@@ -94,6 +94,19 @@ def test_safe_set_violation_counts_strict_dips_below_r():
         assert float(m.safe_set_violation_depth) == 0.0, touch
 
 
+def test_a_breach_of_r_counts_as_the_robots_when_it_drives_toward_that_person():
+    """The person is ahead on the robot's heading: ``v > MOVING_SPEED`` drives toward them."""
+    below = R - 0.01
+    for v, approaching in ((0.1, True), (0.03, True), (0.02, False), (0.0, False), (-0.1, False)):
+        m = trial([2.0, below, 2.0], speeds=[0.0, v, 0.0])
+        assert bool(m.safe_set_violation), v
+        assert bool(m.safe_set_violation_approaching) is approaching, v
+    # driving toward them above R is no breach; a breach while standing after driving is not
+    assert not bool(trial([2.0, R, R + 0.1], speeds=[0.2, 0.2, 0.2]).safe_set_violation_approaching)
+    late = trial([2.0, 1.0, below], speeds=[0.2, 0.2, 0.0])
+    assert bool(late.safe_set_violation) and not bool(late.safe_set_violation_approaching)
+
+
 def test_a_base_tilted_past_the_tip_angle_counts_as_knocked_over():
     tip = np.float32(M.TIP_ANGLE)
     below = np.nextafter(tip, np.float32(0))

@@ -340,6 +340,10 @@ def _summary_rows(summary: dict[str, Any]) -> list[tuple[str, Any]]:
             rate_ci("safe_set_violation_rate", "safe_set_violation_rate_ci95"),
         ),
         ("max safe-set violation depth [m]", summary.get("safe_set_violation_depth_max")),
+        (
+            "safe-set violations, robot approaching",
+            summary.get("safe_set_violations_robot_approaching"),
+        ),
         ("speed-limit violations", summary.get("speed_limit_violations")),
         ("bases knocked over (tilt > 45 deg)", summary.get("tipped")),
         ("corridor violations", summary["corridor_violations"]),

@@ -212,6 +212,15 @@ METRICS: tuple[Metric, ...] = (
         "[m] deepest excursion below R, max over steps of max(R - distance, 0)",
     ),
     Metric(
+        "safe_set_violation_approaching",
+        "any",
+        lambda s: s.approaching_violation,
+        (("safe_set_violations_robot_approaching", "count"),),
+        "the true centre distance was below R at some step while the robot drove toward that "
+        "person or robot at more than MOVING_SPEED (its own velocity along the line to them: a "
+        "breach its motion deepened, as opposed to being walked into)",
+    ),
+    Metric(
         "speed_limit_violation",
         "any",
         lambda s: s.over_speed,

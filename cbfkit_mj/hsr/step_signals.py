@@ -62,7 +62,11 @@ class StepSignals(NamedTuple):
     drove *toward* that obstacle at more than ``MOVING_SPEED`` at the step before (its velocity
     ``v e(theta)`` along the unit vector to the obstacle: a base pushed by a person, which
     moves away from them, or one caught from behind while driving away, is not counted);
-    ``tilt`` [rad] the largest tilt of a base from upright.
+    ``approaching_violation`` some pair is below its ``R`` while the robot drives toward that
+    obstacle at more than ``MOVING_SPEED`` (its own velocity along the line to it at this step:
+    the breaches of the safe set the robot's motion makes worse, as opposed to a person walking
+    into the standing or retreating base); ``tilt`` [rad] the largest tilt of a base from
+    upright.
     """
 
     t: Array
@@ -83,6 +87,7 @@ class StepSignals(NamedTuple):
     over_speed: Array
     moving_collision: Array
     approaching_collision: Array
+    approaching_violation: Array
     tilt: Array
 
 
@@ -190,6 +195,7 @@ def step_signals(
         over_speed=jnp.any((speed > speed_cap) & ~robot_touch & ~prev_touch),
         moving_collision=jnp.any(started),
         approaching_collision=jnp.any(driven),
+        approaching_violation=jnp.any((margin < 0) & (approach > MOVING_SPEED)),
         tilt=jnp.max(tilt),
     )
     return signals, new_agents, dist

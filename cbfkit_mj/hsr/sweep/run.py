@@ -37,6 +37,7 @@ RESULT_COLUMNS = (
     "safe_set_violation_rate",
     "safe_set_violation_rate_ci95",
     "safe_set_violation_depth_max",
+    "safe_set_violations_robot_approaching",
     "speed_limit_violations",
     "tipped",
     "goal_reached_rate",
@@ -59,6 +60,7 @@ SAFETY_KEYS = (
     "safe_set_violation_rate",
     "safe_set_violation_rate_ci95",
     "safe_set_violation_depth_max",
+    "safe_set_violations_robot_approaching",
     "speed_limit_violations",
     "tipped",
 )
