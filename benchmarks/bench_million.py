@@ -9,13 +9,15 @@ supervisor, metrics) on the MJX plant, fused in one compiled scan per chunk and 
 The trials run as ``--blocks`` consecutive streaming runs (trial numbers ``first_trial``
 onward: the same trials as one run, the same compiled program for every block), so that a run
 that would outlast ``--deadline-s`` stops after the block in progress and reports what it ran,
-with the projection for all of them. The totals of the blocks add (counts) or take extrema
-(minimum distance), so the summary is that of one run of every trial that ran.
+with the projection for all of them. The blocks' totals merge as a streamed run's chunks do
+(:func:`cbfkit_mj.hsr.totals.merge_totals`), so the summary is that of one run of every trial
+that ran.
 
 Writes ``benchmarks/results/million_gpu.json`` (or ``--out``): per block its wall time,
 env-steps/s and peak device memory; the run's wall time (compilation included), env-steps/s,
-the largest ``peak_bytes_in_use`` of the device and the host's peak RSS, and the safety
-counts of every trial run.
+the largest ``peak_bytes_in_use`` of the device and the host's peak RSS, and the summary of
+every trial run (:func:`cbfkit_mj.hsr.results.summary_from_totals`: the keys of a Monte Carlo
+summary).
 
 Run (one GPU): ``python benchmarks/bench_million.py`` (``--trials 65536 --blocks 1`` for a
 check). On a CPU it runs too, slowly: ``--trials 256 --blocks 2 --backend unicycle``.
@@ -34,19 +36,6 @@ from pathlib import Path
 
 OUT = Path(__file__).resolve().parent / "results" / "million_gpu.json"
 SEED = 0
-#: per-trial counts of the summary that add over blocks, and those that are minima
-COUNTS = (
-    "trials",
-    "collisions",
-    "collisions_robot_moving",
-    "safe_set_violations",
-    "speed_limit_violations",
-    "goal_reached",
-    "qp_infeasible_trials",
-    "corridor_violations",
-    "tipped",
-)
-MINIMA = ("min_distance",)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,8 +56,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from cbfkit_mj._paths import DEFAULT_SCENARIO
     from cbfkit_mj.hsr import sharding
+    from cbfkit_mj.hsr.results import summary_from_totals
     from cbfkit_mj.hsr.scenario import load_scenario
     from cbfkit_mj.hsr.streaming import run_streaming
+    from cbfkit_mj.hsr.totals import merge_totals
 
     scenario = load_scenario(DEFAULT_SCENARIO)
     steps = scenario.simulation.num_steps
@@ -76,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     chunk = args.chunk_size or per_block
     t0 = time.perf_counter()
     blocks: list[dict] = []
-    totals: dict = {}
+    totals = None
     done = 0
     while done < args.trials:
         if blocks and time.perf_counter() - t0 > args.deadline_s:
@@ -95,7 +86,6 @@ def main(argv: list[str] | None = None) -> int:
             keep_sample=8,
             first_trial=done,
         )
-        s = res.summary()
         wall = time.perf_counter() - tb
         blocks.append(
             {
@@ -108,10 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                 "peak_device_bytes": res.peak_device_bytes,
             }
         )
-        for k in COUNTS:
-            totals[k] = totals.get(k, 0) + int(s[k])
-        for k in MINIMA:
-            totals[k] = min(totals.get(k, math.inf), float(s[k]))
+        totals = merge_totals(totals, res.totals)
         done += n
         print(
             f"block {len(blocks)}: trials {done - n}..{done - 1}, {wall:.1f} s, "
@@ -138,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
         "projected_wall_s_for_all": args.trials * steps / rate,
         "peak_device_bytes": max(peaks) if peaks else None,
         "host_peak_rss_bytes": sharding.host_peak_rss_bytes(),
-        "totals": totals,
+        "summary": summary_from_totals(
+            totals, scenario, args.backend, scenario.controller.kind, SEED, 0
+        ),
         "blocks": blocks,
         "machine": {
             "jax_backend": jax.default_backend(),

@@ -51,7 +51,7 @@ from cbfkit_mj.hsr.sharding import (
     sharded_programs,
     simulate_sharded,
 )
-from cbfkit_mj.hsr.totals import select_kept, total_kind
+from cbfkit_mj.hsr.totals import merge_totals, select_kept, total_kind
 
 Array = jax.Array
 
@@ -63,13 +63,6 @@ Array = jax.Array
 SPECIAL_TOTALS = tuple(d.name for d in M.DERIVED)
 
 # --- streaming ---------------------------------------------------------------------------------
-
-
-def _merge_totals(acc: dict[str, Any] | None, new: dict[str, Any]) -> dict[str, Any]:
-    if acc is None:
-        return dict(new)
-    merge = {"sum": lambda a, b: a + b, "min": min, "max": max}
-    return {k: merge[total_kind(k)](acc[k], new[k]) for k in new}
 
 
 def _device_totals(tot: dict[str, Array]) -> dict[str, Any]:
@@ -233,7 +226,7 @@ def run_streaming(
             host = {k: np.asarray(getattr(roll.metrics, k))[:n_real] for k in METRIC_NAMES}
             tot = T.host_totals(host)
             agents = roll.agents
-        totals = _merge_totals(totals, tot)
+        totals = merge_totals(totals, tot)
         chunk_agents = {k: np.asarray(v)[:n_real] for k, v in agents._asdict().items()}
         agent_tot = merge_agent_totals(agent_tot, scenario_agent_totals(scenario, chunk_agents))
         if keep_metrics:

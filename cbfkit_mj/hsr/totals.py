@@ -41,6 +41,15 @@ def total_kind(name: str) -> str:
     return "sum"
 
 
+def merge_totals(acc: Mapping[str, Any] | None, new: Mapping[str, Any]) -> dict[str, Any]:
+    """The totals of two disjoint sets of trials (``acc`` may be ``None``: ``new``), each key
+    merged by its :func:`total_kind` (chunks of a streamed run, blocks of runs)."""
+    if acc is None:
+        return dict(new)
+    merge = {"sum": lambda a, b: a + b, "min": min, "max": max}
+    return {k: merge[total_kind(k)](acc[k], new[k]) for k in new}
+
+
 def trial_totals(
     m: Mapping[str, Any],
     valid: Any,
@@ -213,6 +222,7 @@ def select_kept(
 
 __all__ = [
     "host_totals",
+    "merge_totals",
     "select_kept",
     "summary_stats",
     "total_kind",
