@@ -33,6 +33,7 @@ from cbfkit_mj.qp import (
     INFEASIBLE,
     SOLVED,
     QPStatus,
+    exact,
     solve_qp,
     solve_qp_batched,
     validate_qp,
@@ -616,3 +617,43 @@ def test_exact_batched_fallback_branches_give_the_per_problem_answers(n_bad):
         np.testing.assert_array_equal(np.asarray(u[i]), np.asarray(ui), err_msg=str(i))
         assert int(st.status[i]) == int(si.status)
     assert int(np.sum(np.asarray(st.status) == INFEASIBLE)) == n_bad
+
+
+@pytest.mark.parametrize("n_hard", [0, 1, 64, 65, 256])
+def test_exact_two_stage_batches_give_the_per_problem_answers(n_hard):
+    """A batch of 256 CBF-sized QPs of which ``n_hard`` have an unconstrained minimiser outside
+    some row or bound (a few of them infeasible), the others strictly inside: the two-stage
+    batched solve (u0 alone / the hard ones gathered into a quarter batch / the whole batch)
+    returns each problem's own answer, status and residual bit for bit, and u0 where it is
+    strictly feasible."""
+    assert exact.SPLIT_MIN_BATCH <= 256 and 256 // exact.SPLIT_FRACTION == 64
+    rng = np.random.default_rng(11)
+    n, k = 256, 6
+    G = rng.normal(size=(n, k, 2)).astype(np.float32)
+    h = rng.uniform(3.0, 4.0, size=(n, k)).astype(np.float32)
+    q = rng.uniform(-0.2, 0.2, size=(n, 2)).astype(np.float32)  # |u0| < 0.3: inside
+    hard = rng.choice(n, size=n_hard, replace=False)
+    # |u0_0| > 1 = lim[0]: outside the box
+    q[hard, 0] = (rng.choice([-1.0, 1.0], n_hard) * rng.uniform(1.5, 3.0, n_hard)).astype(
+        np.float32
+    )
+    h[hard, 0] = rng.uniform(-0.5, 0.5, size=n_hard).astype(np.float32)
+    bad = hard[: n_hard // 8]
+    G[bad, 1] = -G[bad, 0]
+    h[bad, 0] = h[bad, 1] = -1.0
+    P = np.tile(np.eye(2, dtype=np.float32), (n, 1, 1))
+    lim = np.array([1.0, 2.0], np.float32)
+
+    def solve(P, q, G, h):
+        return solve_qp(P, q, G, h, -lim, lim, backend="exact")
+
+    u, st = jax.jit(jax.vmap(solve))(P, q, G, h)
+    one = jax.jit(solve)
+    easy = np.setdiff1d(np.arange(n), hard)
+    for i in np.concatenate([hard, easy[:16]]):
+        ui, si = one(P[i], q[i], G[i], h[i])
+        np.testing.assert_array_equal(np.asarray(u[i]), np.asarray(ui), err_msg=str(i))
+        assert int(st.status[i]) == int(si.status), i
+        assert float(st.residual[i]) == float(si.residual), i
+    np.testing.assert_array_equal(np.asarray(u)[easy], -q[easy])
+    assert int(np.sum(np.asarray(st.status) == INFEASIBLE)) == bad.size

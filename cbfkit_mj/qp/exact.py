@@ -53,6 +53,13 @@ the batch axis to the end, so XLA's loops run over contiguous batch elements (ve
 candidate reductions are elementwise over the batch. Gradients (``jvp``/``grad``) go through the
 plain implementation (a ``custom_jvp``), so the solver stays differentiable where the active
 set does not change.
+
+**Batches.** A batch pays for its candidates only where they can matter. The problems whose
+``u0`` violates no row at all (most of a CBF-QP's steps: no barrier active) are answered by
+``u0`` alone, and only the others are enumerated: gathered into a quarter batch when they fit,
+else in the whole batch. Of the enumerated ones, the few infeasible ones are gathered again for
+the fallback's candidates. Every problem gets the answer it gets alone, bit for bit (the
+tests check every branch against single solves).
 """
 
 from __future__ import annotations
@@ -76,6 +83,11 @@ TOL_PRIMAL = 32.0  # primal feasibility tolerance, in units of eps * row scale
 #: 1 / COMPACT_FRACTION share) in a gathered sub-batch instead of the whole batch
 COMPACT_MIN_BATCH = 32
 COMPACT_FRACTION = 8
+#: batches of at least this many problems enumerate only those whose unconstrained minimiser
+#: violates a row: up to 1 / SPLIT_FRACTION of the batch gathered in a sub-batch, more in the
+#: whole batch (see ``_solve_t``)
+SPLIT_MIN_BATCH = 64
+SPLIT_FRACTION = 4
 
 
 # --------------------------------------------------------------------------- static structure
@@ -147,7 +159,143 @@ def _solve_t(P, q, G, h, lb, ub):
     """The solve on arrays with trailing batch axes ``(*batch)`` (none for one problem):
     ``P (m, m, *batch)``, ``q (m, *batch)``, ``G (k, m, *batch)``, ``h (k, *batch)``,
     ``lb, ub (m, *batch)`` or None. Returns ``u (m, *batch)`` (clipped to the box),
-    ``infeasible (*batch)`` bool and ``residual (*batch)``."""
+    ``infeasible (*batch)`` bool and ``residual (*batch)``.
+
+    A batch of at least :data:`SPLIT_MIN_BATCH` problems is solved in two stages: the problems
+    whose unconstrained minimiser ``u0`` satisfies every row (no violation at all, not even
+    one within the tolerance) take it, which is the answer the full enumeration gives them;
+    the others are enumerated, gathered in a sub-batch of ``1 / SPLIT_FRACTION`` of the size if
+    they fit, else in the whole batch.
+    The work then follows the number of problems with an active row (in the HSR corridor
+    about one in six) instead of the batch size, for the same answers bit for bit."""
+    bs = P.shape[2:]
+    if len(bs) == 1 and bs[0] >= SPLIT_MIN_BATCH and G.shape[0]:
+        u, infeasible = _solve_split(P, q, G, h, lb, ub)
+    else:
+        _, u, infeasible = _solve_all(P, q, G, h, lb, ub)
+    return u, infeasible, _residual(G, h, lb, ub, u)
+
+
+def _residual(G, h, lb, ub, u_all) -> Array:
+    """``max(0, G u - h, lb - u, u - ub)`` ``(*batch)``, as
+    :func:`cbfkit_mj.qp.status.constraint_violation`."""
+    m, k = G.shape[1], G.shape[0]
+    u = list(u_all)
+    res = jnp.zeros(u[0].shape, u[0].dtype)
+    for r in range(k):
+        res = jnp.maximum(res, _dot([G[r, j] for j in range(m)], u) - h[r])
+    for j in range(m):
+        if lb is not None:
+            res = jnp.maximum(res, lb[j] - u[j])
+        if ub is not None:
+            res = jnp.maximum(res, u[j] - ub[j])
+    return res
+
+
+def _solve_split(P, q, G, h, lb, ub) -> tuple[Array, Array]:
+    """The two-stage solve of :func:`_solve_t` for one trailing batch axis ``(B,)``: ``u (m, B)``
+    and ``infeasible (B,)``."""
+    n = P.shape[-1]
+    m, k = P.shape[0], G.shape[0]
+    dtype = P.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    lay = _layout(m, k, lb is not None, ub is not None)
+    pr = _problem(P, q, G, h, lb, ub, lay)
+    first = _block(pr, lay, [_u0_candidate(pr, (n,))], True, (n,), TOL_PRIMAL * eps)
+    # u0 is the optimum when it violates no row; the full enumeration then picks it too (it is
+    # a KKT candidate of violation 0 and cost exactly 0, and the first candidate)
+    easy = first["box_ok"][0] & first["g_ok"][0] & (first["viol"][0] <= 0)
+    key = jnp.where(easy, first["cost"][0], jnp.inf)[None]
+    u = _pick_first(first["U"], key, lb, ub, (n,))
+    size = max(1, n // SPLIT_FRACTION)
+    n_hard = jnp.sum(~easy)
+    inputs = (P, q, G, h, lb, ub)
+
+    def few(_: None) -> tuple[Array, Array]:
+        # padding repeats the first hard problem, whose answer it rewrites unchanged
+        idx = jnp.nonzero(~easy, size=size, fill_value=0)[0]
+        idx = jnp.where(jnp.arange(size) < n_hard, idx, idx[0])
+        sub = jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), inputs)
+        _, u_sub, inf_sub = _solve_all(*sub)
+        return u.at[:, idx].set(u_sub), jnp.zeros((n,), bool).at[idx].set(inf_sub)
+
+    def every(_: None) -> tuple[Array, Array]:
+        return _solve_all(*inputs)[1:]
+
+    branch = jnp.where(n_hard == 0, 0, jnp.where(n_hard <= size, 1, 2))
+    return jax.lax.switch(branch, [lambda _: (u, jnp.zeros((n,), bool)), few, every], None)
+
+
+def _u0_candidate(pr: _Problem, bs: tuple[int, ...]):
+    """The unconstrained minimiser as a candidate ``(u, from_u0, ok, dual_ok)`` of
+    :func:`_block` (always valid; no multipliers)."""
+    return (tuple(x[None] for x in pr.u0), True, jnp.ones((1, *bs), bool), None)
+
+
+def _block(pr: _Problem, lay: _Layout, cands, is_qp: bool, bs: tuple[int, ...], tol: float):
+    """Rows at every candidate of a block: ``U``, ``valid``, ``box_ok``, ``f = max_i (g_i'u
+    - h_i)`` and ``f_scale``; for the QP block also ``g_ok``, ``viol`` and ``dual_ok``.
+
+    Each row is checked against the rounding scale 32 eps (max_j |a_rj| s + |b_r|),
+    s = sum_j |u_j| (+ sum_j |u0_j| where computed from u0): an upper bound of
+    32 eps (|a_r|'|u| + |b_r|) that costs one multiply-add per row. ``viol`` is the largest
+    violation in distance units, v_r / max_j |a_rj| (0 if none)."""
+    m, k = len(pr.a), lay.n_rows - len(lay.box_coord)
+    dtype = pr.b.dtype
+    u0_abs = _sum([jnp.abs(x) for x in pr.u0])
+    U = tuple(jnp.concatenate([c[0][j] for c in cands], axis=0) for j in range(m))
+    valid = jnp.concatenate([c[2] for c in cands], axis=0)
+    u_abs = jnp.concatenate(
+        [_sum([jnp.abs(x) for x in c[0]]) + (u0_abs if c[1] else 0.0) for c in cands], axis=0
+    )
+    out = {"U": U, "valid": valid}
+    g_ok, box_ok, f, viol = valid, valid, None, jnp.zeros((), dtype)
+    for r in range(k):
+        v = _dot([col[r] for col in pr.a], U) - pr.b[r]
+        f = v if f is None else jnp.maximum(f, v)
+        if is_qp:
+            a_max = functools.reduce(jnp.maximum, [jnp.abs(col[r]) for col in pr.a])
+            g_ok = g_ok & (v <= (tol * a_max) * u_abs + tol * jnp.abs(pr.b[r]))
+            viol = jnp.maximum(viol, v * jnp.where(a_max > 0, 1.0 / a_max, 0.0))
+    for r, (c, sgn) in enumerate(zip(lay.box_coord, lay.box_sign, strict=True)):
+        b = pr.b[k + r]  # may be +inf
+        v = sgn * U[c] - b
+        box_ok = box_ok & (v <= tol * u_abs + tol * jnp.abs(b))
+        if is_qp:
+            viol = jnp.maximum(viol, v)
+    out["box_ok"] = box_ok
+    if k:
+        a_max = jnp.max(jnp.stack([jnp.abs(col[:k]) for col in pr.a]), axis=(0, 1))
+        out["f"] = f
+        out["f_scale"] = a_max * u_abs + jnp.max(jnp.abs(pr.b[:k]), axis=0)
+    if is_qp:
+        out["g_ok"], out["viol"] = g_ok, viol
+        out["dual_ok"] = jnp.concatenate(
+            [jnp.ones((1, *bs), bool)] + [c[3] for c in cands[1:]], axis=0
+        )
+    du = tuple(x - y for x, y in zip(U, pr.u0, strict=True))
+    out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
+    return out
+
+
+def _pick_first(U, key, lb, ub, bs: tuple[int, ...]) -> Array:
+    """``(m, *batch)``: the candidate of least key (the first of them), by two plain
+    reductions (faster than argmin), clipped to the box."""
+    n = key.shape[0]
+    kmin = jnp.min(key, axis=0)
+    iota = jnp.arange(n).reshape((n,) + (1,) * len(bs))
+    pick = iota == jnp.min(jnp.where(key == kmin, iota, n), axis=0)
+    found = jnp.isfinite(kmin)  # False only for an empty box
+    u = [jnp.where(found, jnp.sum(jnp.where(pick, x, 0.0), axis=0), 0.0) for x in U]
+    if lb is not None:
+        u = [jnp.maximum(x, lb[j]) for j, x in enumerate(u)]
+    if ub is not None:
+        u = [jnp.minimum(x, ub[j]) for j, x in enumerate(u)]
+    return jnp.stack(u)
+
+
+def _solve_all(P, q, G, h, lb, ub) -> tuple[_Problem, Array, Array]:
+    """Every candidate of every problem: ``(problem, u (m, *batch), infeasible (*batch))``."""
     m, k = P.shape[0], G.shape[0]
     dtype = P.dtype
     bs = P.shape[2:]
@@ -162,7 +310,7 @@ def _solve_t(P, q, G, h, lb, ub):
     # loops), then split by block.
     tol = TOL_PRIMAL * eps
     inf = jnp.asarray(jnp.inf, dtype)
-    qp = [(tuple(x[None] for x in pr.u0), True, jnp.ones((1, *bs), bool), None)]
+    qp = [_u0_candidate(pr, bs)]
     for s in range(1, m + 1):
         if len(lay.qp_sets[s - 1]):
             u, nus, ok, norms = _points(pr, lay.qp_sets[s - 1], eps)
@@ -176,64 +324,6 @@ def _solve_t(P, q, G, h, lb, ub):
                 lp.append((u, s < m, ok, None))
         return lp
 
-    def block(pr: _Problem, cands, is_qp: bool, bs: tuple[int, ...]):
-        """Rows at every candidate of a block: ``U``, ``valid``, ``box_ok``, ``f = max_i (g_i'u
-        - h_i)`` and ``f_scale``; for the QP block also ``g_ok``, ``viol`` and ``dual_ok``.
-
-        Each row is checked against the rounding scale 32 eps (max_j |a_rj| s + |b_r|),
-        s = sum_j |u_j| (+ sum_j |u0_j| where computed from u0): an upper bound of
-        32 eps (|a_r|'|u| + |b_r|) that costs one multiply-add per row. ``viol`` is the largest
-        violation in distance units, v_r / max_j |a_rj| (0 if none)."""
-        u0_abs = _sum([jnp.abs(x) for x in pr.u0])
-        U = tuple(jnp.concatenate([c[0][j] for c in cands], axis=0) for j in range(m))
-        valid = jnp.concatenate([c[2] for c in cands], axis=0)
-        u_abs = jnp.concatenate(
-            [_sum([jnp.abs(x) for x in c[0]]) + (u0_abs if c[1] else 0.0) for c in cands], axis=0
-        )
-        out = {"U": U, "valid": valid}
-        g_ok, box_ok, f, viol = valid, valid, None, jnp.zeros((), dtype)
-        for r in range(k):
-            v = _dot([col[r] for col in pr.a], U) - pr.b[r]
-            f = v if f is None else jnp.maximum(f, v)
-            if is_qp:
-                a_max = functools.reduce(jnp.maximum, [jnp.abs(col[r]) for col in pr.a])
-                g_ok = g_ok & (v <= (tol * a_max) * u_abs + tol * jnp.abs(pr.b[r]))
-                viol = jnp.maximum(viol, v * jnp.where(a_max > 0, 1.0 / a_max, 0.0))
-        for r, (c, sgn) in enumerate(zip(lay.box_coord, lay.box_sign, strict=True)):
-            b = pr.b[k + r]  # may be +inf
-            v = sgn * U[c] - b
-            box_ok = box_ok & (v <= tol * u_abs + tol * jnp.abs(b))
-            if is_qp:
-                viol = jnp.maximum(viol, v)
-        out["box_ok"] = box_ok
-        if k:
-            a_max = jnp.max(jnp.stack([jnp.abs(col[:k]) for col in pr.a]), axis=(0, 1))
-            out["f"] = f
-            out["f_scale"] = a_max * u_abs + jnp.max(jnp.abs(pr.b[:k]), axis=0)
-        if is_qp:
-            out["g_ok"], out["viol"] = g_ok, viol
-            out["dual_ok"] = jnp.concatenate(
-                [jnp.ones((1, *bs), bool)] + [c[3] for c in cands[1:]], axis=0
-            )
-        du = tuple(x - y for x, y in zip(U, pr.u0, strict=True))
-        out["cost"] = 0.5 * _dot(du, _matvec(pr.P, du))
-        return out
-
-    def pick_first(U, key, lb, ub, bs: tuple[int, ...]) -> Array:
-        """``(m, *batch)``: the candidate of least key (the first of them), by two plain
-        reductions (faster than argmin), clipped to the box."""
-        n = key.shape[0]
-        kmin = jnp.min(key, axis=0)
-        iota = jnp.arange(n).reshape((n,) + (1,) * len(bs))
-        pick = iota == jnp.min(jnp.where(key == kmin, iota, n), axis=0)
-        found = jnp.isfinite(kmin)  # False only for an empty box
-        u = [jnp.where(found, jnp.sum(jnp.where(pick, x, 0.0), axis=0), 0.0) for x in U]
-        if lb is not None:
-            u = [jnp.maximum(x, lb[j]) for j, x in enumerate(u)]
-        if ub is not None:
-            u = [jnp.minimum(x, ub[j]) for j, x in enumerate(u)]
-        return jnp.stack(u)
-
     def with_fallback(ctx) -> Array:
         """``(m, *batch)`` from every candidate: the QP's where feasible, the fallback's face
         where not (the right answer for every problem, feasible or not)."""
@@ -241,7 +331,7 @@ def _solve_t(P, q, G, h, lb, ub):
         bs = feasible.shape
         lp = lp_candidates(pr)
         if lp:
-            lpb = block(pr, lp, False, bs)
+            lpb = _block(pr, lay, lp, False, bs, tol)
             U = tuple(
                 jnp.concatenate([x, y], axis=0) for x, y in zip(qpb["U"], lpb["U"], strict=True)
             )
@@ -255,9 +345,9 @@ def _solve_t(P, q, G, h, lb, ub):
         t_star = jnp.min(jnp.where(cat["box_ok"], cat["f"], inf), axis=0)
         face = cat["box_ok"] & (cat["f"] - t_star <= tol * cat["f_scale"])
         key = jnp.where(feasible, kq, jnp.where(face, cat["cost"], inf))
-        return pick_first(U, key, lb, ub, bs)
+        return _pick_first(U, key, lb, ub, bs)
 
-    qpb = block(pr, qp, True, bs)
+    qpb = _block(pr, lay, qp, True, bs, tol)
     primal = qpb["box_ok"] & qpb["g_ok"]
     feasible = jnp.any(primal, axis=0)
     kkt = primal & qpb["dual_ok"]
@@ -266,7 +356,7 @@ def _solve_t(P, q, G, h, lb, ub):
     least = kkt & (qpb["viol"] <= jnp.min(jnp.where(kkt, qpb["viol"], inf), axis=0))
     key_qp = jnp.where(jnp.where(jnp.any(kkt, axis=0), least, primal), qpb["cost"], inf)
     # where every problem is feasible the fallback candidates all have an infinite key
-    u_qp = pick_first(qpb["U"], key_qp, lb, ub, bs)
+    u_qp = _pick_first(qpb["U"], key_qp, lb, ub, bs)
     ctx = (pr, qpb, key_qp, feasible, lb, ub)
     if not k:
         u_all = u_qp
@@ -288,17 +378,7 @@ def _solve_t(P, q, G, h, lb, ub):
     else:
         # one scalar predicate (the batch axes are trailing here): a feasible batch skips them
         u_all = jax.lax.cond(jnp.all(feasible), lambda _: u_qp, lambda _: with_fallback(ctx), None)
-    u = list(u_all)
-    # residual: max(0, G u - h, lb - u, u - ub), as cbfkit_mj.qp.status.constraint_violation
-    res = jnp.zeros(bs, dtype)
-    for r in range(k):
-        res = jnp.maximum(res, _dot([G[r, j] for j in range(m)], u) - h[r])
-    for j in range(m):
-        if lb is not None:
-            res = jnp.maximum(res, lb[j] - u[j])
-        if ub is not None:
-            res = jnp.maximum(res, u[j] - ub[j])
-    return jnp.stack(u), jnp.logical_not(feasible), res
+    return pr, u_all, jnp.logical_not(feasible)
 
 
 # --------------------------------------------------------------------------- vmap and autodiff
