@@ -2,10 +2,12 @@
 
 One *env step* is one control step of one trial (``scenario.physics.n_substeps`` physics steps,
 the sensor, the estimator, the CBF-QP and the metric reduction). For every backend and batch size
-the closed loop (``closed_loop.simulate``, no recording) runs ``--steps`` control steps twice: the
-first call compiles (``compile_s``, which includes its own run), the second is timed (``wall_s``,
-and ``cpu_us_per_env_step``: process CPU time over env steps, all threads, which a shared
-machine disturbs less than the wall clock). Baselines measured in the same run, same batch:
+the closed loop (``closed_loop.simulate``, no recording) runs ``--steps`` control steps: the
+first call compiles (``compile_s``, which includes its own run), then ``--repeats`` calls are
+timed (``wall_s``, and ``cpu_us_per_env_step``: process CPU time over env steps, all threads,
+which a shared machine disturbs less than the wall clock), each followed by the physics-only
+baseline; the row reports the pair of median ratio (``repeats_ratio`` lists them all).
+Baselines measured in the same run, same batch:
 
 - ``physics_only``: the physics alone with constant wheel targets and a static human: for
   ``mujoco`` the closed loop's own in-place stepper (``MujocoStepper``, one ``Batch.step`` per
@@ -37,6 +39,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -150,16 +153,29 @@ def _controller_only(scenario, batch: int, repeats: int = 20) -> dict:
     return _rates(clock, batch * repeats)
 
 
-def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> dict:
+def bench(
+    backend: str, scenario, batch: int, steps: int, controller: str, repeats: int = 1
+) -> dict:
+    """One backend and batch size. With ``repeats > 1`` the timed closed loop and the
+    physics-only baseline alternate ``repeats`` times; the headline figures are those of the
+    pair with the median ratio, and every pair is kept (``repeats_ratio``)."""
     sc = replace(scenario, simulation={"duration": steps * scenario.simulation.dt})
     keys = trial_keys(0, batch)
     kw = {} if backend == "mujoco" else {"segment_steps": sc.simulation.num_steps}
     t0 = time.perf_counter()
     simulate(sc, keys, backend, controller, record=False, **kw)
     compile_s = time.perf_counter() - t0
-    with _Clock() as clock:
-        roll = simulate(sc, keys, backend, controller, record=False, **kw)
     n = batch * sc.simulation.num_steps
+    pairs = []
+    for _ in range(max(1, int(repeats))):
+        with _Clock() as clock:
+            roll = simulate(sc, keys, backend, controller, record=False, **kw)
+        loop = _rates(clock, n)
+        phys = None if backend == "unicycle" else _physics_only(backend, sc, batch, steps)
+        ratio = None if phys is None else loop["env_steps_per_s"] / phys["env_steps_per_s"]
+        pairs.append((ratio, loop, phys))
+    order = sorted(range(len(pairs)), key=lambda i: pairs[i][0] or pairs[i][1]["wall_s"])
+    ratio, loop, phys = pairs[order[len(order) // 2]]
     out = {
         "backend": backend,
         "controller": controller,
@@ -167,15 +183,18 @@ def bench(backend: str, scenario, batch: int, steps: int, controller: str) -> di
         "steps": sc.simulation.num_steps,
         "n_substeps": scenario.physics.n_substeps,
         "compile_s": compile_s,
-        **_rates(clock, n),
+        **loop,
         "qp_infeasible_steps": int(roll.metrics.qp_infeasible_steps.sum()),
     }
-    if backend != "unicycle":
+    if len(pairs) > 1:
+        out["repeats_env_steps_per_s"] = [p[1]["env_steps_per_s"] for p in pairs]
+    if phys is not None:
         out["physics_steps_per_s"] = out["env_steps_per_s"] * scenario.physics.n_substeps
-        phys = _physics_only(backend, sc, batch, sc.simulation.num_steps)
         out["physics_only"] = phys
         out["physics_only_env_steps_per_s"] = phys["env_steps_per_s"]
-        out["closed_loop_over_physics_only"] = out["env_steps_per_s"] / phys["env_steps_per_s"]
+        out["closed_loop_over_physics_only"] = ratio
+        if len(pairs) > 1:
+            out["repeats_ratio"] = [p[0] for p in pairs]
     if backend == "mujoco":
         out["control_only"] = control_only(sc, batch, min(sc.simulation.num_steps, 100), controller)
         out["control_only_env_steps_per_s"] = out["control_only"]["env_steps_per_s"]
@@ -296,6 +315,7 @@ def _machine() -> dict:
         "python": platform.python_version(),
         "jax": jax.__version__,
         "mujoco": mujoco.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 
 
@@ -305,6 +325,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backends", default="mujoco,mjx,unicycle")
     p.add_argument("--batches", default="1,64,1024")
     p.add_argument("--steps", type=int, default=200, help="control steps per timed run")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="timed closed-loop runs, each followed by its physics-only baseline (median kept)",
+    )
     p.add_argument(
         "--controller", default=None, choices=CONTROLLER_KINDS, help="default: the scenario's"
     )
@@ -334,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for backend in backends:
         for batch in batches:
-            row = bench(backend, scenario, batch, args.steps, controller)
+            row = bench(backend, scenario, batch, args.steps, controller, args.repeats)
             print(
                 json.dumps(
                     {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}
@@ -348,7 +374,8 @@ def main(argv: list[str] | None = None) -> int:
         "scenario": scenario.name,
         "env_step": f"one control step of one trial = {scenario.physics.n_substeps} physics "
         f"step(s) of {scenario.simulation.dt / scenario.physics.n_substeps:g} s",
-        "command": "python benchmarks/bench_hsr.py " + " ".join(argv or []),
+        "command": "python benchmarks/bench_hsr.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
         **_machine(),
         "results": rows,
         "controller_only": ctrl,

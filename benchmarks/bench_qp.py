@@ -19,7 +19,9 @@ at its defaults, the CBFkit paper's solver):
 
 ``ratio_osqp_over_exact_batched`` is the speed-up of the default solver over OSQP, batched
 (target >= 20); ratios are taken within one run, so a busy machine scales both sides. Also
-times the exact solver with ``m = 3`` (a CBF-CLF-QP with its slack) and ``k = 5``. Run::
+times the exact solver with ``m = 3`` (a CBF-CLF-QP with its slack) and ``k = 5``, and
+(``exact_active_share``) its two stages against enumerating every problem on batches where a
+given share of the problems has an active row (:func:`bench_active_share`). Run::
 
     JAX_PLATFORMS=cpu python benchmarks/bench_qp.py [--batch 1024] [--single 200] [--out PATH]
 """
@@ -184,6 +186,47 @@ def bench_exact_m3(batch: int, repeats: int) -> dict:
     }
 
 
+def bench_active_share(batch: int, repeats: int, shares=(0.0, 0.15, 0.25, 0.5, 1.0)) -> list:
+    """The exact solver's two stages against enumerating every problem, same run, same batch:
+    batches in which a share of the problems have an unconstrained minimiser outside the box
+    (an active row, as a CBF-QP near an obstacle) and the others strictly inside every row (no
+    barrier active). ``two_stage_us_per_qp`` / ``enumerate_all_us_per_qp``: best of ``repeats``
+    calls over the batch size; ``same_answers``: the two agree bit for bit."""
+    from cbfkit_mj.qp import exact
+
+    rng = np.random.default_rng(5)
+    lim = np.array([1.0, 2.0], np.float32)
+    rows = []
+    for share in shares:
+        G = rng.normal(size=(batch, 6, 2)).astype(np.float32)
+        h = rng.uniform(3.0, 4.0, size=(batch, 6)).astype(np.float32)
+        q = rng.uniform(-0.2, 0.2, size=(batch, 2)).astype(np.float32)
+        hard = rng.choice(batch, size=int(round(share * batch)), replace=False)
+        sign = rng.choice([-1.0, 1.0], hard.size)
+        q[hard, 0] = (sign * rng.uniform(1.5, 3.0, hard.size)).astype(np.float32)
+        h[hard, 0] = rng.uniform(-0.5, 0.5, hard.size).astype(np.float32)
+        P = np.tile(np.eye(2, dtype=np.float32), (batch, 1, 1))
+        lb, ub = np.tile(-lim, (batch, 1)), np.tile(lim, (batch, 1))
+        args = [jnp.asarray(a) for a in (P, q, G, h, lb, ub)]
+        row = {"share_active": share}
+        outs = {}
+        for name, split_min in (("two_stage", exact.SPLIT_MIN_BATCH), ("enumerate_all", 1 << 62)):
+            saved, exact.SPLIT_MIN_BATCH = exact.SPLIT_MIN_BATCH, split_min
+            try:
+                fn = jax.jit(lambda *a: solve_qp_batched(*a, backend="exact"))
+                compile_s, best, (u, _) = _time_batched(fn, args, repeats)
+            finally:
+                exact.SPLIT_MIN_BATCH = saved
+            row[f"{name}_us_per_qp"] = round(1e6 * best / batch, 3)
+            row[f"{name}_compile_s"] = round(compile_s, 2)
+            outs[name] = np.asarray(u)
+        row["same_answers"] = bool(np.array_equal(outs["two_stage"], outs["enumerate_all"]))
+        row["speedup"] = round(row["enumerate_all_us_per_qp"] / row["two_stage_us_per_qp"], 2)
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=1024)
@@ -218,6 +261,9 @@ def main(argv: list[str] | None = None) -> dict:
         },
         "backends": results,
         "exact_m3": bench_exact_m3(args.batch, args.repeats) if "exact" in results else None,
+        "exact_active_share": (
+            bench_active_share(args.batch, args.repeats) if "exact" in results else None
+        ),
         "machine": {
             "jax": jax.__version__,
             "device": str(jax.devices()[0]),
