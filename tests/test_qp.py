@@ -619,14 +619,14 @@ def test_exact_batched_fallback_branches_give_the_per_problem_answers(n_bad):
     assert int(np.sum(np.asarray(st.status) == INFEASIBLE)) == n_bad
 
 
-@pytest.mark.parametrize("n_hard", [0, 1, 100, 256])
+@pytest.mark.parametrize("n_hard", [0, 1, 64, 65, 256])
 def test_exact_two_stage_batches_give_the_per_problem_answers(n_hard):
     """A batch of 256 CBF-sized QPs of which ``n_hard`` have an unconstrained minimiser outside
     some row or bound (a few of them infeasible), the others strictly inside: the two-stage
-    batched solve (u0 alone, or the whole batch enumerated)
+    batched solve (u0 alone / the hard ones gathered into a quarter batch / the whole batch)
     returns each problem's own answer, status and residual bit for bit, and u0 where it is
     strictly feasible."""
-    assert exact.SPLIT_MIN_BATCH <= 256
+    assert exact.SPLIT_MIN_BATCH <= 256 and 256 // exact.SPLIT_FRACTION == 64
     rng = np.random.default_rng(11)
     n, k = 256, 6
     G = rng.normal(size=(n, k, 2)).astype(np.float32)

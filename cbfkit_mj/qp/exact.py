@@ -54,11 +54,12 @@ candidate reductions are elementwise over the batch. Gradients (``jvp``/``grad``
 plain implementation (a ``custom_jvp``), so the solver stays differentiable where the active
 set does not change.
 
-**Batches.** A batch pays for its candidates only where they can matter. When the ``u0`` of
-every problem violates no row at all (a CBF-QP batch at a step where no barrier is active in
-any trial) the batch is answered by ``u0`` alone; else it is enumerated, and its few
-infeasible problems are gathered for the fallback's candidates. Every problem gets the answer
-it gets alone, bit for bit (the tests check every branch against single solves).
+**Batches.** A batch pays for its candidates only where they can matter. The problems whose
+``u0`` violates no row at all (most of a CBF-QP's steps: no barrier active) are answered by
+``u0`` alone, and only the others are enumerated: gathered into a quarter batch when they fit,
+else in the whole batch. Of the enumerated ones, the few infeasible ones are gathered again for
+the fallback's candidates. Every problem gets the answer it gets alone, bit for bit (the
+tests check every branch against single solves).
 """
 
 from __future__ import annotations
@@ -82,9 +83,11 @@ TOL_PRIMAL = 32.0  # primal feasibility tolerance, in units of eps * row scale
 #: 1 / COMPACT_FRACTION share) in a gathered sub-batch instead of the whole batch
 COMPACT_MIN_BATCH = 32
 COMPACT_FRACTION = 8
-#: batches of at least this many problems skip the enumeration when every unconstrained
-#: minimiser violates no row (see ``_solve_t``)
+#: batches of at least this many problems enumerate only those whose unconstrained minimiser
+#: violates a row: up to 1 / SPLIT_FRACTION of the batch gathered in a sub-batch, more in the
+#: whole batch (see ``_solve_t``)
 SPLIT_MIN_BATCH = 64
+SPLIT_FRACTION = 4
 
 
 # --------------------------------------------------------------------------- static structure
@@ -158,13 +161,13 @@ def _solve_t(P, q, G, h, lb, ub):
     ``lb, ub (m, *batch)`` or None. Returns ``u (m, *batch)`` (clipped to the box),
     ``infeasible (*batch)`` bool and ``residual (*batch)``.
 
-    A batch of at least :data:`SPLIT_MIN_BATCH` problems is solved in two stages: first the
-    unconstrained minimiser ``u0`` of every problem is checked against every row; where it
-    violates none (not even within the tolerance) in every problem of the batch, ``u0`` is the
-    answer, the one the full enumeration gives, and the enumeration is skipped; else every
-    problem is enumerated. A CBF-QP batch pays for its candidates only at the steps where some
-    barrier is active (in the HSR corridor no barrier is active in any trial over about half
-    of a 40 s trial's steps), for the same answers bit for bit."""
+    A batch of at least :data:`SPLIT_MIN_BATCH` problems is solved in two stages: the problems
+    whose unconstrained minimiser ``u0`` satisfies every row (no violation at all, not even
+    one within the tolerance) take it, which is the answer the full enumeration gives them;
+    the others are enumerated, gathered in a sub-batch of ``1 / SPLIT_FRACTION`` of the size if
+    they fit, else in the whole batch.
+    The work then follows the number of problems with an active row (in the HSR corridor
+    about one in six) instead of the batch size, for the same answers bit for bit."""
     bs = P.shape[2:]
     if len(bs) == 1 and bs[0] >= SPLIT_MIN_BATCH and G.shape[0]:
         u, infeasible = _solve_split(P, q, G, h, lb, ub)
@@ -191,9 +194,7 @@ def _residual(G, h, lb, ub, u_all) -> Array:
 
 def _solve_split(P, q, G, h, lb, ub) -> tuple[Array, Array]:
     """The two-stage solve of :func:`_solve_t` for one trailing batch axis ``(B,)``: ``u (m, B)``
-    and ``infeasible (B,)``. (A gathered sub-batch of the problems with an active row was
-    measured too: it compiles a second enumeration, about 5 s on 2 cores, for a gain lost in
-    the noise of the closed loop.)"""
+    and ``infeasible (B,)``."""
     n = P.shape[-1]
     m, k = P.shape[0], G.shape[0]
     dtype = P.dtype
@@ -206,12 +207,23 @@ def _solve_split(P, q, G, h, lb, ub) -> tuple[Array, Array]:
     easy = first["box_ok"][0] & first["g_ok"][0] & (first["viol"][0] <= 0)
     key = jnp.where(easy, first["cost"][0], jnp.inf)[None]
     u = _pick_first(first["U"], key, lb, ub, (n,))
-    return jax.lax.cond(
-        jnp.all(easy),
-        lambda _: (u, jnp.zeros((n,), bool)),
-        lambda _: _solve_all(P, q, G, h, lb, ub)[1:],
-        None,
-    )
+    size = max(1, n // SPLIT_FRACTION)
+    n_hard = jnp.sum(~easy)
+    inputs = (P, q, G, h, lb, ub)
+
+    def few(_: None) -> tuple[Array, Array]:
+        # padding repeats the first hard problem, whose answer it rewrites unchanged
+        idx = jnp.nonzero(~easy, size=size, fill_value=0)[0]
+        idx = jnp.where(jnp.arange(size) < n_hard, idx, idx[0])
+        sub = jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), inputs)
+        _, u_sub, inf_sub = _solve_all(*sub)
+        return u.at[:, idx].set(u_sub), jnp.zeros((n,), bool).at[idx].set(inf_sub)
+
+    def every(_: None) -> tuple[Array, Array]:
+        return _solve_all(*inputs)[1:]
+
+    branch = jnp.where(n_hard == 0, 0, jnp.where(n_hard <= size, 1, 2))
+    return jax.lax.switch(branch, [lambda _: (u, jnp.zeros((n,), bool)), few, every], None)
 
 
 def _u0_candidate(pr: _Problem, bs: tuple[int, ...]):
