@@ -59,7 +59,9 @@ set does not change.
 ``u0`` alone, and only the others are enumerated: gathered into a quarter batch when they fit,
 else in the whole batch. Of the enumerated ones, the few infeasible ones are gathered again for
 the fallback's candidates. Every problem gets the answer it gets alone, bit for bit (the
-tests check every branch against single solves).
+tests check every branch against single solves). The price is a second compiled enumeration
+(the quarter batch) and, on batches where most problems have an active row, the first stage
+on top of the enumeration (``benchmarks/bench_qp.py``, ``exact_active_share``).
 """
 
 from __future__ import annotations
