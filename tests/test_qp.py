@@ -619,16 +619,16 @@ def test_exact_batched_fallback_branches_give_the_per_problem_answers(n_bad):
     assert int(np.sum(np.asarray(st.status) == INFEASIBLE)) == n_bad
 
 
-@pytest.mark.parametrize("n_hard", [0, 1, 64, 65, 256])
+@pytest.mark.parametrize("n_hard", [0, 1, 128, 129, 512])
 def test_exact_two_stage_batches_give_the_per_problem_answers(n_hard):
-    """A batch of 256 CBF-sized QPs of which ``n_hard`` have an unconstrained minimiser outside
+    """A batch of 512 CBF-sized QPs of which ``n_hard`` have an unconstrained minimiser outside
     some row or bound (a few of them infeasible), the others strictly inside: the two-stage
     batched solve (u0 alone / the hard ones gathered into a quarter batch / the whole batch)
     returns each problem's own answer, status and residual bit for bit, and u0 where it is
     strictly feasible."""
-    assert exact.SPLIT_MIN_BATCH <= 256 and 256 // exact.SPLIT_FRACTION == 64
+    assert exact.SPLIT_MIN_BATCH <= 512 and 512 // exact.SPLIT_FRACTION == 128
     rng = np.random.default_rng(11)
-    n, k = 256, 6
+    n, k = 512, 6
     G = rng.normal(size=(n, k, 2)).astype(np.float32)
     h = rng.uniform(3.0, 4.0, size=(n, k)).astype(np.float32)
     q = rng.uniform(-0.2, 0.2, size=(n, 2)).astype(np.float32)  # |u0| < 0.3: inside
@@ -656,4 +656,5 @@ def test_exact_two_stage_batches_give_the_per_problem_answers(n_hard):
         assert int(st.status[i]) == int(si.status), i
         assert float(st.residual[i]) == float(si.residual), i
     np.testing.assert_array_equal(np.asarray(u)[easy], -q[easy])
-    assert int(np.sum(np.asarray(st.status) == INFEASIBLE)) == bad.size
+    status = np.asarray(st.status)
+    assert np.all(status[bad] == INFEASIBLE) and np.all(status[easy] == SOLVED)

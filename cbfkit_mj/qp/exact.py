@@ -87,8 +87,9 @@ COMPACT_MIN_BATCH = 32
 COMPACT_FRACTION = 8
 #: batches of at least this many problems enumerate only those whose unconstrained minimiser
 #: violates a row: up to 1 / SPLIT_FRACTION of the batch gathered in a sub-batch, more in the
-#: whole batch (see ``_solve_t``)
-SPLIT_MIN_BATCH = 64
+#: whole batch (see ``_solve_t``). The work saved grows with the batch, the second compiled
+#: enumeration does not: smaller batches enumerate every problem, as one compiled program.
+SPLIT_MIN_BATCH = 512
 SPLIT_FRACTION = 4
 
 
