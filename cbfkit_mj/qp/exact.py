@@ -175,8 +175,17 @@ def _solve_t(P, q, G, h, lb, ub):
     if len(bs) == 1 and bs[0] >= SPLIT_MIN_BATCH and G.shape[0]:
         u, infeasible = _solve_split(P, q, G, h, lb, ub)
     else:
-        _, u, infeasible = _solve_all(P, q, G, h, lb, ub)
+        u, infeasible = _solve_all(P, q, G, h, lb, ub)
     return u, infeasible, _residual(G, h, lb, ub, u)
+
+
+def _gather(mask: Array, size: int, tree):
+    """``(idx (size,), tree at idx)``: the indices of the first ``size`` entries of ``mask
+    (B,)`` that hold (padded with the first of them, so a scatter back writes that problem's
+    answer again, unchanged) and every array of ``tree`` taken at them along its last axis."""
+    idx = jnp.nonzero(mask, size=size, fill_value=0)[0]
+    idx = jnp.where(jnp.arange(size) < jnp.sum(mask), idx, idx[0])
+    return idx, jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), tree)
 
 
 def _residual(G, h, lb, ub, u_all) -> Array:
@@ -212,18 +221,16 @@ def _solve_split(P, q, G, h, lb, ub) -> tuple[Array, Array]:
     u = _pick_first(first["U"], key, lb, ub, (n,))
     size = max(1, n // SPLIT_FRACTION)
     n_hard = jnp.sum(~easy)
-    inputs = (P, q, G, h, lb, ub)
 
     def few(_: None) -> tuple[Array, Array]:
-        # padding repeats the first hard problem, whose answer it rewrites unchanged
-        idx = jnp.nonzero(~easy, size=size, fill_value=0)[0]
-        idx = jnp.where(jnp.arange(size) < n_hard, idx, idx[0])
-        sub = jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), inputs)
-        _, u_sub, inf_sub = _solve_all(*sub)
+        idx, sub = _gather(~easy, size, (P, q, G, h, lb, ub))
+        u_sub, inf_sub = _solve_all(*sub)
         return u.at[:, idx].set(u_sub), jnp.zeros((n,), bool).at[idx].set(inf_sub)
 
     def every(_: None) -> tuple[Array, Array]:
-        return _solve_all(*inputs)[1:]
+        # the row table is built again inside the branch: built outside (``pr`` above) XLA
+        # fuses it differently and an answer may differ from the single solve's by an ulp
+        return _solve_all(P, q, G, h, lb, ub)
 
     branch = jnp.where(n_hard == 0, 0, jnp.where(n_hard <= size, 1, 2))
     return jax.lax.switch(branch, [lambda _: (u, jnp.zeros((n,), bool)), few, every], None)
@@ -297,8 +304,8 @@ def _pick_first(U, key, lb, ub, bs: tuple[int, ...]) -> Array:
     return jnp.stack(u)
 
 
-def _solve_all(P, q, G, h, lb, ub) -> tuple[_Problem, Array, Array]:
-    """Every candidate of every problem: ``(problem, u (m, *batch), infeasible (*batch))``."""
+def _solve_all(P, q, G, h, lb, ub) -> tuple[Array, Array]:
+    """Every candidate of every problem: ``(u (m, *batch), infeasible (*batch))``."""
     m, k = P.shape[0], G.shape[0]
     dtype = P.dtype
     bs = P.shape[2:]
@@ -366,14 +373,12 @@ def _solve_all(P, q, G, h, lb, ub) -> tuple[_Problem, Array, Array]:
     elif len(bs) == 1 and bs[0] >= COMPACT_MIN_BATCH:
         # the fallback's candidates (most of the work) only for the infeasible problems: none
         # (the QP's answer), a few (gathered into a batch of COMPACT_FRACTION of the size,
-        # solved, scattered back; padding repeats problem 0, whose answer it rewrites
-        # unchanged) or many (the whole batch). Same answers in every branch.
+        # solved, scattered back) or many (the whole batch). Same answers in every branch.
         size = max(1, bs[0] // COMPACT_FRACTION)
         n_bad = jnp.sum(~feasible)
 
         def few(_):
-            idx = jnp.nonzero(~feasible, size=size, fill_value=0)[0]
-            sub = jax.tree.map(lambda a: jnp.take(a, idx, axis=-1), ctx)
+            idx, sub = _gather(~feasible, size, ctx)
             return u_qp.at[:, idx].set(with_fallback(sub))
 
         branch = jnp.where(n_bad == 0, 0, jnp.where(n_bad <= size, 1, 2))
@@ -381,7 +386,7 @@ def _solve_all(P, q, G, h, lb, ub) -> tuple[_Problem, Array, Array]:
     else:
         # one scalar predicate (the batch axes are trailing here): a feasible batch skips them
         u_all = jax.lax.cond(jnp.all(feasible), lambda _: u_qp, lambda _: with_fallback(ctx), None)
-    return pr, u_all, jnp.logical_not(feasible)
+    return u_all, jnp.logical_not(feasible)
 
 
 # --------------------------------------------------------------------------- vmap and autodiff
