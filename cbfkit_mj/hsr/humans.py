@@ -310,8 +310,11 @@ def sample_crowd(key: jax.Array, scenario: Scenario, robot_starts: jax.Array) ->
 
 
 def _on_paths(plan: CrowdPlan, t: jax.Array) -> tuple[jax.Array, jax.Array]:
-    pos = jax.vmap(human_position, in_axes=(0, None))(plan.paths, t)
-    vel = jax.vmap(human_velocity, in_axes=(0, None))(plan.paths, t)
+    """Positions and velocities ``(H, 2)`` of every person on its path at ``t`` [s]: one time
+    ``()`` for all, or one per person ``(H,)``."""
+    t_axis = 0 if jnp.ndim(t) else None
+    pos = jax.vmap(human_position, in_axes=(0, t_axis))(plan.paths, t)
+    vel = jax.vmap(human_velocity, in_axes=(0, t_axis))(plan.paths, t)
     return pos, vel
 
 
@@ -352,8 +355,7 @@ def crowd_step(
     dtype = state.dtype
     xy, v = state[:, :2], state[:, 2:4]
     waited = jnp.where(plan.social, 0.0, state[:, 4]).astype(plan.paths.times.dtype)
-    ahead = jax.vmap(human_position)(plan.paths, t + dt - waited).astype(dtype)
-    vel = jax.vmap(human_velocity)(plan.paths, t + dt - waited).astype(dtype)
+    ahead, vel = (x.astype(dtype) for x in _on_paths(plan, t + dt - waited))
     robots = jnp.asarray(robots_xy, dtype).reshape(-1, 2)
     reach = jnp.asarray(robot_radius, dtype) + plan.radius.astype(dtype)  # (H,)
 
