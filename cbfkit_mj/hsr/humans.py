@@ -309,7 +309,7 @@ def sample_crowd(key: jax.Array, scenario: Scenario, robot_starts: jax.Array) ->
     )
 
 
-def _on_paths(plan: CrowdPlan, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+def on_paths(plan: CrowdPlan, t: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Positions and velocities ``(H, 2)`` of every person on its path at ``t`` [s]: one time
     ``()`` for all, or one per person ``(H,)``."""
     t_axis = 0 if jnp.ndim(t) else None
@@ -322,7 +322,7 @@ def crowd_state0(plan: CrowdPlan) -> CrowdState:
     """The people's state ``(H, 5)`` at ``t = 0``: the path-based people on their paths, the
     social walkers at rest at their first route point, heading for the second."""
     dtype = plan.paths.points.dtype
-    pos, vel = _on_paths(plan, jnp.zeros((), plan.paths.times.dtype))
+    pos, vel = on_paths(plan, jnp.zeros((), plan.paths.times.dtype))
     social = plan.social[:, None]
     xy = jnp.where(social, plan.paths.points[:, 0], pos)
     v = jnp.where(social, 0.0, vel)
@@ -355,7 +355,7 @@ def crowd_step(
     dtype = state.dtype
     xy, v = state[:, :2], state[:, 2:4]
     waited = jnp.where(plan.social, 0.0, state[:, 4]).astype(plan.paths.times.dtype)
-    ahead, vel = (x.astype(dtype) for x in _on_paths(plan, t + dt - waited))
+    ahead, vel = (x.astype(dtype) for x in on_paths(plan, t + dt - waited))
     robots = jnp.asarray(robots_xy, dtype).reshape(-1, 2)
     reach = jnp.asarray(robot_radius, dtype) + plan.radius.astype(dtype)  # (H,)
 
@@ -424,4 +424,5 @@ __all__ = [
     "sample_human",
     "num_waypoints",
     "nominal_progress",
+    "on_paths",
 ]

@@ -23,8 +23,7 @@ from cbfkit_mj.hsr.humans import (
     CrowdPlan,
     crowd_state0,
     crowd_step,
-    human_position,
-    human_velocity,
+    on_paths,
     sample_crowd,
 )
 from cbfkit_mj.hsr.metrics import TrialMetrics
@@ -125,9 +124,7 @@ def people_at(init: TrialInit, state: Array, t: Array, dtype: Any) -> tuple[Arra
     ones read off their paths at ``t``, the social walkers and those that stop for robots
     (``init.crowd.stops``: late on their paths by the time they waited) from the crowd ``state
     (H, 5)`` at ``t``."""
-    paths = init.crowd.paths
-    pos = jax.vmap(human_position, in_axes=(0, None))(paths, t).astype(dtype)
-    vel = jax.vmap(human_velocity, in_axes=(0, None))(paths, t).astype(dtype)
+    pos, vel = (x.astype(dtype) for x in on_paths(init.crowd, t))
     moved = (init.crowd.social | init.crowd.stops)[:, None]
     return (
         jnp.where(moved, state[:, :2].astype(dtype), pos),
